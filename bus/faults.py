@@ -37,9 +37,14 @@ the clock window ``t0_s <= now < t1_s``:
 - :class:`Silence`: bus-off. Nothing in or out: received frames are read and
   discarded, sent frames are discarded (no exception: a node sees silence),
   and held frames falling due in the window are discarded too.
+- :class:`Corrupt`, :class:`Duplicate`, :class:`Garbage`: the frame faults
+  above as rules (a window, a direction and ids of their own): one random
+  data bit flipped with probability ``p``; the frame delivered twice; a random
+  frame delivered before it. A windowed drop is ``BurstLoss(loss_good=p)``.
 
-Pipeline per frame and direction: silence, frame faults, burst loss, freeze,
-reorder, delay. The rules of a kind apply in the order given.
+Pipeline per frame and direction: silence, frame faults, garbage, corrupt,
+duplicate, burst loss, freeze, reorder, delay. The rules of a kind apply in
+the order given.
 
 Held frames: one heap per direction, no thread. Received frames are returned
 from ``recv`` when due (``recv`` waits on the inner bus at most until the next
@@ -154,7 +159,35 @@ class Silence(_Rule):
     direction: Direction = "both"
 
 
-FaultRule = BurstLoss | Delay | Reorder | Freeze | Silence
+@dataclass(frozen=True)
+class Corrupt(_Rule):
+    p: float = 1.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _check_probability("Corrupt", "p", self.p)
+
+
+@dataclass(frozen=True)
+class Duplicate(_Rule):
+    p: float = 1.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _check_probability("Duplicate", "p", self.p)
+
+
+@dataclass(frozen=True)
+class Garbage(_Rule):
+    p: float = 1.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        _check_probability("Garbage", "p", self.p)
+
+
+FaultRule = BurstLoss | Delay | Reorder | Freeze | Silence | Corrupt | Duplicate | Garbage
+RULE_TYPES = (BurstLoss, Delay, Reorder, Freeze, Silence, Corrupt, Duplicate, Garbage)
 
 
 @dataclass(frozen=True)
@@ -172,7 +205,7 @@ class FaultConfig:
             _check_probability("FaultConfig", name, getattr(self, name))
         object.__setattr__(self, "rules", tuple(self.rules))
         for rule in self.rules:
-            if not isinstance(rule, (BurstLoss, Delay, Reorder, Freeze, Silence)):
+            if not isinstance(rule, RULE_TYPES):
                 raise ValueError(f"FaultConfig.rules: not a fault rule: {rule!r}")
 
 
@@ -229,6 +262,7 @@ class FaultyBus(can.BusABC):
         self._tx = _Side(random.Random(f"twinrig.faults.send:{config.seed}"), self.counts_tx)
         self._rules_rx = [(i, r) for i, r in enumerate(config.rules) if r.applies(True)]
         self._rules_tx = [(i, r) for i, r in enumerate(config.rules) if r.applies(False)]
+        self._frame_rules = any(isinstance(r, (Corrupt, Duplicate, Garbage)) for r in config.rules)
         super().__init__(channel=str(getattr(inner, "channel_info", "")), can_filters=can_filters)
 
     # python-can backend interface
@@ -330,8 +364,35 @@ class FaultyBus(can.BusABC):
             self._count(side, "silenced")
             return
         out = self._apply(side, msg, incoming) if incoming or self.config.on_send else [msg]
+        if self._frame_rules:
+            out = [f for m in out for f in self._frame_rule_stage(side, rules, m, now)]
         for m in out:
             self._rules_stage(side, rules, m, now)
+
+    def _frame_rule_stage(
+        self, side: _Side, rules: list[tuple[int, FaultRule]], msg: can.Message, now: float
+    ) -> list[can.Message]:
+        """Garbage, Corrupt, Duplicate rules (in that order, each in the order given)."""
+        rng = side.rng
+        out: list[can.Message] = []
+        for _, rule in rules:
+            if isinstance(rule, Garbage) and rule.matches(msg, now) and rng.random() < rule.p:
+                self._count(side, "garbage")
+                out.append(self._random_frame(rng, msg.timestamp))
+        for _, rule in rules:
+            if (isinstance(rule, Corrupt) and msg.data and rule.matches(msg, now)
+                    and rng.random() < rule.p):
+                self._count(side, "corrupted")
+                data = bytearray(msg.data)
+                bit = rng.randrange(8 * len(data))
+                data[bit // 8] ^= 1 << (bit % 8)
+                msg = _copy(msg, data=bytes(data))
+        out.append(msg)
+        for _, rule in rules:
+            if isinstance(rule, Duplicate) and rule.matches(msg, now) and rng.random() < rule.p:
+                self._count(side, "duplicated")
+                out.append(_copy(msg))
+        return out
 
     def _rules_stage(
         self, side: _Side, rules: list[tuple[int, FaultRule]], msg: can.Message, now: float

@@ -32,16 +32,19 @@ from __future__ import annotations
 import re
 import threading
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Self
+from typing import TYPE_CHECKING, Any, Self
 
 import can
 from can.io.generic import MessageWriter
 
 from bus.zenoh_bus import DEFAULT_CHANNEL
+
+if TYPE_CHECKING:
+    from bus.faults import FaultConfig
 
 VALID_FORMS = (
     "zenoh",
@@ -113,14 +116,24 @@ def parse_bus_url(url: str) -> BusSpec:
     raise _invalid(url, f"unknown transport {scheme!r}" if scheme else "empty transport")
 
 
-def open_bus(url: str, **kw: Any) -> can.BusABC:
-    """Open the bus a transport URL names; ``kw`` overrides URL options."""
+def open_bus(url: str, *, faults: FaultConfig | None = None,
+             fault_clock: Callable[[], float] | None = None, **kw: Any) -> can.BusABC:
+    """Open the bus a transport URL names; ``kw`` overrides URL options.
+
+    ``faults``: wrap it in :class:`bus.faults.FaultyBus` (any transport: Zenoh,
+    vcan, a real bus), its rule windows timed by ``fault_clock`` (default
+    ``time.monotonic``)."""
     spec = parse_bus_url(url)
     try:
-        return can.Bus(**(spec.kwargs() | kw))
+        bus = can.Bus(**(spec.kwargs() | kw))
     except OSError as exc:
         # e.g. no such interface, or a kernel without CAN (errno 97)
         raise can.CanInitializationError(f"{url}: {exc.strerror or exc}") from exc
+    if faults is None:
+        return bus
+    from bus.faults import FaultyBus
+
+    return FaultyBus(bus, faults, clock=fault_clock or time.monotonic)
 
 
 # --------------------------------------------------------------------------- recording

@@ -13,11 +13,14 @@ import pytest
 from bus.codec import Codec, DecodeFailure
 from bus.faults import (
     BurstLoss,
+    Corrupt,
     Delay,
+    Duplicate,
     FaultConfig,
     FaultCounts,
     FaultyBus,
     Freeze,
+    Garbage,
     Reorder,
     Silence,
     counts_dict,
@@ -290,6 +293,41 @@ def test_rule_effects_exactly() -> None:
     ]
     assert numbers(Freeze(t0_s=W0, t1_s=W1)) == [*range(10), *[9] * 10, *range(20, 30)]
     assert numbers(Silence(t0_s=W0, t1_s=W1)) == [*range(10), *range(20, 30)]
+
+
+@pytest.mark.parametrize("direction", ["recv", "send"])
+def test_windowed_frame_fault_rules(direction: str) -> None:
+    """Corrupt, Duplicate, Garbage as rules: only in their window, only on their ids."""
+    frames = periodic(30, ids=(0x020, 0x030))
+    ids = frozenset({0x020})
+
+    def numbers(rule: Any) -> tuple[Released, FaultyBus]:
+        return stream(FaultConfig(rules=(dataclasses.replace(rule, direction=direction),)),
+                      frames, direction)
+
+    got, fb = numbers(Duplicate(p=1.0, ids=ids, t0_s=W0, t1_s=W1))
+    expected = [n for n in range(30) for _ in range(2 if W0 <= n / 100 < W1 and n % 2 == 0
+                                                    else 1)]
+    assert [n for _, _, n in got] == expected
+    assert counts_dict(fb.counts) == {"duplicated": 5}
+
+    got, fb = numbers(Corrupt(p=1.0, ids=ids, t0_s=W0, t1_s=W1))
+    flipped = [n for _, _, n in got if n not in range(30)]
+    assert len(got) == 30 and len(flipped) <= 5
+    assert counts_dict(fb.counts) == {"corrupted": 5}
+    changed = [k for k, (_, _, n) in enumerate(got) if n != k]
+    # a flip in bytes 0..3 changes the number; one in the untouched bytes cannot exist (4 bytes)
+    assert changed == [k for k in range(10, 20) if k % 2 == 0]
+
+    got, fb = numbers(Garbage(p=1.0, ids=ids, t0_s=W0, t1_s=W1))
+    assert counts_dict(fb.counts) == {"garbage": 5}
+    assert len(got) == 35
+    # the real frames all arrive, in order, each garbage frame right before one on 0x020
+    real = [k for k, (_, i, n) in enumerate(got) if (i, n) in {(0x020 + 0x10 * (n % 2), n)
+                                                             for n in range(30)}]
+    assert [got[k][2] for k in real] == list(range(30))
+    garbage_at = sorted(set(range(35)) - set(real))
+    assert [got[k + 1][2] for k in garbage_at] == [10, 12, 14, 16, 18]
 
 
 def test_reorder_held_frame_released_when_window_closes() -> None:

@@ -146,3 +146,24 @@ def test_recorder_flushes_within_100ms_and_replays(tmp_path: Path, suffix: str) 
 def test_recorder_rejects_slow_flush(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="flush_interval_s"):
         open_recorder(tmp_path / "x.log", flush_interval_s=1.0)
+
+
+def test_open_bus_wraps_any_transport_in_the_fault_injector() -> None:
+    from bus.faults import BurstLoss, FaultConfig, FaultyBus
+
+    clock = [0.0]
+    cfg = FaultConfig(rules=(BurstLoss(loss_good=1.0, t0_s=1.0, t1_s=2.0),))
+    rx = open_bus("virtual:open-bus-faults", faults=cfg, fault_clock=lambda: clock[0])
+    tx = open_bus("virtual:open-bus-faults")
+    try:
+        assert isinstance(rx, FaultyBus)
+        got = []
+        for t in (0.5, 1.5, 2.5):  # the middle frame falls in the loss window
+            clock[0] = t
+            tx.send(can.Message(arbitration_id=0x20, is_extended_id=False, data=[int(t * 10)]))
+            msg = rx.recv(timeout=0.5)
+            got.append(None if msg is None else msg.data[0])
+        assert got == [5, None, 25] and rx.counts.burst_lost == 1
+    finally:
+        rx.shutdown()
+        tx.shutdown()
