@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import select
 import shutil
@@ -624,3 +625,79 @@ def test_killed_controller_leaves_the_valves_centred(runtime: None, tmp_path: Pa
             if child is not None:
                 child.kill()
     report("command_timeout", {"axes_centred": sorted(trips), "fault_code": centred[-1].fault_code})
+
+
+# ------------------------------------------------------------------ realtime over vcan
+
+#: Realtime run length (s) of the realtime tests: the step of the step
+#: scenario (at 1 s) and two seconds of holding it.
+REALTIME_S = 3.0
+TIMING_KEYS = ("lateness_s", "compute_s", "round_trip_s", "sensor_age_s")
+
+
+def table1_ident(folder: Path) -> Path:
+    """The paper's Table 1 models as an --ident file: no identification run."""
+    ident = folder / "ident.json"
+    ident.write_text(json.dumps({"theta1": list(TABLE1_G1), "theta2": list(TABLE1_G2)}))
+    return ident
+
+
+def ms(p: dict[str, float | None]) -> dict[str, float | None]:
+    return {k: None if v is None else round(v * 1e3, 3) for k, v in p.items()}
+
+
+def check_timing_block(m: dict[str, object], ticks: int) -> dict[str, object]:
+    """metrics.json's timing block is complete and finite; returns it.
+
+    Only completeness is asserted: the guest is one slow CPU shared by every
+    process, so lateness, round trip and missed periods are measurements
+    (reported), not targets."""
+    t = m["timing"]
+    assert isinstance(t, dict)
+    assert t["clock"] == "realtime" and t["period_s"] == PERIOD_S
+    assert t["ticks"] + t["missed_periods"] == ticks, "every grid period ran or is counted missed"
+    assert t["ticks"] > 0.5 * ticks, t
+    for name in ("missed_periods", "stale_periods", "unanswered_commands"):
+        assert isinstance(t[name], int) and t[name] >= 0, name
+    for name in TIMING_KEYS:
+        p = t[name]
+        assert set(p) == {"p50", "p99", "max"}, name
+        assert all(isinstance(v, float) and 0.0 <= v < 10.0 for v in p.values()), (name, p)
+        assert p["p50"] <= p["p99"] <= p["max"], (name, p)
+    assert t["wall_s"] > 0 and t["x_realtime"] > 0
+    return t
+
+
+@pytest.mark.timeout(150)
+def test_realtime_experiment_over_vcan_reports_its_timing(runtime: None, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    t0 = time.monotonic()
+    exp = twinrig(
+        *f"experiment step --transport {URL} --clock realtime --duration {REALTIME_S}".split(),
+        *f"--ident {table1_ident(tmp_path)} --out {out}".split(),
+        timeout_s=120,
+    )
+    wall_s = time.monotonic() - t0
+    assert exp.returncode == 0, exp.stdout + exp.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert (m["transport"], m["clock"], m["completed"]) == (URL, "realtime", True)
+    n = round(REALTIME_S / PERIOD_S)
+    t = check_timing_block(m, n)
+    e = m["emulator"]
+    assert e["ticks"] > 0 and e["frames_in"] > 0 and e["rejected"] == 0, e
+    assert math.isfinite(m["sync_error"]["max_abs_m"])
+    report(
+        "realtime_experiment",
+        {
+            "duration_s": REALTIME_S,
+            "ticks": t["ticks"],
+            "missed_periods": t["missed_periods"],
+            "stale_periods": t["stale_periods"],
+            "unanswered_commands": t["unanswered_commands"],
+            **{f"{k[:-2]}_ms": ms(t[k]) for k in TIMING_KEYS},
+            "emulator_missed_ticks": e.get("missed_ticks"),
+            "emulator_watchdog_trips": e.get("watchdog_trips"),
+            "sync_error_max_mm": round(m["sync_error"]["max_abs_m"] * 1e3, 3),
+            "wall_s": round(wall_s, 1),
+        },
+    )

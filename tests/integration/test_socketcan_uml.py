@@ -169,6 +169,7 @@ HARNESS: dict[str, Callable[[Path], GuestResult]] = {
 EXPECTED_S = {
     "test_lockstep_experiment_over_vcan_equals_simulate": 60.0,
     "test_killed_controller_leaves_the_valves_centred": 30.0,
+    "test_realtime_experiment_over_vcan_reports_its_timing": 27.0,
     "tools": 20.0,
     "hung_guest": 6.0,
     "failing_command": 3.0,

@@ -59,6 +59,8 @@ for module in vcan can_raw can_gw; do
 done
 
 echo vcan > "$RUN/stage"
+# Loopback (the supervisor's OPC UA server binds 127.0.0.1): no other network.
+ip link set up lo || fail "ip link set up lo"
 for ifname in $(cat "$RUN/ifaces"); do
     ip link add dev "$ifname" type vcan || fail "ip link add $ifname"
     ip link set up "$ifname" || fail "ip link set up $ifname"
