@@ -15,7 +15,7 @@ import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +26,7 @@ from twinrig import plots
 from twinrig.closedloop import RunResult, RunSpec, run
 from twinrig.identification import Identified, identify_axis
 from twinrig.output import prepare_dir, write_csv, write_json
-from twinrig.paramsets import PARAM_SETS, law_base, pid_paper_gains
+from twinrig.paramsets import PARAM_SETS, law_base, law_variant
 
 # Paper Section 5.3: LADRC-SC reductions against PID-SC, % (M_e, mu_e, sigma_e).
 PAPER_REDUCTION_VS_PID = {"step": (22.22, 24.24, 12.96), "slope": (25.00, 20.69, 11.36)}
@@ -34,6 +34,66 @@ INDEXES = ("max_abs_m", "mean_abs_m", "std_abs_m")
 INDEX_LABELS = ("M_e", "mu_e", "sigma_e")
 
 Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class PaperRun:
+    """One run of the suite: a scenario, a controller and a law variant.
+
+    ``label`` is the controller as the report names it (``pid_paper`` = PID-SC
+    with the paper's gains); ``sync``/``inverse``/``pid_gains``/``mradic_update``
+    are what the law takes (`paramsets.law_variant`; the same options as
+    `twinrig experiment --pid-gains/--mradic-update/--inverse`)."""
+
+    param_set: str
+    scenario: str
+    label: str
+    inverse: str = "adaptive"
+    mradic_update: str = "set"
+
+    @property
+    def sync(self) -> str:
+        return "pid" if self.label == "pid_paper" else self.label
+
+    @property
+    def pid_gains(self) -> str:
+        return "paper" if self.label == "pid_paper" else "set"
+
+    @property
+    def name(self) -> str:
+        """The run's folder (and key in summary.json)."""
+        if self.mradic_update == "continuous":
+            return f"{self.scenario}_{self.label}_continuous"
+        if self.inverse != "adaptive":
+            return f"{self.scenario}_{self.label}_{self.inverse}inverse"
+        return f"{self.scenario}_{self.label}"
+
+    def title(self, plant: str) -> str:
+        inv = "continuous" if self.mradic_update == "continuous" else self.inverse
+        return f"{self.scenario}, {self.label}, inverse {inv}, {plant}, {self.param_set}"
+
+    def law(self, th1: tuple[float, ...], th2: tuple[float, ...]) -> Any:
+        return law_variant(self.param_set, th1, th2, pid_gains=self.pid_gains,
+                           mradic_update=self.mradic_update)
+
+
+def paper_runs(param_sets: tuple[str, ...] = PARAM_SETS) -> list[PaperRun]:
+    """Every run of `twinrig paper`, in report order (both transports run these)."""
+    runs: list[PaperRun] = []
+    for ps in param_sets:
+        runs.append(PaperRun(ps, "sine", "ladrc"))
+        runs.extend(PaperRun(ps, scen, sync) for scen in ("step", "slope")
+                    for sync in ("none", "pid", "ladrc"))
+    if "tuned" in param_sets:  # the comparisons the issue asks for
+        runs += [
+            PaperRun("tuned", "sine", "ladrc", inverse="fixed"),
+            PaperRun("tuned", "sine", "ladrc", inverse="none"),
+            PaperRun("tuned", "step", "pid_paper"),
+            PaperRun("tuned", "slope", "pid_paper"),
+            PaperRun("tuned", "sine", "ladrc", mradic_update="continuous"),
+            PaperRun("tuned", "slope", "ladrc", mradic_update="continuous"),
+        ]
+    return runs
 
 
 def stderr_progress(msg: str) -> None:
@@ -123,45 +183,21 @@ def run_paper(
         "sets": {},
     }
     sim_s = 0.0
-    runs: list[tuple[str, str, str, str]] = []  # (set, scenario, sync, inverse)
-    for ps in param_sets:
-        runs.append((ps, "sine", "ladrc", "adaptive"))
-        runs.extend(
-            (ps, scen, sync, "adaptive")
-            for scen in ("step", "slope")
-            for sync in ("none", "pid", "ladrc")
-        )
-    if "tuned" in param_sets:  # the comparisons the issue asks for
-        runs += [
-            ("tuned", "sine", "ladrc", "fixed"),
-            ("tuned", "sine", "ladrc", "none"),
-            ("tuned", "step", "pid_paper", "adaptive"),
-            ("tuned", "slope", "pid_paper", "adaptive"),
-            ("tuned", "sine", "ladrc", "continuous"),
-            ("tuned", "slope", "ladrc", "continuous"),
-        ]
     jobs_list = []
-    for ps, scen, sync, inv in runs:
-        base = law_base(ps, th1, th2)
-        real_sync = sync
-        if inv == "continuous":  # the adaptive law without the paper's stepping
-            base = replace(base, mradic=replace(base.mradic, update_mode="continuous"))
-        if sync == "pid_paper":
-            base, real_sync = pid_paper_gains(base), "pid"
+    for pr in paper_runs(param_sets):
         spec = RunSpec(
-            scen,
-            sync=real_sync,
+            pr.scenario,
+            sync=pr.sync,
             plant=plant,
             seed=seed,
-            inverse="adaptive" if inv == "continuous" else inv,
-            law=base,
-            param_set=ps,
+            inverse=pr.inverse,
+            law=pr.law(th1, th2),
+            param_set=pr.param_set,
         )
-        name = f"{scen}_{sync}" + {"adaptive": "", "continuous": "_continuous"}.get(
-            inv, f"_{inv}inverse"
+        jobs_list.append(
+            (spec, th1, th2, pr.label, out / pr.param_set / pr.name, pr.title(plant),
+             pr.param_set, pr.name)
         )
-        title = f"{scen}, {sync}, inverse {inv}, {plant}, {ps}"
-        jobs_list.append((spec, th1, th2, sync, out / ps / name, title, ps, name))
     workers = max(1, min(jobs or os.cpu_count() or 1, len(jobs_list)))
     progress(f"[paper] {len(jobs_list)} runs on {workers} worker process(es)")
     done = 0

@@ -30,6 +30,13 @@ w_o = 20, b0 = 1.5; PID-SC kps = 80, kis = 5; no feedforward.
   of a noise-sized command. It costs at most 0.1 V / kp = 0.11 mm of
   position error and cuts valve reversals by 10-50x (sine: 27/116 -> 5/11;
   slope, LADRC-SC: 856/517 -> 74/104, seed 0).
+
+Comparison variants on top of a set (`law_variant`, the same function for
+`twinrig paper` in-process and for the controller process's
+``[controller]`` keys, so both build the same law): PID-SC with the paper's
+gains (``pid_gains = "paper"``), the adaptive law's update mode
+(``mradic_update``) and the hold band (``hold_band_v``); ``"set"`` / a
+negative band keep the set's own value.
 """
 
 from __future__ import annotations
@@ -41,6 +48,8 @@ from controller.law import LawParams
 from controller.pid_sync import PIDSyncParams
 
 PARAM_SETS = ("tuned", "paper")
+PID_GAINS = ("set", "paper")
+MRADIC_UPDATES = ("set", "stepped", "continuous")
 PERIOD_S = 0.005
 TUNED_L_E = 10.0
 TUNED_W_O_FACTOR = 4.0
@@ -73,3 +82,34 @@ def pid_bandwidth_tuned(base: LawParams) -> LawParams:
     """PID-SC with the LADRC's bandwidth (kps = l_e / b0, kis = kps l_e / 4)."""
     kps = base.ladrc.l_e / base.ladrc.b0
     return replace(base, pid=PIDSyncParams(kps_v_m=kps, kis_v_ms=kps * base.ladrc.l_e / 4.0))
+
+
+def law_variant(
+    name: str,
+    theta1: tuple[float, ...],
+    theta2: tuple[float, ...],
+    *,
+    pid_gains: str = "set",
+    mradic_update: str = "set",
+    hold_band_v: float = -1.0,
+) -> LawParams:
+    """`law_base` of set ``name`` with the comparison variants applied.
+
+    ``pid_gains``: ``"set"`` or ``"paper"`` (kps = 80, kis = 5);
+    ``mradic_update``: ``"set"``, ``"stepped"`` or ``"continuous"``;
+    ``hold_band_v``: < 0 keeps the set's band, else the band in V (LawParams
+    checks [0, 1))."""
+    if pid_gains not in PID_GAINS:
+        raise ValueError(f"pid_gains must be one of {', '.join(PID_GAINS)}; got {pid_gains!r}")
+    if mradic_update not in MRADIC_UPDATES:
+        raise ValueError(
+            f"mradic_update must be one of {', '.join(MRADIC_UPDATES)}; got {mradic_update!r}"
+        )
+    base = law_base(name, theta1, theta2)
+    if mradic_update != "set":
+        base = replace(base, mradic=replace(base.mradic, update_mode=mradic_update))
+    if pid_gains == "paper":
+        base = pid_paper_gains(base)
+    if hold_band_v >= 0.0:
+        base = replace(base, hold_band_v=hold_band_v)
+    return base

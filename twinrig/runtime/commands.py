@@ -18,7 +18,9 @@ from twinrig.runtime.common import RuntimeFailure
 from twinrig.runtime.config import (
     CLOCKS,
     INVERSES,
+    MRADIC_UPDATES,
     PARAM_SETS,
+    PID_GAINS,
     PLANTS,
     SCENARIOS,
     SYNCS,
@@ -40,6 +42,27 @@ def _number(lo: float, hi: float, what: str) -> Any:
         return v
 
     return parse
+
+
+def _hold_band(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"hold band must be within [0, 1) V, got {v:g}")
+    return v
+
+
+def _law_options(p: argparse.ArgumentParser) -> None:
+    """The law's comparison variants (config [controller], paramsets.law_variant)."""
+    p.add_argument("--pid-gains", choices=PID_GAINS, default=None,
+                   help="PID-SC gains: the parameter set's (set) or the paper's kps = 80, "
+                        "kis = 5 (paper)")
+    p.add_argument("--mradic-update", choices=MRADIC_UPDATES, default=None,
+                   help="adaptive law update: the set's, stepped or continuous")
+    p.add_argument("--hold-band", type=_hold_band, default=None, metavar="V",
+                   help="hold band on the inverse's input, V in [0, 1) (default: the set's)")
 
 
 def add_commands(sub: Any) -> None:
@@ -64,6 +87,7 @@ def add_commands(sub: Any) -> None:
     co.add_argument("--sync", choices=SYNCS, default=None)
     co.add_argument("--params", choices=PARAM_SETS, default=None)
     co.add_argument("--inverse", choices=INVERSES, default=None)
+    _law_options(co)
     co.add_argument("--clock", choices=CLOCKS, default=None)
     co.add_argument("--duration", type=_number(0.005, 600.0, "duration"), default=None,
                     help="seconds (default: the scenario's)")
@@ -80,6 +104,7 @@ def add_commands(sub: Any) -> None:
     ex.add_argument("--sync", choices=SYNCS, default=None)
     ex.add_argument("--params", choices=PARAM_SETS, default=None)
     ex.add_argument("--inverse", choices=INVERSES, default=None)
+    _law_options(ex)
     ex.add_argument("--plant", choices=PLANTS, default=None)
     ex.add_argument("--seed", type=seed, default=None)
     ex.add_argument("--transport", default=None,
@@ -107,7 +132,7 @@ def config_from_args(args: argparse.Namespace) -> Config:
              "controller.sync": args.sync, "controller.params": args.params,
              "controller.inverse": args.inverse, "controller.clock": args.clock,
              "controller.duration_s": args.duration, "controller.out": args.out,
-             "controller.identify_axis": args.identify_axis}
+             "controller.identify_axis": args.identify_axis, **_law_overrides(args)}
         if args.ident:
             from twinrig.runtime.controller_proc import load_thetas
 
@@ -117,7 +142,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
         o = {"controller.scenario": args.scenario, "controller.sync": args.sync,
              "controller.params": args.params, "controller.inverse": args.inverse,
              "controller.duration_s": args.duration, "emulator.plant": args.plant,
-             "emulator.seed": args.seed, "bus.transport": args.transport}
+             "emulator.seed": args.seed, "bus.transport": args.transport,
+             **_law_overrides(args)}
         if args.clock is not None:
             o["controller.clock"] = o["emulator.clock"] = args.clock
         if args.ident:
@@ -126,6 +152,12 @@ def config_from_args(args: argparse.Namespace) -> Config:
             th1, th2 = load_thetas(args.ident)
             o["controller.theta1"], o["controller.theta2"] = list(th1), list(th2)
     return load_config(args.config, o)
+
+
+def _law_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    return {"controller.pid_gains": args.pid_gains,
+            "controller.mradic_update": args.mradic_update,
+            "controller.hold_band_v": args.hold_band}
 
 
 def run(args: argparse.Namespace) -> int:

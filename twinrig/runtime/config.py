@@ -6,11 +6,25 @@ Layout (every table and key optional; see ``config/local.toml``)::
     [emulator]   transport URL, plant, seed, clock, start_mm, pressurised,
                  command_timeout_s, adc_schedule, trace
     [controller] transport URL, clock, scenario, sync, params, inverse, out,
-                 duration_s, theta1, theta2
+                 duration_s, theta1, theta2, start, supervisor_timeout_s,
+                 pid_gains, mradic_update, hold_band_v
     [timing]     period_s, ready_timeout_s, lockstep_timeout_s,
                  max_sample_age_s, trace_flush_s, heartbeat_s
     [signals]    signal map: axis role -> "MESSAGE.SIGNAL" of the DBC
     [supervisor] `twinrig supervisor`'s own table (skipped here, checked there)
+
+The law's comparison variants (what `twinrig paper` compares besides the
+parameter sets; ``twinrig.paramsets.law_variant`` applies them, in-process
+and in the controller process alike):
+
+- ``pid_gains``: ``"set"`` (the parameter set's PID-SC gains) or ``"paper"``
+  (kps = 80 V/m, kis = 5 V/(m s), Section 5.3);
+- ``mradic_update``: ``"set"``, ``"stepped"`` (the paper's stepped
+  convergence) or ``"continuous"`` (the inverse takes every new estimate);
+- ``hold_band_v``: -1 (the set's: tuned 0.1 V, paper 0) or a band in
+  [0, 1) V on the inverse's input (|u| below it centres the valve);
+- ``inverse``: ``adaptive`` (MRADIC), ``fixed`` (the initial estimates) or
+  ``none``.
 
 The result is a frozen :class:`Config` tree passed down to the processes; no
 module keeps mutable defaults. Every mistake (unknown table or key, wrong
@@ -44,6 +58,8 @@ SCENARIOS = ("sine", "step", "slope")
 SYNCS = ("none", "pid", "ladrc")
 PARAM_SETS = ("tuned", "paper")
 INVERSES = ("adaptive", "fixed", "none")
+PID_GAINS = ("set", "paper")
+MRADIC_UPDATES = ("set", "stepped", "continuous")
 EXPERIMENT_TRANSPORTS = ("zenoh", "socketcan:<ifname>", "virtual")
 PERIOD_S = 0.005
 
@@ -93,6 +109,12 @@ class ControllerConfig:
     sync: str = field(default="ladrc", metadata=_choices(*SYNCS))
     params: str = field(default="tuned", metadata=_choices(*PARAM_SETS))
     inverse: str = field(default="adaptive", metadata=_choices(*INVERSES))
+    pid_gains: str = field(default="set", metadata=_choices(*PID_GAINS))
+    """PID-SC gains: the parameter set's, or the paper's kps = 80, kis = 5."""
+    mradic_update: str = field(default="set", metadata=_choices(*MRADIC_UPDATES))
+    """The adaptive law's update mode: the set's, stepped or continuous."""
+    hold_band_v: float = -1.0
+    """Hold band on the inverse's input, V, within [0, 1); -1: the set's."""
     out: str = "out/controller"
     duration_s: float = 0.0
     """Run length; 0 = the scenario's own duration."""
@@ -322,6 +344,9 @@ def validate(cfg: Config) -> None:
     if not e.command_timeout_s > 0.0:
         raise ConfigError(f"{src}: [emulator] command_timeout_s must be > 0, "
                           f"got {e.command_timeout_s}")
+    if c.hold_band_v != -1.0 and not 0.0 <= c.hold_band_v < 1.0:
+        raise ConfigError(f"{src}: [controller] hold_band_v must be within [0, 1) V, or -1 "
+                          f"(the parameter set's), got {c.hold_band_v}")
     if c.duration_s < 0.0:
         raise ConfigError(f"{src}: [controller] duration_s must be >= 0, got {c.duration_s}")
     for key in ("theta1", "theta2"):

@@ -66,7 +66,7 @@ from controller.law import SyncLaw
 from controller.trajectories import by_name
 from twinrig.closedloop import RunSpec, law_params, summarise
 from twinrig.output import UserError, prepare_dir, write_json
-from twinrig.paramsets import law_base
+from twinrig.paramsets import law_variant
 from twinrig.runtime.clock import Percentiles, PeriodicTimer
 from twinrig.runtime.common import CsvStream, RuntimeFailure
 from twinrig.runtime.config import Config
@@ -304,8 +304,10 @@ class ControllerCore:
         self.period_s = cfg.timing.period_s
         self.duration_s = c.duration_s if c.duration_s > 0.0 else self.traj.duration_s
         self.n = round(self.duration_s / self.period_s)
+        law = law_variant(c.params, theta1, theta2, pid_gains=c.pid_gains,
+                          mradic_update=c.mradic_update, hold_band_v=c.hold_band_v)
         self.spec = RunSpec(c.scenario, sync=c.sync, inverse=c.inverse, param_set=c.params,
-                            law=law_base(c.params, theta1, theta2))
+                            law=law)
         self.theta1, self.theta2 = theta1, theta2
         self.law = SyncLaw(law_params(self.spec, theta1, theta2))
         self.cols = {name: np.full(self.n, np.nan) for name in TRACE_COLUMNS}

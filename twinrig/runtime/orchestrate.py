@@ -250,7 +250,10 @@ def child_argv(cfg: Config, which: str, url: str, out: Path, ident: Path | None,
         assert ident is not None
         argv += ["--transport", url, "--scenario", c.scenario, "--sync", c.sync,
                  "--params", c.params, "--inverse", c.inverse, "--clock", c.clock,
+                 "--pid-gains", c.pid_gains, "--mradic-update", c.mradic_update,
                  "--ident", str(ident), "--out", str(out)]
+        if c.hold_band_v >= 0.0:
+            argv += ["--hold-band", repr(c.hold_band_v)]
         if c.duration_s > 0.0:
             argv += ["--duration", repr(c.duration_s)]
     return argv
