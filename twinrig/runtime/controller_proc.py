@@ -35,6 +35,24 @@ scenario (:class:`IdentifyCore`: 7 V step for 1.5 s on axis N, FFRLS) over
 the bus and writes ``identify.json``: on a real rig, do it once and put the
 models in the deployment's config.
 
+Safety chain (each period, both clocks; ``fault_bits``): samples stale for
+two periods or more in a row (``FAULT_STALE``), more than
+``MAX_BAD_FRAMES_PER_S`` rejected frames of the ids it reads in the last
+second (``FAULT_DECODE``: corrupted ADC frames, not foreign traffic on other
+ids), a position outside ``POSITION_RANGE_M`` (``FAULT_POSITION``, latched
+for the rest of the run: a sensor at its rail or a broken wire must not drive
+a rod into its end stop): the period commands 0 V, the heartbeat goes out at
+once with STATE = FAULT and FAULT_CODE = the bits (the supervisor's
+CONTROLLER_FAULT interlock), and again every 100 ms while it lasts; the
+event log (fault injection runs) says when. The law's output is clamped to
++-10 V (and the DAC code to its range) whatever happens.
+
+Fault injection (a ``[faults]`` table, :mod:`twinrig.faults.inject`): the bus
+is wrapped in :class:`bus.faults.FaultyBus` on the run clock (period 0 =
+0 s: virtual in lockstep, monotonic in realtime); a stall blocks the loop for
+its milliseconds at its time (realtime); ``RUN controller wall_s=...`` on
+stdout marks period 0 for the orchestrator.
+
 On SIGINT/SIGTERM (or at the end) the last command is 0 V on both axes, the
 heartbeat says STOPPED, and the results are written: ``trace.csv`` (row by
 row, flushed every ``timing.trace_flush_s``), ``metrics.json`` (the keys of
@@ -50,15 +68,17 @@ import signal
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 import can
 import numpy as np
 
 from bus.codec import Codec, Decoded
+from bus.faults import FaultyBus, counts_dict
 from bus.messages import SyncMode
 from bus.transport import open_bus
 from bus.zenoh_bus import ZenohBus
@@ -71,10 +91,20 @@ from twinrig.runtime.clock import Percentiles, PeriodicTimer
 from twinrig.runtime.common import CsvStream, RuntimeFailure
 from twinrig.runtime.config import Config
 
+if TYPE_CHECKING:
+    from twinrig.faults.inject import ProcessFaults
+
 NO_TICK = 0xFFFF
 HOLD_TICK = 0xFFFE  # command tick of the 0 V hold before a supervised run
 SUPERVISOR_RUNNING = 4  # HB_SUPERVISOR STATE (bus.messages.SupervisorState.RUNNING)
 RESEND_AFTER_S = 0.5
+FAULT_STALE, FAULT_DECODE, FAULT_POSITION = 1, 2, 4
+FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
+               FAULT_POSITION: "position out of range"}
+#: Rejected frames of the controller's own input ids per second above which it holds 0 V.
+MAX_BAD_FRAMES_PER_S = 200
+#: Plausible positions (m): the sensor spans 0..200 mm, the rods stop at 0 and the stroke.
+POSITION_RANGE_M = (-0.002, 0.202)
 LAW_COLUMNS = ("t_s", "r_m", "r_ref_m", "y1_m", "y2_m", "v1_v", "v2_v", "u_e_v", "u_c1_v",
                "u_c2_v", "sync_error_m", "track_error1_m", "track_error2_m",
                "d1_mr", "d1_mrbr", "d1_ml", "d1_mlbl", "d2_mr", "d2_mrbr", "d2_ml", "d2_mlbl",
@@ -460,10 +490,20 @@ def _transport_kind(url: str) -> str:
 class Session:
     """One run: bus, IO, core, trace file, timing; shared by both drivers."""
 
-    def __init__(self, cfg: Config, out_dir: Path, bus: can.BusABC, log: TextIO) -> None:
+    def __init__(self, cfg: Config, out_dir: Path, bus: can.BusABC, log: TextIO,
+                 faults: ProcessFaults | None = None, out: TextIO | None = None) -> None:
         self.cfg = cfg
         self.bus = bus
         self.log = log
+        self.faults = faults
+        self.out = out
+        self.virtual_t = 0.0  # lockstep run time (the fault clock there)
+        self.fault_bits = 0
+        self._latched_bits = 0
+        self._stale_run = 0
+        self._bad: deque[tuple[float, int]] = deque()
+        self._bad_total = 0
+        self._rejected_seen = 0
         self.codec = cfg.codec()
         self.io = ControllerIO(cfg, self.codec)
         c = cfg.controller
@@ -522,14 +562,66 @@ class Session:
         io.superseded += len(batch) - len(newest)
 
     def heartbeat(self, state: str) -> None:
-        self.send(self.io.heartbeat(state, self._alive))
+        if self.fault_bits and state == "RUNNING":
+            state = "FAULT"
+        self.send(self.io.heartbeat(state, self._alive, self.fault_bits))
         self._alive += 1
+
+    def run_started(self) -> None:
+        """Period 0 is now: anchor the fault clock, tell the orchestrator."""
+        if self.faults is not None and self.faults.clock.anchor(0.0):
+            self.faults.event("run_start")
+        if self.out is not None:
+            self.out.write(f"RUN controller wall_s={time.time():.6f}\n")
+            self.out.flush()
+
+    def safety(self, k: int, p1: Reading | None, p2: Reading | None, stale: bool) -> int:
+        """This period's fault bits (see the module docstring); reports changes."""
+        now = time.monotonic()
+        self._stale_run = self._stale_run + 1 if stale else 0
+        bits = self._latched_bits
+        if self._stale_run >= 2:
+            bits |= FAULT_STALE
+        new_bad = self.io.rejected - self._rejected_seen
+        self._rejected_seen = self.io.rejected
+        if new_bad:
+            self._bad.append((now, new_bad))
+            self._bad_total += new_bad
+        while self._bad and self._bad[0][0] < now - 1.0:
+            self._bad_total -= self._bad.popleft()[1]
+        if self._bad_total > MAX_BAD_FRAMES_PER_S:
+            bits |= FAULT_DECODE
+        lo, hi = POSITION_RANGE_M
+        for axis, r in ((1, p1), (2, p2)):
+            if r is not None and not lo <= r.value <= hi:
+                if not self._latched_bits & FAULT_POSITION:
+                    self.log.write(f"controller: axis {axis} position {r.value * 1e3:.1f} mm out "
+                                   f"of range: 0 V for the rest of the run\n")
+                bits |= FAULT_POSITION
+                self._latched_bits |= FAULT_POSITION
+        if bits != self.fault_bits:
+            raised = bits & ~self.fault_bits
+            names = [FAULT_NAMES[b] for b in FAULT_NAMES if bits & b]
+            if raised:
+                self.log.write(f"controller: FAULT at period {k}: {', '.join(names)}: 0 V\n")
+                if self.faults is not None:
+                    self.faults.event("fault", bits=bits, period=k, what=names)
+            else:
+                self.log.write(f"controller: fault cleared at period {k}"
+                               f"{': ' + ', '.join(names) if names else ''}\n")
+                if self.faults is not None:
+                    self.faults.event("fault_cleared", bits=bits, period=k)
+            self.fault_bits = bits
+            self.heartbeat("FAULT" if bits else "RUNNING")  # at once, not at the next 100 ms
+            self.log.flush()
+        return bits
 
     def wait_ready(self, lockstep: bool, stop: Callable[[], bool]) -> None:
         """Until the emulator's heartbeat and first samples of both axes are in."""
         deadline = time.monotonic() + self.cfg.timing.ready_timeout_s
-        if isinstance(self.bus, ZenohBus):
-            self.bus.wait_for_peers(1, timeout=self.cfg.timing.ready_timeout_s)
+        inner = getattr(self.bus, "inner", self.bus)  # under a fault injector
+        if isinstance(inner, ZenohBus):
+            inner.wait_for_peers(1, timeout=self.cfg.timing.ready_timeout_s)
         next_hb = 0.0
         while not stop():
             now = time.monotonic()
@@ -584,13 +676,18 @@ class Session:
         if p1 is not None and p2 is not None:
             age = now_wall - min(p1.arrival, p2.arrival)
         realtime = cfg.controller.clock == "realtime"
-        if p1 is None or p2 is None or age is None or (realtime and
-                                                       age > cfg.timing.max_sample_age_s):
+        self.virtual_t = k * cfg.timing.period_s
+        stale = p1 is None or p2 is None or age is None or (
+            realtime and age > cfg.timing.max_sample_age_s)
+        bits = self.safety(k, p1, p2, stale) if not isinstance(core, IdentifyCore) else 0
+        if stale or bits:
             v1, v2 = core.hold(k, self.pressures())
             if self.timing.stale == 0:
-                self.log.write(f"controller: position samples stale at period {k}: 0 V\n")
+                why = "position samples stale" if stale else "fault"
+                self.log.write(f"controller: {why} at period {k}: 0 V\n")
             self.timing.stale += 1
         else:
+            assert p1 is not None and p2 is not None
             v1, v2 = core.step(k, p1.value, p2.value, self.pressures())
         frames = [io.tick_message(k), *io.command_messages(v1, v2, k)]
         sent = time.time()
@@ -667,6 +764,9 @@ class Session:
         self.trace.close()
         m = self.core.metrics(self.timing, self.completed)
         m["bus"] = {"frames_in": self.io.frames_in, "rejected": self.io.rejected}
+        m["fault_bits"] = self.fault_bits | self._latched_bits
+        if isinstance(self.bus, FaultyBus):
+            m["faults"] = counts_dict(self.bus.counts)
         if isinstance(self.core, IdentifyCore):
             write_json(self.out_dir / "identify.json", {f"axis{self.core.axis}": m})
         write_json(self.out_dir / "metrics.json", m)
@@ -682,6 +782,9 @@ def run_lockstep(s: Session, stop: threading.Event) -> None:
         if stop.is_set():
             break
         started = time.monotonic()
+        if k == 0:
+            s.virtual_t = 0.0
+            s.run_started()
         s.period(k, started, None)
         tick_lo = k & 0xFFFF
         asked = started
@@ -730,8 +833,10 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
             return
         if not k0:
             k0.append(exp.index)
-            s.log.write(f"controller: supervisor RUNNING: {c.scenario} starts\n")
-            s.log.flush()
+            if gated:
+                s.log.write(f"controller: supervisor RUNNING: {c.scenario} starts\n")
+                s.log.flush()
+            s.run_started()
         k = exp.index - k0[0]
         s.timing.missed += exp.missed
         s.period(k, exp.woke, exp.lateness_s)
@@ -739,6 +844,11 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
         s.write_row_up_to(k)
         if k == n - 1:
             s.completed = True
+        stall = s.faults.due_stall() if s.faults is not None else None
+        if stall is not None:  # fault injection: the loop blocked (e.g. a GC pause, a lock)
+            s.faults.event("stall", ms=stall.ms, period=k)  # type: ignore[union-attr]
+            s.log.write(f"controller: stalled {stall.ms:g} ms at period {k} (injected)\n")
+            time.sleep(stall.ms / 1e3)
 
     timer = PeriodicTimer(s.cfg.timing.period_s, nonblocking=True)
     t0 = time.monotonic()
@@ -793,8 +903,18 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
                         "in the config, pass --ident FILE, or identify first (--identify-axis)")
     out_dir = prepare_dir(c.out)
     stop = stop or threading.Event()
-    bus = open_bus(c.transport)  # CanInitializationError: the CLI's one-line user error
-    s = Session(cfg, out_dir, bus, log)
+    from twinrig.faults.inject import load_for
+
+    holder: list[Session] = []
+    lockstep = c.clock == "lockstep"
+    faults = load_for("controller", cfg.source, cfg.bus.dbc,
+                      (lambda: holder[0].virtual_t if holder else 0.0) if lockstep
+                      else time.monotonic)
+    # CanInitializationError: the CLI's one-line user error
+    bus = open_bus(c.transport, faults=None if faults is None else faults.bus_config,
+                   fault_clock=None if faults is None else faults.clock)
+    s = Session(cfg, out_dir, bus, log, faults, out)
+    holder.append(s)
     try:
         if c.clock == "lockstep":
             if install_signals:
@@ -828,6 +948,9 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
             s.stop_outputs()
         finally:
             bus.shutdown()
+            if faults is not None:
+                faults.event("stop", completed=s.completed)
+                faults.close()
     m = s.finish()
     if not c.identify_axis:
         _plot(s, m)

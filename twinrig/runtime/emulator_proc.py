@@ -41,6 +41,14 @@ of its heartbeat ``FAULT_CODE`` while it lasts.
 The truth trace (``--trace``) has one row per command period: the state at
 the instant the period's commands were applied (the columns the in-process
 loop records next to its measurements).
+
+Fault injection (a ``[faults]`` table in the config, written by `twinrig
+faults`; :mod:`twinrig.faults.inject`): the bus is wrapped in
+:class:`bus.faults.FaultyBus`; run time is anchored at the first command of
+the scenario (its tick k is run time k * 5 ms; station time in lockstep, the
+monotonic clock in realtime); plant faults (:mod:`emulator.plant_faults`) are
+applied on that run time before each advance; watchdog trips, resumed
+commands and plant faults switching on and off go to ``events_emulator.jsonl``.
 """
 
 from __future__ import annotations
@@ -51,11 +59,12 @@ import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, TextIO
 
 import can
 
 from bus.codec import Codec
+from bus.faults import FaultyBus, counts_dict
 from bus.messages import (
     AdcPressures,
     AdcSample,
@@ -75,8 +84,13 @@ from twinrig.runtime.clock import Percentiles, PeriodicTimer
 from twinrig.runtime.common import CsvStream
 from twinrig.runtime.config import Config
 
+if TYPE_CHECKING:
+    from twinrig.faults.inject import ProcessFaults
+
 TICKS_PER_PERIOD = 5
 NO_TICK = 0xFFFF
+HOLD_TICK = 0xFFFE  # the controller's 0 V hold before a supervised run
+PERIOD_S = 0.005
 #: Realtime: ticks run at one expiry after missed ones (plant time follows the
 #: wall clock through small hiccups; a long stall is not replayed).
 MAX_CATCH_UP_TICKS = 5
@@ -117,8 +131,10 @@ class EmulatorNode:
     """The Station and its bus side; driven by :func:`run_lockstep` or :func:`run_realtime`."""
 
     def __init__(self, cfg: Config, bus: can.BusABC, codec: Codec,
-                 log: TextIO = sys.stderr) -> None:
+                 log: TextIO = sys.stderr, faults: ProcessFaults | None = None) -> None:
         self.cfg = cfg
+        self.faults = faults
+        self._plant_active: tuple[str, ...] = ()
         self.bus = bus
         self.codec = codec
         self.log = log
@@ -164,6 +180,10 @@ class EmulatorNode:
             self.controller_state = rec.state
 
     def _on_command(self, cmd: DacCommand) -> None:
+        pf = self.faults
+        if pf is not None and not pf.clock.anchored and cmd.tick_lo < HOLD_TICK:
+            pf.clock.anchor(cmd.tick_lo * PERIOD_S)  # the scenario's first command
+            pf.event("run_start", tick=cmd.tick_lo)
         if self.cfg.emulator.clock == "lockstep":
             served = self.served_tick
             if served is not None and cmd.tick_lo == served & 0xFFFF:
@@ -203,6 +223,8 @@ class EmulatorNode:
         assert k is not None
         self._pending_codes.clear()
         st = self.station
+        if self.faults is not None:
+            self.apply_plant_faults()
         self._truth_row(k)
         for _ in range(TICKS_PER_PERIOD):
             st.tick()
@@ -231,6 +253,8 @@ class EmulatorNode:
             self._truth_tick_lo = a1
             self._truth_row(self._unwrap(a1))
         self._latched.clear()
+        if self.faults is not None:
+            self.apply_plant_faults()
         for _ in range(n_ticks):
             st.tick()
         self.stats.ticks += n_ticks
@@ -241,6 +265,25 @@ class EmulatorNode:
             self.publish_pressures()
         if st.ticks % 10 == 0:
             self.publish_inputs()
+
+    def apply_plant_faults(self) -> None:
+        """The scenario's plant faults at the current run time (before the physics runs)."""
+        pf = self.faults
+        assert pf is not None
+        if pf.plant is None or not pf.clock.anchored:
+            return
+        t = pf.clock()
+        pf.plant.apply(self.station, t)
+        active = tuple(sorted(f.kind + (f" axis {f.axis}" if getattr(f, "axis", None) else "")
+                              for f in pf.plant.active(t)))
+        if active != self._plant_active:
+            for name in sorted(set(active) - set(self._plant_active)):
+                pf.event("plant_fault_on", fault=name)
+                self.log.write(f"emulator: plant fault on: {name}\n")
+            for name in sorted(set(self._plant_active) - set(active)):
+                pf.event("plant_fault_off", fault=name)
+                self.log.write(f"emulator: plant fault off: {name}\n")
+            self._plant_active = active
 
     def _positions_due(self, ticks: int) -> bool:
         if self.cfg.emulator.adc_schedule == "every_tick":
@@ -269,9 +312,14 @@ class EmulatorNode:
                     f"{self.cfg.emulator.command_timeout_s * 1e3:.0f} ms, valve input "
                     f"{self.station.valve_input_v(i + 1):.3f} V (spool centred)\n")
                 self.log.flush()
+                if self.faults is not None:
+                    self.faults.event("command_timeout", axis=i + 1,
+                                      valve_v=self.station.valve_input_v(i + 1))
             elif not amp.timed_out and self._timed_out[i]:
                 self.log.write(f"emulator: commands resumed axis {i + 1}\n")
                 self.log.flush()
+                if self.faults is not None:
+                    self.faults.event("commands_resumed", axis=i + 1)
             self._timed_out[i] = amp.timed_out
         running = any(self._commanded) and not all(
             t for t, c in zip(self._timed_out, self._commanded, strict=True) if c)
@@ -395,9 +443,19 @@ def run_realtime(node: EmulatorNode, stop: threading.Event) -> None:
 def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None = None,
           out: TextIO = sys.stdout, log: TextIO = sys.stderr) -> EmulatorStats:
     """Open the bus, run the emulator until ``stop``, close everything."""
+    from twinrig.faults.inject import load_for
+
     codec = cfg.codec()
-    bus = open_bus(cfg.emulator.transport)
-    node = EmulatorNode(cfg, bus, codec, log)
+    station_clock: list[Station] = []
+    lockstep = cfg.emulator.clock == "lockstep"
+    # lockstep: run time is station time (virtual); realtime: the monotonic clock
+    faults = load_for("emulator", cfg.source, cfg.bus.dbc,
+                      (lambda: station_clock[0].t_s if station_clock else 0.0) if lockstep
+                      else time.monotonic)
+    bus = open_bus(cfg.emulator.transport, faults=None if faults is None else faults.bus_config,
+                   fault_clock=None if faults is None else faults.clock)
+    node = EmulatorNode(cfg, bus, codec, log, faults)
+    station_clock.append(node.station)
     try:
         node.heartbeat()
         out.write(f"READY emulator clock={cfg.emulator.clock} plant={cfg.emulator.plant} "
@@ -414,12 +472,18 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
     finally:
         node.close()
         bus.shutdown()
+        if faults is not None:
+            faults.event("stop")
+            faults.close()
     s = node.stats
+    counts = ""
+    if isinstance(bus, FaultyBus):
+        counts = "".join(f" fault_{k}={v}" for k, v in counts_dict(bus.counts).items())
     out.write(f"STOPPED emulator periods={s.periods} ticks={s.ticks} missed_ticks={s.missed_ticks}"
               f" frames_in={s.frames_in} frames_out={s.frames_out} rejected={s.rejected}"
               f" watchdog_trips={s.watchdog_trips} repeated_ticks={s.repeated_ticks}"
               f" stale_commands={s.stale_commands}{_us('tick_compute', s.tick_compute_s)}"
-              f"{_us('tick_lateness', s.lateness_s)}\n")
+              f"{_us('tick_lateness', s.lateness_s)}{counts}\n")
     out.flush()
     return s
 

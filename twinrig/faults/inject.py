@@ -1,0 +1,217 @@
+"""A process's part of a fault scenario: wrapped bus, plant faults, stalls, event log.
+
+The runner (:mod:`twinrig.faults.runner`) writes the run's deployment config
+with a ``[faults]`` table::
+
+    [faults]
+    spec = "faults.json"        # Scenario.to_process_spec(), relative to the config
+    events_dir = "."            # where events_<process>.jsonl go
+
+and every process that reads that config (``twinrig emulator``, ``twinrig
+controller``, ``twinrig supervisor``) calls :func:`load_for` with its name:
+
+- ``bus_config``: its rules as a :class:`bus.faults.FaultConfig` (DBC message
+  names resolved to ids), for ``open_bus(url, faults=..., fault_clock=clock)``;
+- ``clock``: a :class:`RunClock`, -inf until the process knows where the run's
+  period 0 is (:meth:`RunClock.anchor`), then run seconds;
+- ``plant``: the emulator's :class:`emulator.plant_faults.PlantFaultSchedule`;
+- ``stalls``: the controller's blocked-loop events;
+- ``events``: an :class:`EventLog`.
+
+Without a ``[faults]`` table nothing changes: no wrapper, no log.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from bus.faults import (
+    BurstLoss,
+    Corrupt,
+    Delay,
+    Duplicate,
+    FaultConfig,
+    FaultRule,
+    Freeze,
+    Garbage,
+    Reorder,
+    Silence,
+)
+
+PROCESS_SEED = {"controller": 1, "emulator": 2, "supervisor": 3}
+
+
+class RunClock:
+    """Seconds of run time on ``source``: -inf until :meth:`anchor`."""
+
+    def __init__(self, source: Callable[[], float] = time.monotonic) -> None:
+        self.source = source
+        self.offset: float | None = None
+
+    def anchor(self, run_t_now: float) -> bool:
+        """Run time is ``run_t_now`` now (once; later calls do nothing); True if anchored now."""
+        if self.offset is not None:
+            return False
+        self.offset = self.source() - run_t_now
+        return True
+
+    @property
+    def anchored(self) -> bool:
+        return self.offset is not None
+
+    def __call__(self) -> float:
+        return -math.inf if self.offset is None else self.source() - self.offset
+
+
+class EventLog:
+    """JSON lines, one per event, flushed at once (a kill -9 loses none written)."""
+
+    def __init__(self, path: Path, process: str, clock: RunClock | None = None) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self.process = process
+        self.clock = clock
+        self._fh: IO[str] = path.open("a", buffering=1)
+
+    def write(self, event: str, **fields: Any) -> None:
+        if self._fh.closed:
+            return
+        rec: dict[str, Any] = {"wall_s": time.time(), "process": self.process, "event": event}
+        if self.clock is not None and self.clock.anchored:
+            rec["t_run_s"] = round(self.clock(), 6)
+        rec.update(fields)
+        self._fh.write(json.dumps(rec) + "\n")
+        self._fh.flush()  # in the kernel's page cache: a kill -9 of this process loses nothing
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+
+def read_events(path: Path) -> list[dict[str, Any]]:
+    """The events of a log; a torn last line (killed mid-write) is skipped."""
+    out: list[dict[str, Any]] = []
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return out
+    for line in text.splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+@dataclass
+class Stall:
+    at_s: float
+    ms: float
+    done: bool = False
+
+
+@dataclass
+class ProcessFaults:
+    process: str
+    clock: RunClock
+    bus_config: FaultConfig | None = None
+    plant: Any = None  # emulator.plant_faults.PlantFaultSchedule
+    stalls: list[Stall] = field(default_factory=list)
+    events: EventLog | None = None
+
+    def event(self, name: str, **fields: Any) -> None:
+        if self.events is not None:
+            self.events.write(name, **fields)
+
+    def due_stall(self) -> Stall | None:
+        """The first stall due now (marked done)."""
+        t = self.clock()
+        for s in self.stalls:
+            if not s.done and t >= s.at_s:
+                s.done = True
+                return s
+        return None
+
+    def close(self) -> None:
+        if self.events is not None:
+            self.events.close()
+
+
+def faults_table(source: str) -> Mapping[str, Any] | None:
+    """The ``[faults]`` table of a config file (None: no file or no table)."""
+    if source in ("", "defaults"):
+        return None
+    try:
+        with Path(source).open("rb") as fh:
+            table = tomllib.load(fh).get("faults")
+    except (OSError, tomllib.TOMLDecodeError):
+        return None  # the config loader has reported it already
+    return table if isinstance(table, dict) else None
+
+
+def load_for(process: str, source: str, dbc: str | None = None,
+             clock_source: Callable[[], float] = time.monotonic) -> ProcessFaults | None:
+    """``process``'s part of the run's faults, from the config file ``source``."""
+    table = faults_table(source)
+    if table is None:
+        return None
+    base = Path(source).resolve().parent
+    spec_path = base / str(table.get("spec", "faults.json"))
+    spec: dict[str, Any] = json.loads(spec_path.read_text())
+    clock = RunClock(clock_source)
+    seed = int(spec.get("seed", 0)) * 10 + PROCESS_SEED[process]
+    rules = [rule_for(b, dbc) for b in spec.get("bus", []) if b["process"] == process]
+    pf = ProcessFaults(process, clock,
+                       bus_config=FaultConfig(seed=seed, rules=tuple(rules)) if rules else None)
+    if process == "emulator" and spec.get("plant"):
+        from emulator.plant_faults import PlantFaultSchedule
+
+        pf.plant = PlantFaultSchedule.from_mapping(spec["plant"], seed=seed)
+    if process == "controller":
+        pf.stalls = [Stall(float(s["at_s"]), float(s["ms"])) for s in spec.get("stall", [])]
+    events_dir = base / str(table.get("events_dir", "."))
+    pf.events = EventLog(events_dir / f"events_{process}.jsonl", process, clock)
+    pf.event("start", pid=os.getpid(), rules=len(rules))
+    return pf
+
+
+def rule_for(b: Mapping[str, Any], dbc: str | None = None) -> FaultRule:
+    """One bus fault of the spec as a :mod:`bus.faults` rule."""
+    from bus.codec import Codec
+
+    ids: frozenset[int] | None = None
+    if b.get("ids"):
+        codec = Codec(dbc) if dbc else Codec()
+        ids = frozenset(codec.frame_id(i) if isinstance(i, str) else int(i) for i in b["ids"])
+    end = math.inf if b.get("end_s") is None else float(b["end_s"])
+    common: dict[str, Any] = {"direction": b["direction"], "ids": ids,
+                              "t0_s": float(b["start_s"]), "t1_s": end}
+    kind = b["kind"]
+    p = float(b.get("p", 1.0))
+    if kind == "drop":
+        return BurstLoss(**common, p_good_to_bad=0.0, loss_good=p)
+    if kind == "burst":
+        return BurstLoss(**common, p_good_to_bad=float(b["p_good_to_bad"]),
+                         p_bad_to_good=float(b.get("p_bad_to_good", 1.0)),
+                         loss_good=float(b.get("loss_good", 0.0)),
+                         loss_bad=float(b.get("loss_bad", 1.0)))
+    if kind == "delay":
+        return Delay(**common, delay_s=float(b.get("delay_ms", 0.0)) / 1e3,
+                     jitter_s=float(b.get("jitter_ms", 0.0)) / 1e3)
+    simple: dict[str, type] = {"duplicate": Duplicate, "reorder": Reorder, "corrupt": Corrupt,
+                               "garbage": Garbage}
+    if kind in simple:
+        return simple[kind](**common, p=p)  # type: ignore[no-any-return]
+    if kind == "freeze":
+        return Freeze(**common)
+    if kind == "silence":
+        return Silence(**common)
+    raise ValueError(f"not a bus fault kind: {kind!r}")

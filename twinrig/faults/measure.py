@@ -1,0 +1,275 @@
+"""What a fault scenario can expect, measured from what the run left behind.
+
+A run leaves (:class:`RunRecord`): the controller's trace with the
+emulator's truth joined (``trace.csv``), the emulator's truth trace, the
+controller's ``metrics.json`` (absent when it was killed), the emulator's
+counters, each process's event log (``events_<process>.jsonl``) and the
+runner's own actions (kills, restarts) with their wall-clock times.
+
+Times: ``t_run`` is run time (0 = the controller's period 0); ``*_ms``
+measures count from the first fault event of the scenario (its ``start_s`` or
+``at_s``) on the wall clock, which all processes on this machine share.
+
+``MEASURES`` (name: what, unit):
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from twinrig.faults.spec import Expectation, ScenarioError
+
+
+@dataclass
+class RunRecord:
+    period_s: float = 0.005
+    trace: Mapping[str, np.ndarray] | None = None  # controller rows + truth columns
+    truth: Mapping[str, np.ndarray] | None = None  # emulator rows (tick, y*_true_m, ...)
+    metrics: Mapping[str, Any] | None = None
+    restarted_metrics: Mapping[str, Any] | None = None
+    emulator: Mapping[str, int] = field(default_factory=dict)
+    events: Mapping[str, list[dict[str, Any]]] = field(default_factory=dict)
+    actions: list[dict[str, Any]] = field(default_factory=list)
+    run0_wall_s: float | None = None
+    first_fault_s: float = 0.0
+    cut_short: bool = False
+
+    @property
+    def fault_wall_s(self) -> float | None:
+        """Wall time of the first fault: a runner action's own time, else period 0 + start."""
+        if self.actions:
+            return float(self.actions[0]["wall_s"])
+        if self.run0_wall_s is None:
+            return None
+        return self.run0_wall_s + self.first_fault_s
+
+
+Measure = Callable[[RunRecord, Expectation], Any]
+
+
+def _window(t: np.ndarray, e: Expectation) -> np.ndarray:
+    if e.window_s is None:
+        return np.ones(len(t), dtype=bool)
+    return (t >= e.window_s[0]) & (t < e.window_s[1])
+
+
+def _truth_rows(r: RunRecord) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    if r.truth is None or not len(r.truth.get("tick", ())):
+        return None
+    t = r.truth["tick"] * r.period_s
+    ok = ~np.isnan(r.truth["y1_true_m"])
+    return t[ok], r.truth["y1_true_m"][ok], r.truth["y2_true_m"][ok]
+
+
+def sync_error(stat: str) -> Measure:
+    def measure(r: RunRecord, e: Expectation) -> float | None:
+        rows = _truth_rows(r)
+        if rows is None:
+            return None
+        t, y1, y2 = rows
+        err = np.abs(y1 - y2)[_window(t, e)]
+        if not len(err):
+            return None
+        return float(1e3 * (err.max() if stat == "max" else err.mean()))
+    return measure
+
+
+def tracking_error_max_mm(r: RunRecord, e: Expectation) -> float | None:
+    if r.trace is None or not len(r.trace.get("t_s", ())):
+        return None
+    t = r.trace["t_s"]
+    sel = _window(t, e) & ~np.isnan(r.trace["y1_true_m"])
+    axes = (e.axis,) if e.axis else (1, 2)
+    errs = [np.abs(r.trace["r_m"] - r.trace[f"y{a}_true_m"])[sel] for a in axes]
+    if not all(len(x) for x in errs):
+        return None
+    return float(1e3 * max(x.max() for x in errs))
+
+
+def measured_sync_error_max_mm(r: RunRecord, e: Expectation) -> float | None:
+    if r.trace is None or not len(r.trace.get("t_s", ())):
+        return None
+    err = np.abs(r.trace["sync_error_m"][_window(r.trace["t_s"], e)])
+    err = err[~np.isnan(err)]
+    return float(1e3 * err.max()) if len(err) else None
+
+
+def _metric(*path: str) -> Measure:
+    def measure(r: RunRecord, e: Expectation) -> Any:
+        obj: Any = r.metrics
+        for p in path:
+            if not isinstance(obj, Mapping) or p not in obj:
+                return None
+            obj = obj[p]
+        return obj
+    return measure
+
+
+def _emulator(key: str) -> Measure:
+    return lambda r, e: int(r.emulator.get(key, 0)) if r.emulator else None
+
+
+def _events(r: RunRecord, process: str, name: str) -> list[dict[str, Any]]:
+    return [ev for ev in r.events.get(process, []) if ev.get("event") == name]
+
+
+def valves_centred_ms(r: RunRecord, e: Expectation) -> float | None:
+    """First fault -> both axes' amplifier watchdog centred the spool (0 V)."""
+    t0 = r.fault_wall_s
+    if t0 is None:
+        return None
+    trips: dict[int, float] = {}
+    for ev in _events(r, "emulator", "command_timeout"):
+        if ev["wall_s"] >= t0 - 0.05 and int(ev["axis"]) not in trips:
+            trips[int(ev["axis"])] = ev["wall_s"]
+    axes = (e.axis,) if e.axis else (1, 2)
+    if any(a not in trips for a in axes):
+        return None
+    return 1e3 * (max(trips[a] for a in axes) - t0)
+
+
+def alarm_ms(r: RunRecord, e: Expectation) -> float | None:
+    """First fault -> the supervisor latched alarm ``alarm``."""
+    t0 = r.fault_wall_s
+    for ev in r.events.get("supervisor", []):
+        if e.alarm in ev.get("tripped", ()):
+            return None if t0 is None else 1e3 * (ev["wall_s"] - t0)
+    return None
+
+
+def supervisor_state(r: RunRecord, e: Expectation) -> str | None:
+    states = [ev["state"] for ev in r.events.get("supervisor", []) if "state" in ev]
+    return states[-1] if states else None
+
+
+def supervisor_alarms(r: RunRecord, e: Expectation) -> int:
+    return sum(len(ev.get("tripped", ())) for ev in r.events.get("supervisor", []))
+
+
+def controller_fault(r: RunRecord, e: Expectation) -> bool:
+    return bool(_events(r, "controller", "fault"))
+
+
+def controller_fault_ms(r: RunRecord, e: Expectation) -> float | None:
+    t0 = r.fault_wall_s
+    faults = _events(r, "controller", "fault")
+    if t0 is None or not faults:
+        return None
+    return 1e3 * (faults[0]["wall_s"] - t0)
+
+
+def trace_kept_ms(r: RunRecord, e: Expectation) -> float | None:
+    """A kill -> how much of the run before it is missing from trace.csv (ms)."""
+    kills = [a for a in r.actions if a["action"] == "kill" and a["process"] == "controller"]
+    if not kills or r.trace is None or r.run0_wall_s is None:
+        return None
+    t_kill = kills[0]["wall_s"] - r.run0_wall_s
+    t = r.trace["t_s"][~np.isnan(r.trace["t_s"])]
+    before = t[t <= t_kill]
+    if not len(before):
+        return None
+    return max(0.0, 1e3 * (t_kill - (before.max() + r.period_s)))
+
+
+def bus_faults(r: RunRecord, e: Expectation) -> int:
+    """Frames the bus injectors acted on, all processes."""
+    n = 0
+    for src in (r.metrics, r.restarted_metrics):
+        if src:
+            n += sum(int(v) for v in src.get("faults", {}).values())
+    n += sum(int(v) for k, v in r.emulator.items() if k.startswith("fault_"))
+    return n
+
+
+def commands_resumed(r: RunRecord, e: Expectation) -> int:
+    return len(_events(r, "emulator", "commands_resumed"))
+
+
+def restarted_completed(r: RunRecord, e: Expectation) -> bool | None:
+    return None if r.restarted_metrics is None else bool(r.restarted_metrics.get("completed"))
+
+
+def cut_short(r: RunRecord, e: Expectation) -> bool:
+    return r.cut_short
+
+
+def plant_faults_applied(r: RunRecord, e: Expectation) -> int:
+    return len(_events(r, "emulator", "plant_fault_on"))
+
+
+MEASURES: Mapping[str, tuple[Measure, str]] = {
+    "sync_error_max_mm": (sync_error("max"), "max |y1 - y2| of the truth, mm"),
+    "sync_error_mean_mm": (sync_error("mean"), "mean |y1 - y2| of the truth, mm"),
+    "measured_sync_error_max_mm": (measured_sync_error_max_mm,
+                                   "max |y1 - y2| as the controller measured it, mm"),
+    "tracking_error_max_mm": (tracking_error_max_mm, "max |r - y| of the truth (axis or both), mm"),
+    "completed": (_metric("completed"), "the controller ran every period of the scenario"),
+    "missed_periods": (_metric("timing", "missed_periods"), "timerfd periods missed"),
+    "stale_periods": (_metric("timing", "stale_periods"), "periods held at 0 V: samples stale"),
+    "controller_rejected": (_metric("bus", "rejected"), "frames the controller rejected"),
+    "emulator_rejected": (_emulator("rejected"), "frames the emulator rejected"),
+    "watchdog_trips": (_emulator("watchdog_trips"), "amplifier command timeouts"),
+    "valves_centred_ms": (valves_centred_ms, "first fault -> both valves at 0 V, ms"),
+    "alarm_ms": (alarm_ms, "first fault -> supervisor alarm latched, ms"),
+    "supervisor_state": (supervisor_state, "the supervisor's last state"),
+    "supervisor_alarms": (supervisor_alarms, "alarms the supervisor latched"),
+    "controller_fault": (controller_fault, "the controller reported a fault"),
+    "controller_fault_ms": (controller_fault_ms, "first fault -> controller fault, ms"),
+    "trace_kept_ms": (trace_kept_ms, "run before a kill missing from trace.csv, ms"),
+    "bus_faults": (bus_faults, "frames the bus injectors acted on"),
+    "commands_resumed": (commands_resumed, "emulator: valid commands again after a timeout"),
+    "restarted_completed": (restarted_completed, "the restarted controller ran its periods"),
+    "cut_short": (cut_short, "the report says the run was cut short"),
+    "plant_faults_applied": (plant_faults_applied, "plant faults the emulator switched on"),
+}
+
+__doc__ = (__doc__ or "") + "\n".join(f"- ``{k}``: {v[1]}" for k, v in MEASURES.items()) + "\n"
+
+
+def check_expectation(where: str, e: Expectation) -> None:
+    if e.measure not in MEASURES:
+        raise ScenarioError(f"{where}: unknown measure {e.measure!r} (valid: "
+                            f"{', '.join(MEASURES)})")
+    if e.measure == "alarm_ms" and not e.alarm:
+        raise ScenarioError(f"{where}: alarm_ms needs alarm = \"<ALARM NAME>\"")
+    if e.alarm is not None:
+        from supervisor.interlocks import ALARM_NAMES
+
+        if e.alarm not in ALARM_NAMES:
+            raise ScenarioError(f"{where}: unknown alarm {e.alarm!r} (valid: "
+                                f"{', '.join(ALARM_NAMES)})")
+
+
+@dataclass(frozen=True)
+class Outcome:
+    expectation: Expectation
+    measured: Any
+    passed: bool
+
+    def measured_text(self) -> str:
+        v = self.measured
+        if v is None:
+            return "not seen"
+        if isinstance(v, bool):
+            return str(v).lower()
+        if isinstance(v, float):
+            return f"{v:.3g}"
+        return str(v)
+
+
+def evaluate(r: RunRecord, e: Expectation) -> Outcome:
+    value = MEASURES[e.measure][0](r, e)
+    ok = value is not None
+    if ok and e.equals is not None:
+        ok = value == e.equals
+    if ok and (e.min is not None or e.max is not None):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+            ok = False
+        else:
+            ok = (e.min is None or value >= e.min) and (e.max is None or value <= e.max)
+    return Outcome(e, value, ok)

@@ -1,0 +1,466 @@
+"""Fault scenario files: the run, timed fault events, expected outcomes.
+
+A scenario is one TOML file, in the spirit of the stimulus/fault profiles of
+commercial HIL tools::
+
+    name = "delay-commands"                  # default: the file's stem
+    description = "commands late by 2 +- 1 ms for 2 s"
+    category = "bus"                         # bus | plant | process (for the matrix)
+
+    [run]                                    # the experiment the faults hit
+    scenario = "step"                        # sine | step | slope
+    sync = "ladrc"                           # none | pid | ladrc
+    clock = "realtime"                       # lockstep | realtime
+    duration_s = 6.0                         # default: the scenario's own
+    seed = 0                                 # plant noise and the fault draws
+    supervisor = false                       # run the supervisor's sequence (realtime)
+    command_timeout_s = 0.015                # the amplifiers' watchdog
+
+    [[fault]]                                # bus: a rule around one process's bus
+    kind = "delay"
+    process = "controller"                   # controller | emulator | supervisor
+    direction = "send"                       # recv | send | both
+    ids = ["DAC_CMD_AX1", "DAC_CMD_AX2"]     # DBC message names (or ids); default all
+    start_s = 2.0                            # run time, s (0 = the scenario's start)
+    end_s = 4.0                              # default: to the end
+    delay_ms = 2.0
+    jitter_ms = 1.0
+
+    [[fault]]                                # plant: emulator.plant_faults
+    kind = "sensor_bias"
+    axis = 1
+    start_s = 3.0
+    bias_m = 0.002
+
+    [[fault]]                                # process
+    kind = "kill"                            # kill | stall | restart
+    process = "controller"
+    at_s = 3.0
+
+    [[expect]]
+    measure = "valves_centred_ms"            # see twinrig.faults.measure.MEASURES
+    max = 30.0
+    [[expect]]
+    measure = "alarm_ms"
+    alarm = "HEARTBEAT_CONTROLLER"
+    max = 500.0
+
+Bus kinds and their keys (all with process, direction, ids, start_s, end_s):
+``drop`` (p), ``burst`` (Gilbert-Elliott: p_good_to_bad, p_bad_to_good,
+loss_good, loss_bad), ``delay`` (delay_ms, jitter_ms), ``duplicate`` (p),
+``reorder`` (p), ``corrupt`` (p: one bit flipped), ``freeze`` (repeat the
+last frame of each id), ``silence`` (bus-off), ``garbage`` (p: a random frame
+before a received one). Process kinds: ``kill`` (SIGKILL at ``at_s``),
+``stall`` (the controller's loop blocked for ``ms`` at ``at_s``), ``restart``
+(SIGKILL at ``at_s``, a fresh process ``down_s`` later). Every other kind is a
+plant fault, checked by :mod:`emulator.plant_faults`.
+
+Times are run times: 0 is the controller's period 0 (after the supervisor's
+sequence, if any); the emulator and the controller both count it from the
+scenario's first command, so a fault lands on the same period in both
+clocks. Lockstep runs are deterministic (seeded draws on virtual time);
+delays, stalls and kills need the wall clock and so ``clock = "realtime"``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from twinrig.output import UserError
+
+BUS_KINDS: Mapping[str, tuple[str, ...]] = {
+    "drop": ("p",),
+    "burst": ("p_good_to_bad", "p_bad_to_good", "loss_good", "loss_bad"),
+    "delay": ("delay_ms", "jitter_ms"),
+    "duplicate": ("p",),
+    "reorder": ("p",),
+    "corrupt": ("p",),
+    "freeze": (),
+    "silence": (),
+    "garbage": ("p",),
+}
+PROCESS_KINDS: Mapping[str, tuple[str, ...]] = {
+    "kill": ("at_s",),
+    "stall": ("at_s", "ms"),
+    "restart": ("at_s", "down_s"),
+}
+BUS_COMMON = ("kind", "process", "direction", "ids", "start_s", "end_s")
+PROCESSES = ("controller", "emulator", "supervisor")
+DIRECTIONS = ("recv", "send", "both")
+CATEGORIES = ("bus", "plant", "process")
+SCENARIOS = ("sine", "step", "slope")
+SYNCS = ("none", "pid", "ladrc")
+CLOCKS = ("lockstep", "realtime")
+#: Kinds that only make sense on the wall clock.
+REALTIME_ONLY = ("delay", "kill", "stall", "restart")
+
+
+class ScenarioError(UserError):
+    """A bad scenario file; the message names the file, the entry and the key."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    scenario: str = "step"
+    sync: str = "ladrc"
+    params: str = "tuned"
+    clock: str = "lockstep"
+    duration_s: float = 0.0
+    seed: int = 0
+    supervisor: bool = False
+    command_timeout_s: float = 0.015
+    plant: str = "physics"
+
+
+@dataclass(frozen=True)
+class BusFault:
+    kind: str
+    process: str
+    direction: str
+    ids: tuple[str | int, ...] | None
+    start_s: float
+    end_s: float
+    params: Mapping[str, float]
+
+
+@dataclass(frozen=True)
+class ProcessFault:
+    kind: str
+    process: str
+    at_s: float
+    ms: float = 0.0
+    down_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class Expectation:
+    measure: str
+    max: float | None = None
+    min: float | None = None
+    equals: Any = None
+    window_s: tuple[float, float] | None = None
+    alarm: str | None = None
+    axis: int | None = None
+
+    def text(self) -> str:
+        """What is expected, for the matrix (e.g. ``alarm_ms(HEARTBEAT_CONTROLLER) <= 500``)."""
+        what = self.measure
+        args = [a for a in (self.alarm, None if self.axis is None else f"axis {self.axis}") if a]
+        if self.window_s is not None:
+            args.append(f"{self.window_s[0]:g}-{self.window_s[1]:g} s")
+        if args:
+            what += f"({', '.join(args)})"
+        parts = []
+        if self.equals is not None:
+            parts.append(f"== {_show(self.equals)}")
+        if self.min is not None:
+            parts.append(f">= {self.min:g}")
+        if self.max is not None:
+            parts.append(f"<= {self.max:g}")
+        return f"{what} {' and '.join(parts)}"
+
+
+def _show(v: Any) -> str:
+    return str(v).lower() if isinstance(v, bool) else str(v)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    category: str
+    source: str
+    run: RunSpec
+    bus: tuple[BusFault, ...] = ()
+    plant: tuple[Mapping[str, Any], ...] = ()
+    process: tuple[ProcessFault, ...] = ()
+    expect: tuple[Expectation, ...] = ()
+
+    @property
+    def first_fault_s(self) -> float:
+        """The run time of the first fault event (the origin of ``*_ms`` measures)."""
+        times = [b.start_s for b in self.bus] + [p.at_s for p in self.process] + [
+            float(p.get("start_s", 0.0)) for p in self.plant]
+        return min(times) if times else 0.0
+
+    def fault_text(self) -> str:
+        """The faults in a few words, for the matrix."""
+        out = []
+        for b in self.bus:
+            end = "" if math.isinf(b.end_s) else f"-{b.end_s:g}"
+            out.append(f"{b.kind} {b.process} {b.direction} {b.start_s:g}{end} s")
+        for p in self.plant:
+            axis = f" ax{p['axis']}" if "axis" in p else ""
+            out.append(f"{p['kind']}{axis} {float(p.get('start_s', 0.0)):g} s")
+        for q in self.process:
+            out.append(f"{q.kind} {q.process} {q.at_s:g} s")
+        return "; ".join(out)
+
+    def to_process_spec(self) -> dict[str, Any]:
+        """What the processes read (JSON): their bus rules, the plant faults, stalls."""
+        return {
+            "seed": self.run.seed,
+            "bus": [
+                {"kind": b.kind, "process": b.process, "direction": b.direction,
+                 "ids": None if b.ids is None else list(b.ids), "start_s": b.start_s,
+                 "end_s": None if math.isinf(b.end_s) else b.end_s, **b.params}
+                for b in self.bus],
+            "plant": [dict(p) for p in self.plant],
+            "stall": [{"at_s": q.at_s, "ms": q.ms} for q in self.process if q.kind == "stall"],
+        }
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    p = Path(path)
+    src = str(p)
+    try:
+        with p.open("rb") as fh:
+            raw = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ScenarioError(f"scenario file {src!r} not found") from None
+    except OSError as exc:
+        raise ScenarioError(f"cannot read scenario file {src!r}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{src}: not valid TOML: {exc}") from None
+    return parse_scenario(raw, src, default_name=p.stem)
+
+
+def parse_scenario(raw: Mapping[str, Any], src: str = "<scenario>",
+                   default_name: str = "scenario") -> Scenario:
+    _keys(src, "the file", raw, ("name", "description", "category", "run", "fault", "expect"))
+    run = _run(src, _table(src, raw, "run"))
+    faults = raw.get("fault", [])
+    if not isinstance(faults, list):
+        raise ScenarioError(f"{src}: 'fault' must be an array of tables ([[fault]])")
+    bus: list[BusFault] = []
+    plant: list[Mapping[str, Any]] = []
+    process: list[ProcessFault] = []
+    for i, f in enumerate(faults, 1):
+        where = f"{src}: fault {i}"
+        if not isinstance(f, dict) or "kind" not in f:
+            raise ScenarioError(f"{where}: each [[fault]] needs a kind")
+        kind = f["kind"]
+        if kind in REALTIME_ONLY and run.clock != "realtime":
+            raise ScenarioError(f"{where}: kind {kind!r} needs [run] clock = \"realtime\" "
+                                f"(it acts on the wall clock)")
+        if kind in BUS_KINDS:
+            bus.append(_bus(where, f))
+        elif kind in PROCESS_KINDS:
+            process.append(_process(where, f, run))
+        else:
+            plant.append(dict(f))
+    if plant:
+        _check_plant(src, plant)
+    if run.supervisor and run.clock != "realtime":
+        raise ScenarioError(f"{src}: [run] supervisor = true needs clock = \"realtime\" "
+                            f"(the supervisor scans on the wall clock)")
+    if any(b.process == "supervisor" for b in bus) and not run.supervisor:
+        raise ScenarioError(f"{src}: a fault on the supervisor's bus needs [run] supervisor = true")
+    if any(q.process == "supervisor" for q in process) and not run.supervisor:
+        raise ScenarioError(f"{src}: a supervisor process fault needs [run] supervisor = true")
+    from twinrig.faults.measure import check_expectation
+
+    expects = raw.get("expect", [])
+    if not isinstance(expects, list) or not expects:
+        raise ScenarioError(f"{src}: a scenario needs at least one [[expect]]")
+    parsed = []
+    for i, e in enumerate(expects, 1):
+        exp = _expect(f"{src}: expect {i}", e)
+        check_expectation(f"{src}: expect {i}", exp)
+        parsed.append(exp)
+    category = raw.get("category", "process" if process else "plant" if plant else "bus")
+    if category not in CATEGORIES:
+        raise ScenarioError(f"{src}: category must be one of {', '.join(CATEGORIES)}, "
+                            f"got {category!r}")
+    return Scenario(name=str(raw.get("name", default_name)),
+                    description=str(raw.get("description", "")), category=category, source=src,
+                    run=run, bus=tuple(bus), plant=tuple(plant), process=tuple(process),
+                    expect=tuple(parsed))
+
+
+def _keys(src: str, where: str, table: Mapping[str, Any], allowed: tuple[str, ...]) -> None:
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise ScenarioError(f"{src}: unknown key{'s' if len(unknown) > 1 else ''} in {where}: "
+                            f"{', '.join(unknown)} (valid: {', '.join(allowed)})")
+
+
+def _table(src: str, raw: Mapping[str, Any], name: str) -> Mapping[str, Any]:
+    t = raw.get(name, {})
+    if not isinstance(t, dict):
+        raise ScenarioError(f"{src}: [{name}] must be a table")
+    return t
+
+
+def _number(where: str, key: str, v: Any, lo: float = -math.inf, hi: float = math.inf) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ScenarioError(f"{where}: {key} must be a number, got {v!r}")
+    if not lo <= v <= hi:
+        raise ScenarioError(f"{where}: {key} must be within [{lo:g}, {hi:g}], got {v!r}")
+    return float(v)
+
+
+def _choice(where: str, key: str, v: Any, choices: tuple[str, ...]) -> str:
+    if v not in choices:
+        raise ScenarioError(f"{where}: {key} must be one of {', '.join(choices)}, got {v!r}")
+    return str(v)
+
+
+def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
+    where = f"{src}: [run]"
+    _keys(src, "[run]", t, ("scenario", "sync", "params", "clock", "duration_s", "seed",
+                            "supervisor", "command_timeout_s", "plant"))
+    d = RunSpec()
+    seed = t.get("seed", d.seed)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(f"{where}: seed must be an integer >= 0, got {seed!r}")
+    sup = t.get("supervisor", d.supervisor)
+    if not isinstance(sup, bool):
+        raise ScenarioError(f"{where}: supervisor must be true or false, got {sup!r}")
+    return RunSpec(
+        scenario=_choice(where, "scenario", t.get("scenario", d.scenario), SCENARIOS),
+        sync=_choice(where, "sync", t.get("sync", d.sync), SYNCS),
+        params=_choice(where, "params", t.get("params", d.params), ("paper", "tuned")),
+        clock=_choice(where, "clock", t.get("clock", d.clock), CLOCKS),
+        duration_s=_number(where, "duration_s", t.get("duration_s", d.duration_s), 0.0, 600.0),
+        seed=seed, supervisor=sup,
+        command_timeout_s=_number(where, "command_timeout_s",
+                                  t.get("command_timeout_s", d.command_timeout_s), 0.001, 10.0),
+        plant=_choice(where, "plant", t.get("plant", d.plant), ("physics", "arx")),
+    )
+
+
+def _bus(where: str, f: Mapping[str, Any]) -> BusFault:
+    kind = f["kind"]
+    allowed = BUS_COMMON + BUS_KINDS[kind]
+    _keys(where.split(": ")[0], where.split(": ", 1)[1] + f" ({kind})", f, allowed)
+    if "process" not in f:
+        raise ScenarioError(f"{where}: a bus fault needs process (whose bus: "
+                            f"{', '.join(PROCESSES)})")
+    process = _choice(where, "process", f["process"], PROCESSES)
+    direction = _choice(where, "direction", f.get("direction", "recv"), DIRECTIONS)
+    ids = f.get("ids")
+    if ids is not None:
+        if not isinstance(ids, list) or not ids or not all(
+                isinstance(i, (str, int)) and not isinstance(i, bool) for i in ids):
+            raise ScenarioError(f"{where}: ids must be a non-empty list of DBC message names "
+                                f"or frame ids")
+        from bus.codec import Codec
+
+        codec = Codec()
+        for i in ids:
+            if isinstance(i, str):
+                try:
+                    codec.frame_id(i)
+                except KeyError:
+                    raise ScenarioError(f"{where}: ids: {i!r} is not a message of the "
+                                        f"DBC") from None
+            elif not 0 <= i < 1 << 29:
+                raise ScenarioError(f"{where}: ids: {i!r} is not a CAN id")
+        ids = tuple(ids)
+    start = _number(where, "start_s", f.get("start_s", 0.0), 0.0)
+    end = _number(where, "end_s", f["end_s"], 0.0) if "end_s" in f else math.inf
+    if not start < end:
+        raise ScenarioError(f"{where}: end_s must be after start_s")
+    params: dict[str, float] = {}
+    for key in BUS_KINDS[kind]:
+        if key in ("delay_ms", "jitter_ms"):
+            params[key] = _number(where, key, f.get(key, 0.0), 0.0, 10_000.0)
+        elif key in f or key == "p":
+            params[key] = _number(where, key, f.get(key, 1.0), 0.0, 1.0)
+    if kind == "delay" and params["delay_ms"] == 0.0 and params["jitter_ms"] == 0.0:
+        raise ScenarioError(f"{where}: a delay needs delay_ms or jitter_ms > 0")
+    if kind == "burst" and "p_good_to_bad" not in f:
+        raise ScenarioError(f"{where}: burst needs p_good_to_bad (and p_bad_to_good)")
+    return BusFault(kind, process, direction, ids, start, end, params)
+
+
+def _process(where: str, f: Mapping[str, Any], run: RunSpec) -> ProcessFault:
+    kind = f["kind"]
+    _keys(where.split(": ")[0], where.split(": ", 1)[1] + f" ({kind})", f,
+          ("kind", "process", *PROCESS_KINDS[kind]))
+    process = _choice(where, "process", f.get("process", "controller"), PROCESSES)
+    if kind == "stall" and process != "controller":
+        raise ScenarioError(f"{where}: stall is of the controller's loop")
+    if kind == "restart" and process != "controller":
+        raise ScenarioError(f"{where}: restart is supported for the controller")
+    if "at_s" not in f:
+        raise ScenarioError(f"{where}: {kind} needs at_s")
+    at = _number(where, "at_s", f["at_s"], 0.0)
+    ms = _number(where, "ms", f.get("ms", 0.0), 0.0, 10_000.0)
+    if kind == "stall" and ms <= 0.0:
+        raise ScenarioError(f"{where}: stall needs ms > 0")
+    down = _number(where, "down_s", f.get("down_s", 0.5), 0.0, 60.0)
+    if run.duration_s and at >= run.duration_s:
+        raise ScenarioError(f"{where}: at_s {at:g} is after the run's end "
+                            f"({run.duration_s:g} s)")
+    return ProcessFault(kind, process, at, ms, down)
+
+
+def _check_plant(src: str, plant: list[Mapping[str, Any]]) -> None:
+    try:
+        from emulator.plant_faults import PlantFaultError, PlantFaultSchedule
+    except ImportError:  # pragma: no cover - the plant faults ship with the emulator
+        raise ScenarioError(f"{src}: plant faults are not available in this build") from None
+    try:
+        PlantFaultSchedule.from_mapping([dict(p) for p in plant])
+    except PlantFaultError as exc:
+        kinds = ", ".join([*BUS_KINDS, *PROCESS_KINDS])
+        raise ScenarioError(f"{src}: {exc} (bus and process kinds: {kinds})") from None
+
+
+def _expect(where: str, e: Any) -> Expectation:
+    if not isinstance(e, dict) or "measure" not in e:
+        raise ScenarioError(f"{where}: each [[expect]] needs a measure")
+    _keys(where.split(": ")[0], where.split(": ", 1)[1], e,
+          ("measure", "max", "min", "equals", "window_s", "alarm", "axis"))
+    window = e.get("window_s")
+    if window is not None:
+        if (not isinstance(window, list) or len(window) != 2
+                or not all(isinstance(v, (int, float)) for v in window)
+                or not window[0] < window[1]):
+            raise ScenarioError(f"{where}: window_s must be [from_s, to_s] with from < to")
+        window = (float(window[0]), float(window[1]))
+    lo = _number(where, "min", e["min"]) if "min" in e else None
+    hi = _number(where, "max", e["max"]) if "max" in e else None
+    if lo is None and hi is None and "equals" not in e:
+        raise ScenarioError(f"{where}: give max, min or equals")
+    axis = e.get("axis")
+    if axis is not None and axis not in (1, 2):
+        raise ScenarioError(f"{where}: axis must be 1 or 2, got {axis!r}")
+    alarm = e.get("alarm")
+    if alarm is not None and not isinstance(alarm, str):
+        raise ScenarioError(f"{where}: alarm must be an alarm name")
+    return Expectation(measure=str(e["measure"]), max=hi, min=lo, equals=e.get("equals"),
+                       window_s=window, alarm=alarm, axis=axis)
+
+
+@dataclass
+class ScenarioSet:
+    """The shipped scenarios (``twinrig/faults/scenarios/*.toml``), by name."""
+
+    folder: Path = field(default_factory=lambda: Path(__file__).parent / "scenarios")
+
+    def paths(self) -> list[Path]:
+        return sorted(self.folder.glob("*.toml"))
+
+    def names(self) -> list[str]:
+        return [p.stem for p in self.paths()]
+
+    def find(self, name_or_path: str) -> Path:
+        p = Path(name_or_path)
+        if p.suffix == ".toml" or p.exists():
+            return p
+        cand = self.folder / f"{name_or_path}.toml"
+        if cand.exists():
+            return cand
+        raise ScenarioError(f"no scenario {name_or_path!r}: give a .toml file or one of "
+                            f"{', '.join(self.names())}")
