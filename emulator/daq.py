@@ -19,6 +19,7 @@ side of the card.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -120,6 +121,9 @@ class AxisDaq:
         self._next_t = 0.0
         self.held = AdcSample(0, 0, 0, 0, -1.0)
         self._noise: list[float] = []
+        # Position-sensor fault (emulator.plant_faults): (scan time, true position) ->
+        # position the sensor reports, applied before the sensor's volts and the ADC.
+        self.pos_fault: Callable[[float, float], float] | None = None
 
     def _channel(self, volts: float, ch: ChannelParams, t_s: float) -> int:
         if not self._noise:  # standard normal draws in blocks: one numpy call per 4096 samples
@@ -151,6 +155,8 @@ class AxisDaq:
 
     def convert(self, t_s: float, pos_m: float, p1_pa: float, p2_pa: float, ps_pa: float) -> None:
         """Quantise one scan's inputs (taken at t_s) into the held sample."""
+        if self.pos_fault is not None:
+            pos_m = self.pos_fault(t_s, pos_m)
         pp = self.params.pressure
         k = PRESSURE_SENSOR_V_PER_PA
         ch = self._channel

@@ -73,6 +73,7 @@ class Rig:
         self.u = np.zeros(hy.N_U)
         self.t_s = 0.0
         self._valve_v = [0.0, 0.0]
+        self._spool_frozen = [False, False]
         for i in (1, 2):
             self.set_supply(i, motor_on=pressurised, unload_closed=pressurised)
         self._h = 1.0e-3 / self.params.substeps_per_ms
@@ -89,9 +90,25 @@ class Rig:
         """Voltage at the valve amplifier output (what the valve's dead-zone sees)."""
         ax = self.params.axis(axis)
         self._valve_v[axis - 1] = volts
+        if self._spool_frozen[axis - 1]:
+            return
         self.u[(axis - 1) * hy.N_AXIS_U + hy.U_XCMD] = spool_command(
             volts, ax.deadzone, ax.full_scale_v
         )
+
+    def freeze_spool(self, axis: int, frozen: bool) -> None:
+        """Stuck spool (a fault): it stays where it is and ignores the valve input.
+
+        The spool command is set to the spool's own position, so Eq. (18) gives
+        x_s' = 0 exactly; unfreezing makes the spool follow the held input again.
+        """
+        self._spool_frozen[axis - 1] = False
+        if frozen:
+            i = (axis - 1) * hy.N_AXIS_U + hy.U_XCMD
+            self.u[i] = self.x[(axis - 1) * hy.N_AXIS_X + hy.XS]
+            self._spool_frozen[axis - 1] = True
+        else:
+            self.set_valve_input(axis, self._valve_v[axis - 1])
 
     def set_supply(self, axis: int, motor_on: bool, unload_closed: bool) -> None:
         o = (axis - 1) * hy.N_AXIS_U
@@ -101,6 +118,9 @@ class Rig:
     def set_load_force(self, axis: int, force_n: float) -> None:
         """External force on rod `axis`, positive opposing extension."""
         self.u[(axis - 1) * hy.N_AXIS_U + hy.U_FORCE] = force_n
+
+    def load_force_n(self, axis: int) -> float:
+        return float(self.u[(axis - 1) * hy.N_AXIS_U + hy.U_FORCE])
 
     # ---- time ----
     def advance(self, dt_s: float) -> None:

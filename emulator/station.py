@@ -14,6 +14,7 @@ held, then the ADC scans if due.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,6 +72,8 @@ class Station:
         ]
         self.amps = [Amplifier(timeout_s=self.params.command_timeout_s) for _ in (1, 2)]
         self.plc = Plc(self.params.plc)
+        self._pump_tripped = [False, False]  # motor overload tripped (a fault)
+        self._out = PlcOutputs()  # DO image driving the hardware now
         self._valve_v = [self.rig.valve_input_v(1), self.rig.valve_input_v(2)]
         self._pending: list[tuple[float, float, float, float, float] | None] = [None, None]
         self._fusable = self.params.daq.scan_rate_hz >= 1.0 / IO_TICK_S - 1e-9
@@ -91,6 +94,18 @@ class Station:
     def write_outputs(self, outputs: PlcOutputs) -> None:
         """A DO image from the supervisor; applied at the next PLC scan."""
         self.plc.write_outputs(outputs)
+
+    def set_pump_trip(self, axis: int, tripped: bool) -> None:
+        """Motor overload trip (a fault): the motor stops whatever the contactor output.
+
+        Acts at once; once cleared the motor follows its contactor again.
+        """
+        self._pump_tripped[axis - 1] = tripped
+        self._apply(self._out)
+
+    def set_position_fault(self, axis: int, fault: Callable[[float, float], float] | None) -> None:
+        """Position-sensor fault: (scan time, true position) -> sensed position, or None."""
+        self.daq[axis - 1].pos_fault = fault
 
     def press_estop(self, pressed: bool = True) -> None:
         self.plc.estop_pressed = pressed
@@ -166,8 +181,10 @@ class Station:
         self._apply(self.plc.scan(self.t_s, self._readings(1), self._readings(2)))
 
     def _apply(self, out: PlcOutputs) -> None:
-        self.rig.set_supply(1, out.motor_1, out.unload_closed_1)
-        self.rig.set_supply(2, out.motor_2, out.unload_closed_2)
+        self._out = out
+        trip = self._pump_tripped
+        self.rig.set_supply(1, out.motor_1 and not trip[0], out.unload_closed_1)
+        self.rig.set_supply(2, out.motor_2 and not trip[1], out.unload_closed_2)
         self.amps[0].enabled = out.amp_enable_1
         self.amps[1].enabled = out.amp_enable_2
 

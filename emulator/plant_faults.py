@@ -1,0 +1,666 @@
+"""Timed plant faults (issue 5, "Fault and latency injection", "In the plant").
+
+A fault is a frozen dataclass with the axis it hits (1, 2 or "both"), a start
+time and an optional end time (None = until the end of the run), in the run's
+time (0 = start of the scenario), SI units. A `PlantFaultSchedule` switches
+them on and off on a `emulator.station.Station` and puts the healthy values
+back when each one ends.
+
+How a caller drives it (the emulator process and the in-process closed loop
+alike; the same calls give the same run, in process or across the bus)::
+
+    from emulator.plant_faults import PlantFaultSchedule, SensorBias
+
+    schedule = PlantFaultSchedule([SensorBias(axis=1, start_s=3.0, end_s=5.0, bias_m=0.002)],
+                                  seed=seed)
+    # or, from a TOML array of tables:
+    schedule = PlantFaultSchedule.from_mapping(toml_doc["plant_faults"], seed=seed)
+
+    for k in range(n_periods):            # one 5 ms control period per pass
+        t_run = k * PERIOD_S              # the run's time of the station's present instant
+        schedule.apply(station, t_run)    # 1. faults at t_run
+        ... station.read_adc(axis) ...    # 2. the sample of t_run (the controller's input)
+        ... station.write_dac(axis, code)
+        station.advance_ticks(5)          # 3. advance to t_run + 5 ms
+        trace_row(..., schedule.active(t_run))
+
+Rule: call `apply(station, t)` whenever the station reaches the run time t,
+before the ADC sample of that instant is read out and before the station
+advances from t. Once per control period is the normal rate; once per 1 ms
+I/O tick also works (parameter faults then switch on the millisecond). In the
+emulator process that means: apply(t = 0) before the first samples are
+published, and after each period's ticks apply(t = (k + 1) * PERIOD_S) before
+`publish_samples`. t is the caller's: it must grow with the station's own
+clock (station.t_s - t is taken as the offset between the two clocks at each
+call, so sensor faults evaluate at each ADC scan's own time).
+
+Timing: a fault is active for start_s <= t < end_s (times compare with 1 ns of
+slack, so k * 0.005 rounding never moves an event by a period): a fault with
+start_s = 3.0 switches on at the first apply with t >= 3.0 and off at the
+first with t >= end_s. One schedule drives one station (one run). With no
+fault active, apply changes nothing: a run with an empty schedule, or before
+the first fault, is bit-identical to a run without one.
+
+What each fault does physically:
+
+* Sensor faults act on the displacement sensor's output before its volts and
+  the 12-bit ADC (so the controller reads a faulty, quantised count); the
+  physical state (`Station.truth`), the limit switches and the pressure
+  channels stay healthy. They apply to the ADC scans taken (scan time) at or
+  after start_s and before end_s. Several on one sensor combine: a stuck
+  sensor replaces the position, then biases, drifts, noises and spikes add.
+  - `SensorStuck`: output frozen at the position at start (the rod may move).
+  - `SensorBias`: + bias_m.
+  - `SensorDrift`: + rate_m_s * (t - start_s).
+  - `SensorNoise`: + std_m * N(0, 1), seeded (schedule seed, fault, axis), a
+    stream of its own so the DAQ's noise is unchanged.
+  - `SensorSpike`: + spike_m on one sample (the first scan at or after
+    start_s that is read out) or, with end_s, on every scan before end_s.
+* `ValveStuck`: the spool stays where it is and ignores its input (a jammed
+  spool: an open one keeps the rod moving, a centred one keeps it stopped).
+* `ValveSlow`: spool time constant of Eq. (18) times `factor` (>= 1; silt).
+* `DeadzoneDrift`: wear of the spool lands: the break-points b_r, b_l of
+  Eq. (20) move by b_r_rate_v_s, b_l_rate_v_s from start, or ramp linearly to
+  b_r_target_v / b_l_target_v over ramp_s and stay there; the slopes keep.
+  b_r stays in [0, 9.99] V, b_l in [-9.99, 0] V.
+* `SupplyDrop`: the relief valve setting drops so the supply's pressure at
+  no flow (crack + override) is `fraction` of the healthy one or `p_supply_pa`;
+  pressures above it are cut at once, the accumulator then works lower.
+* `PumpTrip`: the pump motor's overload trips: the motor runs down whatever
+  its contactor, so the PLC's pump-running input falls within a scan or two;
+  the check valve holds the line, the supply pressure decays as the valves
+  draw from the accumulator (and at once when the unloading valve opens),
+  until the PLC's pressure switch falls too. At end_s the trip is reset: the
+  motor follows its contactor again.
+* `LoadStep`: + force_n on the rod (positive opposes extension), added to the
+  station's load force.
+* `CouplingChange`: stiffness and damping of the mechanical coupling between
+  the rods (on y1 - y2, `CouplingParams`), axis "both".
+
+Overlapping faults combine where that is clear (sensor offsets and load
+forces add, stuck/trip are on while any is on); two `ValveSlow`, `DeadzoneDrift`
+or `SupplyDrop` on the same axis, or two `CouplingChange`, may not overlap.
+
+Plants: sensor faults, `PumpTrip` and `DeadzoneDrift` work on both the
+physics and the arx plant; the others need the physics plant (the Table 1
+models have no spool, supply pressure, load or coupling): applying them to
+an arx station raises `PlantFaultError`.
+
+How the hooks stay cheap: sensor faults install a transform on the DAQ's
+position channel only while active (`AxisDaq.pos_fault`); valve, supply and
+coupling faults swap the rig's parameters (`Rig.set_params`, the numba kernel
+is untouched); the stuck spool holds the spool command at the spool position
+(`Rig.freeze_spool`); the pump trip masks the motor contactor
+(`Station.set_pump_trip`); the load step writes the rig's load force input.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import MISSING, dataclass, fields, replace
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+
+from emulator.params import CouplingParams, RigParams
+
+_EPS_S = 1e-9  # slack when comparing run times (k * 0.005 is not exact in binary)
+SPIKE_LISTED_S = 0.005  # a one-sample spike is listed by active() for one control period
+_BR_MAX_V = 9.99
+_BL_MIN_V = -9.99
+MAX_COUPLING_STIFFNESS_N_M = 1.0e8  # the coupling mode stays far inside RK4's stable step
+MAX_COUPLING_DAMPING_N_S_M = 1.0e5
+
+
+class PlantFaultError(ValueError):
+    """A plant fault, a schedule or a fault entry that cannot be built or applied."""
+
+
+def _bad(obj: PlantFault, key: str, detail: str) -> PlantFaultError:
+    return PlantFaultError(f"{obj.kind}: {key} {detail}")
+
+
+def _finite(
+    obj: PlantFault,
+    key: str,
+    *,
+    lo: float | None = None,
+    lo_open: bool = False,
+    hi: float | None = None,
+    nonzero: bool = False,
+    optional: bool = False,
+) -> None:
+    """Check a numeric field (ints become floats); raise PlantFaultError naming it."""
+    v = getattr(obj, key)
+    if v is None and optional:
+        return
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise _bad(obj, key, f"must be a finite number, got {v!r}")
+    v = float(v)
+    object.__setattr__(obj, key, v)
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise _bad(obj, key, f"must be {'>' if lo_open else '>='} {lo:g}, got {v!r}")
+    if hi is not None and v > hi:
+        raise _bad(obj, key, f"must be <= {hi:g}, got {v!r}")
+    if nonzero and v == 0.0:
+        raise _bad(obj, key, "must not be 0")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlantFault:
+    """Base of the timed plant faults: axis (1, 2 or "both"), start_s, end_s (None = to the end)."""
+
+    kind: ClassVar[str] = "plant_fault"
+    both_axes_ok: ClassVar[bool] = True
+    plants: ClassVar[tuple[str, ...]] = ("physics",)
+
+    axis: int | str
+    start_s: float
+    end_s: float | None = None
+
+    def __post_init__(self) -> None:
+        a = self.axis
+        ok = (a in (1, 2) and not isinstance(a, bool)) or (a == "both" and self.both_axes_ok)
+        if not ok:
+            allowed = '1, 2 or "both"' if self.both_axes_ok else "1 or 2"
+            raise _bad(self, "axis", f"must be {allowed}, got {a!r}")
+        _finite(self, "start_s", lo=0.0)
+        _finite(self, "end_s", optional=True)
+        if self.end_s is not None and not self.end_s > self.start_s:
+            raise _bad(
+                self, "end_s", f"must be after start_s ({self.start_s!r}), got {self.end_s!r}"
+            )
+        self._check()
+
+    def _check(self) -> None:
+        """Validate the kind's own fields."""
+
+    @property
+    def axes(self) -> tuple[int, ...]:
+        return (1, 2) if self.axis == "both" else (int(self.axis),)
+
+    def active_at(self, t_s: float) -> bool:
+        """start_s <= t_s < end_s (with 1 ns of slack on both edges)."""
+        return t_s >= self.start_s - _EPS_S and (self.end_s is None or t_s < self.end_s - _EPS_S)
+
+    def as_mapping(self) -> dict[str, Any]:
+        """The fault as a table `PlantFaultSchedule.from_mapping` reads back (for reports)."""
+        out: dict[str, Any] = {"kind": self.kind}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is not None:
+                out[f.name] = v
+        return out
+
+
+# ---------------------------------------------------------------- sensor faults
+
+
+@dataclass(frozen=True, kw_only=True)
+class SensorStuck(PlantFault):
+    """Displacement sensor output frozen at its value at start_s."""
+
+    kind: ClassVar[str] = "sensor_stuck"
+    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SensorBias(PlantFault):
+    """Constant offset of the sensed position [m]."""
+
+    kind: ClassVar[str] = "sensor_bias"
+    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+    bias_m: float
+
+    def _check(self) -> None:
+        _finite(self, "bias_m")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SensorDrift(PlantFault):
+    """Offset growing at rate_m_s [m/s] from start_s."""
+
+    kind: ClassVar[str] = "sensor_drift"
+    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+    rate_m_s: float
+
+    def _check(self) -> None:
+        _finite(self, "rate_m_s")
+
+
+@dataclass(frozen=True, kw_only=True)
+class SensorNoise(PlantFault):
+    """Extra Gaussian noise of standard deviation std_m [m] on the sensed position, seeded."""
+
+    kind: ClassVar[str] = "sensor_noise"
+    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+    std_m: float
+
+    def _check(self) -> None:
+        _finite(self, "std_m", lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SensorSpike(PlantFault):
+    """+spike_m on one sample at start_s (end_s None) or on every scan until end_s."""
+
+    kind: ClassVar[str] = "sensor_spike"
+    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+    spike_m: float
+
+    def _check(self) -> None:
+        _finite(self, "spike_m", nonzero=True)
+
+    def active_at(self, t_s: float) -> bool:
+        if self.end_s is None:  # one sample: listed for one control period
+            return self.start_s - _EPS_S <= t_s < self.start_s + SPIKE_LISTED_S - _EPS_S
+        return super().active_at(t_s)
+
+
+_SENSOR_KINDS = (SensorStuck, SensorBias, SensorDrift, SensorNoise, SensorSpike)
+
+
+# ---------------------------------------------------------------- valve faults
+
+
+@dataclass(frozen=True, kw_only=True)
+class ValveStuck(PlantFault):
+    """Spool jammed where it is: the valve ignores its input."""
+
+    kind: ClassVar[str] = "valve_stuck"
+
+
+@dataclass(frozen=True, kw_only=True)
+class ValveSlow(PlantFault):
+    """Spool time constant of Eq. (18) multiplied by factor (>= 1)."""
+
+    kind: ClassVar[str] = "valve_slow"
+    factor: float
+
+    def _check(self) -> None:
+        _finite(self, "factor", lo=1.0, hi=1000.0)
+
+    def modify(self, p: RigParams, healthy: RigParams, t_s: float) -> RigParams:
+        for i in self.axes:
+            tau = healthy.axis(i).spool_tau_s * self.factor
+            p = p.with_axis(i, replace(p.axis(i), spool_tau_s=tau))
+        return p
+
+
+@dataclass(frozen=True, kw_only=True)
+class DeadzoneDrift(PlantFault):
+    """Dead-zone wear: break-points move at given V/s, or ramp to given values over ramp_s."""
+
+    kind: ClassVar[str] = "deadzone_drift"
+    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+    b_r_rate_v_s: float = 0.0
+    b_l_rate_v_s: float = 0.0
+    b_r_target_v: float | None = None
+    b_l_target_v: float | None = None
+    ramp_s: float | None = None
+
+    def _check(self) -> None:
+        _finite(self, "b_r_rate_v_s")
+        _finite(self, "b_l_rate_v_s")
+        _finite(self, "b_r_target_v", lo=0.0, hi=_BR_MAX_V, optional=True)
+        _finite(self, "b_l_target_v", lo=_BL_MIN_V, hi=0.0, optional=True)
+        _finite(self, "ramp_s", lo=0.0, lo_open=True, optional=True)
+        targets = self.b_r_target_v is not None or self.b_l_target_v is not None
+        rates = self.b_r_rate_v_s != 0.0 or self.b_l_rate_v_s != 0.0
+        if targets and rates:
+            raise _bad(self, "b_r_rate_v_s", "and b_l_rate_v_s cannot be given with targets")
+        if targets and self.ramp_s is None:
+            raise _bad(self, "ramp_s", "is needed with b_r_target_v / b_l_target_v")
+        if not targets and self.ramp_s is not None:
+            raise _bad(self, "ramp_s", "needs b_r_target_v and/or b_l_target_v")
+        if not targets and not rates:
+            raise _bad(self, "b_r_rate_v_s", "or b_l_rate_v_s (or a target) must be given")
+
+    def break_points(self, b_r0: float, b_l0: float, t_s: float) -> tuple[float, float]:
+        """(b_r, b_l) at run time t_s, from the healthy (b_r0, b_l0)."""
+        dt = max(0.0, t_s - self.start_s)
+        if self.ramp_s is not None:
+            s = min(1.0, dt / self.ramp_s)
+            b_r = b_r0 if self.b_r_target_v is None else b_r0 + (self.b_r_target_v - b_r0) * s
+            b_l = b_l0 if self.b_l_target_v is None else b_l0 + (self.b_l_target_v - b_l0) * s
+        else:
+            b_r = b_r0 + self.b_r_rate_v_s * dt
+            b_l = b_l0 + self.b_l_rate_v_s * dt
+        return min(max(b_r, 0.0), _BR_MAX_V), min(max(b_l, _BL_MIN_V), 0.0)
+
+    def modify(self, p: RigParams, healthy: RigParams, t_s: float) -> RigParams:
+        for i in self.axes:
+            dz0 = healthy.axis(i).deadzone
+            b_r, b_l = self.break_points(dz0.b_r_v, dz0.b_l_v, t_s)
+            ax = p.axis(i)
+            p = p.with_axis(i, replace(ax, deadzone=replace(ax.deadzone, b_r_v=b_r, b_l_v=b_l)))
+        return p
+
+
+# ---------------------------------------------------------------- supply faults
+
+
+@dataclass(frozen=True, kw_only=True)
+class SupplyDrop(PlantFault):
+    """Relief setting lowered: supply pressure at no flow = fraction x healthy, or p_supply_pa."""
+
+    kind: ClassVar[str] = "supply_drop"
+    fraction: float | None = None
+    p_supply_pa: float | None = None
+
+    def _check(self) -> None:
+        _finite(self, "fraction", lo=0.0, lo_open=True, hi=1.0, optional=True)
+        _finite(self, "p_supply_pa", lo=0.0, lo_open=True, optional=True)
+        if (self.fraction is None) == (self.p_supply_pa is None):
+            raise _bad(self, "fraction", "or p_supply_pa: give exactly one")
+
+    def relief_crack_pa(self, healthy: RigParams, axis: int) -> float:
+        sup = getattr(healthy, f"supply{axis}")
+        target = sup.p_max_pa * self.fraction if self.fraction is not None else self.p_supply_pa
+        assert target is not None
+        return float(target - sup.relief_override_pa)
+
+    def modify(self, p: RigParams, healthy: RigParams, t_s: float) -> RigParams:
+        for i in self.axes:
+            name = f"supply{i}"
+            crack = self.relief_crack_pa(healthy, i)
+            p = replace(p, **{name: replace(getattr(p, name), relief_crack_pa=crack)})
+        return p
+
+
+@dataclass(frozen=True, kw_only=True)
+class PumpTrip(PlantFault):
+    """Pump motor overload trip: the motor stops whatever its contactor."""
+
+    kind: ClassVar[str] = "pump_trip"
+    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+
+
+# ---------------------------------------------------------------- mechanical faults
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoadStep(PlantFault):
+    """External force force_n [N] on the rod, positive opposing extension."""
+
+    kind: ClassVar[str] = "load_step"
+    force_n: float
+
+    def _check(self) -> None:
+        _finite(self, "force_n")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CouplingChange(PlantFault):
+    """Stiffness [N/m] and damping [N s/m] of the mechanical coupling on y1 - y2."""
+
+    kind: ClassVar[str] = "coupling_change"
+    axis: int | str = "both"
+    stiffness_n_m: float
+    damping_n_s_m: float = 0.0
+
+    def _check(self) -> None:
+        if self.axis != "both":
+            raise _bad(
+                self, "axis", f'must be "both" (the coupling joins the rods), got {self.axis!r}'
+            )
+        _finite(self, "stiffness_n_m", lo=0.0, hi=MAX_COUPLING_STIFFNESS_N_M)
+        _finite(self, "damping_n_s_m", lo=0.0, hi=MAX_COUPLING_DAMPING_N_S_M)
+
+    def modify(self, p: RigParams, healthy: RigParams, t_s: float) -> RigParams:
+        return replace(p, coupling=CouplingParams(self.stiffness_n_m, self.damping_n_s_m))
+
+
+KINDS: dict[str, type[PlantFault]] = {
+    cls.kind: cls
+    for cls in (
+        SensorStuck,
+        SensorBias,
+        SensorDrift,
+        SensorNoise,
+        SensorSpike,
+        ValveStuck,
+        ValveSlow,
+        DeadzoneDrift,
+        SupplyDrop,
+        PumpTrip,
+        LoadStep,
+        CouplingChange,
+    )
+}
+_PARAM_KINDS = (ValveSlow, DeadzoneDrift, SupplyDrop, CouplingChange)  # via Rig.set_params
+_ParamFault = ValveSlow | DeadzoneDrift | SupplyDrop | CouplingChange
+_F = TypeVar("_F", bound=PlantFault)
+_NO_OVERLAP = _PARAM_KINDS  # state-setting: two at once on one axis would be ambiguous
+
+
+# ---------------------------------------------------------------- sensor path
+
+
+class _SensorPath:
+    """The faulty displacement sensor of one axis: (scan time, true position) -> output."""
+
+    def __init__(self, schedule: PlantFaultSchedule, axis: int, idx: tuple[int, ...]) -> None:
+        self._sched = schedule
+        self._axis = axis
+        self._faults = [(i, schedule.faults[i]) for i in idx]
+        self.offset_s = schedule._offset_s
+
+    def __call__(self, t_s: float, pos_m: float) -> float:
+        t = t_s - self.offset_s  # the scan's run time
+        sched = self._sched
+        y = pos_m
+        for i, f in self._faults:
+            if isinstance(f, SensorStuck) and f.active_at(t):
+                y = sched._stuck_pos[(i, self._axis)]
+                break
+        for i, f in self._faults:
+            if isinstance(f, SensorSpike) and f.end_s is None:
+                key = (i, self._axis)
+                if t >= f.start_s - _EPS_S and key not in sched._spike_done:
+                    sched._spike_done.add(key)
+                    y += f.spike_m
+                continue
+            if not f.active_at(t):
+                continue
+            if isinstance(f, SensorBias):
+                y += f.bias_m
+            elif isinstance(f, SensorDrift):
+                y += f.rate_m_s * (t - f.start_s)
+            elif isinstance(f, SensorNoise):
+                y += f.std_m * float(sched._rngs[(i, self._axis)].standard_normal())
+            elif isinstance(f, SensorSpike):
+                y += f.spike_m
+        return y
+
+
+# ---------------------------------------------------------------- schedule
+
+
+class PlantFaultSchedule:
+    """Timed plant faults switched on and off on one Station; see the module docstring."""
+
+    def __init__(self, faults: Iterable[PlantFault] = (), seed: int = 0) -> None:
+        self.faults: tuple[PlantFault, ...] = tuple(faults)
+        for i, f in enumerate(self.faults):
+            if not isinstance(f, PlantFault):
+                raise PlantFaultError(f"faults[{i}]: not a plant fault: {f!r}")
+        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+            raise PlantFaultError(f"seed must be an int >= 0, got {seed!r}")
+        self.seed = seed
+        self._check_overlaps()
+        self._station: Any = None
+        self._active: frozenset[int] = frozenset()
+        self._offset_s = 0.0
+        self._paths: dict[int, _SensorPath | None] = {1: None, 2: None}
+        self._sensor_idx: dict[int, tuple[int, ...]] = {1: (), 2: ()}
+        self._stuck_pos: dict[tuple[int, int], float] = {}
+        self._spike_done: set[tuple[int, int]] = set()
+        self._rngs: dict[tuple[int, int], np.random.Generator] = {
+            (i, a): np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(i, a)))
+            for i, f in enumerate(self.faults)
+            if isinstance(f, SensorNoise)
+            for a in f.axes
+        }
+        self._healthy_params: RigParams | None = None
+        self._healthy_load: dict[int, float] = {}
+        self._frozen = {1: False, 2: False}
+        self._tripped = {1: False, 2: False}
+
+    @classmethod
+    def from_mapping(
+        cls, entries: Sequence[Mapping[str, Any]], seed: int = 0, name: str = "faults"
+    ) -> PlantFaultSchedule:
+        """Build from TOML-like tables, e.g. {kind = "sensor_bias", axis = 1, start_s = 3.0,
+        end_s = 5.0, bias_m = 0.002}. Errors are one line naming `name[index]` and the key."""
+        if isinstance(entries, (str, bytes, Mapping)) or not isinstance(entries, Sequence):
+            raise PlantFaultError(f"{name}: must be a list of tables, got {type(entries).__name__}")
+        return cls([parse_fault(e, f"{name}[{i}]") for i, e in enumerate(entries)], seed=seed)
+
+    # ---- queries ----
+    def active(self, t_s: float) -> tuple[PlantFault, ...]:
+        """The faults active at run time t_s, in schedule order (for traces and reports)."""
+        return tuple(f for f in self.faults if f.active_at(t_s))
+
+    # ---- driving ----
+    def apply(self, station: Any, t_run_s: float) -> None:
+        """Put the station in the fault state of run time t_run_s (see the module docstring)."""
+        if not self.faults:
+            return
+        if self._station is None:
+            self._bind(station)
+        elif station is not self._station:
+            raise PlantFaultError("a PlantFaultSchedule drives one station: build one per run")
+        self._offset_s = station.t_s - t_run_s
+        now = frozenset(i for i, f in enumerate(self.faults) if f.active_at(t_run_s))
+        changed = now != self._active
+        started = now - self._active
+        self._active = now
+        for p in self._paths.values():
+            if p is not None:
+                p.offset_s = self._offset_s
+        if not changed and not any(isinstance(self.faults[i], DeadzoneDrift) for i in now):
+            return
+        if changed:
+            self._sensors(station, now, started)
+            self._valves_and_pumps(station, now)
+            self._loads(station, now)
+        self._params(station, now, t_run_s)
+
+    def _bind(self, station: Any) -> None:
+        for i, f in enumerate(self.faults):
+            if station.plant not in f.plants:
+                raise PlantFaultError(
+                    f"faults[{i}] {f.kind}: not modelled by the {station.plant!r} plant "
+                    f"(needs {' or '.join(f.plants)})"
+                )
+            if isinstance(f, SupplyDrop):
+                for a in f.axes:
+                    if f.relief_crack_pa(station.rig.params, a) <= 0.0:
+                        over = getattr(station.rig.params, f"supply{a}").relief_override_pa
+                        raise PlantFaultError(
+                            f"faults[{i}] supply_drop: the supply pressure must stay above the "
+                            f"relief valve's override ({over:g} Pa) on axis {a}"
+                        )
+        self._station = station
+
+    def _sensors(self, station: Any, now: frozenset[int], started: frozenset[int]) -> None:
+        for a in (1, 2):
+            idx = tuple(
+                i
+                for i in sorted(now)
+                if isinstance(self.faults[i], _SENSOR_KINDS) and a in self.faults[i].axes
+            )
+            for i in idx:
+                if i in started and isinstance(self.faults[i], SensorStuck):
+                    self._stuck_pos[(i, a)] = float(station.rig.position_m(a))
+            if idx != self._sensor_idx[a]:
+                self._sensor_idx[a] = idx
+                path = _SensorPath(self, a, idx) if idx else None
+                self._paths[a] = path
+                station.set_position_fault(a, path)
+
+    def _valves_and_pumps(self, station: Any, now: frozenset[int]) -> None:
+        for a in (1, 2):
+            frozen = any(a in f.axes for f in self._of(now, ValveStuck))
+            if frozen != self._frozen[a]:
+                self._frozen[a] = frozen
+                station.rig.freeze_spool(a, frozen)
+            tripped = any(a in f.axes for f in self._of(now, PumpTrip))
+            if tripped != self._tripped[a]:
+                self._tripped[a] = tripped
+                station.set_pump_trip(a, tripped)
+
+    def _loads(self, station: Any, now: frozenset[int]) -> None:
+        for a in (1, 2):
+            steps = [f for f in self._of(now, LoadStep) if a in f.axes]
+            if steps:
+                if a not in self._healthy_load:
+                    self._healthy_load[a] = station.rig.load_force_n(a)
+                force = self._healthy_load[a] + math.fsum(f.force_n for f in steps)
+                station.rig.set_load_force(a, force)
+            elif a in self._healthy_load:
+                station.rig.set_load_force(a, self._healthy_load.pop(a))
+
+    def _of(self, now: frozenset[int], cls: type[_F]) -> list[_F]:
+        """The active faults of one kind, in schedule order."""
+        return [f for i in sorted(now) if isinstance(f := self.faults[i], cls)]
+
+    def _params(self, station: Any, now: frozenset[int], t_s: float) -> None:
+        active: list[_ParamFault] = [
+            f for i in sorted(now) if isinstance(f := self.faults[i], _PARAM_KINDS)
+        ]
+        if not active:
+            if self._healthy_params is not None:
+                station.rig.set_params(self._healthy_params)
+                self._healthy_params = None
+            return
+        if self._healthy_params is None:
+            self._healthy_params = station.rig.params
+        healthy = self._healthy_params
+        p = healthy
+        for f in active:
+            p = f.modify(p, healthy, t_s)
+        if p != station.rig.params:
+            station.rig.set_params(p)
+
+    def _check_overlaps(self) -> None:
+        for i, f in enumerate(self.faults):
+            for j in range(i + 1, len(self.faults)):
+                g = self.faults[j]
+                if type(f) is not type(g) or not isinstance(f, _NO_OVERLAP):
+                    continue
+                if not set(f.axes) & set(g.axes):
+                    continue
+                f_end = math.inf if f.end_s is None else f.end_s
+                g_end = math.inf if g.end_s is None else g.end_s
+                if f.start_s < g_end and g.start_s < f_end:
+                    raise PlantFaultError(
+                        f"faults[{i}] and faults[{j}] ({f.kind}) overlap in time on the same axis"
+                    )
+
+
+def parse_fault(entry: Mapping[str, Any], where: str = "fault") -> PlantFault:
+    """One TOML-like table -> a PlantFault; PlantFaultError names `where` and the key."""
+    if not isinstance(entry, Mapping):
+        raise PlantFaultError(f"{where}: must be a table, got {type(entry).__name__}")
+    known = ", ".join(sorted(KINDS))
+    if "kind" not in entry:
+        raise PlantFaultError(f"{where}: missing key 'kind' (one of {known})")
+    kind = entry["kind"]
+    cls = KINDS.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        raise PlantFaultError(f"{where}: unknown kind {kind!r} (one of {known})")
+    names = {f.name: f for f in fields(cls)}
+    for key in entry:
+        if key != "kind" and key not in names:
+            allowed = ", ".join(sorted(names))
+            raise PlantFaultError(f"{where} {kind}: unknown key {key!r} (allowed: {allowed})")
+    for n, f in names.items():
+        if n not in entry and f.default is MISSING and f.default_factory is MISSING:
+            raise PlantFaultError(f"{where} {kind}: missing key {n!r}")
+    try:
+        return cls(**{k: v for k, v in entry.items() if k != "kind"})
+    except PlantFaultError as e:
+        raise PlantFaultError(f"{where} {e}") from e
