@@ -28,6 +28,11 @@ def add_command(sub: Any) -> None:
     su.add_argument("--station", action="store_true",
                     help="no bus: supervise an in-process emulated station (a demo for OPC "
                          "clients; emulator and controller heartbeats are simulated)")
+    su.add_argument("--auto", default=None, metavar="PROFILE[:SECONDS]",
+                    help="operate one run unattended: sequence up, run the profile (for "
+                         "SECONDS if given), stop, exit; on FAULT/ESTOP stay safe until SIGTERM")
+    su.add_argument("--events", default=None, metavar="FILE",
+                    help="append state changes and latched alarms to FILE (JSON lines)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -36,5 +41,6 @@ def run(args: argparse.Namespace) -> int:
     cfg = process.load_process_config(args.config, {
         "transport": args.transport, "opcua_host": args.opcua_host,
         "opcua_port": args.opcua_port, "opcua_enabled": False if args.no_opcua else None,
+        "auto": args.auto, "events": args.events,
     })
     return process.main(cfg, station=args.station)

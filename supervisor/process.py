@@ -35,12 +35,27 @@ so it can live in the deployment's file)::
     [[supervisor.opcua.users]]
     name = "operator"
     password_sha256 = "..."     # sha256 hex of the password (or password = "...")
+    auto = "step:12"            # optional: operate a run unattended (below)
+    events = "events.jsonl"     # optional: state changes and alarms, one JSON line each
+
+``auto = "PROFILE[:SECONDS]"`` (``--auto``) is an operator script, what
+`twinrig experiment` and `twinrig faults` use: select the profile (with its
+duration replaced, if given), START through the sequence (pumps, pressure,
+amplifiers, profile) as each stage completes, wait for the profile to end
+(or for the controller to report STOPPING/STOPPED), STOP, and exit once OFF.
+On FAULT or ESTOP it stops operating and keeps the safe outputs, alarms
+latched, until SIGTERM (a person would look before pressing RESET).
+
+``events``: every state change and every newly latched alarm as a JSON line
+(``wall_s``, ``state``, ``tripped``, ``alarms``), flushed at once, so a test
+or a fault scenario can time the safety chain against the wall clock.
 """
 
 from __future__ import annotations
 
 import asyncio
 import dataclasses
+import json
 import logging
 import math
 import signal
@@ -75,6 +90,7 @@ from supervisor.opcua_server import OpcUaConfig, SupervisorOpcServer
 from supervisor.scan_loop import ScanLoop
 from supervisor.state_machine import (
     Command,
+    Profile,
     SupervisorOutputs,
     SupervisorParams,
     SupervisorStateMachine,
@@ -101,6 +117,9 @@ class SupervisorProcessConfig:
     opcua_enabled: bool = True
     sequence: SupervisorParams = field(default_factory=SupervisorParams)
     opcua: OpcUaConfig = field(default_factory=OpcUaConfig)
+    auto: str = ""
+    events: str = ""
+    source: str = "defaults"
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.heartbeat_s) and self.heartbeat_s > 0.0):
@@ -110,14 +129,15 @@ class SupervisorProcessConfig:
 
 
 _TOP_KEYS = {"transport", "dbc", "heartbeat_s", "do_every_scans", "opcua_enabled", "opcua",
-             "interlocks"}
+             "interlocks", "auto", "events"}
 _SEQ_KEYS = {f.name for f in dataclasses.fields(SupervisorParams)} - {"interlocks", "profiles"}
 
 
 def load_process_config(path: str | Path | None = None,
                         overrides: Mapping[str, Any] | None = None) -> SupervisorProcessConfig:
     """The ``[supervisor]`` table of ``path`` (if given) with ``overrides`` (``None`` = not
-    given) on top: ``transport``, ``opcua_port``, ``opcua_host``, ``opcua_enabled``."""
+    given) on top: ``transport``, ``opcua_port``, ``opcua_host``, ``opcua_enabled``,
+    ``auto``, ``events``."""
     source = "defaults"
     table: dict[str, Any] = {}
     base = Path.cwd()
@@ -149,6 +169,12 @@ def load_process_config(path: str | Path | None = None,
         interlocks = InterlockParams(**table.get("interlocks", {}))
         seq = SupervisorParams(interlocks=interlocks,
                                **{k: table[k] for k in _SEQ_KEYS if k in table})
+        auto = str(ov.get("auto", table.get("auto", "")))
+        if auto:
+            seq = _with_auto_profile(seq, auto)
+        events = str(ov.get("events", table.get("events", "")))
+        if events and not Path(events).is_absolute():
+            events = str((base if "events" not in ov else Path.cwd()) / events)
         dbc = str(table.get("dbc", DBC_PATH))
         if "dbc" in table and not Path(dbc).is_absolute():
             dbc = str(base / dbc)
@@ -161,9 +187,85 @@ def load_process_config(path: str | Path | None = None,
             opcua_enabled=opcua_enabled,
             sequence=seq,
             opcua=OpcUaConfig.from_mapping(opcua_table),
+            auto=auto.partition(":")[0], events=events, source=source,
         )
     except (TypeError, ValueError) as exc:
         raise SupervisorConfigError(f"{source}: [supervisor]: {exc}") from None
+
+
+def _with_auto_profile(seq: SupervisorParams, auto: str) -> SupervisorParams:
+    """``PROFILE[:SECONDS]``: the profile must exist; a duration replaces its own."""
+    name, _, secs = auto.partition(":")
+    prof = seq.profile(name)
+    if prof is None:
+        raise ValueError(f"auto: no profile {name!r} (profiles: "
+                         f"{', '.join(p.name for p in seq.profiles)})")
+    if not secs:
+        return seq
+    try:
+        duration = float(secs)
+    except ValueError:
+        raise ValueError(f"auto: {auto!r}: the duration must be seconds, e.g. step:12") from None
+    profiles = tuple(Profile(p.name, duration) if p.name == name else p for p in seq.profiles)
+    return dataclasses.replace(seq, profiles=profiles)
+
+
+# ---------------------------------------------------------------------------- the operator
+
+
+class EventWriter:
+    """State changes and newly latched alarms as JSON lines, flushed per line."""
+
+    def __init__(self, path: str) -> None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        self._fh = open(path, "a", buffering=1)  # noqa: SIM115 - closed by close()
+        self._state: SupervisorState | None = None
+
+    def on_scan(self, out: SupervisorOutputs) -> None:
+        if out.state == self._state and not out.tripped:
+            return
+        self._state = out.state
+        self._fh.write(json.dumps({"wall_s": time.time(), "process": "supervisor",
+                                   "event": "scan", "state": out.state.name,
+                                   "tripped": list(out.tripped),
+                                   "alarms": list(out.alarm_names), "phase": out.phase}) + "\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+async def operate(loop: ScanLoop, profile: str, stop: asyncio.Event,
+                  controller_done: Callable[[], bool] = lambda: False) -> str:
+    """The ``auto`` operator script (module docstring); returns how it ended."""
+    S = SupervisorState
+    await loop.submit(Command.select_profile(profile))
+    ran = False
+    while not stop.is_set():
+        await asyncio.sleep(loop.scan_s)
+        last = loop.last
+        if last is None:
+            continue
+        state = last.state
+        if state in (S.FAULT, S.ESTOP):
+            log.warning("supervisor: %s (%s): operator stops; alarms latched until reset",
+                        state.name, ", ".join(last.alarm_names) or "no alarm")
+            return state.name
+        if state is S.RUNNING:
+            ran = True
+            if controller_done():
+                await loop.submit(Command.stop())
+        elif state is S.READY and ran:
+            await loop.submit(Command.stop())
+        elif state in (S.OFF,) and ran:
+            stop.set()
+            return "done"
+        elif state in (S.OFF, S.PRESSURISED, S.READY) and last.phase != "enabling amplifiers":
+            res = await loop.submit(Command.start())
+            if not res.accepted and state is S.OFF:
+                log.warning("supervisor: START refused: %s", res.reason)
+                await asyncio.sleep(0.2)
+    return "stopped"
 
 
 # ---------------------------------------------------------------------------- the node
@@ -233,6 +335,10 @@ class BusSupervisor:
         elif isinstance(rec, DeadZoneEstimate):
             self._axis[rec.axis] = dataclasses.replace(self._axis[rec.axis], deadzone=rec.theta)
 
+    def controller_done(self) -> bool:
+        """The controller said it is stopping or stopped (its run is over)."""
+        return self.controller_state in (ProcessState.STOPPING, ProcessState.STOPPED)
+
     def latch_inputs(self, t_s: float) -> SupervisorInputs:
         ps = tuple(None if math.isnan(self._axis[a].supply_pa) else self._axis[a].supply_pa
                    for a in (1, 2))
@@ -301,20 +407,35 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: BusSupervisor | Sta
         if server is not None:
             await server.publish(out, target.inputs, target.telemetry(loop.timing()))
 
-    loop = ScanLoop(target.scan, cfg.sequence.scan_s, speed=1.0, on_scan=publish)
+    events = EventWriter(cfg.events) if cfg.events else None
+
+    async def publish_and_log(out: SupervisorOutputs) -> None:
+        if events is not None:
+            events.on_scan(out)
+        await publish(out)
+
+    loop = ScanLoop(target.scan, cfg.sequence.scan_s, speed=1.0, on_scan=publish_and_log)
     if cfg.opcua_enabled:
         server = SupervisorOpcServer(
             cfg.opcua, loop.submit, profiles=tuple(p.name for p in cfg.sequence.profiles),
             sync_error_limit_m=cfg.sequence.interlocks.sync_error_limit_m)
         await server.start()
+    operator: asyncio.Task[str] | None = None
     try:
         task = asyncio.create_task(loop.run(stop))
         if ready is not None:
             ready(target, loop, server)
+        if cfg.auto:
+            done = getattr(target, "controller_done", lambda: False)
+            operator = asyncio.create_task(operate(loop, cfg.auto, stop, done))
         await task
     finally:
+        if operator is not None:
+            operator.cancel()
         if server is not None:
             await server.stop()
+        if events is not None:
+            events.close()
 
 
 async def serve(cfg: SupervisorProcessConfig, bus: can.BusABC, stop: asyncio.Event,
@@ -378,8 +499,14 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
     if station:
         summary = asyncio.run(run(None))
     else:
+        from twinrig.faults.inject import load_for
+
+        faults = load_for("supervisor", cfg.source, cfg.dbc)
+        if faults is not None:  # the run clock: the supervisor's own start (it leads the sequence)
+            faults.clock.anchor(0.0)
         try:
-            bus = open_bus(cfg.transport)
+            bus = open_bus(cfg.transport, faults=None if faults is None else faults.bus_config,
+                           fault_clock=None if faults is None else faults.clock)
         except (can.CanError, ValueError) as exc:
             raise UserError(f"cannot open the bus {cfg.transport!r}: {exc}") from None
         try:

@@ -209,8 +209,9 @@ class Config:
         return Codec(self.bus.dbc)
 
 
-#: Tables of the same deployment file that other processes read (`twinrig supervisor`).
-_FOREIGN_TABLES = ("supervisor",)
+#: Tables of the same deployment file read elsewhere (`twinrig supervisor`; the fault
+#: injection of a `twinrig faults` run, twinrig.faults.inject).
+_FOREIGN_TABLES = ("supervisor", "faults")
 
 _SECTIONS: Mapping[str, type] = {"bus": BusConfig, "emulator": EmulatorConfig,
                                  "controller": ControllerConfig, "timing": TimingConfig,
