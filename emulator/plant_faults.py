@@ -13,8 +13,9 @@ alike; the same calls give the same run, in process or across the bus)::
 
     schedule = PlantFaultSchedule([SensorBias(axis=1, start_s=3.0, end_s=5.0, bias_m=0.002)],
                                   seed=seed)
-    # or, from a TOML array of tables:
-    schedule = PlantFaultSchedule.from_mapping(toml_doc["plant_faults"], seed=seed)
+    # or, from a TOML array of tables (errors name "plant_faults[i]" and the key):
+    schedule = PlantFaultSchedule.from_mapping(doc["plant_faults"], seed=seed,
+                                               name="plant_faults")
 
     for k in range(n_periods):            # one 5 ms control period per pass
         t_run = k * PERIOD_S              # the run's time of the station's present instant
@@ -28,11 +29,37 @@ Rule: call `apply(station, t)` whenever the station reaches the run time t,
 before the ADC sample of that instant is read out and before the station
 advances from t. Once per control period is the normal rate; once per 1 ms
 I/O tick also works (parameter faults then switch on the millisecond). In the
-emulator process that means: apply(t = 0) before the first samples are
-published, and after each period's ticks apply(t = (k + 1) * PERIOD_S) before
-`publish_samples`. t is the caller's: it must grow with the station's own
-clock (station.t_s - t is taken as the offset between the two clocks at each
-call, so sensor faults evaluate at each ADC scan's own time).
+lockstep emulator process that means: apply(t = 0) before the first samples
+are published, and in `lockstep_advance`, after the period's ticks,
+apply(t = (k + 1) * PERIOD_S) before `publish_samples` (the sample published
+then is the one the in-process loop reads at that t, so both runs see the
+same faults on the same samples). In realtime, once per `realtime_tick`
+before its ticks, t = (station.ticks - ticks at the run's start) * 1 ms. t is
+the caller's: it must advance with the station's own clock (station.t_s - t
+is taken at each call as the offset between the two, so sensor faults are
+evaluated at each ADC scan's own time).
+
+Keys of each kind (TOML / `from_mapping`; all take axis, start_s, end_s):
+
+    sensor_stuck     -
+    sensor_bias      bias_m
+    sensor_drift     rate_m_s
+    sensor_noise     std_m
+    sensor_spike     spike_m            (no end_s: one sample)
+    valve_stuck      -
+    valve_slow       factor             (>= 1)
+    deadzone_drift   b_r_rate_v_s, b_l_rate_v_s  or  b_r_target_v, b_l_target_v, ramp_s
+    supply_drop      fraction  or  p_supply_pa
+    pump_trip        -
+    load_step        force_n
+    coupling_change  stiffness_n_m, damping_n_s_m   (axis "both", the default)
+
+    [[plant_faults]]
+    kind = "sensor_bias"
+    axis = 1
+    start_s = 3.0
+    end_s = 5.0
+    bias_m = 0.002
 
 Timing: a fault is active for start_s <= t < end_s (times compare with 1 ns of
 slack, so k * 0.005 rounding never moves an event by a period): a fault with
@@ -55,7 +82,8 @@ What each fault does physically:
   - `SensorNoise`: + std_m * N(0, 1), seeded (schedule seed, fault, axis), a
     stream of its own so the DAQ's noise is unchanged.
   - `SensorSpike`: + spike_m on one sample (the first scan at or after
-    start_s that is read out) or, with end_s, on every scan before end_s.
+    start_s that is read out within the control period it is listed for, see
+    `SPIKE_LISTED_S`) or, with end_s, on every scan before end_s.
 * `ValveStuck`: the spool stays where it is and ignores its input (a jammed
   spool: an open one keeps the rod moving, a centred one keeps it stopped).
 * `ValveSlow`: spool time constant of Eq. (18) times `factor` (>= 1; silt).
@@ -104,6 +132,8 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 
 from emulator.params import CouplingParams, RigParams
+from emulator.rig import Rig
+from emulator.station import Station
 
 _EPS_S = 1e-9  # slack when comparing run times (k * 0.005 is not exact in binary)
 SPIKE_LISTED_S = 0.005  # a one-sample spike is listed by active() for one control period
@@ -152,7 +182,6 @@ class PlantFault:
     """Base of the timed plant faults: axis (1, 2 or "both"), start_s, end_s (None = to the end)."""
 
     kind: ClassVar[str] = "plant_fault"
-    both_axes_ok: ClassVar[bool] = True
     plants: ClassVar[tuple[str, ...]] = ("physics",)
 
     axis: int | str
@@ -161,10 +190,8 @@ class PlantFault:
 
     def __post_init__(self) -> None:
         a = self.axis
-        ok = (a in (1, 2) and not isinstance(a, bool)) or (a == "both" and self.both_axes_ok)
-        if not ok:
-            allowed = '1, 2 or "both"' if self.both_axes_ok else "1 or 2"
-            raise _bad(self, "axis", f"must be {allowed}, got {a!r}")
+        if not ((a in (1, 2) and not isinstance(a, bool)) or a == "both"):
+            raise _bad(self, "axis", f'must be 1, 2 or "both", got {a!r}')
         _finite(self, "start_s", lo=0.0)
         _finite(self, "end_s", optional=True)
         if self.end_s is not None and not self.end_s > self.start_s:
@@ -490,7 +517,7 @@ class PlantFaultSchedule:
             raise PlantFaultError(f"seed must be an int >= 0, got {seed!r}")
         self.seed = seed
         self._check_overlaps()
-        self._station: Any = None
+        self._station: Station | None = None
         self._active: frozenset[int] = frozenset()
         self._offset_s = 0.0
         self._paths: dict[int, _SensorPath | None] = {1: None, 2: None}
@@ -524,7 +551,7 @@ class PlantFaultSchedule:
         return tuple(f for f in self.faults if f.active_at(t_s))
 
     # ---- driving ----
-    def apply(self, station: Any, t_run_s: float) -> None:
+    def apply(self, station: Station, t_run_s: float) -> None:
         """Put the station in the fault state of run time t_run_s (see the module docstring)."""
         if not self.faults:
             return
@@ -548,7 +575,7 @@ class PlantFaultSchedule:
             self._loads(station, now)
         self._params(station, now, t_run_s)
 
-    def _bind(self, station: Any) -> None:
+    def _bind(self, station: Station) -> None:
         for i, f in enumerate(self.faults):
             if station.plant not in f.plants:
                 raise PlantFaultError(
@@ -565,7 +592,7 @@ class PlantFaultSchedule:
                         )
         self._station = station
 
-    def _sensors(self, station: Any, now: frozenset[int], started: frozenset[int]) -> None:
+    def _sensors(self, station: Station, now: frozenset[int], started: frozenset[int]) -> None:
         for a in (1, 2):
             idx = tuple(
                 i
@@ -581,33 +608,37 @@ class PlantFaultSchedule:
                 self._paths[a] = path
                 station.set_position_fault(a, path)
 
-    def _valves_and_pumps(self, station: Any, now: frozenset[int]) -> None:
+    def _valves_and_pumps(self, station: Station, now: frozenset[int]) -> None:
         for a in (1, 2):
             frozen = any(a in f.axes for f in self._of(now, ValveStuck))
             if frozen != self._frozen[a]:
                 self._frozen[a] = frozen
+                assert isinstance(station.rig, Rig)  # checked by _bind (physics plant only)
                 station.rig.freeze_spool(a, frozen)
             tripped = any(a in f.axes for f in self._of(now, PumpTrip))
             if tripped != self._tripped[a]:
                 self._tripped[a] = tripped
                 station.set_pump_trip(a, tripped)
 
-    def _loads(self, station: Any, now: frozenset[int]) -> None:
+    def _loads(self, station: Station, now: frozenset[int]) -> None:
+        rig = station.rig
+        if not isinstance(rig, Rig):  # no load faults on the arx plant (checked by _bind)
+            return
         for a in (1, 2):
             steps = [f for f in self._of(now, LoadStep) if a in f.axes]
             if steps:
                 if a not in self._healthy_load:
-                    self._healthy_load[a] = station.rig.load_force_n(a)
+                    self._healthy_load[a] = rig.load_force_n(a)
                 force = self._healthy_load[a] + math.fsum(f.force_n for f in steps)
-                station.rig.set_load_force(a, force)
+                rig.set_load_force(a, force)
             elif a in self._healthy_load:
-                station.rig.set_load_force(a, self._healthy_load.pop(a))
+                rig.set_load_force(a, self._healthy_load.pop(a))
 
     def _of(self, now: frozenset[int], cls: type[_F]) -> list[_F]:
         """The active faults of one kind, in schedule order."""
         return [f for i in sorted(now) if isinstance(f := self.faults[i], cls)]
 
-    def _params(self, station: Any, now: frozenset[int], t_s: float) -> None:
+    def _params(self, station: Station, now: frozenset[int], t_s: float) -> None:
         active: list[_ParamFault] = [
             f for i in sorted(now) if isinstance(f := self.faults[i], _PARAM_KINDS)
         ]

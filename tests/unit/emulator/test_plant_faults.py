@@ -28,6 +28,7 @@ from emulator.plant_faults import (
     ValveSlow,
     ValveStuck,
 )
+from emulator.rig import Rig
 from emulator.station import Station, StationParams
 
 PERIOD_S = 0.005
@@ -40,6 +41,11 @@ def _station(plant: str = "physics", noise: bool = True, **kw: Any) -> Station:
     if not noise:
         params = replace(params, daq=replace(params.daq, position=ChannelParams()))
     return Station(params, plant=plant, seed=0, start_pos_m=(0.05, 0.05), pressurised=True)
+
+
+def _rig(st: Station) -> Rig:
+    assert isinstance(st.rig, Rig)
+    return st.rig
 
 
 def _drive(
@@ -118,7 +124,7 @@ def test_empty_schedule_and_future_faults_are_bit_identical() -> None:
     runs = []
     for sched in (None, PlantFaultSchedule([], seed=0), PlantFaultSchedule(future, seed=0)):
         st = _station()
-        runs.append((p_loop(st, sched), st.rig.x.copy(), st.read_inputs()))
+        runs.append((p_loop(st, sched), _rig(st).x.copy(), st.read_inputs()))
     for counts, x, di in runs[1:]:
         assert counts == runs[0][0]
         assert np.array_equal(x, runs[0][1])
@@ -266,7 +272,7 @@ def test_deadzone_drift_moves_the_command_at_which_motion_starts() -> None:
     assert st.rig.params.axis1.deadzone.b_r_v == pytest.approx(2.8 + 0.8 * 0.095 / 0.2)
     _drive(st, sched, 0.5, 0.7, 3.3, 3.3)
     assert st.rig.params.axis1.deadzone.b_r_v == pytest.approx(3.6)  # and holds there
-    assert st.rig.u[0] == 0.0  # the spool command at 3.3 V: inside the band now
+    assert _rig(st).u[0] == 0.0  # the spool command at 3.3 V: inside the band now
     assert abs(_vel(st, sched, 1, 0.7, 1.2, 3.3)) < 1e-3  # no more than the rig's leakage creep
     assert _vel(st, sched, 1, 1.2, 1.5, 3.3) > 5e-3  # healthy break-point after end_s
 
@@ -350,11 +356,11 @@ def test_load_step_slows_extension() -> None:
     sched = PlantFaultSchedule([LoadStep(axis=1, start_s=0.3, end_s=0.7, force_n=4000.0)])
     v_before = _vel(st, sched, 1, 0.1, 0.3, 6.0)
     _drive(st, sched, 0.3, 0.4, 6.0, 6.0)
-    assert st.rig.load_force_n(1) == 4100.0  # added to the station's own load
+    assert _rig(st).load_force_n(1) == 4100.0  # added to the station's own load
     v_loaded = _vel(st, sched, 1, 0.4, 0.7, 6.0)
     assert v_loaded < 0.8 * v_before
     sched.apply(st, 0.7)
-    assert st.rig.load_force_n(1) == 100.0 and st.rig.load_force_n(2) == 0.0
+    assert _rig(st).load_force_n(1) == 100.0 and _rig(st).load_force_n(2) == 0.0
 
 
 def test_coupling_change_makes_y1_minus_y2_respond() -> None:
@@ -411,11 +417,11 @@ def test_everything_is_restored_when_the_faults_end() -> None:
     assert st.rig.params != st.params.rig and st.daq[0].pos_fault is not None
     assert not st.read_inputs().pump_running_2
     _drive(st, sched, 0.2, 0.305, 5.0, -5.0)
-    assert st.rig.u[4 + 1] == 1.0  # axis 2's motor contactor acts again: the motor runs up
+    assert _rig(st).u[4 + 1] == 1.0  # axis 2's motor contactor acts again: the motor runs up
     _drive(st, sched, 0.305, 0.7, 5.0, -5.0)
     assert st.rig.params == st.params.rig
     assert st.daq[0].pos_fault is None and st.daq[1].pos_fault is None
-    assert st.rig.load_force_n(1) == 0.0 and st.rig.load_force_n(2) == 0.0
+    assert _rig(st).load_force_n(1) == 0.0 and _rig(st).load_force_n(2) == 0.0
     assert st.read_inputs().pump_running_2
     assert st.truth(2).spool < 0.0  # the spool follows its command again
     assert sched.active(0.3) == ()
@@ -424,13 +430,14 @@ def test_everything_is_restored_when_the_faults_end() -> None:
 def test_apply_per_io_tick_switches_on_the_millisecond() -> None:
     st = _station()
     sched = PlantFaultSchedule([ValveStuck(axis=1, start_s=0.102)])
+    spool = []
     for k in range(110):
         sched.apply(st, k * 1e-3)
-        if k == 101:
-            assert not st.rig._spool_frozen[0]
-        if k == 102:
-            assert st.rig._spool_frozen[0]
+        spool.append(st.truth(1).spool)
+        st.write_dac(1, dac_code(6.0 if k < 95 else -6.0))  # the spool is on its way
         st.tick()
+    assert spool[101] != spool[102]
+    assert spool[102:] == [spool[102]] * 8
 
 
 # ---------------------------------------------------------------- construction, parsing
@@ -568,3 +575,32 @@ def test_schedule_level_errors() -> None:
         sched.apply(_station(), 0.005)
     with pytest.raises(PlantFaultError, match="seed"):
         PlantFaultSchedule([], seed=-1)
+
+
+def test_emulator_process_order_sees_the_same_faulty_samples() -> None:
+    """Lockstep emulator: ticks one by one, apply at the new period's t, then publish.
+
+    The same operations as the in-process loop (apply, read, write, advance), so the
+    samples, the one-sample spike included, are the same."""
+    faults: list[PlantFault] = [
+        SensorSpike(axis=1, start_s=0.1, spike_m=0.005),
+        SensorStuck(axis=2, start_s=0.15, end_s=0.25),
+        SensorNoise(axis=1, start_s=0.2, std_m=2e-4),
+        SensorDrift(axis=2, start_s=0.05, rate_m_s=0.02),
+        DeadzoneDrift(axis=1, start_s=0.0, b_r_rate_v_s=2.0),
+        LoadStep(axis=2, start_s=0.12, end_s=0.2, force_n=2000.0),
+    ]
+    _, ref = _logged(faults, 0.3, 5.0, 5.0)
+    st = _station()
+    sched = PlantFaultSchedule(faults, seed=3)
+    sched.apply(st, 0.0)
+    rows = []
+    for k in range(round(0.3 / PERIOD_S)):
+        c1, c2 = st.read_adc(1).pos_counts, st.read_adc(2).pos_counts  # publish_samples
+        rows.append((k * PERIOD_S, c1, c2, st.truth(1).pos_m, st.truth(2).pos_m))
+        st.write_dac(1, dac_code(5.0))
+        st.write_dac(2, dac_code(5.0))
+        for _ in range(TICKS):
+            st.tick()
+        sched.apply(st, (k + 1) * PERIOD_S)
+    assert np.array_equal(np.asarray(rows), ref)
