@@ -190,7 +190,7 @@ class PlantFault:
 
     def __post_init__(self) -> None:
         a = self.axis
-        if not ((a in (1, 2) and not isinstance(a, bool)) or a == "both"):
+        if not ((isinstance(a, int) and not isinstance(a, bool) and a in (1, 2)) or a == "both"):
             raise _bad(self, "axis", f'must be 1, 2 or "both", got {a!r}')
         _finite(self, "start_s", lo=0.0)
         _finite(self, "end_s", optional=True)
@@ -508,11 +508,15 @@ class _SensorPath:
 class PlantFaultSchedule:
     """Timed plant faults switched on and off on one Station; see the module docstring."""
 
-    def __init__(self, faults: Iterable[PlantFault] = (), seed: int = 0) -> None:
+    def __init__(
+        self, faults: Iterable[PlantFault] = (), seed: int = 0, *, name: str = "faults"
+    ) -> None:
+        """`name` is what error messages call the list (faults[0], ...)."""
         self.faults: tuple[PlantFault, ...] = tuple(faults)
+        self.name = name
         for i, f in enumerate(self.faults):
             if not isinstance(f, PlantFault):
-                raise PlantFaultError(f"faults[{i}]: not a plant fault: {f!r}")
+                raise PlantFaultError(f"{name}[{i}]: not a plant fault: {f!r}")
         if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise PlantFaultError(f"seed must be an int >= 0, got {seed!r}")
         self.seed = seed
@@ -543,7 +547,8 @@ class PlantFaultSchedule:
         end_s = 5.0, bias_m = 0.002}. Errors are one line naming `name[index]` and the key."""
         if isinstance(entries, (str, bytes, Mapping)) or not isinstance(entries, Sequence):
             raise PlantFaultError(f"{name}: must be a list of tables, got {type(entries).__name__}")
-        return cls([parse_fault(e, f"{name}[{i}]") for i, e in enumerate(entries)], seed=seed)
+        faults = [parse_fault(e, f"{name}[{i}]") for i, e in enumerate(entries)]
+        return cls(faults, seed=seed, name=name)
 
     # ---- queries ----
     def active(self, t_s: float) -> tuple[PlantFault, ...]:
@@ -579,7 +584,7 @@ class PlantFaultSchedule:
         for i, f in enumerate(self.faults):
             if station.plant not in f.plants:
                 raise PlantFaultError(
-                    f"faults[{i}] {f.kind}: not modelled by the {station.plant!r} plant "
+                    f"{self.name}[{i}] {f.kind}: not modelled by the {station.plant!r} plant "
                     f"(needs {' or '.join(f.plants)})"
                 )
             if isinstance(f, SupplyDrop):
@@ -587,8 +592,8 @@ class PlantFaultSchedule:
                     if f.relief_crack_pa(station.rig.params, a) <= 0.0:
                         over = getattr(station.rig.params, f"supply{a}").relief_override_pa
                         raise PlantFaultError(
-                            f"faults[{i}] supply_drop: the supply pressure must stay above the "
-                            f"relief valve's override ({over:g} Pa) on axis {a}"
+                            f"{self.name}[{i}] supply_drop: the supply pressure must stay "
+                            f"above the relief valve's override ({over:g} Pa) on axis {a}"
                         )
         self._station = station
 
@@ -668,7 +673,8 @@ class PlantFaultSchedule:
                 g_end = math.inf if g.end_s is None else g.end_s
                 if f.start_s < g_end and g.start_s < f_end:
                     raise PlantFaultError(
-                        f"faults[{i}] and faults[{j}] ({f.kind}) overlap in time on the same axis"
+                        f"{self.name}[{i}] and {self.name}[{j}] ({f.kind}) overlap in time "
+                        "on the same axis"
                     )
 
 

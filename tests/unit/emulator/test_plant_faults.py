@@ -9,9 +9,12 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as hst
 
 from emulator.daq import POS_LSB_M, ChannelParams, dac_code, position_from_counts
 from emulator.plant_faults import (
+    KINDS,
     CouplingChange,
     DeadzoneDrift,
     LoadStep,
@@ -457,6 +460,10 @@ def test_from_mapping_builds_and_round_trips() -> None:
     assert isinstance(sched.faults[1].start_s, float)
     again = PlantFaultSchedule.from_mapping([f.as_mapping() for f in sched.faults])
     assert again.faults == sched.faults
+    with pytest.raises(PlantFaultError, match=r"^plant_faults\[0\] pump_trip: unknown key 'at'"):
+        PlantFaultSchedule.from_mapping(
+            [{"kind": "pump_trip", "axis": 1, "at": 1.0}], name="plant_faults"
+        )
 
 
 @pytest.mark.parametrize(
@@ -487,6 +494,10 @@ def test_from_mapping_builds_and_round_trips() -> None:
         (
             {"kind": "sensor_bias", "axis": 3, "start_s": 0.0, "bias_m": 1e-3},
             r"faults\[1\] sensor_bias: axis must be 1, 2 or \"both\", got 3",
+        ),
+        (
+            {"kind": "pump_trip", "axis": 1.0, "start_s": 0.0},
+            r"faults\[1\] pump_trip: axis must be 1, 2 or \"both\", got 1.0",
         ),
         ({"kind": "pump_trip", "axis": 1, "start_s": -1.0}, r"pump_trip: start_s must be >= 0"),
         (
@@ -604,3 +615,53 @@ def test_emulator_process_order_sees_the_same_faulty_samples() -> None:
             st.tick()
         sched.apply(st, (k + 1) * PERIOD_S)
     assert np.array_equal(np.asarray(rows), ref)
+
+
+_VALUES = hst.one_of(
+    hst.none(),
+    hst.booleans(),
+    hst.integers(-3, 3),
+    hst.floats(allow_nan=True, allow_infinity=True),
+    hst.sampled_from(["both", "1", ""]),
+    hst.lists(hst.integers(), max_size=2),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    kind=hst.sampled_from([*KINDS, "nope", 3]),
+    entry=hst.dictionaries(
+        hst.sampled_from(
+            [
+                "axis",
+                "start_s",
+                "end_s",
+                "bias_m",
+                "rate_m_s",
+                "std_m",
+                "spike_m",
+                "factor",
+                "b_r_rate_v_s",
+                "b_l_target_v",
+                "ramp_s",
+                "fraction",
+                "p_supply_pa",
+                "force_n",
+                "stiffness_n_m",
+                "damping_n_s_m",
+                "extra",
+            ]
+        ),
+        _VALUES,
+        max_size=6,
+    ),
+)
+def test_parser_never_fails_otherwise(kind: object, entry: dict[str, object]) -> None:
+    """Any table gives a fault that round-trips, or one PlantFaultError line."""
+    try:
+        sched = PlantFaultSchedule.from_mapping([{"kind": kind, **entry}])
+    except PlantFaultError as e:
+        assert "\n" not in str(e) and str(e).startswith("faults[0]")
+        return
+    (f,) = sched.faults
+    assert PlantFaultSchedule.from_mapping([f.as_mapping()]).faults == (f,)
