@@ -60,7 +60,12 @@ def test_a_crashed_child_stops_the_other_and_fails_clearly(tmp_path: Path, victi
 def test_ctrl_c_stops_both_children_and_keeps_partial_results(tmp_path: Path) -> None:
     p, pids = _start(tmp_path)
     with reaped(p):
-        time.sleep(0.5)
+        # realtime runs are sequenced by the supervisor: wait for the first periods
+        trace = tmp_path / "out" / "trace.csv"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and (
+                not trace.exists() or len(trace.read_text().splitlines()) < 3):
+            time.sleep(0.1)
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=30)
         assert p.returncode == 130, err

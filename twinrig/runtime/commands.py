@@ -115,6 +115,10 @@ def add_commands(sub: Any) -> None:
     ex.add_argument("--identify", choices=("inprocess", "bus"), default="inprocess",
                     help="identify the emulated rig in this process (default; same models) or "
                          "over the bus: emulator + controller --identify-axis, per axis")
+    ex.add_argument("--supervisor", action=argparse.BooleanOptionalAction, default=None,
+                    help="sequence the run by the supervisor (pumps, pressure, amplifiers, "
+                         "profile, stop) as an operator would; default: on for realtime "
+                         "(lockstep starts the rig pressurised: the PLC scans on the wall clock)")
     ex.add_argument("--record", default=None,
                     help="record the bus to this file (.blf or .log, candump format)")
     ex.add_argument("--out", default=None, help="output folder (default out/<scenario>_<sync>_bus)")
@@ -176,8 +180,12 @@ def run(args: argparse.Namespace) -> int:
             return controller_proc.main(cfg)
         from twinrig.runtime import orchestrate
 
+        supervised = args.supervisor
+        if supervised is None:
+            supervised = cfg.controller.clock == "realtime"
         return orchestrate.main(cfg, args.out, clock_given=args.clock is not None,
-                                record=args.record, identify=args.identify)
+                                record=args.record, identify=args.identify,
+                                supervisor=supervised)
     except can.CanInitializationError as exc:
         raise UserError(f"cannot open the bus: {exc}") from None
     except RuntimeFailure as exc:

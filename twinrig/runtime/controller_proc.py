@@ -35,8 +35,9 @@ scenario (:class:`IdentifyCore`: 7 V step for 1.5 s on axis N, FFRLS) over
 the bus and writes ``identify.json``: on a real rig, do it once and put the
 models in the deployment's config.
 
-Safety chain (each period, both clocks; ``fault_bits``): samples stale for
-two periods or more in a row (``FAULT_STALE``), more than
+Safety chain (each period, both clocks; ``fault_bits``): a stale period
+always commands 0 V (above); stale for ``STALE_FAULT_PERIODS`` in a row
+(50 ms: not a scheduling hiccup of a loaded host) is ``FAULT_STALE``; more than
 ``MAX_BAD_FRAMES_PER_S`` rejected frames of the ids it reads in the last
 second (``FAULT_DECODE``: corrupted ADC frames, not foreign traffic on other
 ids), a position outside ``POSITION_RANGE_M`` (``FAULT_POSITION``, latched
@@ -103,6 +104,8 @@ FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
                FAULT_POSITION: "position out of range"}
 #: Rejected frames of the controller's own input ids per second above which it holds 0 V.
 MAX_BAD_FRAMES_PER_S = 200
+#: Consecutive stale periods that make a fault (each one commands 0 V anyway).
+STALE_FAULT_PERIODS = 10
 #: Plausible positions (m): the sensor spans 0..200 mm, the rods stop at 0 and the stroke.
 POSITION_RANGE_M = (-0.002, 0.202)
 LAW_COLUMNS = ("t_s", "r_m", "r_ref_m", "y1_m", "y2_m", "v1_v", "v2_v", "u_e_v", "u_c1_v",
@@ -580,7 +583,7 @@ class Session:
         now = time.monotonic()
         self._stale_run = self._stale_run + 1 if stale else 0
         bits = self._latched_bits
-        if self._stale_run >= 2:
+        if self._stale_run >= STALE_FAULT_PERIODS:
             bits |= FAULT_STALE
         new_bad = self.io.rejected - self._rejected_seen
         self._rejected_seen = self.io.rejected

@@ -251,7 +251,8 @@ class EmulatorNode:
         a1, a2 = self.applied_tick_lo
         if a1 == a2 != self._truth_tick_lo:  # both commands of a period are in
             self._truth_tick_lo = a1
-            self._truth_row(self._unwrap(a1))
+            if a1 < HOLD_TICK:  # not the 0 V hold before a supervised run
+                self._truth_row(self._unwrap(a1))
         self._latched.clear()
         if self.faults is not None:
             self.apply_plant_faults()

@@ -24,6 +24,16 @@
    the other; the message names it, its exit code and its last log line;
    the exit code is 1. Ctrl-C / SIGTERM: both children get SIGTERM (the
    controller commands 0 V and writes what it has), exit code 130.
+   With ``supervisor`` (``--supervisor``; realtime only: the PLC scans on
+   the wall clock), a third child, ``twinrig supervisor --auto``, sequences
+   the rig as an operator would: the emulator starts depressurised
+   (``[emulator] pressurised = false``), the controller holds 0 V until
+   HB_SUPERVISOR says RUNNING (``[controller] start = "supervisor"``), the
+   supervisor starts the pumps, waits for pressure, enables the amplifiers,
+   runs the profile, and stops once the controller is done. The run's whole
+   config goes to ``<out>/run.toml`` (:mod:`twinrig.runtime.runconfig`) and
+   every child reads it; the supervisor's state changes and alarms go to
+   ``<out>/events_supervisor.jsonl``.
 5. Results in ``--out``: the controller's ``trace.csv`` with the emulator's
    truth columns joined on the tick (``y1_true_m``, pressures, valve inputs:
    the columns of `twinrig simulate`, in its order, then the runtime's),
@@ -47,7 +57,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
@@ -264,14 +274,14 @@ def child_argv(cfg: Config, which: str, url: str, out: Path, ident: Path | None,
 
 def main(cfg: Config, out: str | None, clock_given: bool = False, *,
          record: str | None = None, identify: str = "inprocess",
-         log: TextIO = sys.stderr) -> int:
+         log: TextIO = sys.stderr, supervisor: bool = False) -> int:
     """`twinrig experiment`: run, print the one-line summary; 130 on Ctrl-C."""
     c = cfg.controller
     out_dir = Path(out or f"out/experiment/{c.scenario}_{c.sync}")
     t0 = time.monotonic()
     try:
         m = run_experiment(cfg, out_dir, clock_given=clock_given, record=record,
-                           identify=identify, log=log)
+                           identify=identify, log=log, supervisor=supervisor)
     except Interrupted:
         log.write("twinrig experiment: interrupted; stopped the controller and the emulator\n")
         return 130
@@ -287,9 +297,35 @@ def main(cfg: Config, out: str | None, clock_given: bool = False, *,
     return 0
 
 
+@dataclass(frozen=True)
+class Action:
+    """A process fault the orchestrator performs: ``kill`` (SIGKILL) or ``restart``
+    (SIGKILL, then a fresh controller ``down_s`` later), at run time ``at_s``."""
+
+    kind: str
+    process: str
+    at_s: float
+    down_s: float = 0.0
+
+
+@dataclass
+class RunOutcome:
+    """What happened to the children (for callers that expect some to die)."""
+
+    codes: dict[str, int | None] = field(default_factory=dict)
+    emulator_stats: dict[str, int] = field(default_factory=dict)
+    run0_wall_s: float | None = None
+    performed: list[dict[str, Any]] = field(default_factory=list)
+    restarted_out: Path | None = None
+
+
+SUPERVISOR_MARGIN_S = 1.0  # the profile outlasts the controller's run: it stops first
+SUPERVISOR_EXIT_S = 3.0  # after the run: STOP, pumps and amplifiers off, OFF, exit
+
+
 def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
                    record: str | None = None, identify: str = "inprocess",
-                   log: TextIO = sys.stderr) -> dict[str, Any]:
+                   log: TextIO = sys.stderr, supervisor: bool = False) -> dict[str, Any]:
     """One experiment across the processes (see the module docstring); returns
     the completed metrics.json. Raises :class:`UserError` (bad settings),
     :class:`RuntimeFailure` (a child failed) or :class:`Interrupted`
@@ -299,6 +335,10 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
     if not clock_given and c.clock != e.clock:
         raise UserError(f"{cfg.source}: [emulator] clock {e.clock!r} and [controller] clock "
                         f"{c.clock!r} differ; an experiment runs both on one clock")
+    if supervisor and c.clock != "realtime":
+        raise UserError("--supervisor needs --clock realtime: the supervisor's PLC scan runs on "
+                        "the wall clock (a lockstep run starts the emulator pressurised, in "
+                        "the state the sequence ends in)")
     transports(cfg)  # refuse a bad transport before anything starts
     out_dir = prepare_dir(out_dir)
     for stale in ("metrics.json", "trace.csv", "emulator_trace.csv", "run.png", "deadzone.png"):
@@ -318,18 +358,196 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
             ident_path, ident = identify_over_bus(cfg, out_dir, log)
         else:
             ident_path, ident = thetas(cfg, out_dir, log)
-        em_url, co_url = transports(cfg)
-        emulator = Child("emulator", child_argv(cfg, "emulator", em_url, out_dir, ident_path),
-                         out_dir / "emulator.log")
-        controller = Child("controller",
-                           child_argv(cfg, "controller", co_url, out_dir, ident_path),
-                           out_dir / "controller.log")
-        log.write(f"[experiment] {c.scenario}/{c.sync}: {c.clock} over {cfg.bus.transport}\n")
-        run_pair(cfg, emulator, controller, log, record=record, record_url=co_url)
+        if supervisor:
+            cfg = supervised_config(cfg, out_dir)
+            log.write(f"[experiment] {c.scenario}/{c.sync}: realtime over {cfg.bus.transport}, "
+                      f"sequenced by the supervisor\n")
+            outcome = run_processes(cfg, out_dir, ident_path, log, supervisor=True,
+                                    record=record)
+            bad = {n: code for n, code in outcome.codes.items() if code not in (0, None)}
+            if bad:
+                name, code = next(iter(bad.items()))
+                raise RuntimeFailure(f"{name} exited with code {code}")
+            stats = outcome.emulator_stats
+        else:
+            em_url, co_url = transports(cfg)
+            emulator = Child("emulator", child_argv(cfg, "emulator", em_url, out_dir,
+                                                    ident_path), out_dir / "emulator.log")
+            controller = Child("controller",
+                               child_argv(cfg, "controller", co_url, out_dir, ident_path),
+                               out_dir / "controller.log")
+            log.write(f"[experiment] {c.scenario}/{c.sync}: {c.clock} over "
+                      f"{cfg.bus.transport}\n")
+            run_pair(cfg, emulator, controller, log, record=record, record_url=co_url)
+            stats = emulator.stopped_line()
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
-    return collect(cfg, out_dir, ident, emulator.stopped_line())
+    m = collect(cfg, out_dir, ident, stats)
+    if supervisor:
+        from twinrig.faults.inject import read_events
+
+        states = [ev["state"] for ev in read_events(out_dir / "events_supervisor.jsonl")]
+        m["supervisor"] = {"states": [s for i, s in enumerate(states)
+                                      if i == 0 or s != states[i - 1]]}
+        write_json(out_dir / "metrics.json", m)
+    return m
+
+
+def run_duration_s(cfg: Config) -> float:
+    """The controller's run length: ``duration_s`` or the scenario's own."""
+    from controller.trajectories import by_name
+
+    c = cfg.controller
+    return c.duration_s if c.duration_s > 0.0 else by_name(c.scenario).duration_s
+
+
+def supervised_config(cfg: Config, out_dir: Path,
+                      extra: dict[str, dict[str, Any]] | None = None) -> Config:
+    """``<out>/run.toml``: the emulator depressurised, the controller gated by the
+    supervisor, the supervisor's operator script and event log (module docstring)."""
+    from twinrig.runtime.runconfig import write_run_config
+
+    run_s = run_duration_s(cfg)
+    cfg = replace(cfg, emulator=replace(cfg.emulator, pressurised=False),
+                  controller=replace(cfg.controller, start="supervisor"))
+    tables: dict[str, dict[str, Any]] = {
+        "supervisor": {"auto": f"{cfg.controller.scenario}:{run_s + SUPERVISOR_MARGIN_S:g}",
+                       "events": str((out_dir / "events_supervisor.jsonl").resolve()),
+                       "opcua_enabled": False}}
+    for name, t in (extra or {}).items():
+        tables[name] = {**tables.get(name, {}), **t}
+    return write_run_config(cfg, out_dir / "run.toml", tables)
+
+
+def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
+                  supervisor: bool = False, actions: Sequence[Action] = (),
+                  record: str | None = None) -> RunOutcome:
+    """Emulator, controller (and supervisor): start in that order, each up to its
+    READY line; perform ``actions`` on the run clock (period 0 = the controller's
+    ``RUN`` line); until the controller (or its restart) exits; stop the rest.
+    Children that die are recorded, not raised (the caller decides); a child that
+    is not ready, or Ctrl-C, raises as :func:`run_pair` does. No child is left."""
+    em_url, co_url = transports(cfg)
+    env = dict(os.environ)
+    env["PYTHONUNBUFFERED"] = "1"
+    emulator = Child("emulator", child_argv(cfg, "emulator", em_url, out_dir, ident_path),
+                     out_dir / "emulator.log")
+    controller = Child("controller", child_argv(cfg, "controller", co_url, out_dir, ident_path),
+                       out_dir / "controller.log")
+    children = [emulator, controller]
+    if supervisor:
+        argv = [sys.executable, "-m", "twinrig.cli", "supervisor", "--config", cfg.source,
+                "--transport", co_url]
+        children.append(Child("supervisor", argv, out_dir / "supervisor.log"))
+    outcome = RunOutcome()
+    recorder = None
+    pending = sorted(actions, key=lambda a: a.at_s)
+    restart_at: tuple[float, Action] | None = None
+    current = controller
+    try:
+        try:
+            for ch in children:
+                ch.start(env)
+                ch.wait_ready(cfg.timing.ready_timeout_s + 30.0)
+                assert ch.proc is not None
+                log.write(f"[experiment] {ch.name} ready (pid {ch.proc.pid})\n")
+                log.flush()
+                if ch is emulator and record is not None:
+                    recorder = _recorder(record, co_url)
+            by_name = {ch.name: ch for ch in children}
+            while True:
+                if outcome.run0_wall_s is None:
+                    outcome.run0_wall_s = _run_line(current)
+                now = time.time()
+                t_run = None if outcome.run0_wall_s is None else now - outcome.run0_wall_s
+                while pending and t_run is not None and t_run >= pending[0].at_s:
+                    a = pending.pop(0)
+                    victim = by_name[a.process]
+                    if victim.proc is not None and victim.poll() is None:
+                        with contextlib.suppress(ProcessLookupError):
+                            os.killpg(victim.proc.pid, signal.SIGKILL)
+                    done = {"action": "kill", "process": a.process, "at_s": a.at_s,
+                            "wall_s": time.time(), "t_run_s": time.time() - outcome.run0_wall_s}
+                    outcome.performed.append(done)
+                    log.write(f"[experiment] killed the {a.process} (SIGKILL) at "
+                              f"{done['t_run_s']:.3f} s\n")
+                    if a.kind == "restart":
+                        restart_at = (time.time() + a.down_s, a)
+                if restart_at is not None and time.time() >= restart_at[0]:
+                    a = restart_at[1]
+                    restart_at = None
+                    folder = prepare_dir(out_dir / "restarted")
+                    rest_s = max(run_duration_s(cfg) - a.at_s - a.down_s, 0.5)
+                    r_cfg = replace(cfg, controller=replace(cfg.controller, duration_s=rest_s))
+                    argv = child_argv(r_cfg, "controller", co_url, folder, ident_path)
+                    argv[argv.index("--out") + 1] = str(folder)
+                    if "--duration" in argv:
+                        argv[argv.index("--duration") + 1] = repr(rest_s)
+                    else:
+                        argv += ["--duration", repr(rest_s)]
+                    current = Child("controller", argv, folder / "controller.log")
+                    controller.close()
+                    current.start(env)
+                    current.wait_ready(cfg.timing.ready_timeout_s + 30.0)
+                    children.append(current)
+                    by_name["controller"] = current
+                    outcome.restarted_out = folder
+                    outcome.performed.append({"action": "restart", "process": "controller",
+                                              "wall_s": time.time()})
+                    log.write(f"[experiment] restarted the controller ({rest_s:g} s run)\n")
+                code = current.poll()
+                if code is not None and restart_at is None and not (
+                        pending and current is controller and code == -signal.SIGKILL):
+                    break
+                ecode = emulator.poll()
+                if ecode is not None and not any(a.process == "emulator"
+                                                 for a in outcome.performed):
+                    raise RuntimeFailure(f"emulator exited unexpectedly with code {ecode}"
+                                         f"{emulator.last_words()}")
+                if ecode is not None and current.poll() is None:
+                    # the emulator was killed: the controller sees stale samples and ends
+                    # its run (or is stopped by the caller's timeout)
+                    pass
+                time.sleep(0.02)
+        except (Interrupted, RuntimeFailure):
+            for ch in reversed(children):
+                ch.stop()
+            raise
+        for ch in reversed(children):
+            if ch is current or ch is controller:
+                continue
+            if ch.name == "supervisor" and ch.proc is not None:
+                # its operator script stops the sequence and exits once OFF
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    ch.proc.wait(SUPERVISOR_EXIT_S)
+            code = ch.stop()
+            outcome.codes[ch.name] = code
+        for ch in (controller, current):
+            ch.close()
+        outcome.codes["controller"] = controller.poll()
+        if current is not controller:
+            outcome.codes["controller (restarted)"] = current.poll()
+        outcome.emulator_stats = emulator.stopped_line()
+    finally:
+        if recorder is not None:
+            recorder.stop()
+            log.write(f"[experiment] recorded {recorder.frames} frames to {record}\n")
+        for ch in children:
+            if ch.poll() is None:
+                ch.stop(grace_s=1.0)
+    return outcome
+
+
+def _run_line(child: Child) -> float | None:
+    """The wall time of the controller's period 0, once it printed ``RUN``."""
+    for line in child.stdout:
+        if line.startswith("RUN controller"):
+            for item in line.split()[2:]:
+                key, _, value = item.partition("=")
+                if key == "wall_s":
+                    return float(value)
+    return None
 
 
 def run_pair(cfg: Config, emulator: Child, controller: Child, log: TextIO, *,

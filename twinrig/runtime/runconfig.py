@@ -44,9 +44,8 @@ def dumps(doc: Mapping[str, Any]) -> str:
     def table(prefix: str, t: Mapping[str, Any]) -> None:
         subs = []
         for k, v in t.items():
-            if isinstance(v, Mapping):
-                subs.append((k, v))
-            elif isinstance(v, (list, tuple)) and v and all(isinstance(x, Mapping) for x in v):
+            tables = isinstance(v, (list, tuple)) and v and all(isinstance(x, Mapping) for x in v)
+            if isinstance(v, Mapping) or tables:
                 subs.append((k, v))
             elif v is not None:
                 lines.append(f"{k} = {_scalar(v)}")
