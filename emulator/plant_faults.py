@@ -25,19 +25,18 @@ alike; the same calls give the same run, in process or across the bus)::
         station.advance_ticks(5)          # 3. advance to t_run + 5 ms
         trace_row(..., schedule.active(t_run))
 
-Rule: call `apply(station, t)` whenever the station reaches the run time t,
-before the ADC sample of that instant is read out and before the station
-advances from t. Once per control period is the normal rate; once per 1 ms
-I/O tick also works (parameter faults then switch on the millisecond). In the
-lockstep emulator process that means: apply(t = 0) before the first samples
-are published, and in `lockstep_advance`, after the period's ticks,
-apply(t = (k + 1) * PERIOD_S) before `publish_samples` (the sample published
-then is the one the in-process loop reads at that t, so both runs see the
-same faults on the same samples). In realtime, once per `realtime_tick`
-before its ticks, t = (station.ticks - ticks at the run's start) * 1 ms. t is
-the caller's: it must advance with the station's own clock (station.t_s - t
-is taken at each call as the offset between the two, so sensor faults are
-evaluated at each ADC scan's own time).
+Rule: call `apply(station, t)` whenever the station is at run time t and
+before it advances from t; once per control period is the normal rate, once
+per 1 ms I/O tick also works (valve, supply, load and coupling faults then
+switch on the millisecond). Whether the ADC sample of t is read before or
+after apply(t) does not matter: sensor faults are installed at the first
+apply and act by each ADC scan's own time (station.t_s - t, taken at each
+call, is the offset between the two clocks), so the in-process loop (apply,
+read, write, advance) and the lockstep emulator (publish the samples, then
+in `lockstep_advance` apply, then the ticks) put the same faults on the same
+samples. The one exception: scans read before the first apply (the t = 0
+sample in the emulator's order) see no fault. In realtime, once per
+`realtime_tick` before its ticks. t must advance with the station's clock.
 
 Keys of each kind (TOML / `from_mapping`; all take axis, start_s, end_s):
 
@@ -76,13 +75,14 @@ What each fault does physically:
   channels stay healthy. They apply to the ADC scans taken (scan time) at or
   after start_s and before end_s. Several on one sensor combine: a stuck
   sensor replaces the position, then biases, drifts, noises and spikes add.
-  - `SensorStuck`: output frozen at the position at start (the rod may move).
+  - `SensorStuck`: output frozen at its value at start (the first scan at or
+    after start_s), while the rod may move on.
   - `SensorBias`: + bias_m.
   - `SensorDrift`: + rate_m_s * (t - start_s).
   - `SensorNoise`: + std_m * N(0, 1), seeded (schedule seed, fault, axis), a
     stream of its own so the DAQ's noise is unchanged.
   - `SensorSpike`: + spike_m on one sample (the first scan at or after
-    start_s that is read out within the control period it is listed for, see
+    start_s that is read out; `active()` lists it for one control period,
     `SPIKE_LISTED_S`) or, with end_s, on every scan before end_s.
 * `ValveStuck`: the spool stays where it is and ignores its input (a jammed
   spool: an open one keeps the rod moving, a centred one keeps it stopped).
@@ -115,7 +115,9 @@ models have no spool, supply pressure, load or coupling): applying them to
 an arx station raises `PlantFaultError`.
 
 How the hooks stay cheap: sensor faults install a transform on the DAQ's
-position channel only while active (`AxisDaq.pos_fault`); valve, supply and
+position channel (`AxisDaq.pos_fault`, one Python call per converted sample,
+only on an axis the schedule has sensor faults for; outside their windows it
+returns the position unchanged, so the counts are bit-identical); valve, supply and
 coupling faults swap the rig's parameters (`Rig.set_params`, the numba kernel
 is untouched); the stuck spool holds the spool command at the spool position
 (`Rig.freeze_spool`); the pump trip masks the motor contactor
@@ -480,7 +482,8 @@ class _SensorPath:
         y = pos_m
         for i, f in self._faults:
             if isinstance(f, SensorStuck) and f.active_at(t):
-                y = sched._stuck_pos[(i, self._axis)]
+                # frozen at the first scan in its window (the sensor's value at start)
+                y = sched._stuck_pos.setdefault((i, self._axis), pos_m)
                 break
         for i, f in self._faults:
             if isinstance(f, SensorSpike) and f.end_s is None:
@@ -524,8 +527,7 @@ class PlantFaultSchedule:
         self._station: Station | None = None
         self._active: frozenset[int] = frozenset()
         self._offset_s = 0.0
-        self._paths: dict[int, _SensorPath | None] = {1: None, 2: None}
-        self._sensor_idx: dict[int, tuple[int, ...]] = {1: (), 2: ()}
+        self._paths: list[_SensorPath] = []
         self._stuck_pos: dict[tuple[int, int], float] = {}
         self._spike_done: set[tuple[int, int]] = set()
         self._rngs: dict[tuple[int, int], np.random.Generator] = {
@@ -567,15 +569,12 @@ class PlantFaultSchedule:
         self._offset_s = station.t_s - t_run_s
         now = frozenset(i for i, f in enumerate(self.faults) if f.active_at(t_run_s))
         changed = now != self._active
-        started = now - self._active
         self._active = now
-        for p in self._paths.values():
-            if p is not None:
-                p.offset_s = self._offset_s
+        for p in self._paths:
+            p.offset_s = self._offset_s
         if not changed and not any(isinstance(self.faults[i], DeadzoneDrift) for i in now):
             return
         if changed:
-            self._sensors(station, now, started)
             self._valves_and_pumps(station, now)
             self._loads(station, now)
         self._params(station, now, t_run_s)
@@ -596,21 +595,16 @@ class PlantFaultSchedule:
                             f"above the relief valve's override ({over:g} Pa) on axis {a}"
                         )
         self._station = station
-
-    def _sensors(self, station: Station, now: frozenset[int], started: frozenset[int]) -> None:
+        # Sensor faults stay installed for the whole run and act by each ADC scan's own
+        # time: the same scans are hit whether the caller reads the sample of t before
+        # or after apply(t). Outside their windows the position passes through unchanged.
         for a in (1, 2):
             idx = tuple(
-                i
-                for i in sorted(now)
-                if isinstance(self.faults[i], _SENSOR_KINDS) and a in self.faults[i].axes
+                i for i, f in enumerate(self.faults) if isinstance(f, _SENSOR_KINDS) and a in f.axes
             )
-            for i in idx:
-                if i in started and isinstance(self.faults[i], SensorStuck):
-                    self._stuck_pos[(i, a)] = float(station.rig.position_m(a))
-            if idx != self._sensor_idx[a]:
-                self._sensor_idx[a] = idx
-                path = _SensorPath(self, a, idx) if idx else None
-                self._paths[a] = path
+            if idx:
+                path = _SensorPath(self, a, idx)
+                self._paths.append(path)
                 station.set_position_fault(a, path)
 
     def _valves_and_pumps(self, station: Station, now: frozenset[int]) -> None:

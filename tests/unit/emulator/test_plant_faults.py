@@ -423,7 +423,9 @@ def test_everything_is_restored_when_the_faults_end() -> None:
     assert _rig(st).u[4 + 1] == 1.0  # axis 2's motor contactor acts again: the motor runs up
     _drive(st, sched, 0.305, 0.7, 5.0, -5.0)
     assert st.rig.params == st.params.rig
-    assert st.daq[0].pos_fault is None and st.daq[1].pos_fault is None
+    for a in (1, 2):  # the sensor hooks pass the position through unchanged now
+        hook = st.daq[a - 1].pos_fault
+        assert hook is not None and hook(st.t_s, 0.1234) == 0.1234
     assert _rig(st).load_force_n(1) == 0.0 and _rig(st).load_force_n(2) == 0.0
     assert st.read_inputs().pump_running_2
     assert st.truth(2).spool < 0.0  # the spool follows its command again
@@ -588,11 +590,11 @@ def test_schedule_level_errors() -> None:
         PlantFaultSchedule([], seed=-1)
 
 
-def test_emulator_process_order_sees_the_same_faulty_samples() -> None:
-    """Lockstep emulator: ticks one by one, apply at the new period's t, then publish.
-
-    The same operations as the in-process loop (apply, read, write, advance), so the
-    samples, the one-sample spike included, are the same."""
+@pytest.mark.parametrize("apply_first", [True, False])
+def test_emulator_process_order_sees_the_same_faulty_samples(apply_first: bool) -> None:
+    """Lockstep emulator: ticks one by one; the samples of t published before or after
+    apply(t). Sensor faults act by scan time, so the samples (the one-sample spike and
+    the stuck value included) are those of the in-process order."""
     faults: list[PlantFault] = [
         SensorSpike(axis=1, start_s=0.1, spike_m=0.005),
         SensorStuck(axis=2, start_s=0.15, end_s=0.25),
@@ -604,16 +606,18 @@ def test_emulator_process_order_sees_the_same_faulty_samples() -> None:
     _, ref = _logged(faults, 0.3, 5.0, 5.0)
     st = _station()
     sched = PlantFaultSchedule(faults, seed=3)
-    sched.apply(st, 0.0)
     rows = []
     for k in range(round(0.3 / PERIOD_S)):
+        if apply_first:
+            sched.apply(st, k * PERIOD_S)
         c1, c2 = st.read_adc(1).pos_counts, st.read_adc(2).pos_counts  # publish_samples
         rows.append((k * PERIOD_S, c1, c2, st.truth(1).pos_m, st.truth(2).pos_m))
+        if not apply_first:
+            sched.apply(st, k * PERIOD_S)  # lockstep_advance: apply, then the ticks
         st.write_dac(1, dac_code(5.0))
         st.write_dac(2, dac_code(5.0))
         for _ in range(TICKS):
             st.tick()
-        sched.apply(st, (k + 1) * PERIOD_S)
     assert np.array_equal(np.asarray(rows), ref)
 
 
