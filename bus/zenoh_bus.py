@@ -38,6 +38,39 @@ Wire format (little-endian ``struct``, 15-byte header + data)::
 Received ``Message.timestamp`` is the arrival time at this bus, as with a
 hardware interface (``preserve_timestamps=True`` keeps the sender's time).
 
+Batches
+-------
+Each Python ``put`` costs tens of microseconds, and each received sample a
+callback and a wake-up of the reader. A node that sends a burst of frames
+and then waits for the answer (lockstep: the controller's tick and two
+commands, the emulator's four ADC frames) sends the burst as one Zenoh
+message, when it calls ``recv``. What python-can programs expect still
+holds: every frame is delivered, in send order, without an explicit flush.
+
+* ``send`` validates the frame and queues it; the first frame of a burst
+  arms a linger timer (``LINGER_S``, a Linux ``timerfd``: no thread wakes
+  while the timer is armed).
+* ``recv`` (any thread) publishes the queue first and disarms the timer;
+  so do :meth:`ZenohBus.flush`, :meth:`ZenohBus.send_many`, ``shutdown``,
+  interpreter exit, and a queue of ``MAX_BATCH`` frames.
+* A burst that no ``recv`` follows within the linger is published by the
+  bus's flusher thread when the timer expires, and from then on the bus sends
+  frame by frame (one put each, at once: the realtime pattern, where a node
+  sends and then sleeps on its own clock, gets no added latency). It goes
+  back to batching after ``BATCH_AGAIN_AFTER`` sends in a row that a
+  ``recv`` followed within the linger.
+
+One frame goes out alone, on its id's key, in the format above; two or more
+go on ``<channel>/_batch`` as one payload::
+
+    u8 version (2) | u8 count | count x (u8 size | a version-1 frame of size bytes)
+
+Receivers unpack a batch into its frames in order (a malformed batch is
+dropped whole and counted once in ``rx_malformed``). Tools that follow single
+keys see batched frames only under ``<channel>/_batch``; ``<channel>/*``
+sees everything. ``batch=False`` (and platforms without ``timerfd``) send
+every frame at once, on its own key.
+
 Zenoh settings
 --------------
 Peer mode by default, multicast scouting always off, endpoints on
@@ -59,13 +92,18 @@ callback would keep the interpreter alive at exit).
 
 from __future__ import annotations
 
+import atexit
 import contextlib
+import ctypes
+import ctypes.util
 import json
 import logging
+import os
 import queue
 import struct
 import threading
 import time
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final
@@ -85,10 +123,18 @@ EPHEMERAL_ENDPOINT: Final = "tcp/127.0.0.1:0"
 ROUTER_ENDPOINT: Final = "tcp/127.0.0.1:7447"
 
 WIRE_VERSION: Final = 1
+BATCH_VERSION: Final = 2
+#: Frames queued before ``send`` itself flushes (a period sends fewer).
+MAX_BATCH: Final = 32
+#: A burst not followed by a ``recv`` within this goes out anyway (then frame by frame).
+LINGER_S: Final = 0.0005
+#: Sends in a row followed by a ``recv`` within ``LINGER_S`` that turn batching back on.
+BATCH_AGAIN_AFTER: Final = 8
 _HEADER = struct.Struct("<BdIBB")
 _EXTENDED, _REMOTE, _ERROR, _FD, _BRS, _ESI = (1 << i for i in range(6))
 _BUS_TOKEN = "_bus"
 _PROBE_KEY = "_probe"
+_BATCH_KEY = "_batch"
 
 
 class _Closed:
@@ -96,6 +142,70 @@ class _Closed:
 
 
 _CLOSED: Final = _Closed()
+
+class _LingerTimer:
+    """A one-shot CLOCK_MONOTONIC ``timerfd`` (ctypes; Linux): ``arm`` and
+    ``disarm`` are one syscall each, ``wait`` blocks without the GIL."""
+
+    _CLOCK_MONOTONIC = 1
+    _TFD_CLOEXEC = 0o2000000
+
+    class _Itimerspec(ctypes.Structure):
+        _fields_ = [("it_interval", ctypes.c_long * 2), ("it_value", ctypes.c_long * 2)]
+
+    def __init__(self, linger_s: float) -> None:
+        # PyDLL: the calls are short syscalls, no need to release the GIL
+        libc = ctypes.PyDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        settime = libc.timerfd_settime
+        settime.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p]
+        settime.restype = ctypes.c_int
+        self._settime = settime
+        self.fd = int(libc.timerfd_create(self._CLOCK_MONOTONIC, self._TFD_CLOEXEC))
+        if self.fd < 0:
+            raise OSError(ctypes.get_errno(), "timerfd_create")
+        ns = max(1, round(linger_s * 1e9))
+        self._arm = self._Itimerspec()
+        self._arm.it_value[0], self._arm.it_value[1] = ns // 1_000_000_000, ns % 1_000_000_000
+        self._now = self._Itimerspec()
+        self._now.it_value[1] = 1
+        self._off = self._Itimerspec()
+        self._p_arm, self._p_now, self._p_off = (
+            ctypes.addressof(x) for x in (self._arm, self._now, self._off))
+
+    def arm(self) -> None:
+        self._settime(self.fd, 0, self._p_arm, None)
+
+    def disarm(self) -> None:
+        self._settime(self.fd, 0, self._p_off, None)
+
+    def fire_now(self) -> None:
+        self._settime(self.fd, 0, self._p_now, None)
+
+    def wait(self) -> None:
+        with contextlib.suppress(BlockingIOError, InterruptedError):
+            os.read(self.fd, 8)
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            os.close(self.fd)
+
+
+def _linger_timer() -> _LingerTimer | None:
+    try:
+        return _LingerTimer(LINGER_S)
+    except (OSError, AttributeError):  # no timerfd (not Linux): frame by frame
+        return None
+
+
+#: Buses with a send queue, flushed at interpreter exit (a program that never
+#: shuts its bus down still sends what it queued).
+_LIVE: weakref.WeakSet[ZenohBus] = weakref.WeakSet()
+
+
+@atexit.register
+def _flush_at_exit() -> None:
+    for bus in list(_LIVE):
+        bus._flush_quietly()
 
 
 def pack_frame(msg: can.Message, timestamp: float) -> bytes:
@@ -142,6 +252,40 @@ def unpack_frame(payload: bytes, channel: str | None = None) -> can.Message:
     )
 
 
+def pack_batch(frames: Sequence[bytes]) -> bytes:
+    """Frames packed by :func:`pack_frame` as one batch payload (2..255 frames)."""
+    if not 2 <= len(frames) <= 255:
+        raise ValueError(f"a batch holds 2..255 frames, got {len(frames)}")
+    parts = [bytes((BATCH_VERSION, len(frames)))]
+    for f in frames:
+        parts.append(bytes((len(f),)))
+        parts.append(f)
+    return b"".join(parts)
+
+
+def unpack_batch(payload: bytes, channel: str | None = None) -> list[can.Message]:
+    """Inverse of :func:`pack_batch`; ``ValueError`` on anything malformed."""
+    if len(payload) < 2 or payload[0] != BATCH_VERSION:
+        raise ValueError("not a frame batch")
+    count = payload[1]
+    if count < 2:
+        raise ValueError(f"a batch of {count} frames")
+    out = []
+    pos = 2
+    for _ in range(count):
+        if pos >= len(payload):
+            raise ValueError("frame batch truncated")
+        size = payload[pos]
+        end = pos + 1 + size
+        if end > len(payload):
+            raise ValueError("frame batch truncated")
+        out.append(unpack_frame(payload[pos + 1 : end], channel))
+        pos = end
+    if pos != len(payload):
+        raise ValueError("trailing bytes after a frame batch")
+    return out
+
+
 def frame_key(channel: str, arbitration_id: int, is_extended_id: bool) -> str:
     return (
         f"{channel}/{arbitration_id:08X}" if is_extended_id else f"{channel}/{arbitration_id:03X}"
@@ -154,6 +298,12 @@ class ZenohBusStats:
     received: int = 0
     rx_malformed: int = 0
     rx_overruns: int = 0
+    tx_puts: int = 0
+    """Zenoh messages published (a batch is one)."""
+    tx_batches: int = 0
+    """Of those, batches of two or more frames."""
+    tx_linger_flushes: int = 0
+    """Bursts the linger timer sent (no ``recv`` followed them)."""
 
 
 def _endpoints(value: str | Sequence[str] | None) -> list[str] | None:
@@ -188,6 +338,8 @@ class ZenohBus(can.BusABC):
         oldest frame is dropped and counted in :attr:`stats`.
     :param preserve_timestamps: keep the sender's timestamps.
     :param close_timeout: seconds :meth:`shutdown` waits for Zenoh to close.
+    :param batch: queue frames and send them as batches (module docstring);
+        ``False``: one put per frame, at once.
     """
 
     def __init__(
@@ -201,6 +353,7 @@ class ZenohBus(can.BusABC):
         rx_queue_size: int = 0,
         preserve_timestamps: bool = False,
         close_timeout: float = 5.0,
+        batch: bool = True,
         **kwargs: object,
     ) -> None:
         channel = str(channel or DEFAULT_CHANNEL).strip("/")
@@ -232,9 +385,20 @@ class ZenohBus(can.BusABC):
         self._close_timeout = float(close_timeout)
         self._rx: queue.Queue[can.Message | _Closed] = queue.Queue(int(rx_queue_size))
         self._lock = threading.Lock()
-        self._counts = {"sent": 0, "received": 0, "rx_malformed": 0, "rx_overruns": 0}
+        self._counts = {"sent": 0, "received": 0, "rx_malformed": 0, "rx_overruns": 0,
+                        "tx_puts": 0, "tx_batches": 0, "tx_linger_flushes": 0}
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._closing = False
+        # (key, payload) in send order; _tx_lock also orders the puts of
+        # concurrent flushers
+        self._tx: list[tuple[str, bytes]] = []
+        self._tx_lock = threading.Lock()
+        self._timer = _linger_timer() if batch else None
+        self._batching = self._timer is not None  # now: queue bursts (else frame by frame)
+        self._streak = 0  # frame by frame: sends in a row a recv soon followed
+        self._last_send = 0.0
+        self._sent_since_recv = False
+        self._flusher: threading.Thread | None = None
         self.channel_info = (
             f"Zenoh CAN channel '{channel}' ({mode}, listen={listen_eps}, connect={connect_eps})"
         )
@@ -273,13 +437,30 @@ class ZenohBus(can.BusABC):
         except zenoh.ZError as exc:
             self._session.close()  # type: ignore[no-untyped-call]
             raise can.CanInitializationError(f"zenoh bus '{channel}': {_one_line(exc)}") from exc
+        self._batch_key = f"{channel}/{_BATCH_KEY}"
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+        if self._timer is not None:
+            # daemon: a program that never shuts the bus down still exits (atexit flushes)
+            self._flusher = threading.Thread(target=self._flush_loop, name="zenoh-bus-flush",
+                                             daemon=True)
+            self._flusher.start()
+            _LIVE.add(self)
 
     # ------------------------------------------------------------------ python-can API
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if self._is_shutdown:
             raise can.CanOperationError("the zenoh bus is shut down")
+        if self._tx:  # what this node sent goes out before it waits for the answer
+            self._flush_quietly()
+        elif self._sent_since_recv:
+            self._sent_since_recv = False
+            if time.monotonic() - self._last_send < LINGER_S:
+                self._streak += 1
+                if self._streak >= BATCH_AGAIN_AFTER and self._timer is not None:
+                    self._batching = True
+            else:
+                self._streak = 0
         try:
             item = self._rx.get(timeout=timeout)
         except queue.Empty:
@@ -290,34 +471,69 @@ class ZenohBus(can.BusABC):
         return item, False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        """Publish one frame. ``timeout`` is not used: Zenoh's blocking
-        congestion control applies back-pressure instead of dropping."""
-        if self._is_shutdown or self._closing:
-            raise can.CanOperationError("the zenoh bus is shut down")
-        limit = 0x1FFFFFFF if msg.is_extended_id else 0x7FF
-        if not 0 <= msg.arbitration_id <= limit:
-            raise can.CanOperationError(f"arbitration id 0x{msg.arbitration_id:X} out of range")
-        if len(msg.data) > (64 if msg.is_fd else 8):
-            raise can.CanOperationError(f"{len(msg.data)} data bytes do not fit one frame")
-        now = time.time()
-        key = frame_key(self.channel_name, msg.arbitration_id, msg.is_extended_id)
-        payload = pack_frame(msg, now)
-        try:
-            self._publisher(key).put(payload)
-        except zenoh.ZError as exc:
-            raise can.CanOperationError(f"zenoh put on {key}: {_one_line(exc)}") from exc
-        self._count("sent")
-        if self.receive_own_messages:
-            own = unpack_frame(payload, self.channel_name)
-            own.is_rx = False
-            self._enqueue(own)
+        """Send one frame: queued for the next batch (module docstring), or
+        published at once with ``batch=False``. ``timeout`` is not used:
+        Zenoh's blocking congestion control applies back-pressure instead of
+        dropping."""
+        key, payload = self._prepare(msg)
+        if not self._batching:
+            with self._tx_lock:  # after anything still queued from batching
+                if self._tx:
+                    self._flush_locked()
+                self._put(key, payload)
+            self._last_send = time.monotonic()
+            self._sent_since_recv = True
+        else:
+            with self._tx_lock:
+                tx = self._tx
+                tx.append((key, payload))
+                n = len(tx)
+                if n == 1:
+                    assert self._timer is not None
+                    self._timer.arm()
+            if n >= MAX_BATCH:
+                self.flush()
+        self._sent(payload)
+
+    def send_many(self, msgs: Sequence[can.Message]) -> None:
+        """Send ``msgs`` in order as one Zenoh message (after anything queued)."""
+        items = [self._prepare(m) for m in msgs]
+        with self._tx_lock:
+            self._tx.extend(items)
+        self.flush()
+        for _, payload in items:
+            self._sent(payload)
+
+    def flush(self) -> None:
+        """Publish the queued frames now (one message); ``CanOperationError`` on failure."""
+        with self._tx_lock:
+            self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        tx, self._tx = self._tx, []
+        if tx and self._timer is not None:
+            self._timer.disarm()
+        while tx:
+            chunk, tx = tx[:MAX_BATCH], tx[MAX_BATCH:]
+            if len(chunk) == 1:
+                self._put(*chunk[0])
+            else:
+                self._put(self._batch_key, pack_batch([p for _, p in chunk]))
+                self._counts["tx_batches"] += 1  # under _tx_lock, like every flush
 
     def shutdown(self) -> None:
         """Undeclare everything, then close the session; idempotent, bounded in time."""
         if self._is_shutdown:
             return
+        self._flush_quietly()
         super().shutdown()
         self._closing = True
+        _LIVE.discard(self)
+        if self._timer is not None and self._flusher is not None:
+            self._timer.fire_now()  # the flusher sees _closing and ends
+            self._flusher.join(1.0)
+            if not self._flusher.is_alive():
+                self._timer.close()
         self._enqueue(_CLOSED)
         closer = threading.Thread(target=self._close_zenoh, name="zenoh-bus-close", daemon=True)
         try:
@@ -374,6 +590,54 @@ class ZenohBus(can.BusABC):
 
     # ------------------------------------------------------------------ internals
 
+    def _prepare(self, msg: can.Message) -> tuple[str, bytes]:
+        if self._is_shutdown or self._closing:
+            raise can.CanOperationError("the zenoh bus is shut down")
+        limit = 0x1FFFFFFF if msg.is_extended_id else 0x7FF
+        if not 0 <= msg.arbitration_id <= limit:
+            raise can.CanOperationError(f"arbitration id 0x{msg.arbitration_id:X} out of range")
+        if len(msg.data) > (64 if msg.is_fd else 8):
+            raise can.CanOperationError(f"{len(msg.data)} data bytes do not fit one frame")
+        key = frame_key(self.channel_name, msg.arbitration_id, msg.is_extended_id)
+        return key, pack_frame(msg, time.time())
+
+    def _sent(self, payload: bytes) -> None:
+        self._count("sent")
+        if self.receive_own_messages:
+            own = unpack_frame(payload, self.channel_name)
+            own.is_rx = False
+            self._enqueue(own)
+
+    def _put(self, key: str, payload: bytes) -> None:
+        """One Zenoh message; the caller holds ``_tx_lock``."""
+        try:
+            self._publisher(key).put(payload)
+        except zenoh.ZError as exc:
+            raise can.CanOperationError(f"zenoh put on {key}: {_one_line(exc)}") from exc
+        self._counts["tx_puts"] += 1
+
+    def _flush_quietly(self) -> None:
+        """Flush where nobody can take an exception (recv, the flusher, exit)."""
+        try:
+            self.flush()
+        except can.CanOperationError as exc:
+            log.warning("zenoh bus %s: queued frames lost: %s", self.channel_info, exc)
+
+    def _flush_loop(self) -> None:
+        timer = self._timer
+        assert timer is not None
+        while True:
+            timer.wait()  # the linger of a burst expired (or shutdown)
+            if self._closing:
+                return
+            if self._tx:
+                # a burst nobody received after: this program sends and goes
+                # elsewhere (realtime): frame by frame from now on
+                self._batching = False
+                self._streak = 0
+                self._count("tx_linger_flushes")
+                self._flush_quietly()
+
     def _publisher(self, key: str) -> zenoh.Publisher:
         pub = self._publishers.get(key)
         if pub is None:
@@ -394,16 +658,22 @@ class ZenohBus(can.BusABC):
         if self._closing:
             return
         arrival = time.time()
+        payload = sample.payload.to_bytes()
         try:
-            msg = unpack_frame(sample.payload.to_bytes(), self.channel_name)
+            if payload[:1] == b"\x02":
+                msgs = unpack_batch(payload, self.channel_name)
+            else:
+                msgs = [unpack_frame(payload, self.channel_name)]
         except ValueError as exc:
             self._count("rx_malformed")
             log.debug("dropped malformed frame on %s: %s", sample.key_expr, exc)
             return
-        if not self.preserve_timestamps:
-            msg.timestamp = arrival
-        self._count("received")
-        self._enqueue(msg)
+        with self._lock:
+            self._counts["received"] += len(msgs)
+        for msg in msgs:
+            if not self.preserve_timestamps:
+                msg.timestamp = arrival
+            self._enqueue(msg)
 
     def _enqueue(self, msg: can.Message | _Closed) -> None:
         try:
