@@ -83,6 +83,10 @@ def build_parser() -> argparse.ArgumentParser:
     from supervisor.command import add_command as add_supervisor
 
     add_supervisor(sub)
+
+    from twinrig.faults.command import add_command as add_faults
+
+    add_faults(sub)
     return p
 
 
@@ -107,6 +111,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             from supervisor.command import run as run_supervisor
 
             return run_supervisor(args)
+        if args.command == "faults":
+            from twinrig.faults.command import run as run_faults
+
+            return run_faults(args)
     except UserError as exc:
         sys.stderr.write(f"twinrig: error: {exc}\n")
         return 2

@@ -624,17 +624,12 @@ def test_controller_drain_echo_path_takes_a_position_followed_by_garbage(
         counts * BY_NAME["ADC_AX1"].get_signal_by_name("POS_COUNTS").scale)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: Session.drain decodes only the newest frame of each wanted id and counts only "
-    "same-id repeats as superseded: a lone frame of any other id (unknown ids included) "
-    "is dropped uncounted; a position frame decoded on the echo path is also counted "
-    "as superseded (counted twice)"))
 @FUZZ
 @given(frames=frame_lists(max_size=30), echo_path=st.booleans())
 def test_controller_drain_accounts_for_every_frame(frames: list[can.Message],
                                                    echo_path: bool) -> None:
     c = _drain(frames, echo_path).io
-    assert c.frames_in + c.rejected + c.superseded == len(frames)
+    assert c.frames_in + c.rejected + c.superseded + c.ignored == len(frames)
 
 
 HIDDEN = {
@@ -644,11 +639,6 @@ HIDDEN = {
 }
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "bug: Session.drain keeps the newest frame per arbitration id *before* decoding: a "
-    "refused frame with the same id number (bad CRC, wrong DLC, a 29-bit or error frame) "
-    "after a valid ADC_P_AXn or heartbeat in the same period hides the valid frame, "
-    "which is counted as superseded and never decoded"))
 @FUZZ
 @given(name=st.sampled_from(sorted(HIDDEN)), junk=st.lists(garbage(), min_size=1, max_size=3))
 def test_controller_drain_takes_a_valid_frame_followed_by_garbage(

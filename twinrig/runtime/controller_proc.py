@@ -24,7 +24,9 @@ Clocks:
   from the expiration count; the next period simply runs at the newest
   deadline (its row index is the grid index), never a burst of catch-up
   periods. A position older than ``timing.max_sample_age_s`` is stale: the
-  period commands 0 V and is counted. With ``controller.start =
+  period commands 0 V and is counted. So is one that, by its echo
+  (``position_tick``), has reflected no newer command for that long: a frozen
+  or replayed frame arrives fresh but carries old news. With ``controller.start =
   "supervisor"`` the scenario waits (0 V each period) for HB_SUPERVISOR
   RUNNING and stops when the supervisor leaves RUNNING or goes silent.
 
@@ -37,7 +39,7 @@ models in the deployment's config.
 
 Safety chain (each period, both clocks; ``fault_bits``): a stale period
 always commands 0 V (above); stale for ``STALE_FAULT_PERIODS`` in a row
-(50 ms: not a scheduling hiccup of a loaded host) is ``FAULT_STALE``; more than
+(100 ms: not a scheduling hiccup of a loaded host) is ``FAULT_STALE``; more than
 ``MAX_BAD_FRAMES_PER_S`` rejected frames of the ids it reads in the last
 second (``FAULT_DECODE``: corrupted ADC frames, not foreign traffic on other
 ids), a position outside ``POSITION_RANGE_M`` (``FAULT_POSITION``, latched
@@ -99,13 +101,14 @@ NO_TICK = 0xFFFF
 HOLD_TICK = 0xFFFE  # command tick of the 0 V hold before a supervised run
 SUPERVISOR_RUNNING = 4  # HB_SUPERVISOR STATE (bus.messages.SupervisorState.RUNNING)
 RESEND_AFTER_S = 0.5
+HEARTBEAT_PERIODS = 20  # 100 ms (timing.heartbeat_s at 5 ms)
 FAULT_STALE, FAULT_DECODE, FAULT_POSITION = 1, 2, 4
 FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
                FAULT_POSITION: "position out of range"}
 #: Rejected frames of the controller's own input ids per second above which it holds 0 V.
 MAX_BAD_FRAMES_PER_S = 200
 #: Consecutive stale periods that make a fault (each one commands 0 V anyway).
-STALE_FAULT_PERIODS = 10
+STALE_FAULT_PERIODS = 20
 #: Plausible positions (m): the sensor spans 0..200 mm, the rods stop at 0 and the stroke.
 POSITION_RANGE_M = (-0.002, 0.202)
 LAW_COLUMNS = ("t_s", "r_m", "r_ref_m", "y1_m", "y2_m", "v1_v", "v2_v", "u_e_v", "u_c1_v",
@@ -125,6 +128,9 @@ class Reading:
     value: float
     echo: int | None
     arrival: float  # time.time() when the frame reached this process's bus
+    fresh: float = math.nan
+    """When the first frame with this ``echo`` arrived: a sample that still echoes an
+    old command (a frozen or replayed frame) ages from there, whatever its arrival."""
 
 
 @dataclass
@@ -166,7 +172,8 @@ class ControllerIO:
             assert split is not None
             self._cmd[axis] = split
         self._seq = 0
-        self.superseded = 0
+        self.superseded = 0  # older frames of an id a newer valid frame replaced, never decoded
+        self.ignored = 0  # frames of ids the controller does not read (other nodes' traffic)
         # the ids whose frames the controller reads (others are not decoded)
         pos = [sm.split(f"position_ax{a}") for a in (1, 2)]
         self.position_ids = [codec.frame_id(p[0]) for p in pos if p is not None]
@@ -177,11 +184,12 @@ class ControllerIO:
 
     # ------------------------------------------------------------------ in
 
-    def handle(self, msg: can.Message) -> None:
+    def handle(self, msg: can.Message) -> bool:
+        """Decode ``msg`` into the cache; False if the codec refused it (counted)."""
         d = self.codec.try_decode(msg)
         if d is None:
             self.rejected += 1
-            return
+            return False
         self.frames_in += 1
         roles = self._by_msg.get(d.name)
         if roles is not None:
@@ -193,6 +201,7 @@ class ControllerIO:
         elif d.name == self.cfg.signals.supervisor_heartbeat:
             self.supervisor_state = int(d.raw.get("STATE", 0))
             self.supervisor_seen = time.monotonic()
+        return True
 
     def _readings(self, d: Decoded, roles: list[_Role], arrival: float) -> None:
         echo: int | None = None
@@ -201,7 +210,12 @@ class ControllerIO:
                 echo = int(d.raw[r.signal])
         for r in roles:
             if not r.role.startswith(("position_tick", "pressure_tick")):
-                self.readings[r.role] = Reading(float(d.values[r.signal]), echo, arrival)
+                old = self.readings.get(r.role)
+                fresh = arrival
+                if (echo is not None and echo < HOLD_TICK and old is not None
+                        and old.echo == echo):
+                    fresh = old.fresh
+                self.readings[r.role] = Reading(float(d.values[r.signal]), echo, arrival, fresh)
                 if echo is not None and r.role.startswith("position_ax"):
                     axis = int(r.role[-1])
                     self._first_echo.setdefault(echo, {}).setdefault(axis, arrival)
@@ -502,6 +516,8 @@ class Session:
         self.out = out
         self.virtual_t = 0.0  # lockstep run time (the fault clock there)
         self.fault_bits = 0
+        self._hb_index = -HEARTBEAT_PERIODS  # grid index of the last heartbeat while gated
+        self._hb_k = 0  # period of the last heartbeat while running
         self._latched_bits = 0
         self._stale_run = 0
         self._bad: deque[tuple[float, int]] = deque()
@@ -535,34 +551,42 @@ class Session:
     def drain(self) -> None:
         """Everything received since the last period into the cache.
 
-        Only what the cache keeps is decoded: the newest frame of each id
-        the controller reads, and, for the round trip, position frames in
-        arrival order up to the first that reflects the newest command."""
+        Only what the cache keeps is decoded: per id the controller reads, the
+        newest frame the codec accepts (a refused newer frame does not hide a
+        valid older one: it is counted and the next older is tried), and, for
+        the round trip, position frames in arrival order up to the first that
+        reflects the newest command. Every frame is counted once: decoded
+        (``frames_in``), refused (``rejected``), replaced by a newer valid frame
+        of its id (``superseded``) or of an id not read here (``ignored``)."""
         bus, io = self.bus, self.io
         batch: list[can.Message] = []
         while (msg := bus.recv(timeout=0)) is not None:
             batch.append(msg)
         if not batch:
             return
-        newest: dict[int, can.Message] = {}
-        for msg in batch:
-            newest[msg.arbitration_id] = msg
         handled: set[int] = set()
         if self._sent_at and io.has_echo:
             newest_tick = (self.last_tick & 0xFFFF) if self.last_tick >= 0 else NO_TICK
             for axis, frame_id in enumerate(io.position_ids, 1):
                 for msg in batch:
-                    if msg.arbitration_id != frame_id:
+                    if msg.arbitration_id != frame_id or msg.is_extended_id:
                         continue
                     io.handle(msg)
                     handled.add(id(msg))
                     r = io.position(axis)
                     if r is not None and r.echo == newest_tick:
                         break
-        for frame_id, msg in newest.items():
-            if frame_id in io.wanted_ids and id(msg) not in handled:
-                io.handle(msg)
-        io.superseded += len(batch) - len(newest)
+        done: set[int] = set()  # ids whose newest valid frame is in
+        for msg in reversed(batch):
+            if id(msg) in handled:
+                continue
+            fid = msg.arbitration_id
+            if msg.is_extended_id or fid not in io.wanted_ids:
+                io.ignored += 1
+            elif fid in done:
+                io.superseded += 1
+            elif io.handle(msg):
+                done.add(fid)
 
     def heartbeat(self, state: str) -> None:
         if self.fault_bits and state == "RUNNING":
@@ -662,7 +686,8 @@ class Session:
             return False
         for f in io.command_messages(0.0, 0.0, HOLD_TICK):
             self.send(f)
-        if grid_index % 20 == 0:
+        if grid_index - self._hb_index >= HEARTBEAT_PERIODS:
+            self._hb_index = grid_index
             self.heartbeat("READY")
         return False
 
@@ -676,12 +701,14 @@ class Session:
         p1, p2 = io.position(1), io.position(2)
         now_wall = time.time()
         age = None
+        echo_age = math.inf  # since the samples last reflected a newer command
         if p1 is not None and p2 is not None:
             age = now_wall - min(p1.arrival, p2.arrival)
+            echo_age = now_wall - min(p1.fresh, p2.fresh)
         realtime = cfg.controller.clock == "realtime"
         self.virtual_t = k * cfg.timing.period_s
         stale = p1 is None or p2 is None or age is None or (
-            realtime and age > cfg.timing.max_sample_age_s)
+            realtime and max(age, echo_age) > cfg.timing.max_sample_age_s)
         bits = self.safety(k, p1, p2, stale) if not isinstance(core, IdentifyCore) else 0
         if stale or bits:
             v1, v2 = core.hold(k, self.pressures())
@@ -713,7 +740,10 @@ class Session:
         # slow path after the commands are out
         if k % 2 == 0:
             self.send(io.status(cfg.controller.sync, float(cols["sync_error_m"][k]), k))
-        if k % 20 == 0:
+        # by elapsed periods, not k % 20: missed periods skip k values, and a
+        # heartbeat skipped with them is an e-stop at the supervisor
+        if k - self._hb_k >= HEARTBEAT_PERIODS or k == 0:
+            self._hb_k = k
             self.heartbeat("RUNNING")
             d = core.deadzone_values()
             if d is not None:

@@ -1,0 +1,79 @@
+"""`twinrig faults`: run one fault scenario, a list of them, or the shipped matrix."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from twinrig.output import UserError
+
+
+def add_command(sub: Any) -> None:
+    fa = sub.add_parser(
+        "faults", help="fault and latency injection scenarios (bus, plant, process) with "
+        "expected outcomes; --matrix runs the shipped set")
+    fa.add_argument("scenario", nargs="*",
+                    help="scenario name (see --list) or .toml file; several run one by one")
+    fa.add_argument("--matrix", action="store_true",
+                    help="run every shipped scenario and print the matrix")
+    fa.add_argument("--category", choices=("bus", "plant", "process"), default=None,
+                    help="with --matrix: only this category")
+    fa.add_argument("--list", action="store_true", help="list the shipped scenarios")
+    fa.add_argument("--transport", default="zenoh",
+                    help="zenoh (default) or socketcan:<interface>")
+    fa.add_argument("--config", default=None, help="deployment TOML under the scenarios' [run]")
+    fa.add_argument("--ident", default=None,
+                    help="identified models JSON (default: the paper's Table 1 models)")
+    fa.add_argument("--out", default="out/faults", help="output folder (one per scenario)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from twinrig.faults.matrix import print_row, print_summary, table_header, write_matrix
+    from twinrig.faults.runner import run_scenario
+    from twinrig.faults.spec import ScenarioSet, load_scenario
+
+    shipped = ScenarioSet()
+    if args.list:
+        for path in shipped.paths():
+            sc = load_scenario(path)
+            print(f"{sc.name:28s} {sc.category:8s} {sc.run.clock:9s} {sc.description}")
+        return 0
+    if args.matrix and args.scenario:
+        raise UserError("give scenarios or --matrix, not both")
+    if not args.matrix and not args.scenario:
+        raise UserError("name a scenario (twinrig faults --list) or run --matrix")
+    if args.category and not args.matrix:
+        raise UserError("--category goes with --matrix")
+    paths = shipped.paths() if args.matrix else [shipped.find(s) for s in args.scenario]
+    scenarios = [load_scenario(p) for p in paths]  # every file checked before anything runs
+    if args.category:
+        scenarios = [s for s in scenarios if s.category == args.category]
+    thetas = None
+    if args.ident:
+        from twinrig.runtime.controller_proc import load_thetas
+
+        thetas = load_thetas(args.ident)
+    out = Path(args.out)
+    results = []
+    t0 = time.monotonic()
+    print(table_header(), flush=True)
+    for i, sc in enumerate(scenarios, 1):
+        sys.stderr.write(f"[faults] {i}/{len(scenarios)} {sc.name} ({sc.run.clock}, "
+                         f"{sc.run.duration_s or 'scenario'} s)\n")
+        sys.stderr.flush()
+        log_path = out / sc.name / "faults.log"
+        log_path.parent.mkdir(parents=True, exist_ok=True)
+        with log_path.open("w") as log:
+            res = run_scenario(sc, out / sc.name, transport=args.transport,
+                               config=args.config, thetas=thetas, log=log)
+        results.append(res)
+        print_row(res)
+        if len(scenarios) > 1:
+            write_matrix(out, results)  # after each: a cut-short matrix keeps what ran
+    if len(scenarios) > 1 or args.matrix:
+        write_matrix(out, results)
+    print_summary(results, time.monotonic() - t0, out)
+    return 0 if all(r.passed for r in results) else 1

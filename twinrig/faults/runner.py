@@ -1,0 +1,215 @@
+"""Run one fault scenario across the processes and check its expectations.
+
+1. The run's config (``<out>/run.toml``): the scenario's ``[run]`` on top of
+   the defaults (or ``--config``), the identified models (``--ident``; by
+   default the paper's Table 1 models, which the emulated rig is calibrated
+   to), and a ``[faults]`` table pointing at ``<out>/faults.json`` (the
+   processes' part: bus rules, plant faults, stalls) and the event logs.
+2. ``twinrig.runtime.orchestrate.run_processes``: emulator, controller (and
+   the supervisor's sequence when ``supervisor = true``); kills and restarts
+   at their run times.
+3. The record (:class:`twinrig.faults.measure.RunRecord`) from what the run
+   left; ``metrics.json`` completed by the orchestrator's ``collect`` or, when
+   the controller was killed, written here from its trace as far as it got,
+   with ``cut_short`` and the reason.
+4. Each expectation measured, ``fault_report.json`` written, a result returned.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, TextIO
+
+from twinrig.faults.inject import read_events
+from twinrig.faults.measure import Outcome, RunRecord, evaluate
+from twinrig.faults.spec import Scenario
+from twinrig.output import prepare_dir, read_csv, write_csv, write_json
+from twinrig.runtime.common import RuntimeFailure
+from twinrig.runtime.config import Config, load_config
+
+STALE = ("metrics.json", "trace.csv", "emulator_trace.csv", "run.png", "deadzone.png",
+         "fault_report.json", "events_emulator.jsonl", "events_controller.jsonl",
+         "events_supervisor.jsonl")
+
+
+@dataclass
+class ScenarioResult:
+    scenario: Scenario
+    out_dir: Path
+    outcomes: list[Outcome] = field(default_factory=list)
+    wall_s: float = 0.0
+    error: str = ""
+
+    @property
+    def passed(self) -> bool:
+        return not self.error and all(o.passed for o in self.outcomes)
+
+    def as_json(self) -> dict[str, Any]:
+        sc = self.scenario
+        return {
+            "scenario": sc.name, "description": sc.description, "category": sc.category,
+            "source": sc.source, "faults": sc.fault_text(), "passed": self.passed,
+            "error": self.error, "wall_s": round(self.wall_s, 2),
+            "expectations": [{"expected": o.expectation.text(), "measured": o.measured,
+                              "passed": o.passed} for o in self.outcomes],
+        }
+
+
+def base_config(sc: Scenario, transport: str, config: str | None,
+                thetas: tuple[tuple[float, ...], tuple[float, ...]]) -> Config:
+    r = sc.run
+    overrides: dict[str, Any] = {
+        "bus.transport": transport, "controller.scenario": r.scenario,
+        "controller.sync": r.sync, "controller.params": r.params,
+        "controller.clock": r.clock, "emulator.clock": r.clock,
+        "controller.duration_s": r.duration_s, "emulator.plant": r.plant,
+        "emulator.seed": r.seed, "emulator.command_timeout_s": r.command_timeout_s,
+        "controller.theta1": list(thetas[0]), "controller.theta2": list(thetas[1]),
+    }
+    return load_config(config, overrides)
+
+
+def default_thetas() -> tuple[tuple[float, ...], tuple[float, ...]]:
+    from controller.ffrls import TABLE1_G1, TABLE1_G2
+
+    return tuple(TABLE1_G1), tuple(TABLE1_G2)
+
+
+def run_scenario(sc: Scenario, out_dir: Path, *, transport: str = "zenoh",
+                 config: str | None = None,
+                 thetas: tuple[tuple[float, ...], tuple[float, ...]] | None = None,
+                 log: TextIO = sys.stderr) -> ScenarioResult:
+    """Run ``sc`` into ``out_dir``; a failed run is a result with ``error``, not an
+    exception (the matrix goes on), except for bad settings and Ctrl-C."""
+    from twinrig.runtime.orchestrate import (
+        Action,
+        collect,
+        run_processes,
+        supervised_config,
+        transports,
+    )
+    from twinrig.runtime.runconfig import write_run_config
+
+    t0 = time.monotonic()
+    out_dir = prepare_dir(out_dir)
+    for name in STALE:
+        with contextlib.suppress(FileNotFoundError):
+            (out_dir / name).unlink()
+    thetas = thetas or default_thetas()
+    cfg = base_config(sc, transport, config, thetas)
+    transports(cfg)  # a bad transport: one line, before anything starts
+    spec_path = out_dir / "faults.json"
+    write_json(spec_path, sc.to_process_spec())
+    ident_path = out_dir / "identify.json"
+    write_json(ident_path, {"theta1": list(thetas[0]), "theta2": list(thetas[1])})
+    tables = {"faults": {"spec": str(spec_path.resolve()),
+                         "events_dir": str(out_dir.resolve())}}
+    if sc.run.supervisor:
+        cfg = supervised_config(cfg, out_dir, tables)
+    else:
+        cfg = write_run_config(cfg, out_dir / "run.toml", tables)
+    actions = [Action(q.kind, q.process, q.at_s, q.down_s) for q in sc.process
+               if q.kind in ("kill", "restart")]
+    result = ScenarioResult(sc, out_dir)
+    log.write(f"[faults] {sc.name}: {sc.fault_text()}\n")
+    log.flush()
+    try:
+        outcome = run_processes(cfg, out_dir, ident_path, log, supervisor=sc.run.supervisor,
+                                actions=actions)
+    except RuntimeFailure as exc:
+        result.error = str(exc)
+        result.wall_s = time.monotonic() - t0
+        write_json(out_dir / "fault_report.json", result.as_json())
+        return result
+    record = RunRecord(period_s=cfg.timing.period_s, emulator=outcome.emulator_stats,
+                       actions=outcome.performed, run0_wall_s=outcome.run0_wall_s,
+                       first_fault_s=sc.first_fault_s)
+    killed = [a for a in outcome.performed if a["action"] == "kill"]
+    metrics_path = out_dir / "metrics.json"
+    if metrics_path.exists():
+        try:
+            record.metrics = collect(cfg, out_dir, None, outcome.emulator_stats)
+        except RuntimeFailure as exc:
+            result.error = str(exc)
+    else:
+        record.metrics = cut_short_metrics(cfg, out_dir, outcome.emulator_stats, killed,
+                                           outcome.codes)
+        record.cut_short = True
+    if record.metrics is not None and killed and not record.metrics.get("cut_short"):
+        record.metrics = {**record.metrics, "cut_short": True,
+                          "cut_short_reason": _reason(killed)}
+        write_json(metrics_path, record.metrics)
+        record.cut_short = True
+    if outcome.restarted_out is not None:
+        with contextlib.suppress(OSError, json.JSONDecodeError):
+            record.restarted_metrics = json.loads(
+                (outcome.restarted_out / "metrics.json").read_text())
+    with contextlib.suppress(OSError, ValueError):
+        record.trace = read_csv(out_dir / "trace.csv")
+    with contextlib.suppress(OSError, ValueError):
+        record.truth = read_csv(out_dir / "emulator_trace.csv")
+    record.events = {p: read_events(out_dir / f"events_{p}.jsonl")
+                     for p in ("emulator", "controller", "supervisor")}
+    result.outcomes = [evaluate(record, e) for e in sc.expect]
+    result.wall_s = time.monotonic() - t0
+    write_json(out_dir / "fault_report.json", result.as_json())
+    return result
+
+
+def _reason(killed: list[dict[str, Any]]) -> str:
+    return "; ".join(f"{a['process']} killed (SIGKILL) at {a['t_run_s']:.3f} s" for a in killed)
+
+
+def cut_short_metrics(cfg: Config, out_dir: Path, emulator_stats: dict[str, int],
+                      killed: list[dict[str, Any]], codes: dict[str, int | None]
+                      ) -> dict[str, Any]:
+    """metrics.json of a run whose controller left none: from its trace as far as
+    it got (flushed every 100 ms), the truth joined, ``cut_short`` and why."""
+    from controller.metrics import error_metrics
+    from twinrig.runtime.orchestrate import join_truth
+
+    c, e = cfg.controller, cfg.emulator
+    reason = _reason(killed) if killed else f"controller exited with code {codes.get('controller')}"
+    m: dict[str, Any] = {"scenario": c.scenario, "sync": c.sync, "plant": e.plant,
+                         "transport": cfg.bus.transport, "clock": c.clock, "seed": e.seed,
+                         "completed": False, "cut_short": True, "cut_short_reason": reason,
+                         "emulator": emulator_stats}
+    trace_path = out_dir / "trace.csv"
+    try:
+        trace = read_csv(trace_path)
+    except (OSError, ValueError, StopIteration):
+        trace = {}
+    if trace and len(trace.get("t_s", ())):
+        truth_path = out_dir / "emulator_trace.csv"
+        truth = read_csv(truth_path) if truth_path.exists() else {}
+        joined = join_truth(trace, truth)
+        write_csv(trace_path, joined)
+        held = trace["stale"] != 0.0
+        err = trace["sync_error_m"][~held & ~_isnan(trace["sync_error_m"])]
+        m["duration_s"] = float(trace["t_s"][-1] + cfg.timing.period_s)
+        m["periods_recorded"] = len(trace["t_s"])
+        if len(err):
+            m["sync_error"] = error_metrics(err)
+    write_json(out_dir / "metrics.json", m)
+    return m
+
+
+def _isnan(a: Any) -> Any:
+    import numpy as np
+
+    return np.isnan(a)
+
+
+def replace_run(sc: Scenario, **changes: Any) -> Scenario:
+    """The scenario with ``[run]`` keys changed (tests, command-line overrides)."""
+    return replace(sc, run=replace(sc.run, **changes))
+
+
+def finite(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
