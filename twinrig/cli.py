@@ -7,11 +7,22 @@ import sys
 from collections.abc import Sequence
 
 from twinrig.argtypes import axis as _axis
+from twinrig.argtypes import bounded
 from twinrig.argtypes import duration as _duration
 from twinrig.argtypes import seed as _seed
 from twinrig.argtypes import start_mm as _start_mm
 from twinrig.argtypes import volts as _volts
 from twinrig.output import UserError
+
+
+def _jobs(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 1 <= n <= 64:
+        raise argparse.ArgumentTypeError(f"jobs must be within 1..64, got {n}")
+    return n
 
 
 class _Parser(argparse.ArgumentParser):
@@ -66,13 +77,19 @@ def build_parser() -> argparse.ArgumentParser:
     pap.add_argument("--params", choices=("both", "tuned", "paper"), default="both")
     pap.add_argument(
         "--transport",
-        default="inprocess",
-        help="inprocess (default: all runs, one process each, in parallel), or a bus: zenoh, "
-        "socketcan:vcan0 (each run is `twinrig experiment`; the comparison variants are "
-        "in-process only)",
+        default="zenoh",
+        help="zenoh (default) or socketcan:vcan0: every run is an experiment across an "
+        "emulator and a controller process over that bus; inprocess: the same runs in "
+        "one process each, no bus",
     )
     pap.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
-                     help="with a bus transport")
+                     help="with a bus transport (default lockstep: the in-process numbers, "
+                     "bit for bit; realtime runs go one at a time)")
+    pap.add_argument("--jobs", type=_jobs, default=None,
+                     help="runs at once (default: one per CPU; realtime: 1)")
+    pap.add_argument("--duration", type=bounded("duration", 0.005, 600.0, "s"), default=None,
+                     help="for tests and smoke runs only: cut every run to this many "
+                     "seconds (the table is then not the paper's experiment)")
     pap.add_argument("--seed", type=_seed, default=0)
     pap.add_argument("--out", default="out/paper")
 
@@ -179,16 +196,23 @@ def _paper(args: argparse.Namespace) -> int:
 
     from twinrig.experiments import run_paper, run_paper_bus
     from twinrig.report import print_tables
+    from twinrig.runtime.common import RuntimeFailure
 
     sets = ("tuned", "paper") if args.params == "both" else (args.params,)
     if args.transport == "inprocess":
-        result = run_paper(Path(args.out), plant=args.plant, seed=args.seed, param_sets=sets)
+        result = run_paper(Path(args.out), plant=args.plant, seed=args.seed, param_sets=sets,
+                           jobs=args.jobs, duration_s=args.duration)
     else:
-        if args.transport.split(":")[0] not in ("zenoh", "socketcan"):
-            raise UserError(f"--transport {args.transport!r}: use inprocess, zenoh or "
-                            "socketcan:<interface>")
-        result = run_paper_bus(Path(args.out), plant=args.plant, seed=args.seed,
-                               param_sets=sets, transport=args.transport, clock=args.clock)
+        if args.transport.split(":")[0] not in ("zenoh", "socketcan") or "?" in args.transport:
+            raise UserError(f"--transport {args.transport!r}: use zenoh, socketcan:<interface> "
+                            "or inprocess")
+        try:
+            result = run_paper_bus(Path(args.out), plant=args.plant, seed=args.seed,
+                                   param_sets=sets, transport=args.transport, clock=args.clock,
+                                   jobs=args.jobs, duration_s=args.duration)
+        except RuntimeFailure as exc:
+            sys.stderr.write(f"twinrig paper: error: {exc}\n")
+            return 1
     print_tables(result)
     print(
         f"\nreport: {args.out}/report.html (and report.md); per-run metrics.json, trace.csv, "

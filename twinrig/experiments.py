@@ -8,7 +8,6 @@ overlay plots, the Figure 15 bars, summary.json and report.md / report.html.
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import os
 import sys
@@ -25,7 +24,7 @@ from emulator.valve import deadzone
 from twinrig import plots
 from twinrig.closedloop import RunResult, RunSpec, run
 from twinrig.identification import Identified, identify_axis
-from twinrig.output import prepare_dir, write_csv, write_json
+from twinrig.output import prepare_dir, read_csv, write_csv, write_json
 from twinrig.paramsets import PARAM_SETS, law_base, law_variant
 
 # Paper Section 5.3: LADRC-SC reductions against PID-SC, % (M_e, mu_e, sigma_e).
@@ -152,10 +151,12 @@ def simulate(
 
 
 def _paper_job(
-    job: tuple[RunSpec, tuple[float, ...], tuple[float, ...], str, Path, str],
+    job: tuple[RunSpec, tuple[float, ...], tuple[float, ...], str, Path, str, float | None],
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    spec, th1, th2, sync, folder, title = job
+    spec, th1, th2, sync, folder, title, duration_s = job
     res = run(spec, th1, th2)
+    if duration_s is not None:
+        res = cut_run(res, duration_s)
     res.metrics["sync_label"] = sync
     write_run(res, folder, title)
     return res.metrics, res.trace
@@ -168,8 +169,11 @@ def run_paper(
     param_sets: tuple[str, ...] = PARAM_SETS,
     progress: Progress = stderr_progress,
     jobs: int | None = None,
+    duration_s: float | None = None,
 ) -> dict[str, Any]:
-    """All of Section 5; `jobs` worker processes (default: one per CPU)."""
+    """All of Section 5 in this machine's processes, no bus; `jobs` worker
+    processes (default: one per CPU). ``duration_s`` (tests, smoke runs): the
+    first seconds of each run (computed in full, then cut: `cut_run`)."""
     out = prepare_dir(out)
     t0 = time.perf_counter()
     progress(f"[paper] identifying both axes (FFRLS, 7 V step, {plant} plant)")
@@ -203,7 +207,7 @@ def run_paper(
     done = 0
     # Runs are independent and seeded: the result does not depend on the order or the pool.
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
-        futures = {pool.submit(_paper_job, job[:6]): job for job in jobs_list}
+        futures = {pool.submit(_paper_job, (*job[:6], duration_s)): job for job in jobs_list}
         for fut in as_completed(futures):
             job = futures[fut]
             metrics, trace = fut.result()
@@ -266,16 +270,22 @@ def run_paper_bus(
     progress: Progress = stderr_progress,
     transport: str = "zenoh",
     clock: str = "lockstep",
+    jobs: int | None = None,
+    duration_s: float | None = None,
 ) -> dict[str, Any]:
-    """Section 5 over the bus: each run is `twinrig experiment` (emulator + controller
-    processes); the identification is the in-process one, shared by all runs (the same
-    models `twinrig simulate` uses, so lockstep runs equal the in-process ones).
-    The comparison variants that need law options the controller process does not take
-    (paper-gain PID-SC, continuous adaptation, fixed/no inverse) are not run here:
-    `--transport inprocess` has them."""
-    import subprocess
+    """Section 5 over the bus: every run of :func:`paper_runs` (the same list as
+    in-process, variants included: `twinrig experiment --pid-gains/--mradic-update/
+    --inverse`) is one experiment across an emulator and a controller process
+    (`twinrig.runtime.orchestrate.run_experiment`). The identification is the
+    in-process one, shared by all runs (the models `twinrig simulate` uses), so in
+    lockstep every run, the Figure 15 table and the report's numbers equal the
+    in-process ones bit for bit.
 
-    from twinrig.output import read_csv
+    Lockstep runs are independent and deterministic: ``jobs`` of them run at once
+    (default: one per CPU; each pair of processes is idle half the time, waiting
+    for the other). Realtime runs go one at a time (they measure timing).
+    ``duration_s`` cuts every run short (tests, smoke runs)."""
+    from twinrig.runtime.orchestrate import transports
 
     out = prepare_dir(out)
     t0 = time.perf_counter()
@@ -283,30 +293,82 @@ def run_paper_bus(
     ident = identify_both(plant, seed)
     ident_json = {f"axis{a}": ident[a].as_json() for a in (1, 2)}
     write_json(out / "identify.json", ident_json)
+    th1, th2 = ident[1].theta, ident[2].theta
     summary: dict[str, Any] = {"plant": plant, "seed": seed, "identified": ident_json, "sets": {}}
-    runs = [(ps, "sine", "ladrc") for ps in param_sets]
-    runs += [(ps, scen, sync) for ps in param_sets for scen in ("step", "slope")
-             for sync in ("none", "pid", "ladrc")]
-    exe = str(Path(sys.executable).parent / "twinrig")
+    runs = paper_runs(param_sets)
+    cfgs = [_bus_config(pr, plant, seed, transport, clock, th1, th2, duration_s) for pr in runs]
+    transports(cfgs[0])  # a bad transport is one error before anything starts
+    workers = 1 if clock == "realtime" else max(1, min(jobs or os.cpu_count() or 1, len(runs)))
+    progress(f"[paper] {len(runs)} runs over {transport} ({clock}), {workers} at a time")
     sim_s = 0.0
-    for i, (ps, scen, sync) in enumerate(runs, 1):
-        folder = out / ps / f"{scen}_{sync}"
-        progress(f"[paper] run {i}/{len(runs)}: {ps} {scen} {sync} over {transport} ({clock})")
-        proc = subprocess.run(
-            [exe, "experiment", scen, "--sync", sync, "--params", ps, "--plant", plant,
-             "--seed", str(seed), "--transport", transport, "--clock", clock,
-             "--ident", str(out / "identify.json"), "--out", str(folder)],
-            capture_output=True, text=True)
-        if proc.returncode != 0:
-            last = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
-            raise RuntimeError(f"experiment {ps} {scen} {sync} failed: {last}")
-        metrics = json.loads((folder / "metrics.json").read_text())
-        metrics["sync_label"] = sync
-        sim_s += metrics["duration_s"]
-        summary["sets"].setdefault(ps, {})[f"{scen}_{sync}"] = {
-            "metrics": metrics, "trace": read_csv(folder / "trace.csv")}
-    return _finish_paper(out, plant, seed, summary, sim_s, time.perf_counter() - t0, 1,
+    results: dict[int, dict[str, Any]] = {}
+    # fork: a worker runs one experiment in its main thread, so it stops its
+    # children on Ctrl-C/SIGTERM like `twinrig experiment` does
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
+        futures = {
+            pool.submit(_bus_job, cfg, out / pr.param_set / pr.name): i
+            for i, (pr, cfg) in enumerate(zip(runs, cfgs, strict=True))
+        }
+        for fut in as_completed(futures):
+            i = futures[fut]
+            pr = runs[i]
+            metrics, wall = fut.result()
+            metrics["sync_label"] = pr.label
+            results[i] = metrics
+            sim_s += metrics["duration_s"]
+            progress(f"[paper] {len(results)}/{len(runs)} done: {pr.param_set} {pr.name}: "
+                     f"{metrics['duration_s']:.0f} s in {wall:.1f} s "
+                     f"({metrics['timing']['x_realtime'] or 0:.1f}x in the loop)")
+    for i, pr in enumerate(runs):  # the report in the order of the list
+        folder = out / pr.param_set / pr.name
+        summary["sets"].setdefault(pr.param_set, {})[pr.name] = {
+            "metrics": results[i], "trace": read_csv(folder / "trace.csv")}
+    return _finish_paper(out, plant, seed, summary, sim_s, time.perf_counter() - t0, workers,
                          progress, transport=f"{transport} ({clock})")
+
+
+def _bus_config(pr: PaperRun, plant: str, seed: int, transport: str, clock: str,
+                th1: tuple[float, ...], th2: tuple[float, ...],
+                duration_s: float | None) -> Any:
+    from twinrig.runtime.config import load_config
+
+    return load_config(None, {
+        "bus.transport": transport,
+        "emulator.plant": plant, "emulator.seed": seed, "emulator.clock": clock,
+        "controller.clock": clock, "controller.scenario": pr.scenario,
+        "controller.sync": pr.sync, "controller.params": pr.param_set,
+        "controller.inverse": pr.inverse, "controller.pid_gains": pr.pid_gains,
+        "controller.mradic_update": pr.mradic_update,
+        "controller.duration_s": duration_s,
+        "controller.theta1": list(th1), "controller.theta2": list(th2),
+    })
+
+
+def _bus_job(cfg: Any, folder: Path) -> tuple[dict[str, Any], float]:
+    """One run over the bus (in a worker process): its metrics and wall time."""
+    from twinrig.runtime.orchestrate import run_experiment
+
+    t0 = time.perf_counter()
+    prepare_dir(folder)
+    with (folder / "experiment.log").open("w") as log:
+        m = run_experiment(cfg, folder, log=log)
+    return m, time.perf_counter() - t0
+
+
+def cut_run(res: RunResult, duration_s: float) -> RunResult:
+    """The first ``duration_s`` of an in-process run, summarised as the controller
+    process summarises a run of that length (a sine shorter than 15 s without its
+    after-15-s criterion): what ``--duration`` gives over the bus, bit for bit."""
+    from twinrig.closedloop import summarise
+
+    n = round(duration_s / 0.005)
+    cols = {k: v[:n].copy() for k, v in res.trace.items()}
+    spec = res.spec
+    if spec.scenario == "sine" and not (cols["t_s"] >= 15.0).any():
+        spec = replace(spec, scenario="step", use_td=spec.td)
+    m = summarise(spec, cols, duration_s)
+    m["scenario"] = res.spec.scenario
+    return RunResult(res.spec, cols, m)
 
 
 def figure15(runs: dict[str, dict[str, Any]]) -> dict[str, dict[str, dict[str, float]]]:
