@@ -176,6 +176,20 @@ def trace_kept_ms(r: RunRecord, e: Expectation) -> float | None:
     return max(0.0, 1e3 * (t_kill - (before.max() + r.period_s)))
 
 
+def truth_kept_ms(r: RunRecord, e: Expectation) -> float | None:
+    """A kill of the emulator -> how much of the run before it is missing from its
+    truth trace (ms; rows are per applied command period)."""
+    kills = [a for a in r.actions if a["action"] == "kill" and a["process"] == "emulator"]
+    rows = _truth_rows(r)
+    if not kills or rows is None or r.run0_wall_s is None:
+        return None
+    t_kill = kills[0]["wall_s"] - r.run0_wall_s
+    before = rows[0][rows[0] <= t_kill]
+    if not len(before):
+        return None
+    return max(0.0, 1e3 * (t_kill - (before.max() + r.period_s)))
+
+
 def bus_faults(r: RunRecord, e: Expectation) -> int:
     """Frames the bus injectors acted on, all processes."""
     n = 0
@@ -221,6 +235,7 @@ MEASURES: Mapping[str, tuple[Measure, str]] = {
     "controller_fault": (controller_fault, "the controller reported a fault"),
     "controller_fault_ms": (controller_fault_ms, "first fault -> controller fault, ms"),
     "trace_kept_ms": (trace_kept_ms, "run before a kill missing from trace.csv, ms"),
+    "truth_kept_ms": (truth_kept_ms, "run before an emulator kill missing from its trace, ms"),
     "bus_faults": (bus_faults, "frames the bus injectors acted on"),
     "commands_resumed": (commands_resumed, "emulator: valid commands again after a timeout"),
     "restarted_completed": (restarted_completed, "the restarted controller ran its periods"),

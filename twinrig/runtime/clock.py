@@ -215,3 +215,21 @@ class Percentiles:
         n = len(s)
         return {"p50": s[(n - 1) // 2] if n % 2 else 0.5 * (s[n // 2 - 1] + s[n // 2]),
                 "p99": s[min(n - 1, math.ceil(0.99 * n) - 1)], "max": s[-1]}
+
+
+def realtime_priority(priority: int) -> str:
+    """Put this process (and threads it starts from now on) under SCHED_FIFO at
+    ``priority`` if the OS lets it; returns what it runs under, for the run's timing
+    report (e.g. ``"SCHED_FIFO 20"`` or ``"SCHED_OTHER (SCHED_FIFO refused: ...)"``).
+    A loop that sleeps on a timerfd between periods yields the CPU at every period,
+    and the kernel's RT throttling (``sched_rt_runtime_us``) bounds it anyway."""
+    import os
+
+    if priority <= 0:
+        return "SCHED_OTHER"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as exc:
+        why = getattr(exc, "strerror", None) or str(exc)
+        return f"SCHED_OTHER (SCHED_FIFO {priority} refused: {why})"
+    return f"SCHED_FIFO {priority}"

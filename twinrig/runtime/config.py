@@ -145,6 +145,10 @@ class TimingConfig:
     """Realtime: older position samples are stale: the controller commands 0 V."""
     trace_flush_s: float = 0.1
     heartbeat_s: float = 0.1
+    rt_priority: int = 20
+    """Realtime: run the 5 ms loop (controller) and the 1 ms loop (emulator) under
+    SCHED_FIFO at this priority where the OS allows it (root, CAP_SYS_NICE or an
+    rtprio limit); otherwise they stay at normal priority and say so. 0: never."""
 
 
 @dataclass(frozen=True)
@@ -337,6 +341,9 @@ def validate(cfg: Config) -> None:
                 "heartbeat_s"):
         if not getattr(t, key) > 0.0:
             raise ConfigError(f"{src}: [timing] {key} must be > 0, got {getattr(t, key)}")
+    if not 0 <= t.rt_priority <= 99:
+        raise ConfigError(f"{src}: [timing] rt_priority must be within 0..99 (0: off), "
+                          f"got {t.rt_priority}")
     e, c = cfg.emulator, cfg.controller
     if not 0.0 <= e.start_mm <= 200.0:
         raise ConfigError(f"{src}: [emulator] start_mm must be within 0..200, got {e.start_mm}")

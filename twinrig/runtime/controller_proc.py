@@ -336,6 +336,7 @@ class Timing:
     ticks: int = 0
     missed: int = 0
     stale: int = 0
+    scheduler: str = "SCHED_OTHER"
     unanswered: int = 0
     resent: int = 0
     wall_s: float = 0.0
@@ -434,6 +435,8 @@ class ControllerCore:
         }
         if c.clock == "lockstep":
             block["resent_ticks"] = timing.resent
+        else:
+            block["scheduler"] = timing.scheduler
         return block
 
     def deadzone_values(self) -> tuple[float, ...] | None:
@@ -515,6 +518,7 @@ class Session:
         self.faults = faults
         self.out = out
         self.virtual_t = 0.0  # lockstep run time (the fault clock there)
+        self.announced = False  # run_started() done
         self.fault_bits = 0
         self._hb_index = -HEARTBEAT_PERIODS  # grid index of the last heartbeat while gated
         self._hb_k = 0  # period of the last heartbeat while running
@@ -596,6 +600,7 @@ class Session:
 
     def run_started(self) -> None:
         """Period 0 is now: anchor the fault clock, tell the orchestrator."""
+        self.announced = True
         if self.faults is not None and self.faults.clock.anchor(0.0):
             self.faults.event("run_start")
         if self.out is not None:
@@ -856,7 +861,11 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
     k0: list[int] = [] if gated else [0]  # grid index of the scenario's period 0
 
     def on_expiry(exp: Any) -> None:
-        if stop.is_set() or (k0 and exp.index - k0[0] >= n):
+        if k0 and exp.index - k0[0] >= n:  # past the end (the last periods may be missed)
+            s.completed = True
+            done.set()
+            return
+        if stop.is_set():
             done.set()
             return
         s.drain()
@@ -869,6 +878,7 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
             if gated:
                 s.log.write(f"controller: supervisor RUNNING: {c.scenario} starts\n")
                 s.log.flush()
+        if not s.announced:
             s.run_started()
         k = exp.index - k0[0]
         s.timing.missed += exp.missed
@@ -946,7 +956,14 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
     # CanInitializationError: the CLI's one-line user error
     bus = open_bus(c.transport, faults=None if faults is None else faults.bus_config,
                    fault_clock=None if faults is None else faults.clock)
+    scheduler = "SCHED_OTHER"
+    if not lockstep:  # this thread only: the bus library's threads keep normal priority
+        from twinrig.runtime.clock import realtime_priority
+
+        scheduler = realtime_priority(cfg.timing.rt_priority)
+        log.write(f"controller: realtime loop under {scheduler}\n")
     s = Session(cfg, out_dir, bus, log, faults, out)
+    s.timing.scheduler = scheduler
     holder.append(s)
     try:
         if c.clock == "lockstep":

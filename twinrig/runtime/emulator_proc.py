@@ -455,6 +455,10 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
                       else time.monotonic)
     bus = open_bus(cfg.emulator.transport, faults=None if faults is None else faults.bus_config,
                    fault_clock=None if faults is None else faults.clock)
+    if not lockstep:  # this thread only: the bus library's threads keep normal priority
+        from twinrig.runtime.clock import realtime_priority
+
+        log.write(f"emulator: realtime loop under {realtime_priority(cfg.timing.rt_priority)}\n")
     node = EmulatorNode(cfg, bus, codec, log, faults)
     station_clock.append(node.station)
     try:

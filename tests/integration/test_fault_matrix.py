@@ -1,0 +1,39 @@
+"""The shipped fault matrix: every scenario of twinrig/faults/scenarios runs across the
+processes and meets its expectations (lockstep where timing does not matter, realtime
+where it does). One test per scenario, so a failure names it and shows its row."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from twinrig.faults.matrix import rows
+from twinrig.faults.runner import run_scenario
+from twinrig.faults.spec import ScenarioSet, load_scenario
+
+SHIPPED = ScenarioSet()
+
+
+def test_the_matrix_has_at_least_twenty_scenarios_of_every_kind() -> None:
+    scenarios = [load_scenario(p) for p in SHIPPED.paths()]
+    assert len(scenarios) >= 20
+    kinds = {s.category for s in scenarios}
+    assert kinds == {"bus", "plant", "process"}
+    assert {s.run.clock for s in scenarios} == {"lockstep", "realtime"}
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("name", SHIPPED.names())
+def test_scenario_meets_its_expectations(name: str, tmp_path: Path) -> None:
+    sc = load_scenario(SHIPPED.find(name))
+    with (tmp_path / "faults.log").open("w") as log:
+        res = run_scenario(sc, tmp_path / name, log=log)
+    table = "\n".join("  ".join(r) for r in rows(res))
+    assert res.passed, f"{name}:\n{table}\n(log: {(tmp_path / 'faults.log').read_text()[-2000:]})"
+    # the report on disk says the same
+    import json
+
+    report = json.loads((tmp_path / name / "fault_report.json").read_text())
+    assert report["passed"] is True
+    assert len(report["expectations"]) == len(sc.expect)
