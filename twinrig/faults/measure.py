@@ -155,6 +155,14 @@ def controller_fault(r: RunRecord, e: Expectation) -> bool:
     return bool(_events(r, "controller", "fault"))
 
 
+def controller_fault_bits(r: RunRecord, e: Expectation) -> int:
+    """All fault bits the controller reported (1 stale, 2 decode errors, 4 position)."""
+    bits = 0
+    for ev in _events(r, "controller", "fault"):
+        bits |= int(ev.get("bits", 0))
+    return bits
+
+
 def controller_fault_ms(r: RunRecord, e: Expectation) -> float | None:
     t0 = r.fault_wall_s
     faults = _events(r, "controller", "fault")
@@ -234,6 +242,8 @@ MEASURES: Mapping[str, tuple[Measure, str]] = {
     "supervisor_alarms": (supervisor_alarms, "alarms the supervisor latched"),
     "controller_fault": (controller_fault, "the controller reported a fault"),
     "controller_fault_ms": (controller_fault_ms, "first fault -> controller fault, ms"),
+    "controller_fault_bits": (controller_fault_bits,
+                              "fault bits reported: 1 stale, 2 decode errors, 4 position"),
     "trace_kept_ms": (trace_kept_ms, "run before a kill missing from trace.csv, ms"),
     "truth_kept_ms": (truth_kept_ms, "run before an emulator kill missing from its trace, ms"),
     "bus_faults": (bus_faults, "frames the bus injectors acted on"),

@@ -124,6 +124,12 @@ def run_scenario(sc: Scenario, out_dir: Path, *, transport: str = "zenoh",
                                 actions=actions)
     except RuntimeFailure as exc:
         result.error = str(exc)
+    except Exception as exc:  # a bug of ours: recorded, the matrix goes on
+        import traceback
+
+        log.write(traceback.format_exc())
+        result.error = f"{type(exc).__name__}: {exc} (traceback in the scenario's faults.log)"
+    if result.error:
         result.wall_s = time.monotonic() - t0
         write_json(out_dir / "fault_report.json", result.as_json())
         return result

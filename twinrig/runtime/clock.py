@@ -217,6 +217,19 @@ class Percentiles:
                 "p99": s[min(n - 1, math.ceil(0.99 * n) - 1)], "max": s[-1]}
 
 
+def bus_thread_priority(priority: int) -> None:
+    """Before a bus is opened: its library's receive/send threads (which inherit
+    the opening thread's policy) run SCHED_FIFO at ``priority // 2`` (above a
+    loaded host's normal processes, below the control loops); no-op if refused."""
+    import contextlib
+    import os
+
+    if priority <= 1:
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority // 2))
+
+
 def realtime_priority(priority: int) -> str:
     """Put this process (and threads it starts from now on) under SCHED_FIFO at
     ``priority`` if the OS lets it; returns what it runs under, for the run's timing

@@ -953,11 +953,15 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
     faults = load_for("controller", cfg.source, cfg.bus.dbc,
                       (lambda: holder[0].virtual_t if holder else 0.0) if lockstep
                       else time.monotonic)
+    if not lockstep:
+        from twinrig.runtime.clock import bus_thread_priority
+
+        bus_thread_priority(cfg.timing.rt_priority)
     # CanInitializationError: the CLI's one-line user error
     bus = open_bus(c.transport, faults=None if faults is None else faults.bus_config,
                    fault_clock=None if faults is None else faults.clock)
     scheduler = "SCHED_OTHER"
-    if not lockstep:  # this thread only: the bus library's threads keep normal priority
+    if not lockstep:  # this thread: above the bus library's threads (bus_thread_priority)
         from twinrig.runtime.clock import realtime_priority
 
         scheduler = realtime_priority(cfg.timing.rt_priority)

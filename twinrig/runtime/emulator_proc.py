@@ -449,13 +449,17 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
     codec = cfg.codec()
     station_clock: list[Station] = []
     lockstep = cfg.emulator.clock == "lockstep"
+    if not lockstep:
+        from twinrig.runtime.clock import bus_thread_priority
+
+        bus_thread_priority(cfg.timing.rt_priority)
     # lockstep: run time is station time (virtual); realtime: the monotonic clock
     faults = load_for("emulator", cfg.source, cfg.bus.dbc,
                       (lambda: station_clock[0].t_s if station_clock else 0.0) if lockstep
                       else time.monotonic)
     bus = open_bus(cfg.emulator.transport, faults=None if faults is None else faults.bus_config,
                    fault_clock=None if faults is None else faults.clock)
-    if not lockstep:  # this thread only: the bus library's threads keep normal priority
+    if not lockstep:  # this thread: above the bus library's threads (bus_thread_priority)
         from twinrig.runtime.clock import realtime_priority
 
         log.write(f"emulator: realtime loop under {realtime_priority(cfg.timing.rt_priority)}\n")

@@ -501,7 +501,7 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
                         pending and current is controller and code == -signal.SIGKILL):
                     break
                 ecode = emulator.poll()
-                if ecode is not None and not any(a.process == "emulator"
+                if ecode is not None and not any(a["process"] == "emulator"
                                                  for a in outcome.performed):
                     raise RuntimeFailure(f"emulator exited unexpectedly with code {ecode}"
                                          f"{emulator.last_words()}")
