@@ -1,13 +1,16 @@
 """`make bench`: measured numbers the issues ask for, printed and written to a file.
 
 Numbers are CPU time (time.process_time) of this process, best of several
-repeats, so that a noisy shared machine disturbs them less.
+repeats, so that a noisy shared machine disturbs them less. The bus benches
+(``bus``, ``zenoh_bursts``, ``paper_bus``) are wall clock with other processes
+involved: read them with the machine's load in mind (``machine.load`` below).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import time
 from collections.abc import Callable
@@ -150,8 +153,108 @@ def bench_bus() -> dict[str, Any]:
     return out
 
 
+_BURST_PEER = r"""
+import sys, can
+from bus.zenoh_bus import ZenohBus
+port, burst, batch = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1"
+bus = ZenohBus(channel="bench", connect=[f"tcp/127.0.0.1:{port}"], batch=batch)
+assert bus.wait_for_peers(1, timeout=10)
+print("READY", flush=True)
+got = 0
+while True:
+    msg = bus.recv(timeout=10)
+    if msg is None or msg.arbitration_id == 0x7FF:
+        break
+    got += 1
+    if got % burst == 0:  # answer a whole burst with a burst, then wait again
+        for i in range(burst):
+            bus.send(can.Message(arbitration_id=0x100 + i, is_extended_id=False, data=msg.data))
+bus.shutdown()
+"""
+
+
+def bench_zenoh_bursts(periods: int = 2000, burst: int = 4) -> dict[str, Any]:
+    """The lockstep pattern on the Zenoh plugin alone, between two processes: a burst
+    of ``burst`` frames each way per period, one frame-by-frame (``batch=False``,
+    a put each) and batched (one put per burst, sent at the recv)."""
+    import statistics
+    import subprocess
+    import sys
+
+    import can
+
+    from bus.zenoh_bus import ZenohBus
+    from twinrig.runtime.orchestrate import free_port
+
+    out: dict[str, Any] = {"burst_frames": burst, "periods": periods}
+    for batch in (False, True):
+        port = free_port()
+        bus = ZenohBus(channel="bench", listen=[f"tcp/127.0.0.1:{port}"], batch=batch)
+        peer = subprocess.Popen([sys.executable, "-c", _BURST_PEER, str(port), str(burst),
+                                 "1" if batch else "0"], stdout=subprocess.PIPE, text=True)
+        try:
+            assert peer.stdout is not None and peer.stdout.readline().strip() == "READY"
+            assert bus.wait_for_peers(1, timeout=10)
+            times = []
+            c0 = time.process_time()
+            for k in range(periods):
+                t0 = time.perf_counter()
+                for i in range(burst):
+                    bus.send(can.Message(arbitration_id=0x10 + i, is_extended_id=False,
+                                         data=k.to_bytes(4, "little")))
+                got = 0
+                while got < burst:
+                    if bus.recv(timeout=5) is None:
+                        raise RuntimeError("burst bench: the peer stopped answering")
+                    got += 1
+                times.append(time.perf_counter() - t0)
+            cpu = time.process_time() - c0
+            bus.send(can.Message(arbitration_id=0x7FF, is_extended_id=False))
+            bus.flush()
+            peer.wait(10)
+        finally:
+            if peer.poll() is None:
+                peer.kill()
+                peer.wait(5)
+            bus.shutdown()
+        name = "batched" if batch else "frame_by_frame"
+        times.sort()
+        out[f"{name}.period_p50_s"] = statistics.median(times)
+        out[f"{name}.period_p90_s"] = times[int(0.9 * len(times))]
+        out[f"{name}.cpu_per_period_s"] = cpu / periods
+        out[f"{name}.puts_per_period"] = bus.stats.tx_puts / periods
+    return out
+
+
+def bench_paper_bus() -> dict[str, Any]:
+    """`twinrig paper --params tuned` over Zenoh in lockstep (every run, variants
+    included, two at a time): wall clock against simulated time, start-up included."""
+    import subprocess
+    import sys
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "twinrig.cli", "paper", "--params", "tuned",
+                        "--out", tmp], check=True, capture_output=True, timeout=1800)
+        wall = time.perf_counter() - t0
+        summary = json.loads((Path(tmp) / "summary.json").read_text())
+    loops = sorted(m["timing"]["x_realtime"] for m in summary["runs"]["tuned"].values())
+    return {
+        "runs": len(loops),
+        "simulated_s": summary["simulated_s"],
+        "wall_s": wall,
+        "suite_x_realtime": summary["simulated_s"] / wall,
+        "per_run_loop_x_realtime_median": loops[len(loops) // 2],
+        "workers": summary["workers"],
+        "target_x_realtime": 20.0,
+    }
+
+
 BENCHES: dict[str, Callable[[], dict[str, Any]]] = {
     "bus": bench_bus,
+    "zenoh_bursts": bench_zenoh_bursts,
+    "paper_bus": bench_paper_bus,
     "physics": bench_physics,
     "controller": bench_controller,
     "paper_suite": bench_paper_suite,
@@ -164,7 +267,8 @@ def main() -> None:
     ap.add_argument("--only", choices=sorted(BENCHES), action="append")
     args = ap.parse_args()
     results: dict[str, Any] = {
-        "machine": {"python": platform.python_version(), "processor": platform.machine()},
+        "machine": {"python": platform.python_version(), "processor": platform.machine(),
+                    "load": list(os.getloadavg())},
         "date": time.strftime("%Y-%m-%dT%H:%M:%S"),
     }
     for name in args.only or list(BENCHES):
