@@ -149,7 +149,9 @@ def test_simulate_command_writes_outputs(tmp_path: Path) -> None:
 def test_paper_command_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from twinrig.cli import main
 
-    assert main(["paper", "--params", "tuned", "--out", str(tmp_path)]) == 0
+    # in-process: the bus suite (the default) is tests/integration/test_paper_bus.py
+    assert main(["paper", "--params", "tuned", "--transport", "inprocess",
+                 "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "Figure 15" in out and "LADRC vs PID" in out
     summary = json.loads((tmp_path / "summary.json").read_text())
