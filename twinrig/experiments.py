@@ -258,7 +258,7 @@ def _finish_paper(out: Path, plant: str, seed: int, summary: dict[str, Any], sim
     from twinrig.report import write_report
 
     write_report(out, result)
-    progress(f"[paper] done: {sim_s:.0f} s simulated in {cpu:.1f} s ({sim_s / cpu:.0f}x real time)")
+    progress(f"[paper] done: {sim_s:.0f} s simulated in {cpu:.1f} s ({sim_s / cpu:.1f}x real time)")
     return result
 
 
@@ -304,11 +304,11 @@ def run_paper_bus(
     results: dict[int, dict[str, Any]] = {}
     # fork: a worker runs one experiment in its main thread, so it stops its
     # children on Ctrl-C/SIGTERM like `twinrig experiment` does
+    # longest runs first: the workers finish together (the report keeps the list's order)
+    order = sorted(range(len(runs)), key=lambda i: -_run_length_s(runs[i], duration_s))
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
-        futures = {
-            pool.submit(_bus_job, cfg, out / pr.param_set / pr.name): i
-            for i, (pr, cfg) in enumerate(zip(runs, cfgs, strict=True))
-        }
+        futures = {pool.submit(_bus_job, cfgs[i], out / runs[i].param_set / runs[i].name): i
+                   for i in order}
         for fut in as_completed(futures):
             i = futures[fut]
             pr = runs[i]
@@ -317,7 +317,7 @@ def run_paper_bus(
             results[i] = metrics
             sim_s += metrics["duration_s"]
             progress(f"[paper] {len(results)}/{len(runs)} done: {pr.param_set} {pr.name}: "
-                     f"{metrics['duration_s']:.0f} s in {wall:.1f} s "
+                     f"{metrics['duration_s']:g} s in {wall:.1f} s "
                      f"({metrics['timing']['x_realtime'] or 0:.1f}x in the loop)")
     for i, pr in enumerate(runs):  # the report in the order of the list
         folder = out / pr.param_set / pr.name
@@ -325,6 +325,12 @@ def run_paper_bus(
             "metrics": results[i], "trace": read_csv(folder / "trace.csv")}
     return _finish_paper(out, plant, seed, summary, sim_s, time.perf_counter() - t0, workers,
                          progress, transport=f"{transport} ({clock})")
+
+
+def _run_length_s(pr: PaperRun, duration_s: float | None) -> float:
+    from controller.trajectories import by_name
+
+    return duration_s or by_name(pr.scenario).duration_s
 
 
 def _bus_config(pr: PaperRun, plant: str, seed: int, transport: str, clock: str,
