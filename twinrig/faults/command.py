@@ -37,9 +37,15 @@ def run(args: argparse.Namespace) -> int:
 
     shipped = ScenarioSet()
     if args.list:
-        for path in shipped.paths():
-            sc = load_scenario(path)
-            print(f"{sc.name:28s} {sc.category:8s} {sc.run.clock:9s} {sc.description}")
+        try:
+            for path in shipped.paths():
+                sc = load_scenario(path)
+                print(f"{sc.name:30s} {sc.category:8s} {sc.run.clock:9s} {sc.description}")
+            sys.stdout.flush()
+        except BrokenPipeError:  # `twinrig faults --list | head`
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     if args.matrix and args.scenario:
         raise UserError("give scenarios or --matrix, not both")

@@ -124,8 +124,11 @@ def valves_centred_ms(r: RunRecord, e: Expectation) -> float | None:
     if t0 is None:
         return None
     trips: dict[int, float] = {}
+    # a runner's action (kill) has an exact time; a bus or plant fault's wall time is
+    # period 0 + start_s as the controller saw it: a few ms of slack for that estimate
+    slack = 0.0 if r.actions else 0.005
     for ev in _events(r, "emulator", "command_timeout"):
-        if ev["wall_s"] >= t0 - 0.05 and int(ev["axis"]) not in trips:
+        if ev["wall_s"] >= t0 - slack and int(ev["axis"]) not in trips:
             trips[int(ev["axis"])] = ev["wall_s"]
     axes = (e.axis,) if e.axis else (1, 2)
     if any(a not in trips for a in axes):
@@ -291,7 +294,8 @@ def evaluate(r: RunRecord, e: Expectation) -> Outcome:
     value = MEASURES[e.measure][0](r, e)
     ok = value is not None
     if ok and e.equals is not None:
-        ok = value == e.equals
+        # True == 1 in Python: a count must not satisfy equals = true, nor a flag equals = 1
+        ok = isinstance(value, bool) == isinstance(e.equals, bool) and value == e.equals
     if ok and (e.min is not None or e.max is not None):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
             ok = False

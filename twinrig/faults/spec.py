@@ -253,19 +253,26 @@ def parse_scenario(raw: Mapping[str, Any], src: str = "<scenario>",
                                 f"(it acts on the wall clock)")
         if kind in BUS_KINDS:
             bus.append(_bus(where, f))
+            start = bus[-1].start_s
         elif kind in PROCESS_KINDS:
             process.append(_process(where, f, run))
+            start = process[-1].at_s
         else:
+            _check_plant(where, f)
             plant.append(dict(f))
-    if plant:
-        _check_plant(src, plant)
+            start = float(f.get("start_s", 0.0))
+        if run.duration_s and start >= run.duration_s:
+            raise ScenarioError(f"{where}: it starts at {start:g} s, after the run's end "
+                                f"({run.duration_s:g} s)")
+        if kind not in BUS_KINDS and kind not in PROCESS_KINDS:
+            continue
+        who = bus[-1].process if kind in BUS_KINDS else process[-1].process
+        if who == "supervisor" and not run.supervisor:
+            raise ScenarioError(f"{where}: a fault of the supervisor (process = \"supervisor\") "
+                                f"needs [run] supervisor = true")
     if run.supervisor and run.clock != "realtime":
         raise ScenarioError(f"{src}: [run] supervisor = true needs clock = \"realtime\" "
                             f"(the supervisor scans on the wall clock)")
-    if any(b.process == "supervisor" for b in bus) and not run.supervisor:
-        raise ScenarioError(f"{src}: a fault on the supervisor's bus needs [run] supervisor = true")
-    if any(q.process == "supervisor" for q in process) and not run.supervisor:
-        raise ScenarioError(f"{src}: a supervisor process fault needs [run] supervisor = true")
     from twinrig.faults.measure import check_expectation
 
     expects = raw.get("expect", [])
@@ -389,7 +396,8 @@ def _process(where: str, f: Mapping[str, Any], run: RunSpec) -> ProcessFault:
           ("kind", "process", *PROCESS_KINDS[kind]))
     process = _choice(where, "process", f.get("process", "controller"), PROCESSES)
     if kind == "stall" and process != "controller":
-        raise ScenarioError(f"{where}: stall is of the controller's loop")
+        raise ScenarioError(f"{where}: process: a stall is of the controller's loop, "
+                            f"got {process!r}")
     if kind == "restart" and process != "controller":
         raise ScenarioError(f"{where}: restart is supported for the controller")
     if "at_s" not in f:
@@ -405,16 +413,15 @@ def _process(where: str, f: Mapping[str, Any], run: RunSpec) -> ProcessFault:
     return ProcessFault(kind, process, at, ms, down)
 
 
-def _check_plant(src: str, plant: list[Mapping[str, Any]]) -> None:
+def _check_plant(where: str, entry: Mapping[str, Any]) -> None:
+    """One plant fault, checked by emulator.plant_faults (its message names the key)."""
+    from emulator.plant_faults import PlantFaultError, parse_fault
+
     try:
-        from emulator.plant_faults import PlantFaultError, PlantFaultSchedule
-    except ImportError:  # pragma: no cover - the plant faults ship with the emulator
-        raise ScenarioError(f"{src}: plant faults are not available in this build") from None
-    try:
-        PlantFaultSchedule.from_mapping([dict(p) for p in plant])
+        parse_fault(dict(entry), where)
     except PlantFaultError as exc:
         kinds = ", ".join([*BUS_KINDS, *PROCESS_KINDS])
-        raise ScenarioError(f"{src}: {exc} (bus and process kinds: {kinds})") from None
+        raise ScenarioError(f"{exc} (bus and process kinds: {kinds})") from None
 
 
 def _expect(where: str, e: Any) -> Expectation:
@@ -425,7 +432,8 @@ def _expect(where: str, e: Any) -> Expectation:
     window = e.get("window_s")
     if window is not None:
         if (not isinstance(window, list) or len(window) != 2
-                or not all(isinstance(v, (int, float)) for v in window)
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                           for v in window)
                 or not window[0] < window[1]):
             raise ScenarioError(f"{where}: window_s must be [from_s, to_s] with from < to")
         window = (float(window[0]), float(window[1]))

@@ -130,6 +130,9 @@ class ControllerConfig:
     identify_axis: int = 0
     """1 or 2: run the 7 V step identification of that axis instead of a
     scenario, write its model (identify.json); 0: run the scenario."""
+    plots: bool = True
+    """Draw run.png (and the experiment's deadzone.png) at the end; the fault
+    matrix turns them off (dozens of short runs, the numbers are the point)."""
     plant_label: str = ""
     """What the controller is connected to, for metrics.json only."""
     seed_label: int = -1

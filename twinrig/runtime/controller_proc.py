@@ -1006,7 +1006,7 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
                 faults.event("stop", completed=s.completed)
                 faults.close()
     m = s.finish()
-    if not c.identify_axis:
+    if not c.identify_axis and c.plots:
         _plot(s, m)
     t = m["timing"]
     out.write(f"DONE controller ticks={t['ticks']} missed={t['missed_periods']} "

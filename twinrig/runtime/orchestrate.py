@@ -667,7 +667,7 @@ def collect(cfg: Config, out: Path, ident: dict[str, Any] | None,
         m["identified"] = ident
     m["emulator"] = emulator_stats
     write_json(metrics_path, m)
-    if cfg.controller.inverse == "adaptive" and len(joined["t_s"]) > 1:
+    if cfg.controller.inverse == "adaptive" and cfg.controller.plots and len(joined["t_s"]) > 1:
         from emulator.params import RigParams
         from twinrig import plots
         from twinrig.experiments import true_delta_relative

@@ -361,14 +361,6 @@ def test_unknown_plant_kind_lists_the_valid_kinds() -> None:
         assert valid in msg
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "plant fault errors name the entry by its index in the plant-only list, 0-based "
-        "('faults[0]'), not as 'fault N' of the file: with a bus fault first, fault 2 is "
-        "reported as faults[0]"
-    ),
-)
 def test_unknown_plant_kind_names_the_entry_as_fault_n() -> None:
     msg = parse_error(
         scenario(
@@ -381,13 +373,6 @@ def test_unknown_plant_kind_names_the_entry_as_fault_n() -> None:
     assert "fault 2" in msg
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "a bus or process fault on the supervisor without [run] supervisor = true is refused "
-        "after the loop over the faults, with a message that does not say which fault"
-    ),
-)
 @pytest.mark.parametrize(
     "fault",
     [
@@ -419,13 +404,6 @@ def test_supervisor_fault_needs_the_supervisor(fault: dict[str, Any]) -> None:
     parse_scenario(scenario(run={"clock": "realtime", "supervisor": True}, fault=[fault]))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "window_s accepts booleans (isinstance(True, int)): window_s = [false, true] parses as "
-        "(0.0, 1.0) although min/max/start_s refuse booleans"
-    ),
-)
 def test_window_s_of_booleans_refused() -> None:
     parse_error(
         scenario(expect=[{"measure": "sync_error_max_mm", "window_s": [False, True], "max": 1.0}])
@@ -1032,13 +1010,6 @@ def test_evaluate_bounds(
     assert evaluate(record, Expectation(measure, **bounds)).passed is passed
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "equals compares with ==, and True == 1 in Python: a count of 1 satisfies equals = true "
-        "and a boolean True satisfies equals = 1, although booleans never satisfy min/max"
-    ),
-)
 @pytest.mark.parametrize(
     ("measure", "record", "equals"),
     [
