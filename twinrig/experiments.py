@@ -357,7 +357,9 @@ def _bus_job(cfg: Any, folder: Path) -> tuple[dict[str, Any], float]:
     t0 = time.perf_counter()
     prepare_dir(folder)
     with (folder / "experiment.log").open("w") as log:
-        m = run_experiment(cfg, folder, log=log)
+        # realtime runs go through the supervisor's sequence, as `twinrig experiment` does
+        m = run_experiment(cfg, folder, log=log,
+                           supervisor=cfg.controller.clock == "realtime")
     return m, time.perf_counter() - t0
 
 
