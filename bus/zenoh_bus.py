@@ -143,6 +143,7 @@ class _Closed:
 
 _CLOSED: Final = _Closed()
 
+
 class _LingerTimer:
     """A one-shot CLOCK_MONOTONIC ``timerfd`` (ctypes; Linux): ``arm`` and
     ``disarm`` are one syscall each, ``wait`` blocks without the GIL."""
