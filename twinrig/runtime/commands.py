@@ -79,6 +79,9 @@ def add_commands(sub: Any) -> None:
     em.add_argument("--command-timeout", type=_number(0.001, 10.0, "command timeout"),
                     default=None, help="amplifier watchdog, s (default 0.015)")
     em.add_argument("--trace", default=None, help="truth trace CSV (one row per period)")
+    em.add_argument("--replay", default=None, metavar="RECORDING",
+                    help="answer a lockstep controller from a recording (.log/.blf of "
+                         "`twinrig experiment --record`) instead of the physics")
 
     co = sub.add_parser("controller", help="the 5 ms synchronisation controller (one process)")
     co.add_argument("--config", default=None)
@@ -130,7 +133,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
         o = {"emulator.transport": args.transport, "emulator.plant": args.plant,
              "emulator.seed": args.seed, "emulator.clock": args.clock,
              "emulator.start_mm": args.start_mm,
-             "emulator.command_timeout_s": args.command_timeout, "emulator.trace": args.trace}
+             "emulator.command_timeout_s": args.command_timeout, "emulator.trace": args.trace,
+             "emulator.replay": args.replay}
     elif args.command == "controller":
         o = {"controller.transport": args.transport, "controller.scenario": args.scenario,
              "controller.sync": args.sync, "controller.params": args.params,

@@ -99,6 +99,9 @@ class EmulatorConfig:
     each 1 ms."""
     trace: str = ""
     """Truth trace CSV (one row per applied command period); empty: none."""
+    replay: str = ""
+    """A lockstep recording (.log/.blf) to answer from instead of the physics
+    (bus.replay: the recorded plant, for controller regression runs)."""
 
 
 @dataclass(frozen=True)
@@ -344,6 +347,9 @@ def validate(cfg: Config) -> None:
                 "heartbeat_s"):
         if not getattr(t, key) > 0.0:
             raise ConfigError(f"{src}: [timing] {key} must be > 0, got {getattr(t, key)}")
+    if cfg.emulator.replay and cfg.emulator.clock != "lockstep":
+        raise ConfigError(f"{src}: [emulator] replay needs clock = \"lockstep\" (a recording "
+                          f"answers tick by tick)")
     if not 0 <= t.rt_priority <= 99:
         raise ConfigError(f"{src}: [timing] rt_priority must be within 0..99 (0: off), "
                           f"got {t.rt_priority}")

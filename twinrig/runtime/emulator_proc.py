@@ -441,9 +441,81 @@ def run_realtime(node: EmulatorNode, stop: threading.Event) -> None:
             node.stats.tick_compute_s.add(time.monotonic() - exp.woke)
 
 
+def serve_replay(cfg: Config, stop: threading.Event, *, ready: threading.Event | None = None,
+                 out: TextIO = sys.stdout, log: TextIO = sys.stderr) -> EmulatorStats:
+    """``--replay``: answer each TICK from the recording (:mod:`bus.replay`)."""
+    from bus.replay import ReplayError, load_recorded_plant
+    from twinrig.output import UserError
+
+    codec = cfg.codec()
+    try:
+        plant = load_recorded_plant(cfg.emulator.replay, codec)
+    except ReplayError as exc:
+        raise UserError(str(exc)) from None
+    stats = EmulatorStats()
+    bus = open_bus(cfg.emulator.transport)
+    alive = 0
+    beyond = 0
+
+    def heartbeat(state: ProcessState) -> None:
+        nonlocal alive
+        bus.send(Heartbeat(Process.EMULATOR, state, alive & 0xFF, 0).to_message(codec))
+        alive += 1
+
+    served: int | None = None
+    try:
+        heartbeat(ProcessState.READY)
+        out.write(f"READY emulator clock=lockstep replay={cfg.emulator.replay} "
+                  f"ticks={plant.ticks} transport={cfg.emulator.transport}\n")
+        out.flush()
+        if ready is not None:
+            ready.set()
+        next_hb = 0.0
+        while not stop.is_set():
+            msg = bus.recv(timeout=0.05)
+            now = time.monotonic()
+            if msg is not None:
+                d = codec.try_decode(msg)
+                if d is None:
+                    stats.rejected += 1
+                else:
+                    stats.frames_in += 1
+                    if d.name == "TICK":
+                        k = int(d.raw["TICK_CNT"])
+                        frames = plant.answer(k)
+                        if frames is None:
+                            if beyond == 0:
+                                log.write(f"emulator: TICK {k} is beyond the recording "
+                                          f"({plant.ticks} ticks): not answered\n")
+                            beyond += 1
+                        else:
+                            for f in frames:
+                                bus.send(f)
+                                stats.frames_out += 1
+                            if k != served:
+                                stats.periods += 1
+                            served = k
+            if now >= next_hb:
+                heartbeat(ProcessState.RUNNING if served is not None else ProcessState.READY)
+                if served is None:
+                    for f in plant.initial:
+                        bus.send(f)
+                next_hb = now + cfg.timing.heartbeat_s
+        heartbeat(ProcessState.STOPPED)
+    finally:
+        bus.shutdown()
+    out.write(f"STOPPED emulator periods={stats.periods} frames_in={stats.frames_in} "
+              f"frames_out={stats.frames_out} rejected={stats.rejected} "
+              f"beyond_recording={beyond}\n")
+    out.flush()
+    return stats
+
+
 def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None = None,
           out: TextIO = sys.stdout, log: TextIO = sys.stderr) -> EmulatorStats:
     """Open the bus, run the emulator until ``stop``, close everything."""
+    if cfg.emulator.replay:
+        return serve_replay(cfg, stop, ready=ready, out=out, log=log)
     from twinrig.faults.inject import load_for
 
     codec = cfg.codec()
