@@ -649,7 +649,7 @@ class ZenohBus(can.BusABC):
                         key,
                         congestion_control=zenoh.CongestionControl.BLOCK,
                         reliability=zenoh.Reliability.RELIABLE,
-                        express=True,  # no batching: latency over throughput
+                        express=True,  # no Zenoh-side batching: ours is per burst (above)
                     )
                     self._publishers[key] = pub
         return pub
