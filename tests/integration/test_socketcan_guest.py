@@ -53,6 +53,7 @@ from bus.messages import (  # noqa: E402
 from bus.transport import open_bus, open_recorder  # noqa: E402
 from controller.ffrls import TABLE1_G1, TABLE1_G2  # noqa: E402
 from tests.integration.bus_traffic import traffic  # noqa: E402
+from tests.integration.runtime_helpers import free_port  # noqa: E402
 from tests.uml.guest import INSTALL_HINT, RESULTS_ENV  # noqa: E402
 from tests.uml.vcan import native_vcan, where  # noqa: E402
 
@@ -1055,3 +1056,284 @@ def test_cangen_noise_does_not_disturb_a_running_rig(runtime: None, tmp_path: Pa
     # the clean error, not as a fraction more.
     for k in ("max_abs_m", "mean_abs_m"):
         assert se[k] <= 3.0 * se_clean[k] + 0.5e-3, (k, se, se_clean)
+
+
+# ------------------------------------------------------------------ the supervisor over vcan
+
+OPC_USER, OPC_PASSWORD = "operator", "guest-rig"
+#: Guest allowances, several times the defaults. The guest's one (UML-slow)
+#: CPU runs the emulator, the controller, the supervisor (its OPC UA
+#: publishing alone takes ~30 % of it at the default 10 ms scan) and the
+#: client; on a loaded host it stalls any of them for up to ~2 s (measured:
+#: HB_SUPERVISOR gaps of 1.8 s, half the controller's periods missed, the
+#: amplifier watchdog tripping and the sync error passing 10 mm). What is
+#: tested is the sequence and its interlocks over vcan, not control quality.
+GUEST_HEARTBEAT_TIMEOUT_S = 2.0  # supervisor: heartbeat loss (default 0.3 s)
+GUEST_SUPERVISOR_TIMEOUT_S = 4.0  # controller: HB_SUPERVISOR silence (default 0.5 s)
+GUEST_MAX_SAMPLE_AGE_S = 0.5  # controller: stale samples -> 0 V, FAULT (default 0.02 s)
+GUEST_SCAN_S = 0.05  # supervisor scan (default 0.01 s): a fifth of its CPU
+GUEST_SYNC_LIMIT_M = 0.05  # SYNC_ERROR interlock (default 0.01 m)
+GUEST_COMMAND_TIMEOUT_S = 0.2  # amplifier watchdog (default 0.015 s)
+
+
+def supervised_rig_config(folder: Path, port: int, events: Path) -> Path:
+    """One deployment file for the three processes: an unpressurised
+    emulator, a controller waiting for the supervisor, a supervisor with OPC
+    UA on 127.0.0.1 and an operator account."""
+    cfg = folder / "rig.toml"
+    cfg.write_text(
+        f"""
+[emulator]
+transport = "{URL}"
+clock = "realtime"
+pressurised = false
+start_mm = {START_MM}
+command_timeout_s = {GUEST_COMMAND_TIMEOUT_S}
+
+[controller]
+transport = "{URL}"
+clock = "realtime"
+scenario = "step"
+start = "supervisor"
+supervisor_timeout_s = {GUEST_SUPERVISOR_TIMEOUT_S}
+
+[timing]
+max_sample_age_s = {GUEST_MAX_SAMPLE_AGE_S}
+# Normal priority: under SCHED_FIFO (the default where allowed, and the guest
+# runs as root) the emulator's and controller's loops take the guest's one
+# CPU whenever they overrun it, and the supervisor, at normal priority,
+# starved for seconds: silent to the controller, which stopped the run.
+rt_priority = 0
+
+[supervisor]
+transport = "{URL}"
+events = "{events}"
+scan_s = {GUEST_SCAN_S}
+amp_enable_timeout_s = 0.5
+
+[supervisor.interlocks]
+heartbeat_timeout_s = {GUEST_HEARTBEAT_TIMEOUT_S}
+sync_error_limit_m = {GUEST_SYNC_LIMIT_M}
+
+[supervisor.opcua]
+host = "127.0.0.1"
+port = {port}
+
+[[supervisor.opcua.users]]
+name = "{OPC_USER}"
+password = "{OPC_PASSWORD}"
+"""
+    )
+    return cfg
+
+
+class Operator:
+    """An asyncua client calling the supervisor's methods and polling its state
+    (as tests/integration/test_supervisor_opcua.py does, over the process)."""
+
+    def __init__(self, client: object, idx: int) -> None:
+        self.c = client
+        self.idx = idx
+
+    def node(self, path: str) -> object:
+        from asyncua import ua
+
+        return self.c.get_node(ua.NodeId(path, self.idx))  # type: ignore[attr-defined]
+
+    async def read(self, path: str) -> object:
+        return await self.node(path).read_value()  # type: ignore[attr-defined]
+
+    async def call(self, method: str, *args: object) -> object:
+        from asyncua import ua
+
+        sup = self.node("Supervisor")
+        return await sup.call_method(ua.NodeId(f"Supervisor.{method}", self.idx), *args)  # type: ignore[attr-defined]
+
+    async def state(self) -> str:
+        from bus.messages import SupervisorState
+
+        return SupervisorState(await self.read("Supervisor.State")).name
+
+    async def wait(self, state: str, timeout_s: float) -> float:
+        """Until the state is ``state``; returns the wall time it was seen."""
+        import asyncio
+
+        deadline = time.monotonic() + timeout_s
+        while (now := await self.state()) != state:
+            if time.monotonic() > deadline:
+                phase = await self.read("Supervisor.Phase")
+                alarms = await self.read("Alarms.Active")
+                raise TimeoutError(f"supervisor {now} ({phase}; alarms {alarms}), not {state}")
+            await asyncio.sleep(0.05)  # the guest's one CPU runs the rig too
+        return time.time()
+
+    async def heartbeats(self, timeout_s: float) -> None:
+        import asyncio
+
+        deadline = time.monotonic() + timeout_s
+        while True:
+            ages = [
+                await self.read(f"Timing.HeartbeatAge{p}_s") for p in ("Emulator", "Controller")
+            ]
+            if all(isinstance(a, float) and a < 0.5 for a in ages):
+                return
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"heartbeat ages (emulator, controller) {ages}")
+            await asyncio.sleep(0.05)
+
+    async def up_to_running(self) -> float:
+        """START through the sequence; returns when RUNNING was seen."""
+        assert await self.call("Start") == "starting pumps"
+        await self.wait("PRESSURISED", 15)
+        assert await self.call("Start") == "enabling amplifiers"
+        await self.wait("READY", 5)
+        assert await self.call("Start") == "running step"
+        return await self.wait("RUNNING", 5)
+
+
+def supervisor_states(events: Path) -> list[tuple[float, str, list[str]]]:
+    """(wall time, state, alarms) of each state change in the events file."""
+    out = []
+    for line in events.read_text().splitlines():
+        ev = json.loads(line)
+        if not out or ev["state"] != out[-1][1]:
+            out.append((ev["wall_s"], ev["state"], ev["alarms"]))
+    return out
+
+
+@pytest.mark.timeout(300)
+def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_path: Path) -> None:
+    """`twinrig emulator` (unpressurised), `twinrig supervisor` (OPC UA on
+    127.0.0.1) and `twinrig controller` (start = "supervisor") on vcan0, an
+    operator's asyncua client driving them:
+
+    1. START x3 -> RUNNING; kill -9 the controller: ESTOP with
+       HEARTBEAT_CONTROLLER within the heartbeat timeout (+ a scan + slack);
+       RESET is refused until a controller is back, then OFF.
+    2. START x3 -> RUNNING: the controller runs the step profile (the rods
+       move: the supervisor pressurised the rig); the profile ends -> READY;
+       STOP -> OFF.
+    """
+    import asyncio
+
+    import numpy as np
+
+    from twinrig.output import read_csv
+
+    events = tmp_path / "events.jsonl"
+    port = free_port()
+    cfg = supervised_rig_config(tmp_path, port, events)
+    ident = table1_ident(tmp_path)
+
+    def controller(name: str) -> Child:
+        return Child(
+            name,
+            tmp_path,
+            f"controller --config {cfg} --ident {ident} --out {tmp_path / name}".split(),
+        )
+
+    children: list[Child] = []
+    try:
+        # all three at once: their start-ups (seconds each here) overlap
+        emu = Child("emulator", tmp_path, f"emulator --config {cfg}".split())
+        sup = Child("supervisor", tmp_path, f"supervisor --config {cfg}".split())
+        ctl1 = controller("controller1")
+        children += [emu, sup, ctl1]
+        for child in children:
+            child.wait_for("READY", lambda c=child: bool(c.lines("READY")), 90)
+        assert f"opc.tcp://127.0.0.1:{port}" in sup.lines("READY")[0]
+
+        result: dict[str, float] = {}
+
+        async def operate() -> None:
+            from asyncua import Client, ua
+
+            # the client's watchdog reads the server state every interval and
+            # drops the session if the answer takes longer than that (1 s by
+            # default): a starved guest takes longer now and then
+            client = Client(f"opc.tcp://127.0.0.1:{port}", timeout=10, watchdog_intervall=10.0)
+            client.set_user(OPC_USER)
+            client.set_password(OPC_PASSWORD)
+            async with client:
+                op = Operator(client, await client.get_namespace_index("urn:twinrig:supervisor"))
+                assert await op.state() == "OFF"
+                await op.heartbeats(30)
+                assert await op.call("SelectProfile", "step") == "profile step"
+
+                # 1. heartbeat loss
+                await op.up_to_running()
+                # (blocking waits in a thread: the client's loop must keep its session alive)
+                await asyncio.to_thread(
+                    ctl1.wait_for,
+                    "the step's start",
+                    lambda: bool(ctl1.lines("controller: supervisor RUNNING", "err")),
+                    10,
+                )
+                result["kill"] = time.time()
+                await asyncio.to_thread(ctl1.kill)
+                result["estop_seen"] = await op.wait("ESTOP", 10)
+                assert await op.read("Alarms.Active") == ["HEARTBEAT_CONTROLLER"]
+                with pytest.raises(ua.uaerrors.BadInvalidState):
+                    await op.call("Reset")  # the cause is still there
+                ctl2 = controller("controller2")
+                children.append(ctl2)
+                await asyncio.to_thread(
+                    ctl2.wait_for, "READY", lambda: bool(ctl2.lines("READY")), 90
+                )
+                await op.heartbeats(30)
+                assert await op.call("Reset") == "reset"
+                await op.wait("OFF", 5)
+
+                # 2. the profile
+                result["running"] = await op.up_to_running()
+                result["ready"] = await op.wait("READY", 40)
+                assert await op.call("Stop") == "stopping"
+                result["off"] = await op.wait("OFF", 10)
+
+        asyncio.run(operate())
+        ctl2 = children[-1]
+        assert ctl2.proc.wait(timeout=30) == 0, ctl2.err.read_text()[-3000:]
+        for child in (sup, emu):
+            child.proc.send_signal(signal.SIGTERM)
+            assert child.proc.wait(timeout=20) == 0, child.err.read_text()[-3000:]
+    finally:
+        for child in reversed(children):
+            child.kill()
+
+    states = supervisor_states(events)
+    names = [s for _, s, _ in states]
+    estop = next((t, a) for t, s, a in states if s == "ESTOP")
+    latency_s = estop[0] - result["kill"]
+    m = json.loads((tmp_path / "controller2" / "metrics.json").read_text())
+    trace = read_csv(tmp_path / "controller2" / "trace.csv")
+    rise_m = float(np.nanmax(trace["y1_m"]) - np.nanmin(trace["y1_m"]))
+    t = m["timing"]
+    report(
+        "supervisor_over_vcan",
+        {
+            "states": names,
+            "estop_after_kill_s": round(latency_s, 3),
+            "heartbeat_timeout_s": GUEST_HEARTBEAT_TIMEOUT_S,
+            "estop_alarms": estop[1],
+            "profile_s": round(result["ready"] - result["running"], 2),
+            "stop_to_off_s": round(result["off"] - result["ready"], 2),
+            "controller_ticks": t["ticks"],
+            "controller_missed": t["missed_periods"],
+            "controller_completed": m["completed"],
+            "rod1_travel_mm": round(rise_m * 1e3, 1),
+            "sync_error_max_mm": round(m["sync_error"]["max_abs_m"] * 1e3, 3),
+        },
+    )
+    assert names == [
+        "OFF", "PUMP_STARTING", "PRESSURISED", "READY", "RUNNING", "ESTOP", "OFF",
+        "PUMP_STARTING", "PRESSURISED", "READY", "RUNNING", "READY", "STOPPING", "OFF",
+    ]  # fmt: skip
+    assert estop[1] == ["HEARTBEAT_CONTROLLER"]
+    # the last heartbeat is up to 100 ms before the kill; the trip within a
+    # scan of the timeout; the rest is the guest's scheduling (generous)
+    low = GUEST_HEARTBEAT_TIMEOUT_S - 0.1 - GUEST_SCAN_S
+    assert low < latency_s < GUEST_HEARTBEAT_TIMEOUT_S + GUEST_SCAN_S + 1.5
+    # the controller ran the step for the profile's 12 s (grid periods, run or missed)
+    assert t["ticks"] + t["missed_periods"] >= 0.9 * 12.0 / PERIOD_S, t
+    assert rise_m > 0.02, "the rods moved: the supervisor pressurised the rig"
+    assert 11.0 < result["ready"] - result["running"] < 14.0
