@@ -10,8 +10,17 @@ What they check: python-can's socketcan bus through ``bus.transport.open_bus``
 between two processes; the CAN tools engineers use against our codec and DBC
 (``candump -L`` + ``cantools decode``, ``canplayer`` of our recording,
 ``cangen`` noise, ``cangw`` frame modification as a fault injector); and,
-where ``twinrig experiment`` exists, the three-process runtime on
-``socketcan:vcan0``.
+where ``twinrig experiment`` exists, the processes on ``socketcan:vcan0``:
+a lockstep experiment equal to ``twinrig simulate``, a realtime one with its
+timing block, the command-timeout safe state, a candump recording replayed
+by canplayer into a fresh emulator (equal truth), cangen noise against a
+running pair, and the supervisor's sequence and heartbeat-loss e-stop from
+an OPC UA client (the guest's loopback is up for it; it has no other
+network).
+
+Realtime in the guest: one UML CPU, slow system calls, shared with the
+host's load. Timing is measured and reported, never asserted against the
+targets; timeouts that a stalled process would trip are raised and say why.
 
 Measurements (round trip, counts) are printed and, in the guest, written as
 JSON into ``$TWINRIG_GUEST_RESULTS/measurements/`` for the host to report.
@@ -385,7 +394,7 @@ def test_cangen_noise_is_counted_not_fatal(vcan: str) -> None:
 def vcan1(vcan: str) -> str:
     reason = native_vcan("vcan1")
     if reason is not None:
-        pytest.skip(f"cangw needs a second interface: {reason}")
+        pytest.skip(f"a second vcan interface is needed (cangw, the canplayer replay): {reason}")
     return "vcan1"
 
 

@@ -5,7 +5,8 @@ The guest is Debian's ``user-mode-linux`` kernel (``/usr/bin/linux.uml``,
 host's root file system read-only over hostfs, so the project and its
 ``.venv`` are visible at the same paths, and one writable host folder per run
 (``run_dir``). :file:`guest_init.sh` is PID 1: it mounts what is needed,
-loads the CAN modules, creates the vcan interfaces, runs the command with
+loads the CAN modules, brings up loopback (no other network) and creates
+the vcan interfaces, runs the command with
 ``HOME``/``TMPDIR``/``NUMBA_CACHE_DIR`` on a tmpfs, writes the command's output
 and exit code into ``run_dir`` and powers the guest off.
 
