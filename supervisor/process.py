@@ -102,6 +102,8 @@ if TYPE_CHECKING:
     from supervisor.station_link import StationLink
 
 log = logging.getLogger("twinrig.supervisor")
+#: SCHED_FIFO priority of the scan loop where the OS allows it (the control loops: 20).
+SCAN_RT_PRIORITY = 15
 
 
 class SupervisorConfigError(UserError):
@@ -292,6 +294,7 @@ class BusSupervisor:
         self._hb = {Process.EMULATOR: _Seen(), Process.CONTROLLER: _Seen()}
         self.controller_state: ProcessState | None = None
         self.controller_fault_code = 0
+        self._fault_in_scan = False
         self.sync_error_m: float | None = None
         self._axis = {1: AxisTelemetry(), 2: AxisTelemetry()}
         self.frames_in = 0
@@ -322,6 +325,8 @@ class BusSupervisor:
                 assert isinstance(rec.state, ProcessState)
                 self.controller_state = rec.state
                 self.controller_fault_code = rec.fault_code
+                # a FAULT heartbeat followed by a cleared one within one scan still counts
+                self._fault_in_scan |= rec.state is ProcessState.FAULT or rec.fault_code != 0
         elif isinstance(rec, CtrlStatus):
             self.sync_error_m = rec.sync_err_m
         elif isinstance(rec, AdcSample):
@@ -348,7 +353,7 @@ class BusSupervisor:
             hb_age_emulator_s=max(0.0, t_s - self._hb[Process.EMULATOR].t_s),
             hb_age_controller_s=max(0.0, t_s - self._hb[Process.CONTROLLER].t_s),
             controller_fault=(self.controller_state is ProcessState.FAULT
-                              or self.controller_fault_code != 0),
+                              or self.controller_fault_code != 0 or self._fault_in_scan),
             sync_error_m=self.sync_error_m,
         )
 
@@ -358,6 +363,7 @@ class BusSupervisor:
             self.handle(msg, self._clock())
         t = self._clock()
         self.inputs = self.latch_inputs(t)
+        self._fault_in_scan = False
         out = self.machine.step(t, self.inputs, commands)
         bits = dataclasses.replace(out.do, scan_cnt=0)
         if bits != self._last_do or out.scan_cnt % self.cfg.do_every_scans == 0:
@@ -500,7 +506,11 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
         summary = asyncio.run(run(None))
     else:
         from twinrig.faults.inject import load_for
+        from twinrig.runtime.clock import bus_thread_priority, realtime_priority
 
+        # the PLC scan is a realtime loop too: next to SCHED_FIFO control loops a
+        # normal-priority supervisor can go silent for seconds on a busy CPU
+        bus_thread_priority(SCAN_RT_PRIORITY)
         faults = load_for("supervisor", cfg.source, cfg.dbc)
         if faults is not None:  # the run clock: the supervisor's own start (it leads the sequence)
             faults.clock.anchor(0.0)
@@ -509,6 +519,7 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
                            fault_clock=None if faults is None else faults.clock)
         except (can.CanError, ValueError) as exc:
             raise UserError(f"cannot open the bus {cfg.transport!r}: {exc}") from None
+        log.info("supervisor: scan loop under %s", realtime_priority(SCAN_RT_PRIORITY))
         try:
             summary = asyncio.run(run(bus))
         finally:

@@ -862,6 +862,8 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
 
     def on_expiry(exp: Any) -> None:
         if k0 and exp.index - k0[0] >= n:  # past the end (the last periods may be missed)
+            # the periods missed before the end count; those after it are not the run's
+            s.timing.missed += max(0, n - 1 - s.last_tick)  # no expiry since the last
             s.completed = True
             done.set()
             return

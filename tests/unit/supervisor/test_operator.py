@@ -87,3 +87,25 @@ def test_auto_profile_duration_and_errors(tmp_path: Path) -> None:
     cfg.write_text('[supervisor]\nauto = "step:2"\nevents = "ev.jsonl"\n')
     c = load_process_config(cfg)
     assert c.auto == "step" and c.events == str(tmp_path / "ev.jsonl")
+
+
+def test_a_fault_heartbeat_cleared_within_one_scan_still_counts() -> None:
+    """FAULT then RUNNING heartbeats of the controller between two scans: the scan's
+    input image says controller fault (the supervisor must not miss a short fault)."""
+    from bus.codec import Codec
+    from bus.messages import Heartbeat, Process, ProcessState
+    from supervisor.process import BusSupervisor, SupervisorProcessConfig
+
+    codec = Codec()
+
+    def hb(state: ProcessState, code: int) -> object:
+        return Heartbeat(Process.CONTROLLER, state, 1, code).to_message(codec)
+
+    queue = [hb(ProcessState.RUNNING, 0), hb(ProcessState.FAULT, 1), hb(ProcessState.RUNNING, 0)]
+    node = BusSupervisor(SupervisorProcessConfig(opcua_enabled=False), codec,
+                         lambda: queue.pop(0) if queue else None, lambda m: None, lambda: 1.0)
+    node.scan()
+    assert node.inputs.controller_fault is True
+    assert node.controller_state is ProcessState.RUNNING  # the newest heartbeat
+    node.scan()  # nothing new: the fault was latched by the scan that saw it, not kept
+    assert node.inputs.controller_fault is False
