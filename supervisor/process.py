@@ -102,8 +102,6 @@ if TYPE_CHECKING:
     from supervisor.station_link import StationLink
 
 log = logging.getLogger("twinrig.supervisor")
-#: SCHED_FIFO priority of the scan loop where the OS allows it (the control loops: 20).
-SCAN_RT_PRIORITY = 15
 
 
 class SupervisorConfigError(UserError):
@@ -122,6 +120,10 @@ class SupervisorProcessConfig:
     auto: str = ""
     events: str = ""
     source: str = "defaults"
+    rt_priority: int = 15
+    """SCHED_FIFO priority of the scan loop where allowed (0: normal priority).
+    ``[supervisor] rt_priority``, else 5 below the control loops' ``[timing]
+    rt_priority`` of the same file (20: 15; 0 there: 0 here)."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.heartbeat_s) and self.heartbeat_s > 0.0):
@@ -131,7 +133,7 @@ class SupervisorProcessConfig:
 
 
 _TOP_KEYS = {"transport", "dbc", "heartbeat_s", "do_every_scans", "opcua_enabled", "opcua",
-             "interlocks", "auto", "events"}
+             "interlocks", "auto", "events", "rt_priority"}
 _SEQ_KEYS = {f.name for f in dataclasses.fields(SupervisorParams)} - {"interlocks", "profiles"}
 
 
@@ -142,12 +144,15 @@ def load_process_config(path: str | Path | None = None,
     ``auto``, ``events``."""
     source = "defaults"
     table: dict[str, Any] = {}
+    timing: dict[str, Any] = {}
     base = Path.cwd()
     if path is not None:
         source = str(path)
         try:
             with Path(path).open("rb") as fh:
-                table = dict(tomllib.load(fh).get("supervisor", {}))
+                doc = tomllib.load(fh)
+            table = dict(doc.get("supervisor", {}))
+            timing = dict(doc.get("timing", {})) if isinstance(doc.get("timing"), dict) else {}
         except FileNotFoundError:
             raise SupervisorConfigError(f"config file {source!r} not found") from None
         except tomllib.TOMLDecodeError as exc:
@@ -174,6 +179,11 @@ def load_process_config(path: str | Path | None = None,
         auto = str(ov.get("auto", table.get("auto", "")))
         if auto:
             seq = _with_auto_profile(seq, auto)
+        if "rt_priority" in table:
+            rt = _scan_priority(table["rt_priority"], "[supervisor]")
+        else:  # just below the control loops of the same deployment
+            loops = _scan_priority(timing.get("rt_priority", 20), "[timing]")
+            rt = 0 if loops == 0 else max(1, loops - 5)
         events = str(ov.get("events", table.get("events", "")))
         if events and not Path(events).is_absolute():
             events = str((base if "events" not in ov else Path.cwd()) / events)
@@ -190,9 +200,17 @@ def load_process_config(path: str | Path | None = None,
             sequence=seq,
             opcua=OpcUaConfig.from_mapping(opcua_table),
             auto=auto.partition(":")[0], events=events, source=source,
+            rt_priority=rt,
         )
     except (TypeError, ValueError) as exc:
         raise SupervisorConfigError(f"{source}: [supervisor]: {exc}") from None
+
+
+def _scan_priority(value: Any, table: str) -> int:
+    """A checked SCHED_FIFO priority (0 = normal priority)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 99:
+        raise ValueError(f"{table} rt_priority must be an integer 0..99, got {value!r}")
+    return int(value)
 
 
 def _with_auto_profile(seq: SupervisorParams, auto: str) -> SupervisorParams:
@@ -510,7 +528,7 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
 
         # the PLC scan is a realtime loop too: next to SCHED_FIFO control loops a
         # normal-priority supervisor can go silent for seconds on a busy CPU
-        bus_thread_priority(SCAN_RT_PRIORITY)
+        bus_thread_priority(cfg.rt_priority)
         faults = load_for("supervisor", cfg.source, cfg.dbc)
         if faults is not None:  # the run clock: the supervisor's own start (it leads the sequence)
             faults.clock.anchor(0.0)
@@ -519,7 +537,7 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
                            fault_clock=None if faults is None else faults.clock)
         except (can.CanError, ValueError) as exc:
             raise UserError(f"cannot open the bus {cfg.transport!r}: {exc}") from None
-        log.info("supervisor: scan loop under %s", realtime_priority(SCAN_RT_PRIORITY))
+        log.info("supervisor: scan loop under %s", realtime_priority(cfg.rt_priority))
         try:
             summary = asyncio.run(run(bus))
         finally:

@@ -1116,9 +1116,17 @@ rt_priority = 0
 
 [supervisor]
 transport = "{URL}"
+# the PLC scan (and its OPC UA server) keeps SCHED_FIFO 15: at normal priority
+# next to the rig's loops on the guest's one CPU, OPC reads timed out
+rt_priority = 15
 events = "{events}"
 scan_s = {GUEST_SCAN_S}
 amp_enable_timeout_s = 0.5
+# the sequence, not its timing, is under test: the guest's emulator loses plant
+# time when its one CPU is busy, and the pumps run up late by the wall clock
+pump_start_timeout_s = 10.0
+pressurise_timeout_s = 20.0
+stop_timeout_s = 10.0
 
 [supervisor.interlocks]
 heartbeat_timeout_s = {GUEST_HEARTBEAT_TIMEOUT_S}

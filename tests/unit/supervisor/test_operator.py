@@ -109,3 +109,18 @@ def test_a_fault_heartbeat_cleared_within_one_scan_still_counts() -> None:
     assert node.controller_state is ProcessState.RUNNING  # the newest heartbeat
     node.scan()  # nothing new: the fault was latched by the scan that saw it, not kept
     assert node.inputs.controller_fault is False
+
+
+def test_scan_priority_follows_the_deployment_timing_table(tmp_path: Path) -> None:
+    cfg = tmp_path / "d.toml"
+    cfg.write_text("[supervisor]\nopcua_enabled = false\n")
+    assert load_process_config(cfg).rt_priority == 15  # below the loops' default 20
+    cfg.write_text("[timing]\nrt_priority = 0\n[supervisor]\n")
+    assert load_process_config(cfg).rt_priority == 0  # off for the loops: off here too
+    cfg.write_text("[timing]\nrt_priority = 50\n")
+    assert load_process_config(cfg).rt_priority == 45
+    cfg.write_text("[timing]\nrt_priority = 0\n[supervisor]\nrt_priority = 12\n")
+    assert load_process_config(cfg).rt_priority == 12  # its own key wins
+    cfg.write_text("[timing]\nrt_priority = 200\n")
+    with pytest.raises(SupervisorConfigError, match=r"\[timing\] rt_priority must be an integer"):
+        load_process_config(cfg)
