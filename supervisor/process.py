@@ -55,7 +55,6 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import json
 import logging
 import math
 import signal
@@ -234,25 +233,24 @@ def _with_auto_profile(seq: SupervisorParams, auto: str) -> SupervisorParams:
 
 
 class EventWriter:
-    """State changes and newly latched alarms as JSON lines, flushed per line."""
+    """State changes and newly latched alarms as JSON lines, flushed per line
+    (:class:`twinrig.faults.inject.EventLog`, the processes' event log)."""
 
     def __init__(self, path: str) -> None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        self._fh = open(path, "a", buffering=1)  # noqa: SIM115 - closed by close()
+        from twinrig.faults.inject import EventLog
+
+        self._log = EventLog(Path(path), "supervisor")
         self._state: SupervisorState | None = None
 
     def on_scan(self, out: SupervisorOutputs) -> None:
         if out.state == self._state and not out.tripped:
             return
         self._state = out.state
-        self._fh.write(json.dumps({"wall_s": time.time(), "process": "supervisor",
-                                   "event": "scan", "state": out.state.name,
-                                   "tripped": list(out.tripped),
-                                   "alarms": list(out.alarm_names), "phase": out.phase}) + "\n")
-        self._fh.flush()
+        self._log.write("scan", state=out.state.name, tripped=list(out.tripped),
+                        alarms=list(out.alarm_names), phase=out.phase)
 
     def close(self) -> None:
-        self._fh.close()
+        self._log.close()
 
 
 async def operate(loop: ScanLoop, profile: str, stop: asyncio.Event,
