@@ -178,17 +178,21 @@ class Child:
         if self._log is not None and not self._log.closed:
             self._log.close()
 
+    def line_values(self, prefix: str) -> dict[str, str] | None:
+        """``key=value`` items of the newest stdout line starting with ``prefix``."""
+        for line in reversed(self.stdout):
+            if line.startswith(prefix):
+                items = (item.partition("=") for item in line[len(prefix):].split())
+                return {k: v for k, eq, v in items if eq}
+        return None
+
     def stopped_line(self) -> dict[str, int]:
         """The counters of the emulator's ``STOPPED`` line."""
-        for line in reversed(self.stdout):
-            if line.startswith("STOPPED"):
-                out = {}
-                for item in line.split()[2:]:
-                    key, _, value = item.partition("=")
-                    with contextlib.suppress(ValueError):
-                        out[key] = int(value)
-                return out
-        return {}
+        out: dict[str, int] = {}
+        for key, value in (self.line_values("STOPPED ") or {}).items():
+            with contextlib.suppress(ValueError):
+                out[key] = int(value)
+        return out
 
 
 # --------------------------------------------------------------------------- set-up
@@ -541,13 +545,8 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
 
 def _run_line(child: Child) -> float | None:
     """The wall time of the controller's period 0, once it printed ``RUN``."""
-    for line in child.stdout:
-        if line.startswith("RUN controller"):
-            for item in line.split()[2:]:
-                key, _, value = item.partition("=")
-                if key == "wall_s":
-                    return float(value)
-    return None
+    values = child.line_values("RUN controller")
+    return None if values is None or "wall_s" not in values else float(values["wall_s"])
 
 
 def run_pair(cfg: Config, emulator: Child, controller: Child, log: TextIO, *,
