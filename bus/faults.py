@@ -160,30 +160,29 @@ class Silence(_Rule):
 
 
 @dataclass(frozen=True)
-class Corrupt(_Rule):
+class _FrameRule(_Rule):
+    """A frame fault as a rule: acts on a matching frame with probability ``p``."""
+
     p: float = 1.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _check_probability("Corrupt", "p", self.p)
+        _check_probability(type(self).__name__, "p", self.p)
 
 
 @dataclass(frozen=True)
-class Duplicate(_Rule):
-    p: float = 1.0
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        _check_probability("Duplicate", "p", self.p)
+class Corrupt(_FrameRule):
+    pass
 
 
 @dataclass(frozen=True)
-class Garbage(_Rule):
-    p: float = 1.0
+class Duplicate(_FrameRule):
+    pass
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        _check_probability("Garbage", "p", self.p)
+
+@dataclass(frozen=True)
+class Garbage(_FrameRule):
+    pass
 
 
 FaultRule = BurstLoss | Delay | Reorder | Freeze | Silence | Corrupt | Duplicate | Garbage
@@ -262,7 +261,7 @@ class FaultyBus(can.BusABC):
         self._tx = _Side(random.Random(f"twinrig.faults.send:{config.seed}"), self.counts_tx)
         self._rules_rx = [(i, r) for i, r in enumerate(config.rules) if r.applies(True)]
         self._rules_tx = [(i, r) for i, r in enumerate(config.rules) if r.applies(False)]
-        self._frame_rules = any(isinstance(r, (Corrupt, Duplicate, Garbage)) for r in config.rules)
+        self._frame_rules = any(isinstance(r, _FrameRule) for r in config.rules)
         super().__init__(channel=str(getattr(inner, "channel_info", "")), can_filters=can_filters)
 
     # python-can backend interface
