@@ -19,10 +19,9 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import sys
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -178,6 +177,8 @@ def cut_short_metrics(cfg: Config, out_dir: Path, emulator_stats: dict[str, int]
                       ) -> dict[str, Any]:
     """metrics.json of a run whose controller left none: from its trace as far as
     it got (flushed every 100 ms), the truth joined, ``cut_short`` and why."""
+    import numpy as np
+
     from controller.metrics import error_metrics
     from twinrig.runtime.orchestrate import join_truth
 
@@ -198,25 +199,10 @@ def cut_short_metrics(cfg: Config, out_dir: Path, emulator_stats: dict[str, int]
         joined = join_truth(trace, truth)
         write_csv(trace_path, joined)
         held = trace["stale"] != 0.0
-        err = trace["sync_error_m"][~held & ~_isnan(trace["sync_error_m"])]
+        err = trace["sync_error_m"][~held & ~np.isnan(trace["sync_error_m"])]
         m["duration_s"] = float(trace["t_s"][-1] + cfg.timing.period_s)
         m["periods_recorded"] = len(trace["t_s"])
         if len(err):
             m["sync_error"] = error_metrics(err)
     write_json(out_dir / "metrics.json", m)
     return m
-
-
-def _isnan(a: Any) -> Any:
-    import numpy as np
-
-    return np.isnan(a)
-
-
-def replace_run(sc: Scenario, **changes: Any) -> Scenario:
-    """The scenario with ``[run]`` keys changed (tests, command-line overrides)."""
-    return replace(sc, run=replace(sc.run, **changes))
-
-
-def finite(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
