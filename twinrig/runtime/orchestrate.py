@@ -451,14 +451,7 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
     current = controller
     try:
         try:
-            for ch in children:
-                ch.start(env)
-                ch.wait_ready(cfg.timing.ready_timeout_s + 30.0)
-                assert ch.proc is not None
-                log.write(f"[experiment] {ch.name} ready (pid {ch.proc.pid})\n")
-                log.flush()
-                if ch is emulator and record is not None:
-                    recorder = _recorder(record, co_url)
+            recorder = _start_children(children, cfg, env, log, record, co_url)
             by_name = {ch.name: ch for ch in children}
             while True:
                 if outcome.run0_wall_s is None:
@@ -543,6 +536,32 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
     return outcome
 
 
+def _start_children(children: list[Child], cfg: Config, env: dict[str, str], log: TextIO,
+                    record: str | None, record_url: str) -> Any:
+    """Start ``children`` (emulator, controller[, supervisor]) and wait for each READY,
+    in order; returns the recorder, if any. The emulator and the controller start
+    together (the controller's start-up overlaps the emulator's; it waits for the
+    emulator on the bus, Zenoh connects once the emulator listens), unless the run is
+    recorded: then the recorder joins once the emulator is ready, before the
+    controller makes any traffic. The supervisor starts once the controller is ready
+    (its sequence arms the heartbeat interlocks at once)."""
+    timeout = cfg.timing.ready_timeout_s + 30.0
+    together = children[:2] if record is None else children[:1]
+    for ch in together:
+        ch.start(env)
+    recorder = None
+    for ch in children:
+        if ch not in together:
+            ch.start(env)
+        ch.wait_ready(timeout)
+        assert ch.proc is not None
+        log.write(f"[experiment] {ch.name} ready (pid {ch.proc.pid})\n")
+        log.flush()
+        if ch is children[0] and record is not None:
+            recorder = _recorder(record, record_url)
+    return recorder
+
+
 def _run_line(child: Child) -> float | None:
     """The wall time of the controller's period 0, once it printed ``RUN``."""
     values = child.line_values("RUN controller")
@@ -561,14 +580,7 @@ def run_pair(cfg: Config, emulator: Child, controller: Child, log: TextIO, *,
     recorder = None
     try:
         try:
-            for ch in children:
-                ch.start(env)
-                ch.wait_ready(cfg.timing.ready_timeout_s + 30.0)
-                assert ch.proc is not None
-                log.write(f"[experiment] {ch.name} ready (pid {ch.proc.pid})\n")
-                log.flush()
-                if ch is emulator and record is not None:
-                    recorder = _recorder(record, record_url)
+            recorder = _start_children(list(children), cfg, env, log, record, record_url)
             code = _supervise(emulator, controller)
         except (Interrupted, RuntimeFailure):
             for ch in reversed(children):
