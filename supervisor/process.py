@@ -60,7 +60,6 @@ import math
 import signal
 import sys
 import time
-import tomllib
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -95,7 +94,7 @@ from supervisor.state_machine import (
     SupervisorStateMachine,
 )
 from supervisor.telemetry import AxisTelemetry, Telemetry, TimingTelemetry
-from twinrig.output import UserError
+from twinrig.output import UserError, read_toml
 
 if TYPE_CHECKING:
     from supervisor.station_link import StationLink
@@ -147,15 +146,9 @@ def load_process_config(path: str | Path | None = None,
     base = Path.cwd()
     if path is not None:
         source = str(path)
-        try:
-            with Path(path).open("rb") as fh:
-                doc = tomllib.load(fh)
-            table = dict(doc.get("supervisor", {}))
-            timing = dict(doc.get("timing", {})) if isinstance(doc.get("timing"), dict) else {}
-        except FileNotFoundError:
-            raise SupervisorConfigError(f"config file {source!r} not found") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise SupervisorConfigError(f"{source}: not valid TOML: {exc}") from None
+        doc = read_toml(path, "config file", SupervisorConfigError)
+        table = dict(doc.get("supervisor", {}))
+        timing = dict(doc.get("timing", {})) if isinstance(doc.get("timing"), dict) else {}
         base = Path(path).resolve().parent
     try:
         unknown = set(table) - _TOP_KEYS - _SEQ_KEYS

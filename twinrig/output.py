@@ -6,6 +6,7 @@ import csv
 import json
 import math
 import os
+import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,22 @@ def prepare_dir(path: str | os.PathLike[str]) -> Path:
 
 class UserError(Exception):
     """A mistake of the user (bad argument, bad config, unwritable folder): one line, exit 2."""
+
+
+def read_toml(path: str | os.PathLike[str], what: str,
+              error: type[UserError] = UserError) -> dict[str, Any]:
+    """A TOML file as a dict; a missing, unreadable or invalid file raises ``error``
+    with one line naming it (``what``: e.g. "config file", "scenario file")."""
+    src = str(path)
+    try:
+        with Path(path).open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise error(f"{what} {src!r} not found") from None
+    except OSError as exc:
+        raise error(f"cannot read {what} {src!r}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{src}: not valid TOML: {exc}") from None
 
 
 def write_csv(path: Path, columns: Mapping[str, Sequence[float] | np.ndarray]) -> Path:

@@ -65,13 +65,12 @@ delays, stalls and kills need the wall clock and so ``clock = "realtime"``.
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from twinrig.output import UserError
+from twinrig.output import UserError, read_toml
 
 BUS_KINDS: Mapping[str, tuple[str, ...]] = {
     "drop": ("p",),
@@ -220,17 +219,8 @@ class Scenario:
 
 def load_scenario(path: str | Path) -> Scenario:
     p = Path(path)
-    src = str(p)
-    try:
-        with p.open("rb") as fh:
-            raw = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ScenarioError(f"scenario file {src!r} not found") from None
-    except OSError as exc:
-        raise ScenarioError(f"cannot read scenario file {src!r}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{src}: not valid TOML: {exc}") from None
-    return parse_scenario(raw, src, default_name=p.stem)
+    raw = read_toml(p, "scenario file", ScenarioError)
+    return parse_scenario(raw, str(p), default_name=p.stem)
 
 
 def parse_scenario(raw: Mapping[str, Any], src: str = "<scenario>",

@@ -39,7 +39,6 @@ Relative paths in the file (``bus.dbc``) are relative to the file's folder.
 from __future__ import annotations
 
 import math
-import tomllib
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
@@ -47,7 +46,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from bus import DBC_PATH
-from twinrig.output import UserError
+from twinrig.output import UserError, read_toml
 
 if TYPE_CHECKING:
     from bus.codec import Codec
@@ -240,15 +239,7 @@ def load_config(path: str | Path | None = None,
     if path is not None:
         p = Path(path)
         source = str(p)
-        try:
-            with p.open("rb") as fh:
-                raw = tomllib.load(fh)
-        except FileNotFoundError:
-            raise ConfigError(f"config file {source!r} not found") from None
-        except OSError as exc:
-            raise ConfigError(f"cannot read config file {source!r}: {exc.strerror}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{source}: not valid TOML: {exc}") from None
+        raw = read_toml(p, "config file", ConfigError)
         base_dir = p.resolve().parent
     sections: dict[str, Any] = {}
     for name, value in raw.items():
