@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from pathlib import Path
@@ -238,6 +238,14 @@ class _SignalSpec:
     scaling: SignalScaling
     integral: bool  # physical value is an int (factor and offset are integers)
     choices: Mapping[int, str]
+    # fast path (little-endian signals): bit position, width mask, sign, and
+    # the raw values whose physical value is inside the DBC range
+    start: int | None = None  # None: big-endian, cantools packs it
+    mask: int = 0
+    signed: bool = False
+    raw_ok: tuple[int, int] = (0, -1)
+    phys_ok: tuple[float, float] = (0.0, -1.0)  # the DBC range with _within's tolerance
+    identity: bool = False  # integral, factor 1, offset 0: physical is the raw int
 
 
 @dataclass(frozen=True)
@@ -246,6 +254,8 @@ class _MessageSpec:
     signals: tuple[_SignalSpec, ...]
     crc_byte: int | None
     by_name: Mapping[str, _SignalSpec] = field(default_factory=dict)
+    fast: bool = False  # every signal little-endian: packed with int shifts
+    crc_seed: int = 0  # CRC state after the two frame-id bytes
 
 
 def _raw_bounds(sig: DbcSignal) -> tuple[int, int]:
@@ -262,20 +272,63 @@ def _signal_spec(sig: DbcSignal) -> _SignalSpec:
     lo = sig.minimum if sig.minimum is not None else raw_min * factor + offset
     hi = sig.maximum if sig.maximum is not None else raw_max * factor + offset
     choices = {int(k): str(v) for k, v in (sig.choices or {}).items()}
+    scaling = SignalScaling(
+        factor=float(factor),
+        offset=float(offset),
+        minimum=float(lo),
+        maximum=float(hi),
+        unit=sig.unit or "",
+        raw_min=raw_min,
+        raw_max=raw_max,
+    )
+    little = sig.byte_order == "little_endian" and scaling.factor != 0.0
     return _SignalSpec(
         name=sig.name,
-        scaling=SignalScaling(
-            factor=float(factor),
-            offset=float(offset),
-            minimum=float(lo),
-            maximum=float(hi),
-            unit=sig.unit or "",
-            raw_min=raw_min,
-            raw_max=raw_max,
-        ),
+        scaling=scaling,
         integral=isinstance(factor, int) and isinstance(offset, int),
         choices=MappingProxyType(choices),
+        start=sig.start if little else None,
+        mask=(1 << sig.length) - 1,
+        signed=sig.is_signed,
+        raw_ok=_raw_window(scaling) if little else (0, -1),
+        phys_ok=(scaling.minimum - abs(scaling.factor) * 1e-6,
+                 scaling.maximum + abs(scaling.factor) * 1e-6),
+        identity=(isinstance(factor, int) and isinstance(offset, int)
+                  and factor == 1 and offset == 0),
     )
+
+
+def _raw_window(sc: SignalScaling) -> tuple[int, int]:
+    """The raw values in ``[raw_min, raw_max]`` whose physical value passes
+    :func:`_within` (an interval: physical is monotonic in raw), found by
+    bisection on the same float expressions the checks use; ``(0, -1)`` if none."""
+
+    def first(pred: Callable[[int], bool], a: int, b: int) -> int:
+        # the smallest r in [a, b] with pred(r), pred monotone false->true; b+1 if none
+        if not pred(b):
+            return b + 1
+        while a < b:
+            mid = (a + b) // 2
+            if pred(mid):
+                b = mid
+            else:
+                a = mid + 1
+        return a
+
+    def above(r: int) -> bool:
+        return _within(sc.to_physical(r), sc) or sc.to_physical(r) > sc.maximum
+
+    def below(r: int) -> bool:
+        return _within(sc.to_physical(r), sc) or sc.to_physical(r) < sc.minimum
+
+    lo_r, hi_r = sc.raw_min, sc.raw_max
+    if sc.factor > 0:  # physical increases with raw
+        lo = first(above, lo_r, hi_r)
+        hi = first(lambda r: not below(r), lo_r, hi_r) - 1
+    else:
+        lo = first(below, lo_r, hi_r)
+        hi = first(lambda r: not above(r), lo_r, hi_r) - 1
+    return (lo, hi) if lo <= hi else (0, -1)
 
 
 def _message_spec(msg: DbcMessage) -> _MessageSpec:
@@ -292,11 +345,16 @@ def _message_spec(msg: DbcMessage) -> _MessageSpec:
             crc_byte = sig.start // 8
             continue
         signals.append(_signal_spec(sig))
+    seed = 0xFF
+    for byte in msg.frame_id.to_bytes(2, "big"):
+        seed = _CRC8_J1850[seed ^ byte]
     return _MessageSpec(
         message=msg,
         signals=tuple(signals),
         crc_byte=crc_byte,
         by_name=MappingProxyType({s.name: s for s in signals}),
+        fast=all(s.start is not None for s in signals),
+        crc_seed=seed,
     )
 
 
@@ -305,9 +363,17 @@ class Codec:
 
     Thread-safe: the counters are guarded; the rest is immutable after
     construction.
+
+    Messages whose signals are all little-endian (Intel) are packed and
+    unpacked here with integer shifts, several times faster than through
+    cantools (the 5 ms path encodes and decodes about ten frames a period);
+    big-endian messages, and any input the fast path does not accept as
+    valid, go through cantools and the full checks, so errors and results
+    are the same either way (``fast=False``: always cantools; the tests
+    compare the two on every message).
     """
 
-    def __init__(self, dbc_path: str | Path = DEFAULT_DBC_PATH) -> None:
+    def __init__(self, dbc_path: str | Path = DEFAULT_DBC_PATH, *, fast: bool = True) -> None:
         db = cantools.database.load_file(str(dbc_path), strict=True)
         if not isinstance(db, CanDatabase):
             raise ValueError(f"{dbc_path}: not a CAN database")
@@ -320,6 +386,7 @@ class Codec:
             self._by_id[msg.frame_id] = spec
         self._lock = threading.Lock()
         self._counts: dict[str, int] = dict.fromkeys(CodecStats.__dataclass_fields__, 0)
+        self._fast = bool(fast)
 
     # ------------------------------------------------------------------ introspection
 
@@ -380,6 +447,23 @@ class Codec:
         if spec is None:
             raise EncodeError(name, None, "no such message in the DBC")
         msg = spec.message
+        data = _pack(spec, values, scaling) if self._fast and spec.fast else None
+        if data is None:
+            data = self._encode_checked(spec, name, values, scaling)
+        self._count("encoded")
+        return can.Message(
+            timestamp=time.time() if timestamp is None else timestamp,
+            arbitration_id=msg.frame_id,
+            is_extended_id=False,
+            is_rx=False,
+            dlc=msg.length,
+            data=data,
+        )
+
+    def _encode_checked(self, spec: _MessageSpec, name: str,
+                        values: Mapping[str, SignalValue | str], scaling: bool) -> bytes:
+        """Every check, the error for any bad input, and cantools' packing."""
+        msg = spec.message
         for key in values:
             if key == CRC_SIGNAL and spec.crc_byte is not None:
                 raise EncodeError(name, key, "the checksum is computed by the codec")
@@ -398,15 +482,7 @@ class Codec:
             raise EncodeError(name, None, str(exc)) from exc
         if spec.crc_byte is not None:
             data[spec.crc_byte] = frame_crc(msg.frame_id, _without(data, spec.crc_byte))
-        self._count("encoded")
-        return can.Message(
-            timestamp=time.time() if timestamp is None else timestamp,
-            arbitration_id=msg.frame_id,
-            is_extended_id=False,
-            is_rx=False,
-            dlc=msg.length,
-            data=bytes(data),
-        )
+        return bytes(data)
 
     # ------------------------------------------------------------------ decode
 
@@ -427,6 +503,60 @@ class Codec:
         if frame.is_fd:
             self._fail(arb_id, DecodeFailure.FD_FRAME, "CAN FD frame on a classical bus", spec)
         data = bytes(frame.data)
+        if self._fast and spec.fast and frame.dlc == len(data) == msg.length:
+            raw, phys = self._unpack(spec, data)
+        else:
+            raw, phys = self._decode_checked(spec, frame, data)
+        self._count("decoded")
+        return Decoded(
+            name=msg.name,
+            frame_id=arb_id,
+            values=MappingProxyType(phys),
+            raw=MappingProxyType(raw),
+            timestamp=frame.timestamp,
+        )
+
+    def _unpack(self, spec: _MessageSpec, data: bytes) -> tuple[dict[str, int],
+                                                                 dict[str, SignalValue]]:
+        """The fast path of :meth:`decode` (little-endian message, right length)."""
+        arb_id = spec.message.frame_id
+        crc_at = spec.crc_byte
+        if crc_at is not None:
+            crc = spec.crc_seed
+            for i, byte in enumerate(data):
+                if i != crc_at:
+                    crc = _CRC8_J1850[crc ^ byte]
+            crc ^= 0xFF
+            if data[crc_at] != crc:
+                self._fail(arb_id, DecodeFailure.BAD_CHECKSUM,
+                           f"CRC8 0x{data[crc_at]:02X}, expected 0x{crc:02X}", spec)
+        word = int.from_bytes(data, "little")
+        raw: dict[str, int] = {}
+        phys: dict[str, SignalValue] = {}
+        for sig in spec.signals:
+            assert sig.start is not None
+            r = (word >> sig.start) & sig.mask
+            if sig.signed and r > sig.mask >> 1:
+                r -= sig.mask + 1
+            lo, hi = sig.raw_ok
+            if not lo <= r <= hi:
+                sc = sig.scaling
+                self._fail(arb_id, DecodeFailure.OUT_OF_RANGE,
+                           f"{sig.name} = {sc.to_physical(r):g} outside "
+                           f"[{sc.minimum:g}, {sc.maximum:g}]", spec)
+            raw[sig.name] = r
+            if sig.identity:
+                phys[sig.name] = r
+            else:
+                physical = r * sig.scaling.factor + sig.scaling.offset
+                phys[sig.name] = round(physical) if sig.integral else physical
+        return raw, phys
+
+    def _decode_checked(self, spec: _MessageSpec, frame: can.Message,
+                        data: bytes) -> tuple[dict[str, int], dict[str, SignalValue]]:
+        """cantools' decode and every check (big-endian messages, wrong lengths)."""
+        arb_id = frame.arbitration_id
+        msg = spec.message
         try:
             if frame.dlc != len(data):
                 raise cantools.database.DecodeError(
@@ -474,14 +604,7 @@ class Codec:
                 )
             raw[sig.name] = value
             phys[sig.name] = round(physical) if sig.integral else physical
-        self._count("decoded")
-        return Decoded(
-            name=msg.name,
-            frame_id=arb_id,
-            values=MappingProxyType(phys),
-            raw=MappingProxyType(raw),
-            timestamp=frame.timestamp,
-        )
+        return raw, phys
 
     def try_decode(self, frame: can.Message) -> Decoded | None:
         """:meth:`decode` for receive loops: ``None`` for unknown or malformed
@@ -520,6 +643,43 @@ class Codec:
         self._count(_FAILURE_COUNTER[failure])
         name = spec.message.name if spec else None
         raise DecodeError(arb_id, failure, detail, name) from cause
+
+
+def _pack(spec: _MessageSpec, values: Mapping[str, SignalValue | str],
+          scaling: bool) -> bytes | None:
+    """The fast path of :meth:`Codec.encode`: the frame's bytes if every value
+    is a plain number inside its DBC range, else ``None`` (the checked path then
+    gives the same bytes or the error)."""
+    sigs = spec.signals
+    if len(values) != len(sigs):
+        return None
+    word = 0
+    for sig in sigs:
+        v = values.get(sig.name)
+        kind = type(v)
+        if scaling:
+            if kind is not float and kind is not int:
+                return None
+            fv = float(v)  # type: ignore[arg-type]
+            if not sig.phys_ok[0] <= fv <= sig.phys_ok[1]:  # also NaN
+                return None
+            raw = round((fv - sig.scaling.offset) / sig.scaling.factor)
+        elif kind is int:
+            raw = v  # type: ignore[assignment]
+        else:
+            return None
+        if not sig.raw_ok[0] <= raw <= sig.raw_ok[1]:
+            return None
+        word |= (raw & sig.mask) << sig.start  # type: ignore[operator]
+    data = word.to_bytes(spec.message.length, "little")
+    at = spec.crc_byte
+    if at is None:
+        return data
+    crc = spec.crc_seed
+    for i, byte in enumerate(data):
+        if i != at:
+            crc = _CRC8_J1850[crc ^ byte]
+    return data[:at] + bytes((crc ^ 0xFF,)) + data[at + 1:]
 
 
 def _without(data: bytes | bytearray, index: int) -> bytes:
