@@ -303,6 +303,14 @@ class FaultyBus(can.BusABC):
             self._ingest(self._tx, self._rules_tx, msg, now, incoming=False)
         self._flush_send(timeout)
 
+    def flush(self) -> None:
+        """Send what is due now, and have ``inner`` publish what it queues
+        (:func:`bus.transport.send_now`)."""
+        self._flush_send()
+        flush = getattr(self.inner, "flush", None)
+        if callable(flush):
+            flush()
+
     def shutdown(self) -> None:
         if self._is_shutdown:
             return

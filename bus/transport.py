@@ -136,6 +136,16 @@ def open_bus(url: str, *, faults: FaultConfig | None = None,
     return FaultyBus(bus, faults, clock=fault_clock or time.monotonic)
 
 
+def send_now(bus: can.BusABC) -> None:
+    """Publish what ``bus`` holds back now (the Zenoh plugin queues a burst until
+    the next ``recv``): a node that works between its sends and its wait for the
+    answer calls this first, so the peer works at the same time. A no-op for
+    buses that send at once (SocketCAN, virtual)."""
+    flush = getattr(bus, "flush", None)
+    if callable(flush):
+        flush()
+
+
 # --------------------------------------------------------------------------- recording
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
@@ -25,8 +26,9 @@ class CsvStream:
         self._last = time.monotonic()
         self.rows = 0
 
-    def write(self, row: tuple[float, ...]) -> None:
-        self._fh.write(",".join("" if v != v else repr(float(v)) for v in row) + "\n")
+    def write(self, row: Sequence[float]) -> None:
+        # repr of a float is digits, ".", "e", signs, "inf" or "nan": only NaN has "nan"
+        self._fh.write(",".join(map(repr, map(float, row))).replace("nan", "") + "\n")
         self.rows += 1
         now = time.monotonic()
         if now - self._last >= self._flush_s:

@@ -83,7 +83,7 @@ import numpy as np
 from bus.codec import Codec, Decoded
 from bus.faults import FaultyBus, counts_dict
 from bus.messages import SyncMode
-from bus.transport import open_bus
+from bus.transport import open_bus, send_now
 from bus.zenoh_bus import ZenohBus
 from controller.law import SyncLaw
 from controller.trajectories import by_name
@@ -117,6 +117,14 @@ LAW_COLUMNS = ("t_s", "r_m", "r_ref_m", "y1_m", "y2_m", "v1_v", "v2_v", "u_e_v",
                "p1_ax1_meas_pa", "p2_ax1_meas_pa", "p1_ax2_meas_pa", "p2_ax2_meas_pa")
 TIMING_COLUMNS = ("tick", "lateness_s", "compute_s", "sensor_age_s", "round_trip_s", "stale")
 TRACE_COLUMNS = LAW_COLUMNS + TIMING_COLUMNS
+_N_LAW = len(LAW_COLUMNS)
+
+
+def trace_table(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The per-period record: one row per period (a trace row is one slice) and
+    the columns by name (views into it)."""
+    table = np.full((n, len(TRACE_COLUMNS)), np.nan)
+    return table, {name: table[:, i] for i, name in enumerate(TRACE_COLUMNS)}
 _STATE = {"INIT": 0, "READY": 1, "RUNNING": 2, "STOPPING": 3, "STOPPED": 4, "FAULT": 5}
 
 
@@ -358,7 +366,7 @@ class ControllerCore:
                             law=law)
         self.theta1, self.theta2 = theta1, theta2
         self.law = SyncLaw(law_params(self.spec, theta1, theta2))
-        self.cols = {name: np.full(self.n, np.nan) for name in TRACE_COLUMNS}
+        self.table, self.cols = trace_table(self.n)
         self.last_v = (0.0, 0.0)
 
     def step(self, k: int, y1: float, y2: float,
@@ -370,9 +378,8 @@ class ControllerCore:
         r_td, u_e, u_c1, u_c2, *deltas = self.law.trace_values()
         row = (t, r, r_td, y1, y2, v1, v2, u_e, u_c1, u_c2, y1 - y2, r_td - y1, r_td - y2,
                *deltas, *pressures)
+        self.table[k, :_N_LAW] = row
         cols = self.cols
-        for name, value in zip(LAW_COLUMNS, row, strict=True):
-            cols[name][k] = value
         cols["tick"][k] = k
         cols["stale"][k] = 0.0
         self.last_v = (v1, v2)
@@ -383,15 +390,15 @@ class ControllerCore:
         t = k * self.period_s
         r = self.traj(t)
         row = (t, r, math.nan, math.nan, math.nan, 0.0, 0.0, *(math.nan,) * 14, *pressures)
-        for name, value in zip(LAW_COLUMNS, row, strict=True):
-            self.cols[name][k] = value
+        self.table[k, :_N_LAW] = row
         self.cols["tick"][k] = k
         self.cols["stale"][k] = 1.0
         self.last_v = (0.0, 0.0)
         return 0.0, 0.0
 
-    def row(self, k: int) -> tuple[float, ...]:
-        return tuple(float(self.cols[name][k]) for name in TRACE_COLUMNS)
+    def row(self, k: int) -> list[float]:
+        """Trace row k, in TRACE_COLUMNS order."""
+        return self.table[k].tolist()  # type: ignore[no-any-return]
 
     def metrics(self, timing: Timing, completed: bool) -> dict[str, Any]:
         done = ~np.isnan(self.cols["tick"]) & (self.cols["stale"] == 0.0)
@@ -460,7 +467,7 @@ class IdentifyCore(ControllerCore):
         self.period_s = cfg.timing.period_s
         self.n = self.PERIODS
         self.duration_s = self.n * self.period_s
-        self.cols = {name: np.full(self.n, np.nan) for name in TRACE_COLUMNS}
+        self.table, self.cols = trace_table(self.n)
         self.last_v = (0.0, 0.0)
         self._quantise = quantise
         self.u = np.full(self.n, np.nan)
@@ -824,6 +831,8 @@ def run_lockstep(s: Session, stop: threading.Event) -> None:
             s.virtual_t = 0.0
             s.run_started()
         s.period(k, started, None)
+        send_now(bus)  # the period's frames go out now; the previous row while the emulator works
+        s.write_row_up_to(k)
         tick_lo = k & 0xFFFF
         asked = started
         while not io.answered(tick_lo):
@@ -844,7 +853,6 @@ def run_lockstep(s: Session, stop: threading.Event) -> None:
                 s.timing.resent += 1
                 asked = now
         s.collect_round_trips()
-        s.write_row_up_to(k)
     else:
         s.completed = True
     s.timing.wall_s = time.monotonic() - t0

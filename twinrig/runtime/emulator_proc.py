@@ -77,7 +77,7 @@ from bus.messages import (
     Tick,
     from_decoded,
 )
-from bus.transport import open_bus
+from bus.transport import open_bus, send_now
 from emulator import plc as eplc
 from emulator.station import Station, StationParams
 from twinrig.runtime.clock import Percentiles, PeriodicTimer
@@ -225,9 +225,8 @@ class EmulatorNode:
         st = self.station
         if self.faults is not None:
             self.apply_plant_faults()
-        self._truth_row(k)
-        for _ in range(TICKS_PER_PERIOD):
-            st.tick()
+        truth = self._truth_values(k)  # the state the period starts from
+        st.advance_ticks(TICKS_PER_PERIOD)  # = 5 x tick(), the quiet ticks in one integration
         self.stats.ticks += TICKS_PER_PERIOD
         self.stats.periods += 1
         self.served_tick = k
@@ -237,6 +236,11 @@ class EmulatorNode:
         self.publish_samples()
         if self.stats.periods % 2 == 0:
             self.publish_inputs()
+        if self.stats.periods % 20 == 0:
+            self.heartbeat()
+        send_now(self.bus)  # the answer goes out; the truth row while the controller works
+        if truth is not None and self.trace is not None:
+            self.trace.write(truth)
 
     # ------------------------------------------------------------------ realtime
 
@@ -256,8 +260,7 @@ class EmulatorNode:
         self._latched.clear()
         if self.faults is not None:
             self.apply_plant_faults()
-        for _ in range(n_ticks):
-            st.tick()
+        st.advance_ticks(n_ticks)
         self.stats.ticks += n_ticks
         self._watchdog()
         if self._positions_due(st.ticks):
@@ -363,13 +366,18 @@ class EmulatorNode:
         self._send(Heartbeat(Process.EMULATOR, self.state, self._alive & 0xFF, fault))
         self._alive += 1
 
-    def _truth_row(self, tick: int) -> None:
+    def _truth_values(self, tick: int) -> tuple[float, ...] | None:
         if self.trace is None:
-            return
+            return None
         st = self.station
         s1, s2 = st.truth(1), st.truth(2)
-        self.trace.write((tick, st.t_s, s1.pos_m, s2.pos_m, s1.p1_pa, s1.p2_pa, s2.p1_pa,
-                          s2.p2_pa, st.valve_input_v(1), st.valve_input_v(2)))
+        return (tick, st.t_s, s1.pos_m, s2.pos_m, s1.p1_pa, s1.p2_pa, s2.p1_pa,
+                s2.p2_pa, st.valve_input_v(1), st.valve_input_v(2))
+
+    def _truth_row(self, tick: int) -> None:
+        row = self._truth_values(tick)
+        if row is not None and self.trace is not None:
+            self.trace.write(row)
 
     def close(self) -> None:
         if self.trace is not None:
@@ -406,10 +414,9 @@ def run_lockstep(node: EmulatorNode, stop: threading.Event) -> None:
         if msg is not None:
             node.handle(msg)
             while node.lockstep_ready():
-                node.lockstep_advance()
+                node.lockstep_advance()  # heartbeat every 20 periods included
                 node.stats.tick_compute_s.add(time.monotonic() - now)
                 if node.stats.periods % 20 == 0:
-                    node.heartbeat()
                     next_hb = now + hb_s
         if now >= next_hb:
             node.heartbeat()
