@@ -68,7 +68,7 @@ import math
 import random
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Literal
 
@@ -302,6 +302,16 @@ class FaultyBus(can.BusABC):
             self._release_closed_reorders(self._tx, self._rules_tx, now)
             self._ingest(self._tx, self._rules_tx, msg, now, incoming=False)
         self._flush_send(timeout)
+
+    def send_many(self, msgs: Sequence[can.Message]) -> None:
+        """A burst: passed through as one when no rule acts on sends, else frame by frame."""
+        if not self.config.on_send and not self._rules_tx:
+            many = getattr(self.inner, "send_many", None)
+            if callable(many):
+                many(msgs)
+                return
+        for msg in msgs:
+            self.send(msg)
 
     def flush(self) -> None:
         """Send what is due now, and have ``inner`` publish what it queues

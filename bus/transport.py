@@ -32,7 +32,7 @@ from __future__ import annotations
 import re
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -144,6 +144,18 @@ def send_now(bus: can.BusABC) -> None:
     flush = getattr(bus, "flush", None)
     if callable(flush):
         flush()
+
+
+def send_all(bus: can.BusABC, msgs: Sequence[can.Message]) -> None:
+    """Send ``msgs`` in order, as one burst where the transport has one (the
+    Zenoh plugin's ``send_many``: one message on the wire instead of one per
+    frame), else frame by frame. Raises what ``send`` raises."""
+    many = getattr(bus, "send_many", None)
+    if callable(many) and len(msgs) > 1:
+        many(msgs)
+        return
+    for msg in msgs:
+        bus.send(msg)
 
 
 # --------------------------------------------------------------------------- recording

@@ -83,7 +83,7 @@ import numpy as np
 from bus.codec import Codec, Decoded
 from bus.faults import FaultyBus, counts_dict
 from bus.messages import SyncMode
-from bus.transport import open_bus, send_now
+from bus.transport import open_bus, send_all, send_now
 from bus.zenoh_bus import ZenohBus
 from controller.law import SyncLaw
 from controller.trajectories import by_name
@@ -189,6 +189,7 @@ class ControllerIO:
         for hb in (sm.emulator_heartbeat, sm.supervisor_heartbeat):
             if hb:
                 self.wanted_ids.add(codec.frame_id(hb))
+        self._plans()
 
     # ------------------------------------------------------------------ in
 
@@ -261,34 +262,57 @@ class ControllerIO:
 
     # ------------------------------------------------------------------ out
 
+    def _plans(self) -> None:
+        """What the 5 ms path encodes, worked out once: per command frame the
+        template, the code window and the counter masks; the tick frame's."""
+        sm, codec = self.cfg.signals, self.codec
+        self._cmd_plan: dict[int, tuple[str, dict[str, int], str, tuple[int, int, float, float],
+                                        int, int]] = {}
+        for axis in (1, 2):
+            name, sig = self._cmd[axis]
+            template = dict.fromkeys(codec.signal_names(name), 0)
+            seq_mask = codec.scaling(name, sm.command_seq).raw_max if sm.command_seq else 0
+            tick_mask = codec.scaling(name, sm.command_tick).raw_max if sm.command_tick else 0
+            self._cmd_plan[axis] = (name, template, sig, self._code_window(name, sig),
+                                    seq_mask, tick_mask)
+        self._tick_plan: tuple[str, dict[str, int], str, int] | None = None
+        split = sm.split("tick")
+        if split is not None:
+            name, sig = split
+            template = dict.fromkeys(codec.signal_names(name), 0)
+            per = sm.split("tick_period_us")
+            if per is not None and per[0] == name:
+                template[per[1]] = round(self.cfg.timing.period_s * 1e6)
+            self._tick_plan = (name, template, sig, codec.scaling(name, sig).raw_max)
+
+    def _code_window(self, name: str, sig: str) -> tuple[int, int, float, float]:
+        """(lowest code, highest code, factor, offset) of a command signal."""
+        sc = self.codec.scaling(name, sig)
+        lo_raw = math.ceil(sc.to_raw(sc.minimum) - 1e-9)
+        hi_raw = math.floor(sc.to_raw(sc.maximum) + 1e-9)
+        if lo_raw > hi_raw:
+            lo_raw, hi_raw = hi_raw, lo_raw
+        return max(lo_raw, sc.raw_min), min(hi_raw, sc.raw_max), sc.factor, sc.offset
+
     def command_messages(self, v1: float, v2: float, tick: int) -> list[can.Message]:
         out = []
         sm = self.cfg.signals
         self._seq = (self._seq + 1) & 0xFF
         for axis, volts in ((1, v1), (2, v2)):
-            name, sig = self._cmd[axis]
-            raw = dict.fromkeys(self.codec.signal_names(name), 0)
-            raw[sig] = self.raw_for(name, sig, volts)
-            if sm.command_seq:
-                raw[sm.command_seq] = self._seq & self.codec.scaling(name, sm.command_seq).raw_max
-            if sm.command_tick:
-                raw[sm.command_tick] = tick & self.codec.scaling(name, sm.command_tick).raw_max
+            name, template, sig, window, seq_mask, tick_mask = self._cmd_plan[axis]
+            raw = template.copy()
+            raw[sig] = _to_code(window, volts)
+            if seq_mask:
+                raw[sm.command_seq] = self._seq & seq_mask
+            if tick_mask:
+                raw[sm.command_tick] = tick & tick_mask
             out.append(self.codec.encode(name, raw, scaling=False))
         return out
 
     def raw_for(self, name: str, sig: str, physical: float) -> int:
         """The DAQ policy on the command side: nearest code, clamped to the
         signal's range (NaN: the code of 0 V, spool centred)."""
-        sc = self.codec.scaling(name, sig)
-        if physical != physical:
-            physical = 0.0
-        lo_raw = math.ceil(sc.to_raw(sc.minimum) - 1e-9)
-        hi_raw = math.floor(sc.to_raw(sc.maximum) + 1e-9)
-        if lo_raw > hi_raw:
-            lo_raw, hi_raw = hi_raw, lo_raw
-        lo_raw, hi_raw = max(lo_raw, sc.raw_min), min(hi_raw, sc.raw_max)
-        raw = round(sc.to_raw(physical))
-        return lo_raw if raw < lo_raw else (hi_raw if raw > hi_raw else int(raw))
+        return _to_code(self._code_window(name, sig), physical)
 
     def command_volts(self, volts: float, axis: int = 1) -> float:
         """The voltage the code sent for ``volts`` stands for (DBC scaling)."""
@@ -296,15 +320,12 @@ class ControllerIO:
         return self.codec.scaling(name, sig).to_physical(self.raw_for(name, sig, volts))
 
     def tick_message(self, k: int) -> can.Message | None:
-        split = self.cfg.signals.split("tick")
-        if split is None:
+        plan = self._tick_plan
+        if plan is None:
             return None
-        name, sig = split
-        raw = dict.fromkeys(self.codec.signal_names(name), 0)
-        raw[sig] = k & self.codec.scaling(name, sig).raw_max
-        per = self.cfg.signals.split("tick_period_us")
-        if per is not None and per[0] == name:
-            raw[per[1]] = round(self.cfg.timing.period_s * 1e6)
+        name, template, sig, mask = plan
+        raw = template.copy()
+        raw[sig] = k & mask
         return self.codec.encode(name, raw, scaling=False)
 
     def heartbeat(self, state: str, alive: int, fault: int = 0) -> can.Message | None:
@@ -330,6 +351,14 @@ class ControllerIO:
         vals = [min(max(round(v, 3), -32.768), 32.767) if v == v else 0.0 for v in delta]
         return self.codec.encode(name, dict(zip(("M_R", "M_R_B_R", "M_L", "M_L_B_L"), vals,
                                                 strict=True)))
+
+
+def _to_code(window: tuple[int, int, float, float], physical: float) -> int:
+    lo_raw, hi_raw, factor, offset = window
+    if physical != physical:
+        physical = 0.0
+    raw = round((physical - offset) / factor)
+    return lo_raw if raw < lo_raw else (hi_raw if raw > hi_raw else int(raw))
 
 
 # --------------------------------------------------------------------------- the law side
@@ -559,6 +588,13 @@ class Session:
         except can.CanError as exc:
             self.log.write(f"controller: send 0x{msg.arbitration_id:03X}: {exc}\n")
 
+    def send_all(self, msgs: list[can.Message]) -> None:
+        """The period's frames as one burst (:func:`bus.transport.send_all`)."""
+        try:
+            send_all(self.bus, msgs)
+        except can.CanError as exc:
+            self.log.write(f"controller: send {len(msgs)} frames: {exc}\n")
+
     def drain(self) -> None:
         """Everything received since the last period into the cache.
 
@@ -731,10 +767,13 @@ class Session:
         else:
             assert p1 is not None and p2 is not None
             v1, v2 = core.step(k, p1.value, p2.value, self.pressures())
-        frames = [io.tick_message(k), *io.command_messages(v1, v2, k)]
+        frames = [f for f in (io.tick_message(k), *io.command_messages(v1, v2, k)) if f]
         sent = time.time()
-        for f in frames:
-            self.send(f)
+        if k % 2 == 0:  # the status rides along (one burst)
+            status = io.status(cfg.controller.sync, float(core.cols["sync_error_m"][k]), k)
+            if status is not None:
+                frames.append(status)
+        self.send_all(frames)
         self._sent_at[k & 0xFFFF] = sent
         done = time.monotonic()
         compute = done - started
@@ -749,9 +788,6 @@ class Session:
         cols["compute_s"][k] = compute
         cols["lateness_s"][k] = math.nan if lateness is None else lateness
         cols["sensor_age_s"][k] = math.nan if age is None else age
-        # slow path after the commands are out
-        if k % 2 == 0:
-            self.send(io.status(cfg.controller.sync, float(cols["sync_error_m"][k]), k))
         # by elapsed periods, not k % 20: missed periods skip k values, and a
         # heartbeat skipped with them is an e-stop at the supervisor
         if k - self._hb_k >= HEARTBEAT_PERIODS or k == 0:

@@ -57,6 +57,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, TextIO
@@ -69,6 +70,7 @@ from bus.messages import (
     AdcPressures,
     AdcSample,
     DacCommand,
+    Frame,
     Heartbeat,
     PlcInputs,
     PlcOutputs,
@@ -77,7 +79,7 @@ from bus.messages import (
     Tick,
     from_decoded,
 )
-from bus.transport import open_bus, send_now
+from bus.transport import open_bus, send_all, send_now
 from emulator import plc as eplc
 from emulator.station import Station, StationParams
 from twinrig.runtime.clock import Percentiles, PeriodicTimer
@@ -233,9 +235,10 @@ class EmulatorNode:
         self._tick_req = None
         self.applied_tick_lo = [k & 0xFFFF, k & 0xFFFF]
         self.state = ProcessState.RUNNING
-        self.publish_samples()
+        burst: list[Frame] = [*self._positions(), *self._pressures()]
         if self.stats.periods % 2 == 0:
-            self.publish_inputs()
+            burst.append(_plc_inputs(st.read_inputs(), st.ticks))
+        self._send_all(burst)
         if self.stats.periods % 20 == 0:
             self.heartbeat()
         send_now(self.bus)  # the answer goes out; the truth row while the controller works
@@ -263,10 +266,11 @@ class EmulatorNode:
         st.advance_ticks(n_ticks)
         self.stats.ticks += n_ticks
         self._watchdog()
-        if self._positions_due(st.ticks):
-            self.publish_positions()
+        burst: list[Frame] = [*self._positions()] if self._positions_due(st.ticks) else []
         if st.ticks % TICKS_PER_PERIOD == 0:
-            self.publish_pressures()
+            burst += self._pressures()
+        if burst:
+            self._send_all(burst)
         if st.ticks % 10 == 0:
             self.publish_inputs()
 
@@ -342,21 +346,38 @@ class EmulatorNode:
         held = self.station.read_adc(axis)
         return round(held.t_s * self.station.params.daq.scan_rate_hz) & 0xFF
 
-    def publish_positions(self) -> None:
+    def _send_all(self, recs: Sequence[Frame]) -> None:
+        msgs = [r.to_message(self.codec) for r in recs]
+        try:
+            send_all(self.bus, msgs)  # one burst where the transport has them
+            self.stats.frames_out += len(msgs)
+        except can.CanError as exc:
+            self.log.write(f"emulator: send {', '.join(r.message_name for r in recs)}: {exc}\n")
+
+    def _positions(self) -> list[AdcSample | AdcPressures]:
+        out: list[AdcSample | AdcPressures] = []
         for axis in (1, 2):
             s = self.station.read_adc(axis)
-            self._send(AdcSample(axis, s.pos_counts, s.ps_counts,  # type: ignore[arg-type]
+            out.append(AdcSample(axis, s.pos_counts, s.ps_counts,
                                  self._sample_cnt(axis), self.applied_tick_lo[axis - 1]))
+        return out
+
+    def _pressures(self) -> list[AdcSample | AdcPressures]:
+        out: list[AdcSample | AdcPressures] = []
+        for axis in (1, 2):
+            s = self.station.read_adc(axis)
+            out.append(AdcPressures(axis, s.p1_counts, s.p2_counts,
+                                    self._sample_cnt(axis), self.applied_tick_lo[axis - 1]))
+        return out
+
+    def publish_positions(self) -> None:
+        self._send_all(self._positions())
 
     def publish_pressures(self) -> None:
-        for axis in (1, 2):
-            s = self.station.read_adc(axis)
-            self._send(AdcPressures(axis, s.p1_counts, s.p2_counts,  # type: ignore[arg-type]
-                                    self._sample_cnt(axis), self.applied_tick_lo[axis - 1]))
+        self._send_all(self._pressures())
 
     def publish_samples(self) -> None:
-        self.publish_positions()
-        self.publish_pressures()
+        self._send_all(self._positions() + self._pressures())
 
     def publish_inputs(self) -> None:
         self._send(_plc_inputs(self.station.read_inputs(), self.station.ticks))
