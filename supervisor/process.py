@@ -515,7 +515,7 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
         summary = asyncio.run(run(None))
     else:
         from twinrig.faults.inject import load_for
-        from twinrig.runtime.clock import bus_thread_priority, realtime_priority
+        from twinrig.runtime.clock import GcWatch, bus_thread_priority, realtime_priority
 
         # the PLC scan is a realtime loop too: next to SCHED_FIFO control loops a
         # normal-priority supervisor can go silent for seconds on a busy CPU
@@ -529,9 +529,12 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
         except (can.CanError, ValueError) as exc:
             raise UserError(f"cannot open the bus {cfg.transport!r}: {exc}") from None
         log.info("supervisor: scan loop under %s", realtime_priority(cfg.rt_priority))
+        gc_watch = GcWatch().start()  # no start-up heap scans inside a scan
         try:
             summary = asyncio.run(run(bus))
         finally:
+            gc_watch.stop()
             bus.shutdown()
+        summary += f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}"
     print(f"STOPPED supervisor {summary}", flush=True)
     return 0

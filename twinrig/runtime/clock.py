@@ -217,6 +217,58 @@ class Percentiles:
                 "p99": s[min(n - 1, math.ceil(0.99 * n) - 1)], "max": s[-1]}
 
 
+class GcWatch:
+    """Python's cyclic garbage collector during a run.
+
+    :meth:`start` collects once and freezes what exists (``gc.freeze``: the
+    modules, the DBC, the law, the station, some 70 000 objects), so a full
+    collection during the run scans only what the run allocated: a full
+    collection of the start-up heap takes ~16 ms on the reference machine,
+    three control periods. Every collection from then on is timed (the
+    report's ``gc`` block: count, full collections, longest pause)."""
+
+    def __init__(self) -> None:
+        self.collections = 0
+        self.full = 0
+        self.max_pause_s = 0.0
+        self.total_s = 0.0
+        self._t0 = 0.0
+        self._on = False
+
+    def start(self) -> GcWatch:
+        import gc
+
+        gc.collect()
+        gc.freeze()
+        if not self._on:
+            gc.callbacks.append(self._callback)
+            self._on = True
+        return self
+
+    def stop(self) -> None:
+        import gc
+
+        if self._on:
+            gc.callbacks.remove(self._callback)
+            self._on = False
+
+    def _callback(self, phase: str, info: dict[str, int]) -> None:
+        import time
+
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        pause = time.perf_counter() - self._t0
+        self.collections += 1
+        self.full += info.get("generation") == 2
+        self.total_s += pause
+        self.max_pause_s = max(self.max_pause_s, pause)
+
+    def summary(self) -> dict[str, float | int]:
+        return {"collections": self.collections, "full": self.full,
+                "max_pause_s": self.max_pause_s, "total_s": self.total_s}
+
+
 def bus_thread_priority(priority: int) -> None:
     """Before a bus is opened: its library's receive/send threads (which inherit
     the opening thread's policy) run SCHED_FIFO at ``priority // 2`` (above a

@@ -90,7 +90,7 @@ from controller.trajectories import by_name
 from twinrig.closedloop import RunSpec, law_params, summarise
 from twinrig.output import UserError, prepare_dir, write_json
 from twinrig.paramsets import law_variant
-from twinrig.runtime.clock import Percentiles, PeriodicTimer
+from twinrig.runtime.clock import GcWatch, Percentiles, PeriodicTimer
 from twinrig.runtime.common import CsvStream, RuntimeFailure
 from twinrig.runtime.config import Config
 
@@ -374,6 +374,7 @@ class Timing:
     missed: int = 0
     stale: int = 0
     scheduler: str = "SCHED_OTHER"
+    gc: dict[str, float | int] = field(default_factory=dict)
     unanswered: int = 0
     resent: int = 0
     wall_s: float = 0.0
@@ -468,6 +469,7 @@ class ControllerCore:
             "sensor_age_s": timing.sensor_age.summary(),
             "wall_s": timing.wall_s,
             "x_realtime": (timing.ticks * self.period_s / timing.wall_s) if timing.wall_s else None,
+            "gc": timing.gc,
         }
         if c.clock == "lockstep":
             block["resent_ticks"] = timing.resent
@@ -1015,12 +1017,14 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
     s = Session(cfg, out_dir, bus, log, faults, out)
     s.timing.scheduler = scheduler
     holder.append(s)
+    gc_watch = GcWatch()
     try:
         if c.clock == "lockstep":
             if install_signals:
                 _signals(lambda: stop.set())
             s.wait_ready(lockstep=True, stop=stop.is_set)
             _ready(out, cfg)
+            gc_watch.start()
             run_lockstep(s, stop)
         else:
             async def main_async() -> None:
@@ -1039,6 +1043,7 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
                 await loop.run_in_executor(
                     None, lambda: s.wait_ready(lockstep=False, stop=aio_stop.is_set))
                 _ready(out, cfg)
+                gc_watch.start()
                 await run_realtime(s, aio_stop)
                 w.cancel()
 
@@ -1048,6 +1053,8 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
             s.stop_outputs()
         finally:
             bus.shutdown()
+            gc_watch.stop()
+            s.timing.gc = gc_watch.summary()
             if faults is not None:
                 faults.event("stop", completed=s.completed)
                 faults.close()

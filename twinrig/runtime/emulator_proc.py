@@ -82,7 +82,7 @@ from bus.messages import (
 from bus.transport import open_bus, send_all, send_now
 from emulator import plc as eplc
 from emulator.station import Station, StationParams
-from twinrig.runtime.clock import Percentiles, PeriodicTimer
+from twinrig.runtime.clock import GcWatch, Percentiles, PeriodicTimer
 from twinrig.runtime.common import CsvStream
 from twinrig.runtime.config import Config
 
@@ -565,6 +565,7 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
         log.write(f"emulator: realtime loop under {realtime_priority(cfg.timing.rt_priority)}\n")
     node = EmulatorNode(cfg, bus, codec, log, faults)
     station_clock.append(node.station)
+    gc_watch = GcWatch()
     try:
         node.heartbeat()
         out.write(f"READY emulator clock={cfg.emulator.clock} plant={cfg.emulator.plant} "
@@ -572,6 +573,7 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
         out.flush()
         if ready is not None:
             ready.set()
+        gc_watch.start()
         if cfg.emulator.clock == "lockstep":
             run_lockstep(node, stop)
         else:
@@ -579,6 +581,7 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
         node.state = ProcessState.STOPPED
         node.heartbeat()
     finally:
+        gc_watch.stop()
         node.close()
         bus.shutdown()
         if faults is not None:
@@ -592,7 +595,8 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
               f" frames_in={s.frames_in} frames_out={s.frames_out} rejected={s.rejected}"
               f" watchdog_trips={s.watchdog_trips} repeated_ticks={s.repeated_ticks}"
               f" stale_commands={s.stale_commands}{_us('tick_compute', s.tick_compute_s)}"
-              f"{_us('tick_lateness', s.lateness_s)}{counts}\n")
+              f"{_us('tick_lateness', s.lateness_s)} gc_collections={gc_watch.collections}"
+              f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}{counts}\n")
     out.flush()
     return s
 

@@ -87,3 +87,27 @@ def test_percentiles(values: list[float], p50: float | None, p99: float | None,
     for v in values:
         p.add(float(v))
     assert p.summary() == {"p50": p50, "p99": p99, "max": mx}
+
+
+def test_gc_watch_freezes_the_start_up_heap_and_times_collections() -> None:
+    import gc
+
+    from twinrig.runtime.clock import GcWatch
+
+    junk = [[i] for i in range(50_000)]  # a start-up heap
+    w = GcWatch().start()
+    try:
+        assert gc.get_freeze_count() >= len(junk)  # out of every later collection
+        cycle: list[object] = []
+        cycle.append(cycle)
+        del cycle
+        gc.collect()
+        s = w.summary()
+        assert s["collections"] >= 1 and s["full"] >= 1
+        assert 0.0 < s["max_pause_s"] <= s["total_s"]
+    finally:
+        w.stop()
+        gc.unfreeze()
+    n = w.collections
+    gc.collect()
+    assert w.collections == n  # stopped: no longer counting
