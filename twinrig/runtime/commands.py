@@ -100,6 +100,9 @@ def add_commands(sub: Any) -> None:
                     help="instead of a scenario: the 7 V step identification of this axis "
                          "(writes identify.json)")
     co.add_argument("--out", default=None, help="output folder")
+    co.add_argument("--plots", action=argparse.BooleanOptionalAction, default=None,
+                    help="draw run.png at the end (default: [controller] plots; "
+                         "`twinrig experiment` draws it itself)")
 
     ex = sub.add_parser("experiment", help="one experiment across the processes, over the bus")
     ex.add_argument("scenario", choices=SCENARIOS)
@@ -140,7 +143,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
              "controller.sync": args.sync, "controller.params": args.params,
              "controller.inverse": args.inverse, "controller.clock": args.clock,
              "controller.duration_s": args.duration, "controller.out": args.out,
-             "controller.identify_axis": args.identify_axis, **_law_overrides(args)}
+             "controller.identify_axis": args.identify_axis, "controller.plots": args.plots,
+             **_law_overrides(args)}
         if args.ident:
             from twinrig.runtime.controller_proc import load_thetas
 

@@ -244,6 +244,9 @@ def thetas(cfg: Config, out: Path, log: TextIO) -> tuple[Path, dict[str, Any] | 
 def child_argv(cfg: Config, which: str, url: str, out: Path, ident: Path | None,
                identify_axis: int = 0) -> list[str]:
     argv = [sys.executable, "-m", "twinrig.cli", which]
+    import os as _os
+    if _os.environ.get("TWINRIG_PROF"):
+        argv[1:1] = ["-m", "cProfile", "-o", f"{_os.environ['TWINRIG_PROF']}.{which}"]
     if cfg.source != "defaults":
         argv += ["--config", cfg.source]
     c, e = cfg.controller, cfg.emulator
@@ -262,6 +265,7 @@ def child_argv(cfg: Config, which: str, url: str, out: Path, ident: Path | None,
                  "--out", str(out)]
     else:
         assert ident is not None
+        argv += ["--no-plots"]  # collect() draws run.png (one matplotlib per run, not two)
         argv += ["--transport", url, "--scenario", c.scenario, "--sync", c.sync,
                  "--params", c.params, "--inverse", c.inverse, "--clock", c.clock,
                  "--pid-gains", c.pid_gains, "--mradic-update", c.mradic_update,
@@ -678,7 +682,13 @@ def collect(cfg: Config, out: Path, ident: dict[str, Any] | None,
         m["identified"] = ident
     m["emulator"] = emulator_stats
     write_json(metrics_path, m)
-    if cfg.controller.inverse == "adaptive" and cfg.controller.plots and len(joined["t_s"]) > 1:
+    c = cfg.controller
+    if c.plots and len(joined["t_s"]) > 1:
+        from twinrig import plots
+
+        plots.plot_run(joined, f"{c.scenario}, {c.sync}, {c.clock} over {m['transport']}, "
+                       f"{c.params}", out / "run.png")
+    if c.inverse == "adaptive" and c.plots and len(joined["t_s"]) > 1:
         from emulator.params import RigParams
         from twinrig import plots
         from twinrig.experiments import true_delta_relative
