@@ -16,15 +16,18 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from emulator.arx_rig import ArxRig
 from emulator.daq import AdcSample, AxisDaq, DaqParams, dac_volts
 from emulator.params import RigParams
 from emulator.plc import AxisReading, Plc, PlcInputs, PlcOutputs, PlcParams
-from emulator.rig import AxisState, Rig
 from emulator.valve import Amplifier
+
+if TYPE_CHECKING:
+    from emulator.arx_rig import ArxRig
+    from emulator.rig import AxisState, Rig
 
 IO_TICK_S = 1.0e-3
 PLANTS = ("physics", "arx")
@@ -59,7 +62,12 @@ class Station:
             raise ValueError(f"plant must be one of {PLANTS}, got {plant!r}")
         self.params = params or StationParams()
         self.plant = plant
-        rig_cls = Rig if plant == "physics" else ArxRig
+        # imported here: the physics loads numba, which a controller-side import of
+        # StationParams (twinrig.closedloop.RunSpec) should not pay for
+        if plant == "physics":
+            from emulator.rig import Rig as rig_cls
+        else:
+            from emulator.arx_rig import ArxRig as rig_cls  # type: ignore[assignment]
         self.rig: Rig | ArxRig = rig_cls(
             self.params.rig, start_pos_m=start_pos_m, pressurised=pressurised
         )
