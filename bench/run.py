@@ -251,7 +251,75 @@ def bench_paper_bus() -> dict[str, Any]:
     }
 
 
+_CYCLIC = r"""
+import json, sys
+from twinrig.runtime.clock import PeriodicTimer, realtime_priority
+sched = realtime_priority(20)
+n = int(sys.argv[1])
+lat, missed = [], 0
+with PeriodicTimer(0.005) as t:
+    t.start()
+    for _ in range(n):
+        e = t.wait()
+        lat.append(e.lateness_s)
+        missed += e.missed
+lat.sort()
+print(json.dumps({"scheduler": sched, "p50_s": lat[n // 2], "p99_s": lat[int(0.99 * n)],
+                  "max_s": lat[-1], "missed": missed, "over_1ms": sum(x > 1e-3 for x in lat)}))
+"""
+
+
+def bench_platform(periods: int = 4000) -> dict[str, Any]:
+    """What the machine gives any 5 ms loop: a bare SCHED_FIFO timerfd loop (no
+    bus, no law, nothing between wake-ups), alone and while a lockstep
+    experiment (normal priority) runs next to it. The realtime targets are
+    measured against this floor: a rig's loop cannot be later than the platform
+    wakes it, and on a kernel without forced preemption (``PREEMPT_NONE``, a
+    VM's shared vCPUs) that is often over a millisecond."""
+    import subprocess
+    import sys
+    import tempfile
+
+    def cyclic() -> dict[str, Any]:
+        got = subprocess.run([sys.executable, "-c", _CYCLIC, str(periods)], check=True,
+                             capture_output=True, text=True, timeout=periods * 0.005 + 60)
+        return dict(json.loads(got.stdout.strip().splitlines()[-1]))
+
+    out: dict[str, Any] = {"periods": periods, "kernel": platform.release(),
+                           "preemption": _preemption()}
+    for k, v in cyclic().items():
+        out[f"idle.{k}"] = v
+    exe = str(Path(sys.executable).parent / "twinrig")
+    with tempfile.TemporaryDirectory() as tmp:
+        load = subprocess.Popen([exe, "experiment", "slope", "--clock", "lockstep",
+                                 "--transport", "zenoh", "--out", tmp],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            time.sleep(5.0)  # identified, its processes up and exchanging ticks
+            loaded = cyclic()
+        finally:
+            load.terminate()
+            load.wait(30)
+    for k, v in loaded.items():
+        out[f"next_to_lockstep_run.{k}"] = v
+    return out
+
+
+def _preemption() -> str:
+    for path in ("/sys/kernel/debug/sched/preempt",):
+        try:
+            return Path(path).read_text().strip()
+        except OSError:
+            pass
+    v = platform.version()
+    for mode in ("PREEMPT_RT", "PREEMPT_DYNAMIC", "PREEMPT"):
+        if mode in v:
+            return mode + " (boot default unknown: see /proc/cmdline preempt=)"
+    return "none reported"
+
+
 BENCHES: dict[str, Callable[[], dict[str, Any]]] = {
+    "platform": bench_platform,
     "bus": bench_bus,
     "zenoh_bursts": bench_zenoh_bursts,
     "paper_bus": bench_paper_bus,
