@@ -244,9 +244,6 @@ def thetas(cfg: Config, out: Path, log: TextIO) -> tuple[Path, dict[str, Any] | 
 def child_argv(cfg: Config, which: str, url: str, out: Path, ident: Path | None,
                identify_axis: int = 0) -> list[str]:
     argv = [sys.executable, "-m", "twinrig.cli", which]
-    import os as _os
-    if _os.environ.get("TWINRIG_PROF"):
-        argv[1:1] = ["-m", "cProfile", "-o", f"{_os.environ['TWINRIG_PROF']}.{which}"]
     if cfg.source != "defaults":
         argv += ["--config", cfg.source]
     c, e = cfg.controller, cfg.emulator
