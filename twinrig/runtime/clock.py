@@ -140,6 +140,10 @@ class PeriodicTimer:
         self._served = -1
         return t0
 
+    def next_deadline(self) -> float:
+        """The deadline the next :meth:`read` hands out (unless it is missed)."""
+        return self.deadline(self._served + 1)
+
     def deadline(self, index: int) -> float:
         if self.t0 is None:
             raise RuntimeError("timer not started")

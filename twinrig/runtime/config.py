@@ -4,7 +4,7 @@ Layout (every table and key optional; see ``config/local.toml``)::
 
     [bus]        dbc, transport (what `twinrig experiment` uses), channel
     [emulator]   transport URL, plant, seed, clock, start_mm, pressurised,
-                 command_timeout_s, adc_schedule, trace
+                 command_timeout_s, adc_schedule, commands_act, trace
     [controller] transport URL, clock, scenario, sync, params, inverse, out,
                  duration_s, theta1, theta2, start, supervisor_timeout_s,
                  pid_gains, mradic_update, hold_band_v
@@ -96,6 +96,14 @@ class EmulatorConfig:
     new command (the answer) and 2 and 3 ticks later (fresh for the
     controller's next period), every 5 ms without commands; ``every_tick``:
     each 1 ms."""
+    commands_act: str = field(default="at_arrival", metadata=_choices("at_arrival",
+                                                                      "next_tick"))
+    """Realtime: when a period's commands (both axes) reach the valves.
+    ``at_arrival``: at once: the next 1 ms tick is run when they arrive
+    instead of at its deadline (a DAQ card's output changes when it is
+    written; the grid still counts the ticks, so the plant keeps pace with the
+    wall clock); ``next_tick``: at the next deadline of the 1 ms grid (a
+    command that just missed one waits a whole tick)."""
     trace: str = ""
     """Truth trace CSV (one row per applied command period); empty: none."""
     replay: str = ""

@@ -118,6 +118,7 @@ class EmulatorStats:
     repeated_ticks: int = 0
     watchdog_trips: int = 0
     tick_compute_s: Percentiles = field(default_factory=Percentiles)
+    early_ticks: int = 0  # realtime, commands_act = at_arrival: ticks run at the commands' arrival
     lateness_s: Percentiles = field(default_factory=Percentiles)
 
 
@@ -246,6 +247,14 @@ class EmulatorNode:
             self.trace.write(truth)
 
     # ------------------------------------------------------------------ realtime
+
+    def commands_ready(self) -> bool:
+        """Both axes' commands of a period not applied yet are latched."""
+        latched = self._latched
+        if len(latched) < 2:
+            return False
+        t1, t2 = latched[1][1], latched[2][1]
+        return t1 == t2 and (t1 != self.applied_tick_lo[0] or t2 != self.applied_tick_lo[1])
 
     def realtime_tick(self, n_ticks: int) -> None:
         st = self.station
@@ -451,18 +460,42 @@ def run_lockstep(node: EmulatorNode, stop: threading.Event) -> None:
 def run_realtime(node: EmulatorNode, stop: threading.Event) -> None:
     """1 ms ticks on a timerfd until ``stop``."""
     bus = node.bus
-    with PeriodicTimer(0.001) as timer:
+    at_arrival = node.cfg.emulator.commands_act == "at_arrival"
+    with PeriodicTimer(0.001, nonblocking=at_arrival) as timer:
         timer.start()
         ticks_per_hb = max(1, round(node.cfg.timing.heartbeat_s / 0.001))
         hb_due = 0
+        ahead = 0  # ticks run at the commands' arrival, before their deadline
         while not stop.is_set():
-            exp = timer.wait()
-            assert exp is not None
+            if at_arrival:
+                # frames until the next deadline; a period's commands run that tick now
+                wait = timer.next_deadline() - time.monotonic()
+                msg = bus.recv(timeout=wait) if wait > 0.0 else None
+                if msg is not None:
+                    node.handle(msg)
+                    while (msg := bus.recv(timeout=0)) is not None:
+                        node.handle(msg)
+                    if not ahead and node.commands_ready():
+                        woke = time.monotonic()
+                        node.realtime_tick(1)
+                        node.stats.early_ticks += 1
+                        node.stats.tick_compute_s.add(time.monotonic() - woke)
+                        ahead = 1
+                    continue
+                exp = timer.read()
+                if exp is None:  # the wait ended just before the timer's expiry
+                    continue
+            else:
+                exp = timer.wait()
+                assert exp is not None
             node.stats.lateness_s.add(exp.lateness_s)
             node.stats.missed_ticks += exp.missed
             while (msg := bus.recv(timeout=0)) is not None:
                 node.handle(msg)
-            node.realtime_tick(min(1 + exp.missed, MAX_CATCH_UP_TICKS))
+            n = min(1 + exp.missed, MAX_CATCH_UP_TICKS) - ahead
+            ahead = 0
+            if n > 0:
+                node.realtime_tick(n)
             if exp.index >= hb_due:
                 node.heartbeat()
                 hb_due = exp.index + ticks_per_hb
@@ -594,7 +627,8 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
     out.write(f"STOPPED emulator periods={s.periods} ticks={s.ticks} missed_ticks={s.missed_ticks}"
               f" frames_in={s.frames_in} frames_out={s.frames_out} rejected={s.rejected}"
               f" watchdog_trips={s.watchdog_trips} repeated_ticks={s.repeated_ticks}"
-              f" stale_commands={s.stale_commands}{_us('tick_compute', s.tick_compute_s)}"
+              f" stale_commands={s.stale_commands} early_ticks={s.early_ticks}"
+              f"{_us('tick_compute', s.tick_compute_s)}"
               f"{_us('tick_lateness', s.lateness_s)} gc_collections={gc_watch.collections}"
               f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}{counts}\n")
     out.flush()

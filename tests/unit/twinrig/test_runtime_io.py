@@ -154,3 +154,72 @@ def test_emulator_node_survives_garbage_and_counts_it() -> None:
         node.handle(can.Message(arbitration_id=int(rng.choice(ids)), is_extended_id=False,
                                 data=bytes(rng.integers(0, 256, n).tolist())))
     assert node.stats.rejected > 400 and node.station.ticks == 0  # nothing moved the plant
+
+
+def test_commands_ready_means_a_new_period_for_both_axes() -> None:
+    cfg = load_config(None, {"emulator.clock": "realtime"})
+    node = EmulatorNode(cfg, ListBus(), cfg.codec())
+    codec = node.codec
+    assert not node.commands_ready()
+    node.handle(DacCommand(1, 40000, 0, 7).to_message(codec))
+    assert not node.commands_ready()  # one axis
+    node.handle(DacCommand(2, 40000, 0, 8).to_message(codec))
+    assert not node.commands_ready()  # two periods' halves
+    node.handle(DacCommand(2, 40000, 0, 7).to_message(codec))
+    assert node.commands_ready()
+    node.realtime_tick(1)
+    assert not node.commands_ready()  # applied
+    node.handle(DacCommand(1, 40000, 0, 7).to_message(codec))
+    node.handle(DacCommand(2, 40000, 0, 7).to_message(codec))
+    assert not node.commands_ready()  # the same period again (a repeat)
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("act", ["at_arrival", "next_tick"])
+def test_realtime_commands_act_at_arrival_and_the_plant_keeps_pace(act: str) -> None:
+    """at_arrival: the tick after a period's commands is run when they come
+    (the answer, its ADC frame, is then out before that tick's deadline), and the
+    plant still advances one tick per 1 ms of wall clock; next_tick: never early."""
+    import threading
+    import time
+
+    from twinrig.runtime.emulator_proc import run_realtime
+
+    cfg = load_config(None, {"emulator.clock": "realtime", "emulator.commands_act": act,
+                             "emulator.command_timeout_s": 1.0})
+    chan = f"commands_act_{act}"
+    bus = can.Bus(interface="virtual", channel=chan)
+    peer = can.Bus(interface="virtual", channel=chan)
+    node = EmulatorNode(cfg, bus, cfg.codec())
+    stop = threading.Event()
+    t = threading.Thread(target=run_realtime, args=(node, stop))
+    periods = 40
+    try:
+        t0 = time.monotonic()
+        t.start()
+        answered = set()
+        for k in range(periods):
+            time.sleep(0.005)
+            for axis in (1, 2):
+                peer.send(DacCommand(axis, 40000, k, k).to_message(node.codec))  # type: ignore[arg-type]
+            deadline = time.monotonic() + 0.5
+            while k not in answered and time.monotonic() < deadline:
+                msg = peer.recv(timeout=0.05)
+                rec = None if msg is None else from_message(node.codec, msg)
+                if isinstance(rec, AdcSample) and rec.axis == 2:
+                    answered.add(rec.tick_lo)
+        elapsed = time.monotonic() - t0
+    finally:
+        stop.set()
+        t.join(timeout=5)
+        bus.shutdown()
+        peer.shutdown()
+    assert not t.is_alive()
+    assert answered >= set(range(periods))  # every period's commands were answered
+    if act == "at_arrival":
+        assert node.stats.early_ticks >= 1
+    else:
+        assert node.stats.early_ticks == 0
+    # one tick per elapsed millisecond (catch-up bounded): early ticks are not extra ones
+    assert node.stats.ticks <= round(elapsed * 1e3) + 3
+    assert node.stats.ticks >= 0.5 * elapsed * 1e3
