@@ -769,7 +769,7 @@ class Session:
         else:
             assert p1 is not None and p2 is not None
             v1, v2 = core.step(k, p1.value, p2.value, self.pressures())
-        frames = [f for f in (io.tick_message(k), *io.command_messages(v1, v2, k)) if f]
+        frames = [f for f in (io.tick_message(k), *io.command_messages(v1, v2, k)) if f is not None]
         sent = time.time()
         if k % 2 == 0:  # the status rides along (one burst)
             status = io.status(cfg.controller.sync, float(core.cols["sync_error_m"][k]), k)
