@@ -8,6 +8,7 @@ every check; the fast codec must give the same bytes, the same decoded values
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
 import can
@@ -54,19 +55,37 @@ def test_the_twinrig_dbc_takes_the_fast_path_for_every_message() -> None:
     assert all(FAST._by_name[n].fast for n in NAMES)
 
 
+def draw_message(draw: st.DrawFn, per_signal: Callable[[SignalScaling], st.SearchStrategy[object]]
+                 ) -> tuple[str, dict[str, object]]:
+    """A message name and a value for each of its signals, drawn by ``per_signal``."""
+    name = draw(st.sampled_from(NAMES))
+    return name, {sig: draw(per_signal(FAST.scaling(name, sig)))
+                  for sig in FAST.signal_names(name)}
+
+
+def raw_strategy(sc: SignalScaling) -> st.SearchStrategy[object]:
+    return st.one_of(
+        st.integers(sc.raw_min, sc.raw_max),
+        st.integers(sc.raw_min - 3, sc.raw_max + 3),
+        st.sampled_from([sc.raw_min, sc.raw_max, 0, 1]),
+        st.floats(allow_nan=True, allow_infinity=True),
+        st.booleans(),
+    )
+
+
+def physical_strategy(sc: SignalScaling) -> st.SearchStrategy[object]:
+    span = sc.maximum - sc.minimum
+    return st.one_of(
+        st.floats(sc.minimum, sc.maximum),
+        st.floats(sc.minimum - 0.01 * span - 1e-9, sc.maximum + 0.01 * span + 1e-9),
+        st.sampled_from([sc.minimum, sc.maximum, math.nan, math.inf]),
+        st.integers(math.floor(sc.minimum) - 1, math.ceil(sc.maximum) + 1),
+    )
+
+
 @st.composite
 def raw_values(draw: st.DrawFn) -> tuple[str, dict[str, object]]:
-    name = draw(st.sampled_from(NAMES))
-    values: dict[str, object] = {}
-    for sig in FAST.signal_names(name):
-        sc = FAST.scaling(name, sig)
-        values[sig] = draw(st.one_of(
-            st.integers(sc.raw_min, sc.raw_max),
-            st.integers(sc.raw_min - 3, sc.raw_max + 3),
-            st.sampled_from([sc.raw_min, sc.raw_max, 0, 1]),
-            st.floats(allow_nan=True, allow_infinity=True),
-            st.booleans(),
-        ))
+    name, values = draw_message(draw, raw_strategy)
     if draw(st.integers(0, 9)) == 0 and values:  # a missing or an extra signal
         if draw(st.booleans()):
             values.pop(next(iter(values)))
@@ -77,18 +96,7 @@ def raw_values(draw: st.DrawFn) -> tuple[str, dict[str, object]]:
 
 @st.composite
 def physical_values(draw: st.DrawFn) -> tuple[str, dict[str, object]]:
-    name = draw(st.sampled_from(NAMES))
-    values: dict[str, object] = {}
-    for sig in FAST.signal_names(name):
-        sc = FAST.scaling(name, sig)
-        span = sc.maximum - sc.minimum
-        values[sig] = draw(st.one_of(
-            st.floats(sc.minimum, sc.maximum),
-            st.floats(sc.minimum - 0.01 * span - 1e-9, sc.maximum + 0.01 * span + 1e-9),
-            st.sampled_from([sc.minimum, sc.maximum, math.nan, math.inf]),
-            st.integers(math.floor(sc.minimum) - 1, math.ceil(sc.maximum) + 1),
-        ))
-    return name, values
+    return draw_message(draw, physical_strategy)
 
 
 @PROFILE
