@@ -293,8 +293,9 @@ def _signal_spec(sig: DbcSignal) -> _SignalSpec:
         raw_ok=_raw_window(scaling) if little else (0, -1),
         phys_ok=(scaling.minimum - abs(scaling.factor) * 1e-6,
                  scaling.maximum + abs(scaling.factor) * 1e-6),
+        # (a float holds every int up to 53 bits: wider ones round like cantools')
         identity=(isinstance(factor, int) and isinstance(offset, int)
-                  and factor == 1 and offset == 0),
+                  and factor == 1 and offset == 0 and sig.length <= 53),
     )
 
 
@@ -322,6 +323,8 @@ def _raw_window(sc: SignalScaling) -> tuple[int, int]:
         return _within(sc.to_physical(r), sc) or sc.to_physical(r) < sc.minimum
 
     lo_r, hi_r = sc.raw_min, sc.raw_max
+    if sc.minimum > sc.maximum:  # an empty range (e.g. [0|0] with a negative factor)
+        return (0, -1)
     if sc.factor > 0:  # physical increases with raw
         lo = first(above, lo_r, hi_r)
         hi = first(lambda r: not below(r), lo_r, hi_r) - 1
@@ -660,7 +663,10 @@ def _pack(spec: _MessageSpec, values: Mapping[str, SignalValue | str],
         if scaling:
             if kind is not float and kind is not int:
                 return None
-            fv = float(v)  # type: ignore[arg-type]
+            try:
+                fv = float(v)  # type: ignore[arg-type]
+            except OverflowError:  # the checked path says what is wrong first
+                return None
             if not sig.phys_ok[0] <= fv <= sig.phys_ok[1]:  # also NaN
                 return None
             raw = round((fv - sig.scaling.offset) / sig.scaling.factor)

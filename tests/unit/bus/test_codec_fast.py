@@ -174,6 +174,8 @@ def scalings(draw: st.DrawFn) -> SignalScaling:
     b = draw(st.floats(-1e6, 1e6))
     if draw(st.booleans()):  # the range the raw bounds give
         a, b = raw_min * factor + offset, raw_max * factor + offset
+    if draw(st.integers(0, 9)) == 0:  # an empty range (minimum above maximum)
+        return SignalScaling(factor, offset, max(a, b) + 1.0, min(a, b), "", raw_min, raw_max)
     return SignalScaling(factor, offset, min(a, b), max(a, b), "", raw_min, raw_max)
 
 
@@ -212,3 +214,34 @@ def test_a_big_endian_message_goes_through_cantools_and_matches(tmp_path: Path) 
         assert bytes(a.data) == bytes(b.data)
         assert dict(fast.decode(a).values) == values
 
+
+
+ODD_DBC = """VERSION ""
+NS_ :
+BS_:
+BU_: A
+BO_ 256 NEG: 1 A
+ SG_ S : 0|8@1+ (-1,0) [0|0] "" A
+BO_ 257 WIDE: 8 A
+ SG_ W : 0|64@1+ (1,0) [0|18446744073709551615] "" A
+"""
+
+
+def test_odd_signals_decode_as_cantools_does(tmp_path: Path) -> None:
+    """A negative factor with a [0|0] range (cantools: no range, the codec: an
+    empty one) and a 64-bit identity signal (wider than a float's 53 bits)."""
+    path = tmp_path / "odd.dbc"
+    path.write_text(ODD_DBC)
+    fast, slow = Codec(path), Codec(path, fast=False)
+    frames = [can.Message(arbitration_id=0x100, is_extended_id=False, data=bytes([5])),
+              can.Message(arbitration_id=0x101, is_extended_id=False,
+                          data=((1 << 53) + 1).to_bytes(8, "little"))]
+    for frame in frames:
+        assert decoded_of(outcome(fast.decode, frame)) == decoded_of(outcome(slow.decode, frame))
+
+
+def test_a_huge_number_and_a_wrong_key_give_the_checked_error() -> None:
+    values = {"DAC_CODE": 10 ** 400, "SEQ": 0, "NOPE": 0}
+    fast = frame_of(outcome(FAST.encode, "DAC_CMD_AX1", values, timestamp=0.0))
+    assert fast == frame_of(outcome(SLOW.encode, "DAC_CMD_AX1", values, timestamp=0.0))
+    assert fast[0] == "error" and "NOPE" in fast[2]
