@@ -255,6 +255,7 @@ class GcWatch:
         if self._on:
             gc.callbacks.remove(self._callback)
             self._on = False
+            gc.unfreeze()  # a later run in this process freezes its own heap
 
     def _callback(self, phase: str, info: dict[str, int]) -> None:
         import time

@@ -53,6 +53,7 @@ commands and plant faults switching on and off go to ``events_emulator.jsonl``.
 
 from __future__ import annotations
 
+import select
 import signal
 import sys
 import threading
@@ -483,7 +484,8 @@ def run_realtime(node: EmulatorNode, stop: threading.Event) -> None:
                         ahead = 1
                     continue
                 exp = timer.read()
-                if exp is None:  # the wait ended just before the timer's expiry
+                if exp is None:  # the wait ended just before the expiry: wait for it, no spin
+                    select.select([timer.fd], [], [], 0.002)
                     continue
             else:
                 exp = timer.wait()
