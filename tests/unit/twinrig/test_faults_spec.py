@@ -373,14 +373,13 @@ def test_unknown_plant_kind_names_the_entry_as_fault_n() -> None:
     assert "fault 2" in msg
 
 
-@pytest.mark.parametrize(
-    "fault",
-    [
-        {"kind": "drop", "process": "supervisor", "start_s": 1.0},
-        {"kind": "kill", "process": "supervisor", "at_s": 1.0},
-    ],
-    ids=["bus", "process"],
-)
+SUPERVISOR_FAULTS = [
+    {"kind": "drop", "process": "supervisor", "start_s": 1.0},
+    {"kind": "kill", "process": "supervisor", "at_s": 1.0},
+]
+
+
+@pytest.mark.parametrize("fault", SUPERVISOR_FAULTS, ids=["bus", "process"])
 def test_supervisor_fault_without_supervisor_names_the_entry(fault: dict[str, Any]) -> None:
     msg = parse_error(
         scenario(
@@ -390,14 +389,7 @@ def test_supervisor_fault_without_supervisor_names_the_entry(fault: dict[str, An
     assert "fault 2" in msg
 
 
-@pytest.mark.parametrize(
-    "fault",
-    [
-        {"kind": "drop", "process": "supervisor", "start_s": 1.0},
-        {"kind": "kill", "process": "supervisor", "at_s": 1.0},
-    ],
-    ids=["bus", "process"],
-)
+@pytest.mark.parametrize("fault", SUPERVISOR_FAULTS, ids=["bus", "process"])
 def test_supervisor_fault_needs_the_supervisor(fault: dict[str, Any]) -> None:
     msg = parse_error(scenario(run={"clock": "realtime"}, fault=[fault]))
     assert "supervisor = true" in msg
