@@ -380,12 +380,6 @@ class EmulatorNode:
                                     self._sample_cnt(axis), self.applied_tick_lo[axis - 1]))
         return out
 
-    def publish_positions(self) -> None:
-        self._send_all(self._positions())
-
-    def publish_pressures(self) -> None:
-        self._send_all(self._pressures())
-
     def publish_samples(self) -> None:
         self._send_all(self._positions() + self._pressures())
 
