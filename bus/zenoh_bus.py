@@ -497,7 +497,8 @@ class ZenohBus(can.BusABC):
         self._sent(payload)
 
     def send_many(self, msgs: Sequence[can.Message]) -> None:
-        """Send ``msgs`` in order as one Zenoh message (after anything queued)."""
+        """Send ``msgs`` in order as one Zenoh message (after anything queued),
+        on ``batch=False`` buses too: an explicit burst (bus.transport.send_all)."""
         items = [self._prepare(m) for m in msgs]
         with self._tx_lock:
             self._tx.extend(items)
