@@ -125,6 +125,8 @@ def trace_table(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     the columns by name (views into it)."""
     table = np.full((n, len(TRACE_COLUMNS)), np.nan)
     return table, {name: table[:, i] for i, name in enumerate(TRACE_COLUMNS)}
+
+
 _STATE = {"INIT": 0, "READY": 1, "RUNNING": 2, "STOPPING": 3, "STOPPED": 4, "FAULT": 5}
 
 
@@ -309,15 +311,10 @@ class ControllerIO:
             out.append(self.codec.encode(name, raw, scaling=False))
         return out
 
-    def raw_for(self, name: str, sig: str, physical: float) -> int:
-        """The DAQ policy on the command side: nearest code, clamped to the
-        signal's range (NaN: the code of 0 V, spool centred)."""
-        return _to_code(self._code_window(name, sig), physical)
-
     def command_volts(self, volts: float, axis: int = 1) -> float:
         """The voltage the code sent for ``volts`` stands for (DBC scaling)."""
-        name, sig = self._cmd[axis]
-        return self.codec.scaling(name, sig).to_physical(self.raw_for(name, sig, volts))
+        name, _, sig, window, _, _ = self._cmd_plan[axis]
+        return self.codec.scaling(name, sig).to_physical(_to_code(window, volts))
 
     def tick_message(self, k: int) -> can.Message | None:
         plan = self._tick_plan
@@ -354,6 +351,8 @@ class ControllerIO:
 
 
 def _to_code(window: tuple[int, int, float, float], physical: float) -> int:
+    """The DAQ policy on the command side: nearest code, clamped to the signal's
+    range (NaN: the code of 0 V, spool centred)."""
     lo_raw, hi_raw, factor, offset = window
     if physical != physical:
         physical = 0.0

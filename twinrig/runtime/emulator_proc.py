@@ -279,10 +279,10 @@ class EmulatorNode:
         burst: list[Frame] = [*self._positions()] if self._positions_due(st.ticks) else []
         if st.ticks % TICKS_PER_PERIOD == 0:
             burst += self._pressures()
+        if st.ticks % 10 == 0:
+            burst.append(_plc_inputs(st.read_inputs(), st.ticks))
         if burst:
             self._send_all(burst)
-        if st.ticks % 10 == 0:
-            self.publish_inputs()
 
     def apply_plant_faults(self) -> None:
         """The scenario's plant faults at the current run time (before the physics runs)."""
@@ -382,9 +382,6 @@ class EmulatorNode:
 
     def publish_samples(self) -> None:
         self._send_all(self._positions() + self._pressures())
-
-    def publish_inputs(self) -> None:
-        self._send(_plc_inputs(self.station.read_inputs(), self.station.ticks))
 
     def heartbeat(self) -> None:
         fault = sum(1 << i for i in (0, 1) if self._timed_out[i])
