@@ -75,6 +75,8 @@ from typing import Literal
 import can
 from can.typechecking import CanFilters
 
+from bus.transport import send_all, send_now
+
 Direction = Literal["recv", "send", "both"]
 _DIRECTIONS = ("recv", "send", "both")
 _MAX_INGEST_PER_CALL = 1000  # bounds one recv call on a flooded line
@@ -306,10 +308,8 @@ class FaultyBus(can.BusABC):
     def send_many(self, msgs: Sequence[can.Message]) -> None:
         """A burst: passed through as one when no rule acts on sends, else frame by frame."""
         if not self.config.on_send and not self._rules_tx:
-            many = getattr(self.inner, "send_many", None)
-            if callable(many):
-                many(msgs)
-                return
+            send_all(self.inner, msgs)
+            return
         for msg in msgs:
             self.send(msg)
 
@@ -317,9 +317,7 @@ class FaultyBus(can.BusABC):
         """Send what is due now, and have ``inner`` publish what it queues
         (:func:`bus.transport.send_now`)."""
         self._flush_send()
-        flush = getattr(self.inner, "flush", None)
-        if callable(flush):
-            flush()
+        send_now(self.inner)
 
     def shutdown(self) -> None:
         if self._is_shutdown:
