@@ -92,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "seconds (the table is then not the paper's experiment)")
     pap.add_argument("--seed", type=_seed, default=0)
     pap.add_argument("--out", default="out/paper")
+    pap.add_argument("--launcher", choices=("fork", "exec"), default="fork",
+                     help="with a bus transport: each run's processes are forked from a warm "
+                     "fork server (default; no start-up cost per run) or fresh interpreters")
 
     from twinrig.runtime.commands import add_commands
 
@@ -209,7 +212,8 @@ def _paper(args: argparse.Namespace) -> int:
         try:
             result = run_paper_bus(Path(args.out), plant=args.plant, seed=args.seed,
                                    param_sets=sets, transport=args.transport, clock=args.clock,
-                                   jobs=args.jobs, duration_s=args.duration)
+                                   jobs=args.jobs, duration_s=args.duration,
+                                   launcher=args.launcher)
         except RuntimeFailure as exc:
             sys.stderr.write(f"twinrig paper: error: {exc}\n")
             return 1

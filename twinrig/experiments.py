@@ -272,6 +272,7 @@ def run_paper_bus(
     clock: str = "lockstep",
     jobs: int | None = None,
     duration_s: float | None = None,
+    launcher: str = "fork",
 ) -> dict[str, Any]:
     """Section 5 over the bus: every run of :func:`paper_runs` (the same list as
     in-process, variants included: `twinrig experiment --pid-gains/--mradic-update/
@@ -284,7 +285,9 @@ def run_paper_bus(
     Lockstep runs are independent and deterministic: ``jobs`` of them run at once
     (default: one per CPU; each pair of processes is idle half the time, waiting
     for the other). Realtime runs go one at a time (they measure timing).
-    ``duration_s`` cuts every run short (tests, smoke runs)."""
+    ``duration_s`` cuts every run short (tests, smoke runs). ``launcher``: each
+    worker forks its runs' processes from a warm fork server (``"fork"``,
+    :mod:`twinrig.runtime.launch`) or starts fresh interpreters (``"exec"``)."""
     from twinrig.runtime.orchestrate import transports
 
     out = prepare_dir(out)
@@ -307,8 +310,8 @@ def run_paper_bus(
     # longest runs first: the workers finish together (the report keeps the list's order)
     order = sorted(range(len(runs)), key=lambda i: -_run_length_s(runs[i], duration_s))
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
-        futures = {pool.submit(_bus_job, cfgs[i], out / runs[i].param_set / runs[i].name): i
-                   for i in order}
+        futures = {pool.submit(_bus_job, cfgs[i], out / runs[i].param_set / runs[i].name,
+                               launcher): i for i in order}
         for fut in as_completed(futures):
             i = futures[fut]
             pr = runs[i]
@@ -350,7 +353,7 @@ def _bus_config(pr: PaperRun, plant: str, seed: int, transport: str, clock: str,
     })
 
 
-def _bus_job(cfg: Any, folder: Path) -> tuple[dict[str, Any], float]:
+def _bus_job(cfg: Any, folder: Path, launcher: str) -> tuple[dict[str, Any], float]:
     """One run over the bus (in a worker process): its metrics and wall time."""
     from twinrig.runtime.orchestrate import run_experiment
 
@@ -359,7 +362,7 @@ def _bus_job(cfg: Any, folder: Path) -> tuple[dict[str, Any], float]:
     with (folder / "experiment.log").open("w") as log:
         # realtime runs go through the supervisor's sequence, as `twinrig experiment` does
         m = run_experiment(cfg, folder, log=log,
-                           supervisor=cfg.controller.clock == "realtime")
+                           supervisor=cfg.controller.clock == "realtime", launcher=launcher)
     return m, time.perf_counter() - t0
 
 

@@ -1,4 +1,7 @@
-"""`twinrig experiment` stops everything when a child dies or on Ctrl-C; no orphans."""
+"""`twinrig experiment` stops everything when a child dies or on Ctrl-C; no orphans.
+
+Each case runs with both launchers: children exec'd as fresh interpreters, and
+forked from the warm fork server (what `twinrig paper` uses)."""
 
 from __future__ import annotations
 
@@ -13,12 +16,14 @@ import pytest
 from controller.ffrls import TABLE1_G1, TABLE1_G2
 from tests.integration.runtime_helpers import alive, read_until, reaped, twinrig
 
+LAUNCHERS = pytest.mark.parametrize("launcher", ["exec", "fork"])
 
-def _start(tmp_path: Path) -> tuple:
+
+def _start(tmp_path: Path, launcher: str) -> tuple:
     ident = tmp_path / "ident.json"
     ident.write_text(json.dumps({"theta1": list(TABLE1_G1), "theta2": list(TABLE1_G2)}))
     p = twinrig("experiment", "sine", "--clock", "realtime", "--duration", "60",
-                "--ident", str(ident), "--out", str(tmp_path / "out"))
+                "--ident", str(ident), "--out", str(tmp_path / "out"), "--launcher", launcher)
     pids = {}
     for _ in range(2):
         line = read_until(p, "[experiment]", 60, "stderr")
@@ -38,10 +43,29 @@ def _gone(pids: dict[str, int], within_s: float = 5.0) -> bool:
     return False
 
 
+def _descendants(pid: int) -> set[int]:
+    """Every process below ``pid`` now (children of children included)."""
+    parent: dict[int, int] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                parent[int(d.name)] = int((d / "stat").read_text().rsplit(") ", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+    found: set[int] = set()
+    frontier = {pid}
+    while frontier:
+        frontier = {c for c, pp in parent.items() if pp in frontier} - found
+        found |= frontier
+    return found
+
+
 @pytest.mark.timeout(90)
+@LAUNCHERS
 @pytest.mark.parametrize("victim", ["emulator", "controller"])
-def test_a_crashed_child_stops_the_other_and_fails_clearly(tmp_path: Path, victim: str) -> None:
-    p, pids = _start(tmp_path)
+def test_a_crashed_child_stops_the_other_and_fails_clearly(tmp_path: Path, victim: str,
+                                                           launcher: str) -> None:
+    p, pids = _start(tmp_path, launcher)
     with reaped(p):
         time.sleep(0.5)
         import os
@@ -57,8 +81,10 @@ def test_a_crashed_child_stops_the_other_and_fails_clearly(tmp_path: Path, victi
 
 
 @pytest.mark.timeout(90)
-def test_ctrl_c_stops_both_children_and_keeps_partial_results(tmp_path: Path) -> None:
-    p, pids = _start(tmp_path)
+@LAUNCHERS
+def test_ctrl_c_stops_both_children_and_keeps_partial_results(tmp_path: Path,
+                                                              launcher: str) -> None:
+    p, pids = _start(tmp_path, launcher)
     with reaped(p):
         # realtime runs are sequenced by the supervisor: wait for the first periods
         trace = tmp_path / "out" / "trace.csv"
@@ -85,9 +111,14 @@ def test_virtual_transport_is_refused_for_processes(tmp_path: Path) -> None:
 
 
 @pytest.mark.timeout(90)
-def test_killed_orchestrator_takes_its_children_along(tmp_path: Path) -> None:
-    p, pids = _start(tmp_path)
+@LAUNCHERS
+def test_killed_orchestrator_takes_its_children_along(tmp_path: Path, launcher: str) -> None:
+    p, pids = _start(tmp_path, launcher)
     with reaped(p):
-        p.send_signal(signal.SIGKILL)  # no handler runs: PR_SET_PDEATHSIG does the work
+        below = _descendants(p.pid)  # the fork server (fork) and its children too
+        assert set(pids.values()) <= below
+        # no handler runs: PR_SET_PDEATHSIG (exec) or the pidfd watch (fork) does the work
+        p.send_signal(signal.SIGKILL)
         p.wait(10)
         assert _gone(pids, within_s=15.0), "children outlived the orchestrator"
+        assert _gone({str(pid): pid for pid in below}, within_s=15.0), "a helper outlived it"

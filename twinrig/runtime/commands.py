@@ -128,6 +128,9 @@ def add_commands(sub: Any) -> None:
     ex.add_argument("--record", default=None,
                     help="record the bus to this file (.blf or .log, candump format)")
     ex.add_argument("--out", default=None, help="output folder (default out/<scenario>_<sync>_bus)")
+    ex.add_argument("--launcher", choices=("exec", "fork"), default="exec",
+                    help="how the children start: exec (default: fresh interpreters) or fork "
+                         "(from a warm fork server, as `twinrig paper` does)")
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
@@ -193,7 +196,7 @@ def run(args: argparse.Namespace) -> int:
             supervised = cfg.controller.clock == "realtime"
         return orchestrate.main(cfg, args.out, clock_given=args.clock is not None,
                                 record=args.record, identify=args.identify,
-                                supervisor=supervised)
+                                supervisor=supervised, launcher=args.launcher)
     except can.CanInitializationError as exc:
         raise UserError(f"cannot open the bus: {exc}") from None
     except RuntimeFailure as exc:

@@ -19,7 +19,10 @@
    their own (a terminal's Ctrl-C reaches only the orchestrator, which stops
    them in order) and with ``PR_SET_PDEATHSIG`` = SIGTERM (if the orchestrator
    itself is killed, the kernel stops them: no orphans). Each is ready when
-   it prints its ``READY`` line; stderr goes to ``<out>/<name>.log``.
+   it prints its ``READY`` line; stderr goes to ``<out>/<name>.log``. A suite
+   (``twinrig paper``) forks them from a warm fork server instead
+   (``launcher="fork"``, :mod:`twinrig.runtime.launch`): the same children,
+   without ~1.5 s of start-up CPU each.
 4. Run until the controller exits. A child that exits early or fails stops
    the other; the message names it, its exit code and its last log line;
    the exit code is 1. Ctrl-C / SIGTERM: both children get SIGTERM (the
@@ -44,8 +47,6 @@
 from __future__ import annotations
 
 import contextlib
-import ctypes
-import ctypes.util
 import json
 import math
 import os
@@ -65,8 +66,10 @@ from typing import Any, TextIO
 import numpy as np
 
 from twinrig.output import UserError, prepare_dir, read_csv, write_csv, write_json
+from twinrig.runtime import launch
 from twinrig.runtime.common import RuntimeFailure
 from twinrig.runtime.config import Config
+from twinrig.runtime.launch import ForkedChild
 
 INPROCESS_COLUMNS = (
     "t_s", "r_m", "r_ref_m", "y1_m", "y2_m", "y1_true_m", "y2_true_m", "v1_v", "v2_v",
@@ -76,7 +79,6 @@ INPROCESS_COLUMNS = (
 TRUTH_JOIN = ("y1_true_m", "y2_true_m", "p1_ax1_pa", "p2_ax1_pa", "p1_ax2_pa", "p2_ax2_pa",
               "valve1_v", "valve2_v")
 STOP_GRACE_S = 5.0
-PR_SET_PDEATHSIG = 1
 
 
 class Interrupted(Exception):
@@ -89,11 +91,6 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec
-    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-    libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-
-
 @dataclass
 class Child:
     """One child process, its stdout lines (a reader thread) and its log file."""
@@ -101,7 +98,8 @@ class Child:
     name: str
     argv: list[str]
     log_path: Path
-    proc: subprocess.Popen[str] | None = None
+    launcher: str = "exec"  # twinrig.runtime.launch: exec (fresh interpreter) or fork
+    proc: subprocess.Popen[str] | ForkedChild | None = None
     lines: queue.Queue[str] = field(default_factory=queue.Queue)
     stdout: list[str] = field(default_factory=list)
     _log: TextIO | None = None
@@ -109,9 +107,7 @@ class Child:
 
     def start(self, env: dict[str, str]) -> None:
         self._log = self.log_path.open("w")
-        self.proc = subprocess.Popen(
-            self.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._log,
-            text=True, bufsize=1, start_new_session=True, preexec_fn=_die_with_parent, env=env)
+        self.proc = launch.start(self.argv, self._log, env, self.launcher)
         self._reader = threading.Thread(target=self._read, name=f"{self.name}-stdout",
                                         daemon=True)
         self._reader.start()
@@ -279,14 +275,15 @@ def child_argv(cfg: Config, which: str, url: str, out: Path, ident: Path | None,
 
 def main(cfg: Config, out: str | None, clock_given: bool = False, *,
          record: str | None = None, identify: str = "inprocess",
-         log: TextIO = sys.stderr, supervisor: bool = False) -> int:
+         log: TextIO = sys.stderr, supervisor: bool = False, launcher: str = "exec") -> int:
     """`twinrig experiment`: run, print the one-line summary; 130 on Ctrl-C."""
     c = cfg.controller
     out_dir = Path(out or f"out/experiment/{c.scenario}_{c.sync}")
     t0 = time.monotonic()
     try:
         m = run_experiment(cfg, out_dir, clock_given=clock_given, record=record,
-                           identify=identify, log=log, supervisor=supervisor)
+                           identify=identify, log=log, supervisor=supervisor,
+                           launcher=launcher)
     except Interrupted:
         log.write("twinrig experiment: interrupted; stopped the controller and the emulator\n")
         return 130
@@ -330,12 +327,15 @@ SUPERVISOR_EXIT_S = 3.0  # after the run: STOP, pumps and amplifiers off, OFF, e
 
 def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
                    record: str | None = None, identify: str = "inprocess",
-                   log: TextIO = sys.stderr, supervisor: bool = False) -> dict[str, Any]:
+                   log: TextIO = sys.stderr, supervisor: bool = False,
+                   launcher: str = "exec") -> dict[str, Any]:
     """One experiment across the processes (see the module docstring); returns
     the completed metrics.json. Raises :class:`UserError` (bad settings),
     :class:`RuntimeFailure` (a child failed) or :class:`Interrupted`
     (SIGINT/SIGTERM; the children are stopped first). Usable from other
-    code (e.g. a suite of experiments): the signal handlers are restored."""
+    code (e.g. a suite of experiments): the signal handlers are restored.
+    ``launcher="fork"``: the children are forked from a warm fork server
+    (:mod:`twinrig.runtime.launch`; for suites, where start-up adds up)."""
     c, e = cfg.controller, cfg.emulator
     if not clock_given and c.clock != e.clock:
         raise UserError(f"{cfg.source}: [emulator] clock {e.clock!r} and [controller] clock "
@@ -368,7 +368,7 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
             log.write(f"[experiment] {c.scenario}/{c.sync}: realtime over {cfg.bus.transport}, "
                       f"sequenced by the supervisor\n")
             outcome = run_processes(cfg, out_dir, ident_path, log, supervisor=True,
-                                    record=record)
+                                    record=record, launcher=launcher)
             bad = {n: code for n, code in outcome.codes.items() if code not in (0, None)}
             if bad:
                 name, code = next(iter(bad.items()))
@@ -377,10 +377,11 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
         else:
             em_url, co_url = transports(cfg)
             emulator = Child("emulator", child_argv(cfg, "emulator", em_url, out_dir,
-                                                    ident_path), out_dir / "emulator.log")
+                                                    ident_path), out_dir / "emulator.log",
+                             launcher)
             controller = Child("controller",
                                child_argv(cfg, "controller", co_url, out_dir, ident_path),
-                               out_dir / "controller.log")
+                               out_dir / "controller.log", launcher)
             log.write(f"[experiment] {c.scenario}/{c.sync}: {c.clock} over "
                       f"{cfg.bus.transport}\n")
             run_pair(cfg, emulator, controller, log, record=record, record_url=co_url)
@@ -427,7 +428,7 @@ def supervised_config(cfg: Config, out_dir: Path,
 
 def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
                   supervisor: bool = False, actions: Sequence[Action] = (),
-                  record: str | None = None) -> RunOutcome:
+                  record: str | None = None, launcher: str = "exec") -> RunOutcome:
     """Emulator, controller (and supervisor): start in that order, each up to its
     READY line; perform ``actions`` on the run clock (period 0 = the controller's
     ``RUN`` line); until the controller (or its restart) exits; stop the rest.
@@ -437,14 +438,14 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
     env = dict(os.environ)
     env["PYTHONUNBUFFERED"] = "1"
     emulator = Child("emulator", child_argv(cfg, "emulator", em_url, out_dir, ident_path),
-                     out_dir / "emulator.log")
+                     out_dir / "emulator.log", launcher)
     controller = Child("controller", child_argv(cfg, "controller", co_url, out_dir, ident_path),
-                       out_dir / "controller.log")
+                       out_dir / "controller.log", launcher)
     children = [emulator, controller]
     if supervisor:
         argv = [sys.executable, "-m", "twinrig.cli", "supervisor", "--config", cfg.source,
                 "--transport", co_url]
-        children.append(Child("supervisor", argv, out_dir / "supervisor.log"))
+        children.append(Child("supervisor", argv, out_dir / "supervisor.log", launcher))
     outcome = RunOutcome()
     recorder = None
     pending = sorted(actions, key=lambda a: a.at_s)
@@ -484,7 +485,7 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
                         argv[argv.index("--duration") + 1] = repr(rest_s)
                     else:
                         argv += ["--duration", repr(rest_s)]
-                    current = Child("controller", argv, folder / "controller.log")
+                    current = Child("controller", argv, folder / "controller.log", launcher)
                     controller.close()
                     current.start(env)
                     current.wait_ready(cfg.timing.ready_timeout_s + 30.0)
