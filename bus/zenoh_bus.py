@@ -128,6 +128,8 @@ BATCH_VERSION: Final = 2
 MAX_BATCH: Final = 32
 #: A burst not followed by a ``recv`` within this goes out anyway (then frame by frame).
 LINGER_S: Final = 0.0005
+#: First wait before retrying a connect endpoint that refused (doubling up to 1 s).
+CONNECT_RETRY_S: Final = 0.05
 #: Sends in a row followed by a ``recv`` within ``LINGER_S`` that turn batching back on.
 BATCH_AGAIN_AFTER: Final = 8
 _HEADER = struct.Struct("<BdIBB")
@@ -409,6 +411,11 @@ class ZenohBus(can.BusABC):
         config.insert_json5("scouting/multicast/enabled", "false")
         config.insert_json5("listen/endpoints", json.dumps(listen_eps))
         config.insert_json5("connect/endpoints", json.dumps(connect_eps))
+        # a bus that starts before its peer listens connects within CONNECT_RETRY_S of the
+        # listener appearing (Zenoh's default first retry is 1 s, backing off to 4 s)
+        config.insert_json5("connect/retry", json.dumps({
+            "period_init_ms": round(CONNECT_RETRY_S * 1e3), "period_max_ms": 1000,
+            "period_increase_factor": 2}))
         if not strict_listen:
             config.insert_json5("listen/exit_on_failure", "false")
         try:

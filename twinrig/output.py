@@ -61,11 +61,21 @@ def _fmt(v: float) -> str:
     return "" if math.isnan(v) else repr(float(v))
 
 
-def read_csv(path: Path) -> dict[str, np.ndarray]:
+def read_csv(path: Path, columns: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    """A CSV of floats (empty = NaN) as columns; ``columns``: only those (in the
+    file's order), the others are not converted. ``ValueError`` if one is missing."""
     with path.open(newline="") as fh:
         r = csv.reader(fh)
         names = next(r)
-        rows = [[float(x) if x else math.nan for x in row] for row in r]
+        if columns is None:
+            rows = [[float(x) if x else math.nan for x in row] for row in r]
+        else:
+            missing = [c for c in columns if c not in names]
+            if missing:
+                raise ValueError(f"{path}: no column {missing[0]!r}")
+            keep = [i for i, n in enumerate(names) if n in columns]
+            names = [names[i] for i in keep]
+            rows = [[float(row[i]) if row[i] else math.nan for i in keep] for row in r]
     arr = np.asarray(rows, dtype=float).reshape(-1, len(names))
     return {n: arr[:, i] for i, n in enumerate(names)}
 

@@ -28,7 +28,7 @@ from typing import Any, TextIO
 from twinrig.faults.inject import read_events
 from twinrig.faults.measure import Outcome, RunRecord, evaluate
 from twinrig.faults.spec import Scenario
-from twinrig.output import prepare_dir, read_csv, write_csv, write_json
+from twinrig.output import prepare_dir, read_csv, write_json
 from twinrig.runtime.common import RuntimeFailure
 from twinrig.runtime.config import Config, load_config
 
@@ -190,14 +190,11 @@ def cut_short_metrics(cfg: Config, out_dir: Path, emulator_stats: dict[str, int]
                          "emulator": emulator_stats}
     trace_path = out_dir / "trace.csv"
     try:
+        join_truth(trace_path, out_dir / "emulator_trace.csv")
         trace = read_csv(trace_path)
-    except (OSError, ValueError, StopIteration):
+    except (OSError, ValueError, KeyError, StopIteration):
         trace = {}
     if trace and len(trace.get("t_s", ())):
-        truth_path = out_dir / "emulator_trace.csv"
-        truth = read_csv(truth_path) if truth_path.exists() else {}
-        joined = join_truth(trace, truth)
-        write_csv(trace_path, joined)
         held = trace["stale"] != 0.0
         err = trace["sync_error_m"][~held & ~np.isnan(trace["sync_error_m"])]
         m["duration_s"] = float(trace["t_s"][-1] + cfg.timing.period_s)

@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import queue
 import signal
@@ -63,9 +62,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
 
-import numpy as np
-
-from twinrig.output import UserError, prepare_dir, read_csv, write_csv, write_json
+from twinrig.output import UserError, prepare_dir, read_csv, write_json
 from twinrig.runtime import launch
 from twinrig.runtime.common import RuntimeFailure
 from twinrig.runtime.config import Config
@@ -78,6 +75,10 @@ INPROCESS_COLUMNS = (
     "p1_ax1_pa", "p2_ax1_pa", "p1_ax2_pa", "p2_ax2_pa")
 TRUTH_JOIN = ("y1_true_m", "y2_true_m", "p1_ax1_pa", "p2_ax1_pa", "p1_ax2_pa", "p2_ax2_pa",
               "valve1_v", "valve2_v")
+#: What the run and dead-zone plots read of the joined trace.
+PLOT_COLUMNS = ("t_s", "r_m", "r_ref_m", "y1_m", "y2_m", "track_error1_m", "track_error2_m",
+                "sync_error_m", "v1_v", "v2_v", "u_e_v")
+DEADZONE_COLUMNS = tuple(f"d{a}_{k}" for a in (1, 2) for k in ("mr", "mrbr", "ml", "mlbl"))
 STOP_GRACE_S = 5.0
 
 
@@ -541,14 +542,17 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
 def _start_children(children: list[Child], cfg: Config, env: dict[str, str], log: TextIO,
                     record: str | None, record_url: str) -> Any:
     """Start ``children`` (emulator, controller[, supervisor]) and wait for each READY,
-    in order; returns the recorder, if any. The emulator and the controller start
-    together (the controller's start-up overlaps the emulator's; it waits for the
-    emulator on the bus, Zenoh connects once the emulator listens), unless the run is
-    recorded: then the recorder joins once the emulator is ready, before the
-    controller makes any traffic. The supervisor starts once the controller is ready
-    (its sequence arms the heartbeat interlocks at once)."""
+    in order; returns the recorder, if any. Exec'd, the emulator and the controller
+    start together (the controller's start-up overlaps the emulator's; it waits for
+    the emulator on the bus, Zenoh connects once the emulator listens), unless the
+    run is recorded: then the recorder joins once the emulator is ready, before the
+    controller makes any traffic. Forked, a child is ready in ~0.1 s: the controller
+    starts once the emulator listens (a Zenoh session whose peer is not listening yet
+    takes ~0.5 s to open). The supervisor starts once the controller is ready (its
+    sequence arms the heartbeat interlocks at once)."""
     timeout = cfg.timing.ready_timeout_s + 30.0
-    together = children[:2] if record is None else children[:1]
+    forked = children[0].launcher == "fork"
+    together = children[:2] if record is None and not forked else children[:1]
     for ch in together:
         ch.start(env)
     recorder = None
@@ -661,17 +665,13 @@ def _supervise(emulator: Child, controller: Child) -> int:
 
 def collect(cfg: Config, out: Path, ident: dict[str, Any] | None,
             emulator_stats: dict[str, int]) -> dict[str, Any]:
-    """Join the truth trace, complete metrics.json, draw the dead-zone plot."""
+    """Join the truth trace, complete metrics.json, draw the run and dead-zone plots."""
     metrics_path = out / "metrics.json"
     try:
         m: dict[str, Any] = json.loads(metrics_path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise RuntimeFailure(f"the controller left no readable metrics.json: {exc}") from None
-    trace = read_csv(out / "trace.csv")
-    truth_path = out / "emulator_trace.csv"
-    truth = read_csv(truth_path) if truth_path.exists() else {}
-    joined = join_truth(trace, truth)
-    write_csv(out / "trace.csv", joined)
+    join_truth(out / "trace.csv", out / "emulator_trace.csv")
     e = cfg.emulator
     m["plant"] = e.plant
     m["seed"] = e.seed
@@ -681,36 +681,64 @@ def collect(cfg: Config, out: Path, ident: dict[str, Any] | None,
     m["emulator"] = emulator_stats
     write_json(metrics_path, m)
     c = cfg.controller
-    if c.plots and len(joined["t_s"]) > 1:
+    adaptive = c.inverse == "adaptive"
+    if not c.plots:
+        return m
+    trace = read_csv(out / "trace.csv", PLOT_COLUMNS + (DEADZONE_COLUMNS if adaptive else ()))
+    if len(trace["t_s"]) > 1:
         from twinrig import plots
 
-        plots.plot_run(joined, f"{c.scenario}, {c.sync}, {c.clock} over {m['transport']}, "
+        plots.plot_run(trace, f"{c.scenario}, {c.sync}, {c.clock} over {m['transport']}, "
                        f"{c.params}", out / "run.png")
-    if c.inverse == "adaptive" and c.plots and len(joined["t_s"]) > 1:
-        from emulator.params import RigParams
-        from twinrig import plots
-        from twinrig.experiments import true_delta_relative
+        if adaptive:
+            from emulator.params import RigParams
+            from twinrig.experiments import true_delta_relative
 
-        rig = RigParams()
-        plots.plot_deadzone(joined, {a: true_delta_relative(a, rig) for a in (1, 2)},
-                            f"dead-zone estimates: {cfg.controller.scenario}, "
-                            f"{cfg.controller.sync}, over the bus", out / "deadzone.png")
+            rig = RigParams()
+            plots.plot_deadzone(trace, {a: true_delta_relative(a, rig) for a in (1, 2)},
+                                f"dead-zone estimates: {cfg.controller.scenario}, "
+                                f"{cfg.controller.sync}, over the bus", out / "deadzone.png")
     return m
 
 
-def join_truth(trace: dict[str, np.ndarray], truth: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Controller rows + the emulator's truth row of the same tick, in the
-    column order of `twinrig simulate`, then the runtime's extra columns."""
-    n = len(trace["t_s"])
-    extra: dict[str, np.ndarray] = {name: np.full(n, math.nan) for name in TRUTH_JOIN}
-    if truth and len(truth.get("tick", ())):
-        index = {int(k): i for i, k in enumerate(truth["tick"]) if k == k}
-        for row, k in enumerate(trace["tick"]):
-            j = index.get(int(k)) if k == k else None
-            if j is not None:
-                for name in TRUTH_JOIN:
-                    extra[name][row] = truth[name][j]
-    merged = {**trace, **extra}
-    order: Sequence[str] = [*INPROCESS_COLUMNS,
-                            *[k for k in merged if k not in INPROCESS_COLUMNS]]
-    return {k: merged[k] for k in order}
+def join_truth(trace_path: Path, truth_path: Path) -> None:
+    """Rewrite the controller's ``trace_path`` with the emulator's truth row of the
+    same tick (``TRUTH_JOIN``; empty where the emulator has none), in the column
+    order of `twinrig simulate`, then the runtime's extra columns.
+
+    On the text: both files are :class:`CsvStream`'s (floats as ``repr``, NaN
+    empty: what ``write_csv`` writes), so no value is parsed or formatted but the
+    ticks, and the file is the one ``write_csv`` would write of the joined columns.
+    A row cut short (the last line of a controller that was killed) is dropped."""
+    names, rows = _csv_text(trace_path)
+    t_names, t_rows = _csv_text(truth_path) if truth_path.exists() else ([], [])
+    merged = [*names, *[k for k in TRUTH_JOIN if k not in names]]
+    order = [*INPROCESS_COLUMNS, *[k for k in merged if k not in INPROCESS_COLUMNS]]
+    index: dict[int, list[str]] = {}
+    if "tick" in t_names:
+        tk = t_names.index("tick")
+        index = {int(float(r[tk])): r for r in t_rows if r[tk]}
+    t_col = {n: i for i, n in enumerate(t_names)}
+    col = {n: i for i, n in enumerate(names)}
+    # where each output column comes from: (from the truth row?, index)
+    source = [(True, t_col.get(n, -1)) if n in TRUTH_JOIN else (False, col[n]) for n in order]
+    k = col["tick"]
+    lines = [",".join(order)]
+    for r in rows:
+        t = index.get(int(float(r[k]))) if r[k] else None
+        lines.append(",".join(
+            ((t[i] if t is not None and i >= 0 else "") if from_truth else r[i])
+            for from_truth, i in source))
+    tmp = trace_path.with_suffix(".csv.tmp")
+    tmp.write_text("\r\n".join(lines) + "\r\n", newline="")
+    tmp.replace(trace_path)  # a crash meanwhile leaves the controller's file whole
+
+
+def _csv_text(path: Path) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of a CSV of numbers, as strings; rows of another width dropped."""
+    lines = path.read_text().splitlines()
+    if not lines:
+        raise ValueError(f"{path}: empty")
+    names = lines[0].split(",")
+    width = len(names)
+    return names, [r for r in (ln.split(",") for ln in lines[1:]) if len(r) == width]
