@@ -57,10 +57,16 @@ _SYNC_LABEL = {
 }
 
 
+_RUN_GRID = {"left": 0.09, "right": 0.98, "top": 0.95, "bottom": 0.05, "hspace": 0.1}
+_DEADZONE_GRID = {"left": 0.07, "right": 0.99, "top": 0.86, "bottom": 0.11, "wspace": 0.04}
+
+
 def plot_run(trace: dict[str, np.ndarray], title: str, path: Path) -> Path:
     """One closed-loop run: positions, tracking errors, synchronisation error, commands."""
     t = trace["t_s"]
-    fig, axs = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    # fixed margins, not tight_layout: that lays the figure out by drawing it once
+    # more (a third of the time of a plot drawn after every run over the bus)
+    fig, axs = plt.subplots(4, 1, figsize=(9, 10), sharex=True, gridspec_kw=_RUN_GRID)
     axs[0].plot(t, trace["r_m"] * 1e3, color="0.6", lw=1, label="r")
     if not np.allclose(trace["r_m"], trace["r_ref_m"]):
         axs[0].plot(t, trace["r_ref_m"] * 1e3, "k--", lw=1, label="r (TD)")
@@ -81,7 +87,6 @@ def plot_run(trace: dict[str, np.ndarray], title: str, path: Path) -> Path:
         a.grid(True, alpha=0.3)
         a.legend(loc="upper right", fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
@@ -94,7 +99,7 @@ def plot_deadzone(
     t = trace["t_s"]
     names = ("m_r", "m_r b_r", "m_l", "m_l b_l")
     keys = ("mr", "mrbr", "ml", "mlbl")
-    fig, axs = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True)
+    fig, axs = plt.subplots(1, 2, figsize=(11, 4.5), sharey=True, gridspec_kw=_DEADZONE_GRID)
     for a, ax in zip((1, 2), axs, strict=True):
         for j, (n, k) in enumerate(zip(names, keys, strict=True)):
             ax.plot(t, trace[f"d{a}_{k}"], color=f"C{j}", label=f"{n} estimate")
@@ -104,7 +109,6 @@ def plot_deadzone(
         ax.grid(True, alpha=0.3)
     axs[0].legend(fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
