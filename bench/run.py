@@ -9,6 +9,7 @@ involved: read them with the machine's load in mind (``machine.load`` below).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -228,27 +229,37 @@ def bench_zenoh_bursts(periods: int = 2000, burst: int = 4) -> dict[str, Any]:
 
 def bench_paper_bus() -> dict[str, Any]:
     """`twinrig paper --params tuned` over Zenoh in lockstep (every run, variants
-    included, two at a time): wall clock against simulated time, start-up included."""
+    included, two at a time): wall clock against simulated time, start-up included;
+    each run's processes forked from the warm fork server (the default), then as
+    fresh interpreters (``--launcher exec``) for comparison."""
     import subprocess
     import sys
     import tempfile
 
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "twinrig.cli", "paper", "--params", "tuned",
-                        "--out", tmp], check=True, capture_output=True, timeout=1800)
-        wall = time.perf_counter() - t0
-        summary = json.loads((Path(tmp) / "summary.json").read_text())
-    loops = sorted(m["timing"]["x_realtime"] for m in summary["runs"]["tuned"].values())
-    return {
-        "runs": len(loops),
-        "simulated_s": summary["simulated_s"],
-        "wall_s": wall,
-        "suite_x_realtime": summary["simulated_s"] / wall,
-        "per_run_loop_x_realtime_median": loops[len(loops) // 2],
-        "workers": summary["workers"],
-        "target_x_realtime": 20.0,
-    }
+    out: dict[str, Any] = {"target_x_realtime": 20.0}
+    for launcher in ("fork", "exec"):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "twinrig.cli", "paper", "--params", "tuned",
+                            "--launcher", launcher, "--out", tmp],
+                           check=True, capture_output=True, timeout=1800)
+            wall = time.perf_counter() - t0
+            summary = json.loads((Path(tmp) / "summary.json").read_text())
+        runs = summary["runs"]["tuned"].values()
+        loops = sorted(m["timing"]["x_realtime"] for m in runs)
+        loop_wall = sum(m["timing"]["wall_s"] for m in runs)
+        prefix = "" if launcher == "fork" else "exec."
+        out.update({
+            f"{prefix}runs": len(loops),
+            f"{prefix}simulated_s": summary["simulated_s"],
+            f"{prefix}wall_s": wall,
+            f"{prefix}suite_x_realtime": summary["simulated_s"] / wall,
+            f"{prefix}per_run_loop_x_realtime_median": loops[len(loops) // 2],
+            # the share of the workers' time spent in run loops (the rest: start-up, results)
+            f"{prefix}loop_share": loop_wall / (wall * summary["workers"]),
+            f"{prefix}workers": summary["workers"],
+        })
+    return out
 
 
 _CYCLIC = r"""
@@ -346,8 +357,12 @@ def main() -> None:
             print(f"  {k:40s} {v:.4g}" if isinstance(v, float) else f"  {k:40s} {v}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "bench.json").write_text(json.dumps(results, indent=2) + "\n")
-    print(f"[bench] wrote {out / 'bench.json'}")
+    path = out / "bench.json"
+    if args.only and path.exists():  # --only: the other benches' last results stay
+        with contextlib.suppress(OSError, json.JSONDecodeError):
+            results = {**json.loads(path.read_text()), **results}
+    path.write_text(json.dumps(results, indent=2) + "\n")
+    print(f"[bench] wrote {path}")
 
 
 if __name__ == "__main__":

@@ -325,7 +325,8 @@ def run_paper_bus(
     for i, pr in enumerate(runs):  # the report in the order of the list
         folder = out / pr.param_set / pr.name
         summary["sets"].setdefault(pr.param_set, {})[pr.name] = {
-            "metrics": results[i], "trace": read_csv(folder / "trace.csv")}
+            "metrics": results[i],
+            "trace": read_csv(folder / "trace.csv", ("t_s", "sync_error_m"))}  # the overlays
     return _finish_paper(out, plant, seed, summary, sim_s, time.perf_counter() - t0, workers,
                          progress, transport=f"{transport} ({clock})")
 
