@@ -127,21 +127,28 @@ def bench_paper_suite() -> dict[str, Any]:
 
 
 def bench_bus() -> dict[str, Any]:
-    """Emulator and controller processes over Zenoh: a 30 s realtime slope, a lockstep step."""
+    """All three processes over Zenoh, realtime for 60 s (a 30 s slope, then holding
+    its end; the supervisor sequences the rig): timing, CPU per process; the bus load
+    of a recorded 10 s realtime run; a lockstep step run."""
     import json
     import subprocess
     import sys
     import tempfile
 
+    import can
+
+    from bus.load import DEFAULT_BITRATE, compute_bus_load, measured_load
+
     exe = str(Path(sys.executable).parent / "twinrig")
     out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for name, argv in (("realtime_slope_30s", ["slope", "--clock", "realtime"]),
+        for name, argv in (("realtime_60s", ["slope", "--clock", "realtime", "--duration", "60"]),
                            ("lockstep_step_12s", ["step", "--clock", "lockstep"])):
             folder = Path(tmp) / name
             subprocess.run([exe, "experiment", *argv, "--transport", "zenoh", "--out",
                             str(folder)], check=True, capture_output=True, timeout=600)
-            timing = json.loads((folder / "metrics.json").read_text())["timing"]
+            m = json.loads((folder / "metrics.json").read_text())
+            timing = m["timing"]
             for key in ("ticks", "missed_periods", "x_realtime"):
                 if key in timing:
                     out[f"{name}.{key}"] = timing[key]
@@ -149,9 +156,36 @@ def bench_bus() -> dict[str, Any]:
                 for q, v in (timing.get(key) or {}).items():
                     if v is not None:
                         out[f"{name}.{key}.{q}"] = v
+            # CPU of each process over its run loop, as a share of one core
+            out[f"{name}.cpu_share.controller"] = timing["cpu_share"]
+            for proc in ("emulator", "supervisor"):
+                stats = m.get(proc) or {}
+                if stats.get("wall_ms"):
+                    out[f"{name}.cpu_share.{proc}"] = stats["cpu_ms"] / stats["wall_ms"]
+        log = Path(tmp) / "bus.log"
+        subprocess.run([exe, "experiment", "slope", "--clock", "realtime", "--duration", "10",
+                        "--transport", "zenoh", "--record", str(log), "--out",
+                        str(Path(tmp) / "recorded")], check=True, capture_output=True,
+                       timeout=600)
+        frames = list(can.LogReader(str(log)))
+        tick_id = cfg_codec_id("TICK")
+        ticks = [f.timestamp for f in frames if f.arbitration_id == tick_id]
+        # the run itself: from its first to its last TICK (not the supervisor's sequence)
+        measured = measured_load([f for f in frames if ticks[0] <= f.timestamp <= ticks[-1]],
+                                 DEFAULT_BITRATE)
+    out["bus_load.measured_percent"] = 100 * measured.load
+    out["bus_load.frames_per_s"] = measured.frames / measured.span_s
+    out["bus_load.dbc_worst_case_percent"] = 100 * compute_bus_load().load
     out["targets"] = ("lateness p99 <= 200 us, max <= 1 ms, 0 missed; round trip p99 <= 1.5 ms; "
-                      "lockstep >= 20x")
+                      "bus load < 50 %; lockstep >= 20x")
     return out
+
+
+def cfg_codec_id(name: str) -> int:
+    """The frame id of message ``name`` in the DBC."""
+    from bus.codec import Codec
+
+    return int(Codec().frame_id(name))
 
 
 _BURST_PEER = r"""

@@ -16,15 +16,18 @@ Load = sum over messages of bits / cycle time, divided by the bit rate. The
 bit rate comes from the DBC ``Baudrate`` attribute (1 Mbit/s here); every
 message must carry ``GenMsgCycleTime`` (ms).
 
-Run ``python -m bus.load`` for the table.
+Run ``python -m bus.load`` for the table. :func:`measured_load` gives the
+same figure for recorded traffic (``make bench`` records a realtime run).
 """
 
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+import can
 import cantools
 from cantools.database.can import Database as CanDatabase
 
@@ -83,6 +86,35 @@ class BusLoad:
             f" = {100 * self.load:.2f} % (worst-case stuffing)"
         )
         return "\n".join(rows)
+
+
+@dataclass(frozen=True)
+class MeasuredLoad:
+    """Traffic of a recording, at worst-case stuffing."""
+
+    frames: int
+    span_s: float
+    bits: int
+    bitrate: int
+
+    @property
+    def load(self) -> float:
+        """Fraction of the bit rate (0.2 = 20 %)."""
+        return self.bits / self.span_s / self.bitrate if self.span_s > 0 else 0.0
+
+
+def measured_load(frames: Iterable[can.Message], bitrate: int = DEFAULT_BITRATE) -> MeasuredLoad:
+    """The load ``frames`` (e.g. a recorded bus log) put on a bus of ``bitrate``:
+    every frame's worst-case stuffed bits over the time from the first to the last."""
+    n = bits = 0
+    first = last = 0.0
+    for msg in frames:
+        if n == 0:
+            first = msg.timestamp
+        last = msg.timestamp
+        bits += frame_bits_worst_case(len(msg.data), msg.is_extended_id)
+        n += 1
+    return MeasuredLoad(frames=n, span_s=last - first, bits=bits, bitrate=bitrate)
 
 
 def bitrate_of(db: CanDatabase) -> int:

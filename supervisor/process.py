@@ -530,11 +530,14 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
             raise UserError(f"cannot open the bus {cfg.transport!r}: {exc}") from None
         log.info("supervisor: scan loop under %s", realtime_priority(cfg.rt_priority))
         gc_watch = GcWatch().start()  # no start-up heap scans inside a scan
+        t0, c0 = time.monotonic(), time.process_time()
         try:
             summary = asyncio.run(run(bus))
         finally:
             gc_watch.stop()
             bus.shutdown()
-        summary += f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}"
+        summary += (f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}"
+                    f" wall_ms={round((time.monotonic() - t0) * 1e3)}"
+                    f" cpu_ms={round((time.process_time() - c0) * 1e3)}")
     print(f"STOPPED supervisor {summary}", flush=True)
     return 0

@@ -377,6 +377,7 @@ class Timing:
     unanswered: int = 0
     resent: int = 0
     wall_s: float = 0.0
+    cpu_s: float = 0.0  # of the whole process (every thread) during the run loop
 
 
 class ControllerCore:
@@ -468,6 +469,9 @@ class ControllerCore:
             "sensor_age_s": timing.sensor_age.summary(),
             "wall_s": timing.wall_s,
             "x_realtime": (timing.ticks * self.period_s / timing.wall_s) if timing.wall_s else None,
+            # CPU of this process (all its threads) in the run loop, and as a share of one core
+            "cpu_s": timing.cpu_s,
+            "cpu_share": timing.cpu_s / timing.wall_s if timing.wall_s else None,
             "gc": timing.gc,
         }
         if c.clock == "lockstep":
@@ -858,7 +862,7 @@ class Session:
 def run_lockstep(s: Session, stop: threading.Event) -> None:
     """Periods 0..n-1, each started by the answer to the previous (after :meth:`wait_ready`)."""
     timeout = s.cfg.timing.lockstep_timeout_s
-    t0 = time.monotonic()
+    t0, c0 = time.monotonic(), time.process_time()
     bus, io = s.bus, s.io
     for k in range(s.core.n):
         if stop.is_set():
@@ -893,6 +897,7 @@ def run_lockstep(s: Session, stop: threading.Event) -> None:
     else:
         s.completed = True
     s.timing.wall_s = time.monotonic() - t0
+    s.timing.cpu_s = time.process_time() - c0
 
 
 async def run_realtime(s: Session, stop: asyncio.Event) -> None:
@@ -941,7 +946,7 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
             time.sleep(stall.ms / 1e3)
 
     timer = PeriodicTimer(s.cfg.timing.period_s, nonblocking=True)
-    t0 = time.monotonic()
+    t0, c0 = time.monotonic(), time.process_time()
     try:
         timer.attach(loop, on_expiry)
         timer.start()
@@ -953,6 +958,7 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
     finally:
         timer.close()
     s.timing.wall_s = time.monotonic() - t0
+    s.timing.cpu_s = time.process_time() - c0
     # answers to the last commands
     end = time.monotonic() + 0.02
     while time.monotonic() < end:

@@ -600,10 +600,16 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
         if ready is not None:
             ready.set()
         gc_watch.start()
-        if cfg.emulator.clock == "lockstep":
-            run_lockstep(node, stop)
-        else:
-            run_realtime(node, stop)
+        t0, c0 = time.monotonic(), time.process_time()
+        wall_ms = cpu_ms = 0
+        try:
+            if cfg.emulator.clock == "lockstep":
+                run_lockstep(node, stop)
+            else:
+                run_realtime(node, stop)
+        finally:
+            wall_ms, cpu_ms = (round((time.monotonic() - t0) * 1e3),
+                               round((time.process_time() - c0) * 1e3))
         node.state = ProcessState.STOPPED
         node.heartbeat()
     finally:
@@ -623,7 +629,8 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
               f" stale_commands={s.stale_commands} early_ticks={s.early_ticks}"
               f"{_us('tick_compute', s.tick_compute_s)}"
               f"{_us('tick_lateness', s.lateness_s)} gc_collections={gc_watch.collections}"
-              f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}{counts}\n")
+              f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}"
+              f" wall_ms={wall_ms} cpu_ms={cpu_ms}{counts}\n")
     out.flush()
     return s
 

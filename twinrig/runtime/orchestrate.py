@@ -317,6 +317,7 @@ class RunOutcome:
 
     codes: dict[str, int | None] = field(default_factory=dict)
     emulator_stats: dict[str, int] = field(default_factory=dict)
+    supervisor_stats: dict[str, int] = field(default_factory=dict)
     run0_wall_s: float | None = None
     performed: list[dict[str, Any]] = field(default_factory=list)
     restarted_out: Path | None = None
@@ -359,6 +360,7 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
     in_main = threading.current_thread() is threading.main_thread()
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)} \
         if in_main else {}
+    supervisor_stats: dict[str, int] = {}
     try:
         if identify == "bus" and not (c.theta1 and c.theta2):
             ident_path, ident = identify_over_bus(cfg, out_dir, log)
@@ -375,6 +377,7 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
                 name, code = next(iter(bad.items()))
                 raise RuntimeFailure(f"{name} exited with code {code}")
             stats = outcome.emulator_stats
+            supervisor_stats = outcome.supervisor_stats
         else:
             em_url, co_url = transports(cfg)
             emulator = Child("emulator", child_argv(cfg, "emulator", em_url, out_dir,
@@ -396,7 +399,9 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
 
         states = [ev["state"] for ev in read_events(out_dir / "events_supervisor.jsonl")]
         m["supervisor"] = {"states": [s for i, s in enumerate(states)
-                                      if i == 0 or s != states[i - 1]]}
+                                      if i == 0 or s != states[i - 1]],
+                           **{k: supervisor_stats[k] for k in ("wall_ms", "cpu_ms")
+                              if k in supervisor_stats}}
         write_json(out_dir / "metrics.json", m)
     return m
 
@@ -529,6 +534,8 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
         if current is not controller:
             outcome.codes["controller (restarted)"] = current.poll()
         outcome.emulator_stats = emulator.stopped_line()
+        if supervisor:
+            outcome.supervisor_stats = children[2].stopped_line()
     finally:
         if recorder is not None:
             recorder.stop()

@@ -36,3 +36,23 @@ def test_load_is_sum_of_frames() -> None:
     assert tick.frame_bits == 125 and tick.cycle_s == pytest.approx(0.005)
     assert load.bits_per_s == pytest.approx(sum(m.frame_bits / m.cycle_s for m in load.messages))
     assert "total" in load.table()
+
+
+def test_measured_load_of_a_known_traffic() -> None:
+    import can
+
+    from bus.load import measured_load
+
+    # 1000 frames/s of 8 bytes (135 bits each) and 1000 of 2 bytes (75 bits), for 1 s
+    frames = []
+    for i in range(1001):
+        frames.append(can.Message(timestamp=i * 1e-3, arbitration_id=0x10, data=bytes(8),
+                                  is_extended_id=False))
+        if i < 1000:
+            frames.append(can.Message(timestamp=i * 1e-3 + 5e-4, arbitration_id=0x11,
+                                      data=bytes(2), is_extended_id=False))
+    m = measured_load(frames, bitrate=1_000_000)
+    assert m.frames == 2001 and m.span_s == 1.0
+    assert m.bits == 1001 * frame_bits_worst_case(8) + 1000 * frame_bits_worst_case(2)
+    assert abs(m.load - (1001 * 135 + 1000 * 75) / 1e6) < 1e-12
+    assert measured_load([], 1_000_000).load == 0.0
