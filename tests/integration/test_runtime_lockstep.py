@@ -104,7 +104,7 @@ def test_lockstep_experiment_equals_inprocess(tmp_path: Path, transport: str) ->
     assert t["ticks"] == 2400 and t["missed_periods"] == 0 and t["unanswered_commands"] == 0
     assert t["round_trip_s"]["p50"] > 0.0 and t["x_realtime"] > 0.0
     # CPU over the run loop: some, and no more than the process's threads could use
-    assert 0.0 < t["cpu_s"] and 0.0 < t["cpu_share"] < 4.0
+    assert t["cpu_s"] > 0.0 and 0.0 < t["cpu_share"] < 4.0
     assert 0 < m["emulator"]["cpu_ms"] < 4 * m["emulator"]["wall_ms"]
     for name in ("run.png", "deadzone.png", "emulator.log", "controller.log", "identify.json"):
         assert (out / name).exists(), name
