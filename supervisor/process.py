@@ -68,7 +68,7 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from bus import DBC_PATH
-from bus.codec import Codec
+from bus.codec import Codec, Decoded
 from bus.messages import (
     AdcPressures,
     AdcSample,
@@ -287,6 +287,13 @@ class _Seen:
     t_s: float = -math.inf
 
 
+#: Messages whose handling only sets a latest value: read once a scan, the newest.
+_LATEST = ("PLC_DI", "ADC_AX1", "ADC_AX2", "ADC_P_AX1", "ADC_P_AX2", "CTRL_STATUS",
+           "CTRL_DZ_AX1", "CTRL_DZ_AX2")
+#: Messages the supervisor does not read (the controller's commands and ticks, its own).
+_IGNORED = ("TICK", "DAC_CMD_AX1", "DAC_CMD_AX2", "PLC_DO", "HB_SUPERVISOR")
+
+
 class BusSupervisor:
     """Frames in, one scan, frames out; no sockets of its own (``recv``/``send`` are given)."""
 
@@ -308,18 +315,64 @@ class BusSupervisor:
         self._axis = {1: AxisTelemetry(), 2: AxisTelemetry()}
         self.frames_in = 0
         self.rejected = 0  # unknown or malformed (the codec's stats say which)
+        self.superseded = 0  # a newer valid frame of the same id came in the same scan
+        self.ignored = 0  # frames the supervisor does not read (commands, ticks)
         self.frames_out = 0
+        ids = {n: codec.frame_id(n) for n in codec.message_names}
+        # read once a scan, the newest valid frame: each only sets the latest value
+        self._latest_ids = {ids[n] for n in _LATEST if n in ids}
+        self._ignored_ids = {ids[n] for n in _IGNORED if n in ids}
         self.inputs = SupervisorInputs()
         self._last_do: PlcOutputs | None = None
         self._t_hb = -math.inf
         self._alive = 0
 
     # ---- in ----
+    def drain(self) -> None:
+        """Everything received since the last scan. Per id of ``_LATEST`` only the
+        newest frame the codec accepts is decoded (older ones are ``superseded``; a
+        refused newer one does not hide a valid older one); the commands and ticks
+        are not read (``ignored``); heartbeats and the rest in arrival order."""
+        frames: list[can.Message] = []
+        while (msg := self._recv()) is not None:
+            frames.append(msg)
+        if not frames:
+            return
+        chosen: dict[int, tuple[int, Decoded]] = {}  # id -> (index, its decoding)
+        skip: set[int] = set()
+        for i in range(len(frames) - 1, -1, -1):
+            msg = frames[i]
+            fid = msg.arbitration_id
+            if msg.is_extended_id:
+                continue
+            if fid in self._ignored_ids:
+                self.ignored += 1
+                skip.add(i)
+            elif fid in self._latest_ids:
+                skip.add(i)
+                if fid in chosen:
+                    self.superseded += 1
+                    continue
+                d = self.codec.try_decode(msg)
+                if d is None:
+                    self.rejected += 1
+                else:
+                    chosen[fid] = (i, d)
+        newest = {i: d for i, d in chosen.values()}
+        for i, msg in enumerate(frames):
+            if i in newest:
+                self._apply(newest[i], self._clock())
+            elif i not in skip:
+                self.handle(msg, self._clock())
+
     def handle(self, msg: can.Message, t_s: float) -> None:
         d = self.codec.try_decode(msg)
         if d is None:
             self.rejected += 1
             return
+        self._apply(d, t_s)
+
+    def _apply(self, d: Decoded, t_s: float) -> None:
         self.frames_in += 1
         try:
             rec = from_decoded(d)
@@ -368,8 +421,7 @@ class BusSupervisor:
 
     # ---- one scan ----
     def scan(self, commands: Sequence[Command] = ()) -> SupervisorOutputs:
-        while (msg := self._recv()) is not None:
-            self.handle(msg, self._clock())
+        self.drain()
         t = self._clock()
         self.inputs = self.latch_inputs(t)
         self._fault_in_scan = False
@@ -509,7 +561,8 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
             raise UserError(f"cannot serve OPC UA on {cfg.opcua.endpoint}: "
                             f"{exc.strerror or exc}") from None
         return (f"state={node.machine.state.name} frames_in={node.frames_in} "
-                f"rejected={node.rejected} frames_out={node.frames_out}")
+                f"rejected={node.rejected} superseded={node.superseded} "
+                f"ignored={node.ignored} frames_out={node.frames_out}")
 
     if station:
         summary = asyncio.run(run(None))
