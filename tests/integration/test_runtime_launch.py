@@ -90,3 +90,15 @@ def test_only_twinrig_cli_is_forked(tmp_path: Path) -> None:
         assert p.communicate(timeout=10)[0] == "hi\n"
         with pytest.raises(ValueError, match="launcher"):
             launch.start(["/bin/true"], log, {}, "spawn")
+
+
+def test_without_a_fork_server_the_child_is_execd(tmp_path: Path, monkeypatch,
+                                                   caplog) -> None:
+    def broken() -> None:
+        raise RuntimeError("no fork server on this platform")
+
+    monkeypatch.setattr(launch, "_fork_context", broken)
+    with (tmp_path / "f.log").open("w") as err:
+        q = launch.start([*CLI, "identify", "--json"], err, dict(os.environ), "fork")
+    assert isinstance(q, subprocess.Popen) and q.wait(60) == 0
+    assert "cannot fork identify" in caplog.text and "fresh interpreter" in caplog.text

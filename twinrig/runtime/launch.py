@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import logging
 import multiprocessing as mp
 import multiprocessing.reduction
 import os
@@ -36,6 +37,7 @@ import threading
 from collections.abc import Sequence
 from typing import IO, Any
 
+log = logging.getLogger(__name__)
 LAUNCHERS = ("exec", "fork")
 PR_SET_PDEATHSIG = 1
 #: Imported by the fork server before it forks anything.
@@ -58,7 +60,11 @@ def start(argv: list[str], stderr: IO[str], env: dict[str, str],
           launcher: str = "exec") -> subprocess.Popen[str] | ForkedChild:
     """Start ``argv`` as described in the module docstring."""
     if launcher == "fork" and forkable(argv):
-        return ForkedChild(argv, stderr, env)
+        try:
+            return ForkedChild(argv, stderr, env)
+        except (OSError, RuntimeError, ValueError, EOFError) as exc:  # no fork server here
+            log.warning("cannot fork %s from the fork server (%s); starting it as a fresh "
+                        "interpreter", argv[3], exc)
     if launcher not in LAUNCHERS:
         raise ValueError(f"launcher must be one of {LAUNCHERS}, got {launcher!r}")
     return subprocess.Popen(
