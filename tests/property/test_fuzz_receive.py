@@ -743,8 +743,9 @@ def _chunks(frames: list[can.Message], cuts: list[int]) -> Iterator[list[can.Mes
 @given(frames=frame_lists(), cuts=st.lists(st.integers(0, 1000), max_size=5))
 def test_supervisor_scans_garbage_like_silence(frames: list[can.Message],
                                                 cuts: list[int]) -> None:
-    """``scan`` drains through ``handle``: a twin that only received the accepted
-    frames latches the same inputs, steps to the same outputs, sends the same frames."""
+    """``scan`` drains the bus (``BusSupervisor.drain``): a twin that only received
+    the accepted frames latches the same inputs, steps to the same outputs, sends
+    the same frames."""
     (node, feed, sent), (twin, twin_feed, twin_sent) = supervisor(), supervisor(twin=True)
     total = 0
     for scan, chunk in enumerate(_chunks(frames, cuts)):
@@ -752,7 +753,8 @@ def test_supervisor_scans_garbage_like_silence(frames: list[can.Message],
         feed.t_s = twin_feed.t_s = 0.01 * scan
         out, twin_out = node.scan(), twin.scan()
         total += len(chunk)
-        assert node.frames_in + node.rejected == total
+        # every frame counted once (of a latest-value id only the newest is read)
+        assert node.frames_in + node.rejected + node.superseded + node.ignored == total
         assert node.inputs == twin.inputs and canon(out) == canon(twin_out)
     assert node.frames_in == twin.frames_in and twin.rejected == 0
     assert [bytes(m.data) for m in sent] == [bytes(m.data) for m in twin_sent]
@@ -766,7 +768,8 @@ def test_supervisor_takes_inputs_and_heartbeats_after_100_garbage_frames(
     feed.frames = list(junk)
     feed.t_s = 0.5
     node.scan()
-    assert node.rejected == 100 and node.frames_in == 0
+    # garbage of ids the supervisor does not read (ticks, commands) is not decoded
+    assert node.rejected + node.ignored + node.superseded == 100 and node.frames_in == 0
     assert node.inputs.hb_age_emulator_s == math.inf and node.inputs.di == PlcInputs()
     di = data.draw(st.builds(PlcInputs, *[st.booleans()] * 11, scan_cnt=st.integers(0, 255)))
     hb = Heartbeat(Process.EMULATOR, data.draw(st.sampled_from(ProcessState)), 1)

@@ -911,6 +911,8 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
     k0: list[int] = [] if gated else [0]  # grid index of the scenario's period 0
 
     def on_expiry(exp: Any) -> None:
+        if done.is_set():  # an expiry read before the loop got to stop: not the run's
+            return
         if k0 and exp.index - k0[0] >= n:  # past the end (the last periods may be missed)
             # the periods missed before the end count; those after it are not the run's
             s.timing.missed += max(0, n - 1 - s.last_tick)  # no expiry since the last
