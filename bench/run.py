@@ -168,7 +168,7 @@ def bench_bus() -> dict[str, Any]:
                         str(Path(tmp) / "recorded")], check=True, capture_output=True,
                        timeout=600)
         frames = list(can.LogReader(str(log)))
-        tick_id = cfg_codec_id("TICK")
+        tick_id = _frame_id("TICK")
         ticks = [f.timestamp for f in frames if f.arbitration_id == tick_id]
         # the run itself: from its first to its last TICK (not the supervisor's sequence)
         measured = measured_load([f for f in frames if ticks[0] <= f.timestamp <= ticks[-1]],
@@ -181,7 +181,7 @@ def bench_bus() -> dict[str, Any]:
     return out
 
 
-def cfg_codec_id(name: str) -> int:
+def _frame_id(name: str) -> int:
     """The frame id of message ``name`` in the DBC."""
     from bus.codec import Codec
 

@@ -92,7 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
                      "seconds (the table is then not the paper's experiment)")
     pap.add_argument("--seed", type=_seed, default=0)
     pap.add_argument("--out", default="out/paper")
-    pap.add_argument("--launcher", choices=("fork", "exec"), default="fork",
+    from twinrig.runtime.common import LAUNCHERS
+
+    pap.add_argument("--launcher", choices=LAUNCHERS, default="fork",
                      help="with a bus transport: each run's processes are forked from a warm "
                      "fork server (default; no start-up cost per run) or fresh interpreters")
 

@@ -14,7 +14,7 @@ from typing import Any
 
 from twinrig.argtypes import seed
 from twinrig.output import UserError
-from twinrig.runtime.common import RuntimeFailure
+from twinrig.runtime.common import LAUNCHERS, RuntimeFailure
 from twinrig.runtime.config import (
     CLOCKS,
     INVERSES,
@@ -128,7 +128,7 @@ def add_commands(sub: Any) -> None:
     ex.add_argument("--record", default=None,
                     help="record the bus to this file (.blf or .log, candump format)")
     ex.add_argument("--out", default=None, help="output folder (default out/<scenario>_<sync>_bus)")
-    ex.add_argument("--launcher", choices=("exec", "fork"), default="exec",
+    ex.add_argument("--launcher", choices=LAUNCHERS, default="exec",
                     help="how the children start: exec (default: fresh interpreters) or fork "
                          "(from a warm fork server, as `twinrig paper` does)")
 

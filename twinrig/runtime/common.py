@@ -7,6 +7,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
+#: How the orchestrator starts a child (twinrig.runtime.launch): a fresh interpreter,
+#: or forked from a warm fork server.
+LAUNCHERS = ("exec", "fork")
+
 
 class RuntimeFailure(Exception):
     """The run could not go on (lost peer, no answer, crashed child): one line, exit 1."""

@@ -37,8 +37,9 @@ import threading
 from collections.abc import Sequence
 from typing import IO, Any
 
+from twinrig.runtime.common import LAUNCHERS
+
 log = logging.getLogger(__name__)
-LAUNCHERS = ("exec", "fork")
 PR_SET_PDEATHSIG = 1
 #: Imported by the fork server before it forks anything.
 WARM_MODULE = "twinrig.runtime.warm"
