@@ -568,7 +568,12 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
         summary = asyncio.run(run(None))
     else:
         from twinrig.faults.inject import load_for
-        from twinrig.runtime.clock import GcWatch, bus_thread_priority, realtime_priority
+        from twinrig.runtime.clock import (
+            GcWatch,
+            Stopwatch,
+            bus_thread_priority,
+            realtime_priority,
+        )
 
         # the PLC scan is a realtime loop too: next to SCHED_FIFO control loops a
         # normal-priority supervisor can go silent for seconds on a busy CPU
@@ -583,14 +588,14 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
             raise UserError(f"cannot open the bus {cfg.transport!r}: {exc}") from None
         log.info("supervisor: scan loop under %s", realtime_priority(cfg.rt_priority))
         gc_watch = GcWatch().start()  # no start-up heap scans inside a scan
-        t0, c0 = time.monotonic(), time.process_time()
+        watch = Stopwatch()
         try:
             summary = asyncio.run(run(bus))
         finally:
             gc_watch.stop()
             bus.shutdown()
+        wall_s, cpu_s = watch.elapsed()
         summary += (f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}"
-                    f" wall_ms={round((time.monotonic() - t0) * 1e3)}"
-                    f" cpu_ms={round((time.process_time() - c0) * 1e3)}")
+                    f" wall_ms={round(wall_s * 1e3)} cpu_ms={round(cpu_s * 1e3)}")
     print(f"STOPPED supervisor {summary}", flush=True)
     return 0

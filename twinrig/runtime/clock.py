@@ -221,6 +221,18 @@ class Percentiles:
                 "p99": s[min(n - 1, math.ceil(0.99 * n) - 1)], "max": s[-1]}
 
 
+class Stopwatch:
+    """Wall time and this process's CPU (every thread: ``time.process_time``)
+    since it was made: what a run loop took, and of how much of a core."""
+
+    def __init__(self) -> None:
+        self._wall, self._cpu = time.monotonic(), time.process_time()
+
+    def elapsed(self) -> tuple[float, float]:
+        """``(wall_s, cpu_s)`` since construction."""
+        return time.monotonic() - self._wall, time.process_time() - self._cpu
+
+
 class GcWatch:
     """Python's cyclic garbage collector during a run.
 

@@ -90,7 +90,7 @@ from controller.trajectories import by_name
 from twinrig.closedloop import RunSpec, law_params, summarise
 from twinrig.output import UserError, prepare_dir, write_json
 from twinrig.paramsets import law_variant
-from twinrig.runtime.clock import GcWatch, Percentiles, PeriodicTimer
+from twinrig.runtime.clock import GcWatch, Percentiles, PeriodicTimer, Stopwatch
 from twinrig.runtime.common import CsvStream, RuntimeFailure
 from twinrig.runtime.config import Config
 
@@ -862,7 +862,7 @@ class Session:
 def run_lockstep(s: Session, stop: threading.Event) -> None:
     """Periods 0..n-1, each started by the answer to the previous (after :meth:`wait_ready`)."""
     timeout = s.cfg.timing.lockstep_timeout_s
-    t0, c0 = time.monotonic(), time.process_time()
+    watch = Stopwatch()
     bus, io = s.bus, s.io
     for k in range(s.core.n):
         if stop.is_set():
@@ -896,8 +896,7 @@ def run_lockstep(s: Session, stop: threading.Event) -> None:
         s.collect_round_trips()
     else:
         s.completed = True
-    s.timing.wall_s = time.monotonic() - t0
-    s.timing.cpu_s = time.process_time() - c0
+    s.timing.wall_s, s.timing.cpu_s = watch.elapsed()
 
 
 async def run_realtime(s: Session, stop: asyncio.Event) -> None:
@@ -948,7 +947,7 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
             time.sleep(stall.ms / 1e3)
 
     timer = PeriodicTimer(s.cfg.timing.period_s, nonblocking=True)
-    t0, c0 = time.monotonic(), time.process_time()
+    watch = Stopwatch()
     try:
         timer.attach(loop, on_expiry)
         timer.start()
@@ -959,8 +958,7 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
             fut.cancel()
     finally:
         timer.close()
-    s.timing.wall_s = time.monotonic() - t0
-    s.timing.cpu_s = time.process_time() - c0
+    s.timing.wall_s, s.timing.cpu_s = watch.elapsed()
     # answers to the last commands
     end = time.monotonic() + 0.02
     while time.monotonic() < end:

@@ -83,7 +83,7 @@ from bus.messages import (
 from bus.transport import open_bus, send_all, send_now
 from emulator import plc as eplc
 from emulator.station import Station, StationParams
-from twinrig.runtime.clock import GcWatch, Percentiles, PeriodicTimer
+from twinrig.runtime.clock import GcWatch, Percentiles, PeriodicTimer, Stopwatch
 from twinrig.runtime.common import CsvStream
 from twinrig.runtime.config import Config
 
@@ -600,16 +600,12 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
         if ready is not None:
             ready.set()
         gc_watch.start()
-        t0, c0 = time.monotonic(), time.process_time()
-        wall_ms = cpu_ms = 0
-        try:
-            if cfg.emulator.clock == "lockstep":
-                run_lockstep(node, stop)
-            else:
-                run_realtime(node, stop)
-        finally:
-            wall_ms, cpu_ms = (round((time.monotonic() - t0) * 1e3),
-                               round((time.process_time() - c0) * 1e3))
+        watch = Stopwatch()
+        if cfg.emulator.clock == "lockstep":
+            run_lockstep(node, stop)
+        else:
+            run_realtime(node, stop)
+        wall_s, cpu_s = watch.elapsed()
         node.state = ProcessState.STOPPED
         node.heartbeat()
     finally:
@@ -630,7 +626,7 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
               f"{_us('tick_compute', s.tick_compute_s)}"
               f"{_us('tick_lateness', s.lateness_s)} gc_collections={gc_watch.collections}"
               f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}"
-              f" wall_ms={wall_ms} cpu_ms={cpu_ms}{counts}\n")
+              f" wall_ms={round(wall_s * 1e3)} cpu_ms={round(cpu_s * 1e3)}{counts}\n")
     out.flush()
     return s
 
