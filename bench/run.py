@@ -156,12 +156,19 @@ def bench_bus() -> dict[str, Any]:
                 for q, v in (timing.get(key) or {}).items():
                     if v is not None:
                         out[f"{name}.{key}.{q}"] = v
-            # CPU of each process over its run loop, as a share of one core
+            # CPU of each process over its run loop, as a share of one core, and per
+            # period: the loop's own thread, and the rest (the bus's threads: Zenoh's)
+            ticks = timing["ticks"]
             out[f"{name}.cpu_share.controller"] = timing["cpu_share"]
+            cpu_ms = {"controller": (timing["cpu_s"] * 1e3, timing["loop_cpu_s"] * 1e3)}
             for proc in ("emulator", "supervisor"):
                 stats = m.get(proc) or {}
                 if stats.get("wall_ms"):
                     out[f"{name}.cpu_share.{proc}"] = stats["cpu_ms"] / stats["wall_ms"]
+                    cpu_ms[proc] = (stats["cpu_ms"], stats["loop_cpu_ms"])
+            for proc, (total, loop) in cpu_ms.items():
+                out[f"{name}.cpu_per_period_ms.{proc}.loop_thread"] = loop / ticks
+                out[f"{name}.cpu_per_period_ms.{proc}.other_threads"] = (total - loop) / ticks
         log = Path(tmp) / "bus.log"
         subprocess.run([exe, "experiment", "slope", "--clock", "realtime", "--duration", "10",
                         "--transport", "zenoh", "--record", str(log), "--out",
@@ -270,7 +277,12 @@ def bench_paper_bus() -> dict[str, Any]:
     import sys
     import tempfile
 
+    from twinrig.runtime.config import PERIOD_S
+
     out: dict[str, Any] = {"target_x_realtime": 20.0}
+    # every core busy with run loops and nothing else: the most CPU a period may take
+    out["cpu_budget_per_period_ms_at_target"] = (
+        (os.cpu_count() or 1) * PERIOD_S * 1e3 / out["target_x_realtime"])
     for launcher in ("fork", "exec"):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
@@ -283,6 +295,14 @@ def bench_paper_bus() -> dict[str, Any]:
         loops = sorted(m["timing"]["x_realtime"] for m in runs)
         loop_wall = sum(m["timing"]["wall_s"] for m in runs)
         prefix = "" if launcher == "fork" else "exec."
+        # CPU per control period in the run loops (both processes, every thread), and
+        # what this machine's cores allow per period for the 20x target
+        periods = sum(m["timing"]["ticks"] for m in runs)
+        loop_ms = sum(m["timing"]["loop_cpu_s"] * 1e3 + m["emulator"]["loop_cpu_ms"]
+                      for m in runs)
+        all_ms = sum(m["timing"]["cpu_s"] * 1e3 + m["emulator"]["cpu_ms"] for m in runs)
+        out[f"{prefix}cpu_per_period_ms.loop_threads"] = loop_ms / periods
+        out[f"{prefix}cpu_per_period_ms.other_threads"] = (all_ms - loop_ms) / periods
         out.update({
             f"{prefix}runs": len(loops),
             f"{prefix}simulated_s": summary["simulated_s"],

@@ -596,6 +596,7 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
             bus.shutdown()
         wall_s, cpu_s = watch.elapsed()
         summary += (f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}"
-                    f" wall_ms={round(wall_s * 1e3)} cpu_ms={round(cpu_s * 1e3)}")
+                    f" wall_ms={round(wall_s * 1e3)} cpu_ms={round(cpu_s * 1e3)}"
+                    f" loop_cpu_ms={round(watch.thread_cpu_s() * 1e3)}")
     print(f"STOPPED supervisor {summary}", flush=True)
     return 0

@@ -106,6 +106,12 @@ def test_lockstep_experiment_equals_inprocess(tmp_path: Path, transport: str) ->
     # CPU over the run loop: some, and no more than the process's threads could use
     assert t["cpu_s"] > 0.0 and 0.0 < t["cpu_share"] < 4.0
     assert 0 < m["emulator"]["cpu_ms"] < 4 * m["emulator"]["wall_ms"]
+    # of it, the loop's own thread: part of the process's, not all (Zenoh's threads work too)
+    assert 0.0 < t["loop_cpu_s"] <= t["cpu_s"]
+    assert 0 < m["emulator"]["loop_cpu_ms"] <= m["emulator"]["cpu_ms"] + 1  # each rounded
+    if transport == "zenoh":
+        assert t["loop_cpu_s"] < t["cpu_s"]
+        assert m["emulator"]["loop_cpu_ms"] < m["emulator"]["cpu_ms"]
     for name in ("run.png", "deadzone.png", "emulator.log", "controller.log", "identify.json"):
         assert (out / name).exists(), name
     print(f"\nlockstep over {transport}: {t['x_realtime']:.1f}x real time, round trip p50 "

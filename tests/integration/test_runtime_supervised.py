@@ -31,6 +31,7 @@ def test_realtime_experiment_is_sequenced_by_the_supervisor(tmp_path: Path) -> N
     m = json.loads((out / "metrics.json").read_text())
     assert m["supervisor"]["states"] == SEQUENCE
     assert 0 < m["supervisor"]["cpu_ms"] < 4 * m["supervisor"]["wall_ms"]
+    assert 0 < m["supervisor"]["loop_cpu_ms"] <= m["supervisor"]["cpu_ms"] + 1  # each rounded
     assert m["completed"] is True
     t = m["timing"]
     assert t["ticks"] + t["missed_periods"] == 400

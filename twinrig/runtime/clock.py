@@ -223,14 +223,23 @@ class Percentiles:
 
 class Stopwatch:
     """Wall time and this process's CPU (every thread: ``time.process_time``)
-    since it was made: what a run loop took, and of how much of a core."""
+    since it was made: what a run loop took, and of how much of a core; and the
+    CPU of the thread that made it (the loop's own, ``time.thread_time``), so a
+    report can tell the loop from the threads of the bus (Zenoh's network
+    threads, python-can's)."""
 
     def __init__(self) -> None:
         self._wall, self._cpu = time.monotonic(), time.process_time()
+        self._thread_cpu = time.thread_time()
 
     def elapsed(self) -> tuple[float, float]:
         """``(wall_s, cpu_s)`` since construction."""
         return time.monotonic() - self._wall, time.process_time() - self._cpu
+
+    def thread_cpu_s(self) -> float:
+        """CPU of the calling thread since construction (call it from the thread
+        that made the stopwatch)."""
+        return time.thread_time() - self._thread_cpu
 
 
 class GcWatch:

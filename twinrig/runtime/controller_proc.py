@@ -378,6 +378,7 @@ class Timing:
     resent: int = 0
     wall_s: float = 0.0
     cpu_s: float = 0.0  # of the whole process (every thread) during the run loop
+    loop_cpu_s: float = 0.0  # of those, the run loop's own thread
 
 
 class ControllerCore:
@@ -472,6 +473,8 @@ class ControllerCore:
             # CPU of this process (all its threads) in the run loop, and as a share of one core
             "cpu_s": timing.cpu_s,
             "cpu_share": timing.cpu_s / timing.wall_s if timing.wall_s else None,
+            # of it, the loop's own thread (the rest: the bus's threads, e.g. Zenoh's)
+            "loop_cpu_s": timing.loop_cpu_s,
             "gc": timing.gc,
         }
         if c.clock == "lockstep":
@@ -897,6 +900,7 @@ def run_lockstep(s: Session, stop: threading.Event) -> None:
     else:
         s.completed = True
     s.timing.wall_s, s.timing.cpu_s = watch.elapsed()
+    s.timing.loop_cpu_s = watch.thread_cpu_s()
 
 
 async def run_realtime(s: Session, stop: asyncio.Event) -> None:
@@ -959,6 +963,7 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
     finally:
         timer.close()
     s.timing.wall_s, s.timing.cpu_s = watch.elapsed()
+    s.timing.loop_cpu_s = watch.thread_cpu_s()
     # answers to the last commands
     end = time.monotonic() + 0.02
     while time.monotonic() < end:

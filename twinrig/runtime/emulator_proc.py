@@ -606,6 +606,7 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
         else:
             run_realtime(node, stop)
         wall_s, cpu_s = watch.elapsed()
+        loop_cpu_s = watch.thread_cpu_s()
         node.state = ProcessState.STOPPED
         node.heartbeat()
     finally:
@@ -626,7 +627,8 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
               f"{_us('tick_compute', s.tick_compute_s)}"
               f"{_us('tick_lateness', s.lateness_s)} gc_collections={gc_watch.collections}"
               f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}"
-              f" wall_ms={round(wall_s * 1e3)} cpu_ms={round(cpu_s * 1e3)}{counts}\n")
+              f" wall_ms={round(wall_s * 1e3)} cpu_ms={round(cpu_s * 1e3)}"
+              f" loop_cpu_ms={round(loop_cpu_s * 1e3)}{counts}\n")
     out.flush()
     return s
 

@@ -400,7 +400,7 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
         states = [ev["state"] for ev in read_events(out_dir / "events_supervisor.jsonl")]
         m["supervisor"] = {"states": [s for i, s in enumerate(states)
                                       if i == 0 or s != states[i - 1]],
-                           **{k: supervisor_stats[k] for k in ("wall_ms", "cpu_ms")
+                           **{k: supervisor_stats[k] for k in ("wall_ms", "cpu_ms", "loop_cpu_ms")
                               if k in supervisor_stats}}
         write_json(out_dir / "metrics.json", m)
     return m

@@ -111,3 +111,27 @@ def test_gc_watch_freezes_the_start_up_heap_and_times_collections() -> None:
     n = w.collections
     gc.collect()
     assert w.collections == n  # stopped: no longer counting
+
+
+def test_stopwatch_tells_its_thread_from_the_others() -> None:
+    """``elapsed`` counts every thread's CPU; ``thread_cpu_s`` only the one that made
+    the stopwatch (a report splits the run loop from the bus's threads with it)."""
+    import threading
+
+    from twinrig.runtime.clock import Stopwatch
+
+    def burn(seconds: float) -> None:
+        start = time.thread_time()
+        while time.thread_time() - start < seconds:
+            pass
+
+    watch = Stopwatch()
+    worker = threading.Thread(target=burn, args=(0.2,))
+    worker.start()
+    worker.join()  # this thread sleeps meanwhile
+    burn(0.05)
+    wall_s, cpu_s = watch.elapsed()
+    own = watch.thread_cpu_s()
+    assert cpu_s >= 0.24
+    assert 0.05 <= own < 0.15
+    assert wall_s >= 0.2
