@@ -21,15 +21,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Final, NamedTuple
 
 import numpy as np
 
-ADC_BITS = 12
+ADC_BITS: Final = 12
 ADC_FULL_SCALE_V = 10.0
 ADC_LSB_V = ADC_FULL_SCALE_V / 2**ADC_BITS
 ADC_MAX_COUNT = 2**ADC_BITS - 1
-DAC_BITS = 16
+DAC_BITS: Final = 16
 DAC_SPAN_V = 20.0
 DAC_LSB_V = DAC_SPAN_V / 2**DAC_BITS
 DAC_MAX_CODE = 2**DAC_BITS - 1
@@ -60,7 +60,7 @@ def pressure_from_counts(counts: int) -> float:
 def dac_code(volts: float) -> int:
     """PCI-1723 code for a -10..+10 V output; NaN gives the mid code (0 V)."""
     if math.isnan(volts):
-        return 2 ** (DAC_BITS - 1)
+        return 1 << (DAC_BITS - 1)
     c = round((volts + DAC_SPAN_V / 2) / DAC_LSB_V)
     return 0 if c < 0 else (DAC_MAX_CODE if c > DAC_MAX_CODE else int(c))
 

@@ -270,7 +270,11 @@ class RigParams:
                 )
 
     def with_axis(self, i: int, axis: AxisParams) -> RigParams:
-        return replace(self, **{f"axis{i}": axis})
+        if i == 1:
+            return replace(self, axis1=axis)
+        if i == 2:
+            return replace(self, axis2=axis)
+        raise ValueError(f"axis must be 1 or 2, got {i!r}")
 
 
 # ---- packing into flat arrays for the compiled derivative -----------------

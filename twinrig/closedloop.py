@@ -15,11 +15,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
-from controller.law import LawParams, SyncLaw
+from controller.ffrls import Theta
+from controller.law import InverseMode, LawParams, SyncLaw, SyncMode
 from controller.metrics import error_metrics
 from controller.trajectories import Trajectory, by_name
 from emulator.daq import dac_code, position_from_counts
@@ -68,14 +69,15 @@ class RunResult:
 
 def law_params(spec: RunSpec, theta1: tuple[float, ...], theta2: tuple[float, ...]) -> LawParams:
     base = spec.law or LawParams()
+    # RunSpec checked sync and inverse; LawParams checks all four (thetas: 8 finite numbers)
     return replace(
         base,
-        sync=spec.sync,
-        inverse=spec.inverse,
+        sync=cast(SyncMode, spec.sync),
+        inverse=cast(InverseMode, spec.inverse),
         use_td=spec.td,
-        theta1=tuple(theta1),
-        theta2=tuple(theta2),
-    )  # type: ignore[arg-type]
+        theta1=cast(Theta, tuple(theta1)),
+        theta2=cast(Theta, tuple(theta2)),
+    )
 
 
 def run(

@@ -42,9 +42,11 @@ negative band keep the set's own value.
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import cast
 
 from controller.ladrc import LADRCParams, sync_input_gain
 from controller.law import LawParams
+from controller.mradic import UpdateMode
 from controller.pid_sync import PIDSyncParams
 
 PARAM_SETS = ("tuned", "paper")
@@ -107,7 +109,8 @@ def law_variant(
         )
     base = law_base(name, theta1, theta2)
     if mradic_update != "set":
-        base = replace(base, mradic=replace(base.mradic, update_mode=mradic_update))
+        mode = cast(UpdateMode, mradic_update)  # "stepped" or "continuous", checked above
+        base = replace(base, mradic=replace(base.mradic, update_mode=mode))
     if pid_gains == "paper":
         base = pid_paper_gains(base)
     if hold_band_v >= 0.0:

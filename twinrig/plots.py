@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import matplotlib
@@ -93,7 +94,7 @@ def plot_run(trace: dict[str, np.ndarray], title: str, path: Path) -> Path:
 
 
 def plot_deadzone(
-    trace: dict[str, np.ndarray], truth: dict[int, tuple[float, ...]], title: str, path: Path
+    trace: dict[str, np.ndarray], truth: Mapping[int, tuple[float, ...]], title: str, path: Path
 ) -> Path:
     """Dead-zone parameter estimates over time (the paper's Figure 8), with the true values."""
     t = trace["t_s"]

@@ -171,7 +171,7 @@ def controller_fault_ms(r: RunRecord, e: Expectation) -> float | None:
     faults = _events(r, "controller", "fault")
     if t0 is None or not faults:
         return None
-    return 1e3 * (faults[0]["wall_s"] - t0)
+    return 1e3 * (float(faults[0]["wall_s"]) - t0)
 
 
 def trace_kept_ms(r: RunRecord, e: Expectation) -> float | None:
@@ -179,12 +179,12 @@ def trace_kept_ms(r: RunRecord, e: Expectation) -> float | None:
     kills = [a for a in r.actions if a["action"] == "kill" and a["process"] == "controller"]
     if not kills or r.trace is None or r.run0_wall_s is None:
         return None
-    t_kill = kills[0]["wall_s"] - r.run0_wall_s
+    t_kill = float(kills[0]["wall_s"]) - r.run0_wall_s
     t = r.trace["t_s"][~np.isnan(r.trace["t_s"])]
     before = t[t <= t_kill]
     if not len(before):
         return None
-    return max(0.0, 1e3 * (t_kill - (before.max() + r.period_s)))
+    return max(0.0, 1e3 * (t_kill - (float(before.max()) + r.period_s)))
 
 
 def truth_kept_ms(r: RunRecord, e: Expectation) -> float | None:
@@ -194,11 +194,11 @@ def truth_kept_ms(r: RunRecord, e: Expectation) -> float | None:
     rows = _truth_rows(r)
     if not kills or rows is None or r.run0_wall_s is None:
         return None
-    t_kill = kills[0]["wall_s"] - r.run0_wall_s
+    t_kill = float(kills[0]["wall_s"]) - r.run0_wall_s
     before = rows[0][rows[0] <= t_kill]
     if not len(before):
         return None
-    return max(0.0, 1e3 * (t_kill - (before.max() + r.period_s)))
+    return max(0.0, 1e3 * (t_kill - (float(before.max()) + r.period_s)))
 
 
 def bus_faults(r: RunRecord, e: Expectation) -> int:

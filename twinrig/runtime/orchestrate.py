@@ -361,6 +361,7 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)} \
         if in_main else {}
     supervisor_stats: dict[str, int] = {}
+    ident: dict[str, Any] | None
     try:
         if identify == "bus" and not (c.theta1 and c.theta2):
             ident_path, ident = identify_over_bus(cfg, out_dir, log)
@@ -464,16 +465,17 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
             while True:
                 if outcome.run0_wall_s is None:
                     outcome.run0_wall_s = _run_line(current)
+                run0 = outcome.run0_wall_s
                 now = time.time()
-                t_run = None if outcome.run0_wall_s is None else now - outcome.run0_wall_s
-                while pending and t_run is not None and t_run >= pending[0].at_s:
+                while pending and run0 is not None and now - run0 >= pending[0].at_s:
                     a = pending.pop(0)
                     victim = by_name[a.process]
                     if victim.proc is not None and victim.poll() is None:
                         with contextlib.suppress(ProcessLookupError):
                             os.killpg(victim.proc.pid, signal.SIGKILL)
+                    wall_s = time.time()
                     done = {"action": "kill", "process": a.process, "at_s": a.at_s,
-                            "wall_s": time.time(), "t_run_s": time.time() - outcome.run0_wall_s}
+                            "wall_s": wall_s, "t_run_s": wall_s - run0}
                     outcome.performed.append(done)
                     log.write(f"[experiment] killed the {a.process} (SIGKILL) at "
                               f"{done['t_run_s']:.3f} s\n")
