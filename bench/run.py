@@ -145,8 +145,12 @@ def bench_bus() -> dict[str, Any]:
         for name, argv in (("realtime_60s", ["slope", "--clock", "realtime", "--duration", "60"]),
                            ("lockstep_step_12s", ["step", "--clock", "lockstep"])):
             folder = Path(tmp) / name
+            steal0 = _steal_s()
             subprocess.run([exe, "experiment", *argv, "--transport", "zenoh", "--out",
                             str(folder)], check=True, capture_output=True, timeout=600)
+            steal1 = _steal_s()
+            if steal0 is not None and steal1 is not None:
+                out[f"{name}.host_steal_ms"] = (steal1 - steal0) * 1e3
             m = json.loads((folder / "metrics.json").read_text())
             timing = m["timing"]
             for key in ("ticks", "missed_periods", "x_realtime"):
@@ -156,19 +160,21 @@ def bench_bus() -> dict[str, Any]:
                 for q, v in (timing.get(key) or {}).items():
                     if v is not None:
                         out[f"{name}.{key}.{q}"] = v
-            # CPU of each process over its run loop, as a share of one core, and per
-            # period: the loop's own thread, and the rest (the bus's threads: Zenoh's)
-            ticks = timing["ticks"]
-            out[f"{name}.cpu_share.controller"] = timing["cpu_share"]
-            cpu_ms = {"controller": (timing["cpu_s"] * 1e3, timing["loop_cpu_s"] * 1e3)}
+            # CPU of each process over its run loop, as a share of one core: all of it,
+            # and its loop's own thread (the rest: the bus's threads, Zenoh's)
+            cpu_ms = {"controller": (timing["wall_s"] * 1e3, timing["cpu_s"] * 1e3,
+                                     timing["loop_cpu_s"] * 1e3)}
             for proc in ("emulator", "supervisor"):
                 stats = m.get(proc) or {}
                 if stats.get("wall_ms"):
-                    out[f"{name}.cpu_share.{proc}"] = stats["cpu_ms"] / stats["wall_ms"]
-                    cpu_ms[proc] = (stats["cpu_ms"], stats["loop_cpu_ms"])
-            for proc, (total, loop) in cpu_ms.items():
-                out[f"{name}.cpu_per_period_ms.{proc}.loop_thread"] = loop / ticks
-                out[f"{name}.cpu_per_period_ms.{proc}.other_threads"] = (total - loop) / ticks
+                    cpu_ms[proc] = (stats["wall_ms"], stats["cpu_ms"], stats["loop_cpu_ms"])
+            for proc, (wall, total, loop) in cpu_ms.items():
+                out[f"{name}.cpu_share.{proc}"] = total / wall
+                out[f"{name}.cpu_share.{proc}.loop_thread"] = loop / wall
+                if timing["clock"] == "lockstep":  # the loops span the run's periods
+                    out[f"{name}.cpu_per_period_ms.{proc}.loop_thread"] = loop / timing["ticks"]
+                    out[f"{name}.cpu_per_period_ms.{proc}.other_threads"] = (
+                        (total - loop) / timing["ticks"])
         log = Path(tmp) / "bus.log"
         subprocess.run([exe, "experiment", "slope", "--clock", "realtime", "--duration", "10",
                         "--transport", "zenoh", "--record", str(log), "--out",
@@ -352,8 +358,12 @@ def bench_platform(periods: int = 4000) -> dict[str, Any]:
 
     out: dict[str, Any] = {"periods": periods, "kernel": platform.release(),
                            "preemption": _preemption()}
+    steal0 = _steal_s()
     for k, v in cyclic().items():
         out[f"idle.{k}"] = v
+    steal1 = _steal_s()
+    if steal0 is not None and steal1 is not None:
+        out["idle.host_steal_ms"] = (steal1 - steal0) * 1e3
     exe = str(Path(sys.executable).parent / "twinrig")
     with tempfile.TemporaryDirectory() as tmp:
         load = subprocess.Popen([exe, "experiment", "slope", "--clock", "lockstep",
@@ -368,6 +378,18 @@ def bench_platform(periods: int = 4000) -> dict[str, Any]:
     for k, v in loaded.items():
         out[f"next_to_lockstep_run.{k}"] = v
     return out
+
+
+def _steal_s() -> float | None:
+    """CPU time the hypervisor gave other guests while this VM's vCPUs wanted to run
+    (``steal`` in /proc/stat, all CPUs, since boot); None where not reported. A
+    stolen vCPU stops every thread on it, SCHED_FIFO or not: late periods that no
+    process caused."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def _preemption() -> str:
