@@ -21,7 +21,6 @@ from controller.ffrls import identify, identify_with_deadzone, nrmse_fit_percent
 from emulator.daq import dac_code, dac_volts, position_from_counts
 from emulator.station import Station
 
-PERIOD_S = 0.005
 TICKS_PER_PERIOD = 5
 EXCITATIONS = ("step", "prbs")
 

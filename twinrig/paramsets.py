@@ -44,6 +44,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import cast
 
+from controller.ffrls import PAPER_PERIOD_S
 from controller.ladrc import LADRCParams, sync_input_gain
 from controller.law import LawParams
 from controller.mradic import UpdateMode
@@ -52,7 +53,7 @@ from controller.pid_sync import PIDSyncParams
 PARAM_SETS = ("tuned", "paper")
 PID_GAINS = ("set", "paper")
 MRADIC_UPDATES = ("set", "stepped", "continuous")
-PERIOD_S = 0.005
+PERIOD_S = PAPER_PERIOD_S  # the control period: the paper's (its models are discrete at it)
 TUNED_L_E = 10.0
 TUNED_W_O_FACTOR = 4.0
 TUNED_HOLD_BAND_V = 0.1

@@ -46,6 +46,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from bus import DBC_PATH
+from controller.ffrls import PAPER_PERIOD_S
 from twinrig.output import UserError, read_toml
 
 if TYPE_CHECKING:
@@ -60,7 +61,7 @@ INVERSES = ("adaptive", "fixed", "none")
 PID_GAINS = ("set", "paper")
 MRADIC_UPDATES = ("set", "stepped", "continuous")
 EXPERIMENT_TRANSPORTS = ("zenoh", "socketcan:<ifname>", "virtual")
-PERIOD_S = 0.005
+PERIOD_S = PAPER_PERIOD_S  # the control period: the paper's (its models are discrete at it)
 
 
 class ConfigError(UserError):

@@ -81,6 +81,7 @@ from bus.messages import (
     from_decoded,
 )
 from bus.transport import open_bus, send_all, send_now
+from controller.ffrls import PAPER_PERIOD_S
 from emulator import plc as eplc
 from emulator.station import Station, StationParams
 from twinrig.runtime.clock import GcWatch, Percentiles, PeriodicTimer, Stopwatch
@@ -93,7 +94,7 @@ if TYPE_CHECKING:
 TICKS_PER_PERIOD = 5
 NO_TICK = 0xFFFF
 HOLD_TICK = 0xFFFE  # the controller's 0 V hold before a supervised run
-PERIOD_S = 0.005
+PERIOD_S = PAPER_PERIOD_S  # the control period: the paper's (its models are discrete at it)
 #: Realtime: ticks run at one expiry after missed ones (plant time follows the
 #: wall clock through small hiccups; a long stall is not replayed).
 MAX_CATCH_UP_TICKS = 5
