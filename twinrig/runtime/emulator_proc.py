@@ -366,19 +366,20 @@ class EmulatorNode:
             self.log.write(f"emulator: send {', '.join(r.message_name for r in recs)}: {exc}\n")
 
     def _positions(self) -> list[AdcSample | AdcPressures]:
-        out: list[AdcSample | AdcPressures] = []
-        for axis in (1, 2):
-            s = self.station.read_adc(axis)
-            out.append(AdcSample(axis, s.pos_counts, s.ps_counts,
-                                 self._sample_cnt(axis), self.applied_tick_lo[axis - 1]))
-        return out
+        """ADC_AX1/2: displacement and supply pressure counts, as the DAQ holds them."""
+        return self._adc_frames(pressures=False)
 
     def _pressures(self) -> list[AdcSample | AdcPressures]:
+        """ADC_P_AX1/2: the two chamber pressures' counts."""
+        return self._adc_frames(pressures=True)
+
+    def _adc_frames(self, *, pressures: bool) -> list[AdcSample | AdcPressures]:
         out: list[AdcSample | AdcPressures] = []
         for axis in (1, 2):
             s = self.station.read_adc(axis)
-            out.append(AdcPressures(axis, s.p1_counts, s.p2_counts,
-                                    self._sample_cnt(axis), self.applied_tick_lo[axis - 1]))
+            frame = AdcPressures if pressures else AdcSample
+            a, b = (s.p1_counts, s.p2_counts) if pressures else (s.pos_counts, s.ps_counts)
+            out.append(frame(axis, a, b, self._sample_cnt(axis), self.applied_tick_lo[axis - 1]))
         return out
 
     def publish_samples(self) -> None:
