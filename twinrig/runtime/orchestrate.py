@@ -215,10 +215,22 @@ def transports(cfg: Config) -> tuple[str, str]:
         try:
             open_bus(kind).shutdown()
         except Exception as exc:
-            raise UserError(f"{kind}: {str(exc).splitlines()[0]} (on Linux: modprobe vcan; "
-                            f"ip link add dev vcan0 type vcan; ip link set up vcan0)") from None
+            raise UserError(socketcan_unavailable(kind, exc)) from None
         return kind, kind
     raise UserError(f"unknown experiment transport {kind!r}: zenoh, socketcan:<ifname>")
+
+
+def socketcan_unavailable(url: str, exc: BaseException) -> str:
+    """One line: why ``url`` (``socketcan:<ifname>``) cannot be opened, and what sets
+    that interface up (a vcan is created; a real CAN interface is brought up)."""
+    ifname = url.partition(":")[2]
+    reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    reason = reason.removeprefix(f"{url}: ")
+    if ifname.startswith("vcan"):
+        hint = f"modprobe vcan; ip link add dev {ifname} type vcan; ip link set up {ifname}"
+    else:
+        hint = f"ip link set {ifname} up type can bitrate 1000000"
+    return f"{url}: {reason} (on Linux: {hint})"
 
 
 def thetas(cfg: Config, out: Path, log: TextIO) -> tuple[Path, dict[str, Any] | None]:

@@ -121,3 +121,15 @@ def test_port_in_use_is_a_one_line_error(capsys: pytest.CaptureFixture[str]) -> 
     assert rc == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "cannot open the bus" in err
+
+
+@pytest.mark.parametrize(("url", "hint"), [
+    ("socketcan:vcan1", "modprobe vcan; ip link add dev vcan1 type vcan; ip link set up vcan1"),
+    ("socketcan:can0", "ip link set can0 up type can bitrate 1000000"),
+])
+def test_an_unavailable_socketcan_interface_says_how_to_set_it_up(url: str, hint: str) -> None:
+    from twinrig.runtime.orchestrate import socketcan_unavailable
+
+    # what bus.transport.open_bus raises: the URL, then the OS's reason
+    exc = OSError(f"{url}: No such device\nsecond line")
+    assert socketcan_unavailable(url, exc) == f"{url}: No such device (on Linux: {hint})"
