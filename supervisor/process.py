@@ -585,7 +585,8 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
             bus = open_bus(cfg.transport, faults=None if faults is None else faults.bus_config,
                            fault_clock=None if faults is None else faults.clock)
         except (can.CanError, ValueError) as exc:
-            raise UserError(f"cannot open the bus {cfg.transport!r}: {exc}") from None
+            where = "" if cfg.transport in str(exc) else f" {cfg.transport!r}"  # said once
+            raise UserError(f"cannot open the bus{where}: {exc}") from None
         log.info("supervisor: scan loop under %s", realtime_priority(cfg.rt_priority))
         gc_watch = GcWatch().start()  # no start-up heap scans inside a scan
         watch = Stopwatch()
