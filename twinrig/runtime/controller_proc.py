@@ -644,10 +644,15 @@ class Session:
                 done.add(fid)
 
     def heartbeat(self, state: str) -> None:
+        self.send(self.heartbeat_message(state))
+
+    def heartbeat_message(self, state: str) -> can.Message | None:
+        """The next heartbeat frame (``RUNNING`` reads ``FAULT`` while a fault is on)."""
         if self.fault_bits and state == "RUNNING":
             state = "FAULT"
-        self.send(self.io.heartbeat(state, self._alive, self.fault_bits))
+        msg = self.io.heartbeat(state, self._alive, self.fault_bits)
         self._alive += 1
+        return msg
 
     def run_started(self) -> None:
         """Period 0 is now: anchor the fault clock, tell the orchestrator."""
@@ -775,13 +780,19 @@ class Session:
         else:
             assert p1 is not None and p2 is not None
             v1, v2 = core.step(k, p1.value, p2.value, self.pressures())
-        frames = [f for f in (io.tick_message(k), *io.command_messages(v1, v2, k)) if f is not None]
+        frames = [io.tick_message(k), *io.command_messages(v1, v2, k)]
         sent = time.time()
         if k % 2 == 0:  # the status rides along (one burst)
-            status = io.status(cfg.controller.sync, float(core.cols["sync_error_m"][k]), k)
-            if status is not None:
-                frames.append(status)
-        self.send_all(frames)
+            frames.append(io.status(cfg.controller.sync, float(core.cols["sync_error_m"][k]), k))
+        # by elapsed periods, not k % 20: missed periods skip k values, and a
+        # heartbeat skipped with them is an e-stop at the supervisor
+        if k - self._hb_k >= HEARTBEAT_PERIODS or k == 0:  # in the same burst
+            self._hb_k = k
+            frames.append(self.heartbeat_message("RUNNING"))
+            d = core.deadzone_values()
+            if d is not None:
+                frames += [io.deadzone(1, d[:4]), io.deadzone(2, d[4:])]
+        self.send_all([f for f in frames if f is not None])
         self._sent_at[k & 0xFFFF] = sent
         done = time.monotonic()
         compute = done - started
@@ -796,15 +807,6 @@ class Session:
         cols["compute_s"][k] = compute
         cols["lateness_s"][k] = math.nan if lateness is None else lateness
         cols["sensor_age_s"][k] = math.nan if age is None else age
-        # by elapsed periods, not k % 20: missed periods skip k values, and a
-        # heartbeat skipped with them is an e-stop at the supervisor
-        if k - self._hb_k >= HEARTBEAT_PERIODS or k == 0:
-            self._hb_k = k
-            self.heartbeat("RUNNING")
-            d = core.deadzone_values()
-            if d is not None:
-                self.send(io.deadzone(1, d[:4]))
-                self.send(io.deadzone(2, d[4:]))
         self.last_tick = k
 
     def collect_round_trips(self) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import can
 import numpy as np
@@ -223,3 +224,48 @@ def test_realtime_commands_act_at_arrival_and_the_plant_keeps_pace(act: str) -> 
     # one tick per elapsed millisecond (catch-up bounded): early ticks are not extra ones
     assert node.stats.ticks <= round(elapsed * 1e3) + 3
     assert node.stats.ticks >= 0.5 * elapsed * 1e3
+
+
+class BurstBus(ListBus):
+    """Records single sends and bursts (``send_many``, as the Zenoh plugin has) apart."""
+
+    def __init__(self) -> None:
+        self.bursts: list[list[can.Message]] = []
+        super().__init__()
+
+    def send_many(self, msgs: list[can.Message]) -> None:
+        self.bursts.append(list(msgs))
+
+
+def test_the_heartbeat_and_dead_zone_frames_ride_in_the_period_burst(tmp_path: Path) -> None:
+    """Every 20 periods the controller's heartbeat and dead-zone estimates go in that
+    period's burst (one Zenoh message), not as three messages of their own."""
+    import io as text_io
+
+    from controller.ffrls import TABLE1_G1, TABLE1_G2
+    from twinrig.runtime.controller_proc import HEARTBEAT_PERIODS, Session
+
+    cfg = load_config(None, {"controller.clock": "lockstep", "controller.scenario": "step",
+                             "controller.theta1": list(TABLE1_G1),
+                             "controller.theta2": list(TABLE1_G2)})
+    bus = BurstBus()
+    s = Session(cfg, tmp_path, bus, text_io.StringIO())
+    codec = cfg.codec()
+    for axis in (1, 2):  # samples in the cache: a nominal run (no fault heartbeats)
+        s.io.handle(AdcSample(axis, 400, 3000, 0, NO_TICK).to_message(codec))
+        s.io.handle(AdcPressures(axis, 1500, 1500, 0, NO_TICK).to_message(codec))
+    n = 2 * HEARTBEAT_PERIODS + 1
+    for k in range(n):
+        s.period(k, 0.0, None)
+    assert s.fault_bits == 0
+    assert bus.sent == []  # nothing alone
+    assert len(bus.bursts) == n
+    for k, burst in enumerate(bus.bursts):
+        names = [codec.name_of(m.arbitration_id) for m in burst]
+        assert names[:3] == ["TICK", "DAC_CMD_AX1", "DAC_CMD_AX2"]
+        extra = ["HB_CONTROLLER", "CTRL_DZ_AX1", "CTRL_DZ_AX2"]
+        expected = (["CTRL_STATUS"] if k % 2 == 0 else []) + (
+            extra if k % HEARTBEAT_PERIODS == 0 else [])
+        assert names[3:] == expected, k
+    s.trace.close()
+    bus.shutdown()
