@@ -241,9 +241,9 @@ class EmulatorNode:
         burst: list[Frame] = [*self._positions(), *self._pressures()]
         if self.stats.periods % 2 == 0:
             burst.append(_plc_inputs(st.read_inputs(), st.ticks))
+        if self.stats.periods % 20 == 0:  # in the same burst: one Zenoh message
+            burst.append(self._heartbeat_frame())
         self._send_all(burst)
-        if self.stats.periods % 20 == 0:
-            self.heartbeat()
         send_now(self.bus)  # the answer goes out; the truth row while the controller works
         if truth is not None and self.trace is not None:
             self.trace.write(truth)
@@ -386,9 +386,12 @@ class EmulatorNode:
         self._send_all(self._positions() + self._pressures())
 
     def heartbeat(self) -> None:
+        self._send(self._heartbeat_frame())
+
+    def _heartbeat_frame(self) -> Heartbeat:
         fault = sum(1 << i for i in (0, 1) if self._timed_out[i])
-        self._send(Heartbeat(Process.EMULATOR, self.state, self._alive & 0xFF, fault))
         self._alive += 1
+        return Heartbeat(Process.EMULATOR, self.state, (self._alive - 1) & 0xFF, fault)
 
     def _truth_values(self, tick: int) -> tuple[float, ...] | None:
         if self.trace is None:

@@ -269,3 +269,25 @@ def test_the_heartbeat_and_dead_zone_frames_ride_in_the_period_burst(tmp_path: P
         assert names[3:] == expected, k
     s.trace.close()
     bus.shutdown()
+
+
+def test_the_emulator_heartbeat_rides_in_the_lockstep_answer() -> None:
+    """Lockstep: every 20th period's answer carries the emulator's heartbeat in its
+    burst; nothing goes out on its own."""
+    cfg = load_config(None, {"emulator.start_mm": 20.0, "emulator.clock": "lockstep"})
+    bus = BurstBus()
+    node = EmulatorNode(cfg, bus, cfg.codec())
+    codec = node.codec
+    for k in range(41):
+        for m in (Tick(k, 5000), DacCommand(1, 32768, k, k), DacCommand(2, 32768, k, k)):
+            node.handle(m.to_message(codec))
+        node.lockstep_advance()
+    assert bus.sent == []
+    assert len(bus.bursts) == 41
+    alive = []
+    for k, burst in enumerate(bus.bursts, 1):  # node.stats.periods counts from 1
+        hb = [f for f in map(lambda m: from_message(codec, m), burst) if isinstance(f, Heartbeat)]
+        assert len(hb) == (1 if k % 20 == 0 else 0), k
+        alive += [h.alive_cnt for h in hb]
+    assert alive == [0, 1]  # the alive counter steps once a heartbeat
+    bus.shutdown()
