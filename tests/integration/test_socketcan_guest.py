@@ -1198,13 +1198,13 @@ class Operator:
                 raise TimeoutError(f"heartbeat ages (emulator, controller) {ages}")
             await asyncio.sleep(0.05)
 
-    async def up_to_running(self) -> float:
+    async def up_to_running(self, profile: str = "step") -> float:
         """START through the sequence; returns when RUNNING was seen."""
         assert await self.call("Start") == "starting pumps"
         await self.wait("PRESSURISED", 15)
         assert await self.call("Start") == "enabling amplifiers"
         await self.wait("READY", 5)
-        assert await self.call("Start") == "running step"
+        assert await self.call("Start") == f"running {profile}"
         return await self.wait("RUNNING", 5)
 
 
@@ -1227,9 +1227,13 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
     1. START x3 -> RUNNING; kill -9 the controller: ESTOP with
        HEARTBEAT_CONTROLLER within the heartbeat timeout (+ a scan + slack);
        RESET is refused until a controller is back, then OFF.
-    2. START x3 -> RUNNING: the controller runs the step profile (the rods
+    2. START x3 -> RUNNING: the controller runs the sine profile (the rods
        move: the supervisor pressurised the rig); the profile ends -> READY;
-       STOP -> OFF.
+       STOP -> OFF. The sine stays within 50..150 mm: part 1's kill leaves
+       the rods wherever the guest's scheduling let them get (the step holds
+       0 mm for only 1 s), and a profile that starts at 0 mm (the step) would
+       then drive them into the min end switch, which the supervisor rightly
+       trips on (LIMIT_MIN_AXn, seen once under a fully loaded `make test`).
     """
     import asyncio
 
@@ -1242,11 +1246,12 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
     cfg = supervised_rig_config(tmp_path, port, events)
     ident = table1_ident(tmp_path)
 
-    def controller(name: str) -> Child:
+    def controller(name: str, scenario: str) -> Child:
         return Child(
             name,
             tmp_path,
-            f"controller --config {cfg} --ident {ident} --out {tmp_path / name}".split(),
+            f"controller --config {cfg} --ident {ident} --scenario {scenario} "
+            f"--out {tmp_path / name}".split(),
         )
 
     children: list[Child] = []
@@ -1254,7 +1259,7 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
         # all three at once: their start-ups (seconds each here) overlap
         emu = Child("emulator", tmp_path, f"emulator --config {cfg}".split())
         sup = Child("supervisor", tmp_path, f"supervisor --config {cfg}".split())
-        ctl1 = controller("controller1")
+        ctl1 = controller("controller1", "step")
         children += [emu, sup, ctl1]
         for child in children:
             child.wait_for("READY", lambda c=child: bool(c.lines("READY")), 90)
@@ -1292,7 +1297,7 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
                 assert await op.read("Alarms.Active") == ["HEARTBEAT_CONTROLLER"]
                 with pytest.raises(ua.uaerrors.BadInvalidState):
                     await op.call("Reset")  # the cause is still there
-                ctl2 = controller("controller2")
+                ctl2 = controller("controller2", "sine")
                 children.append(ctl2)
                 await asyncio.to_thread(
                     ctl2.wait_for, "READY", lambda: bool(ctl2.lines("READY")), 90
@@ -1302,7 +1307,8 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
                 await op.wait("OFF", 5)
 
                 # 2. the profile
-                result["running"] = await op.up_to_running()
+                assert await op.call("SelectProfile", "sine") == "profile sine"
+                result["running"] = await op.up_to_running("sine")
                 result["ready"] = await op.wait("READY", 40)
                 assert await op.call("Stop") == "stopping"
                 result["off"] = await op.wait("OFF", 10)
@@ -1350,7 +1356,7 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
     # scan of the timeout; the rest is the guest's scheduling (generous)
     low = GUEST_HEARTBEAT_TIMEOUT_S - 0.1 - GUEST_SCAN_S
     assert low < latency_s < GUEST_HEARTBEAT_TIMEOUT_S + GUEST_SCAN_S + 1.5
-    # the controller ran the step for the profile's 12 s (grid periods, run or missed)
-    assert t["ticks"] + t["missed_periods"] >= 0.9 * 12.0 / PERIOD_S, t
+    # the controller ran the sine for the profile's 20 s (grid periods, run or missed)
+    assert t["ticks"] + t["missed_periods"] >= 0.9 * 20.0 / PERIOD_S, t
     assert rise_m > 0.02, "the rods moved: the supervisor pressurised the rig"
-    assert 11.0 < result["ready"] - result["running"] < 14.0
+    assert 19.0 < result["ready"] - result["running"] < 22.0

@@ -172,7 +172,7 @@ EXPECTED_S = {
     "test_realtime_experiment_over_vcan_reports_its_timing": 27.0,
     "test_recorded_commands_replayed_by_canplayer_drive_the_emulator": 45.0,
     "test_cangen_noise_does_not_disturb_a_running_rig": 50.0,
-    "test_supervisor_sequence_and_heartbeat_loss_over_vcan": 85.0,
+    "test_supervisor_sequence_and_heartbeat_loss_over_vcan": 95.0,
     "tools": 20.0,
     "hung_guest": 6.0,
     "failing_command": 3.0,
