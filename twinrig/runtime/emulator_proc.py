@@ -390,8 +390,8 @@ class EmulatorNode:
 
     def _heartbeat_frame(self) -> Heartbeat:
         fault = sum(1 << i for i in (0, 1) if self._timed_out[i])
-        self._alive += 1
-        return Heartbeat(Process.EMULATOR, self.state, (self._alive - 1) & 0xFF, fault)
+        alive, self._alive = self._alive, self._alive + 1
+        return Heartbeat(Process.EMULATOR, self.state, alive & 0xFF, fault)
 
     def _truth_values(self, tick: int) -> tuple[float, ...] | None:
         if self.trace is None:
