@@ -1,4 +1,4 @@
-"""Timed plant faults (issue 5, "Fault and latency injection", "In the plant").
+"""Timed plant faults: sensor, valve, dead-zone, supply, pump, load and coupling faults.
 
 A fault is a frozen dataclass with the axis it hits (1, 2 or "both"), a start
 time and an optional end time (None = until the end of the run), in the run's
