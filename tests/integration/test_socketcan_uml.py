@@ -36,9 +36,11 @@ if str(ROOT) not in sys.path:  # the harness lives in tests/uml (not installed)
 from tests.uml.guest import (  # noqa: E402
     GuestError,
     GuestResult,
-    cache_dir,
+    cache_snapshot,
+    numba_cache_dir,
     run_in_guest,
     unavailable_reason,
+    warm_numba_cache,
 )
 from tests.uml.vcan import where  # noqa: E402
 
@@ -114,7 +116,7 @@ def parse_junit(path: Path) -> dict[str, list[Case]]:
 def run_group(group: str, run_dir: Path) -> GuestSuite:
     """One guest running pytest on some tests of the guest file."""
     junit = run_dir / "junit.xml"
-    numba = cache_dir() / "numba"  # kept between runs: the emulator's JIT code
+    numba = numba_cache_dir()  # filled on the host before the first guest starts
     env = {k: v for k, v in os.environ.items() if k.startswith("TWINRIG_SOCKETCAN_")}
     rel = GUEST_FILE.relative_to(ROOT)
     result = run_in_guest(
@@ -190,6 +192,14 @@ class Guests:
         self._skipped: dict[str, str] = {}
         suite_ok = where()[0] == "uml"
         no_runtime = runtime_missing() if suite_ok and set(jobs) & RUNTIME_GROUPS else None
+        #: The guests' numba cache, compiled here on the host first (a cold
+        #: compile inside a loaded guest outlasts the controller's ready wait),
+        #: and what it held before the guests ran: they should only read it.
+        self.numba_warm_s: float | None = None
+        self.numba_before: dict[str, tuple[int, int]] | None = None
+        if suite_ok and set(jobs) - set(HARNESS):
+            self.numba_warm_s = warm_numba_cache(numba_cache_dir())
+            self.numba_before = cache_snapshot(numba_cache_dir())
         for job in sorted(jobs, key=lambda j: -EXPECTED_S.get(j, 30.0)):
             run_dir = folder / job
             run_dir.mkdir()
@@ -282,6 +292,14 @@ def test_guest_runs_are_clean(
             f"wall {r.wall_s:.1f} s"
         )
         lines += [f"  {name}: {json.dumps(values)}" for name, values in suite.measurements.items()]
+    if guests.numba_before is not None:
+        lines.append(f"numba kernels compiled on the host in {guests.numba_warm_s:.1f} s")
+        after = cache_snapshot(numba_cache_dir())
+        changed = sorted(k for k in after if guests.numba_before.get(k) != after[k])
+        assert not changed, (
+            "the guests compiled numba kernels the host's warm-up did not (a cold compile "
+            f"in a guest can outlast a ready wait): {changed}"
+        )
     with capsys.disabled():
         print("\n" + "\n".join(lines))
 

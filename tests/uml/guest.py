@@ -142,6 +142,59 @@ def cache_dir() -> Path:
     return Path(base) / "twinrig" / "uml"
 
 
+def numba_cache_dir() -> Path:
+    """The guests' numba cache (mounted writable into each): the emulator's
+    compiled kernels, filled on the host by :func:`warm_numba_cache`."""
+    return cache_dir() / "numba"
+
+
+#: What compiles every numba kernel the emulator uses: one tick of the
+#: physics station (the same as the emulator process's own warm-up).
+_WARM_KERNELS = (
+    "from emulator.station import Station, StationParams\n"
+    "Station(StationParams(), plant='physics', seed=0, start_pos_m=(0.0, 0.0)).tick()\n"
+)
+
+
+def warm_numba_cache(folder: Path, timeout_s: float = 300.0) -> float:
+    """Compile the emulator's numba kernels on the host into ``folder`` (a
+    no-op when it is already complete) and return the seconds it took.
+
+    A cold compile inside a guest is an order of magnitude slower than on the
+    host (UML pays for every page fault), long enough to outlast a process's
+    readiness wait on a loaded machine. The guests see the host's files at
+    the same paths and run on the same CPU, so what the host compiled loads
+    in the guest as it is. Raises ``RuntimeError`` with the compiler's output
+    when the compile fails."""
+    folder.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-c", _WARM_KERNELS],
+        cwd=ROOT,
+        env={**os.environ, "NUMBA_CACHE_DIR": str(folder)},
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=False,
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(
+            f"compiling the emulator's numba kernels into {folder} failed "
+            f"(exit {proc.returncode}):\n{_tail(proc.stdout + proc.stderr)}"
+        )
+    return time.monotonic() - t0
+
+
+def cache_snapshot(folder: Path) -> dict[str, tuple[int, int]]:
+    """Every file below ``folder``: relative path -> (size, mtime in ns)."""
+    out = {}
+    for path in sorted(folder.rglob("*")):
+        if path.is_file():
+            st = path.stat()
+            out[str(path.relative_to(folder))] = (st.st_size, st.st_mtime_ns)
+    return out
+
+
 def xstate_shim() -> Path | None:
     """The compiled LD_PRELOAD shim (built once per source version), or
     ``None`` when there is no C compiler (the guest may then fail to start
