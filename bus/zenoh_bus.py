@@ -132,6 +132,11 @@ LINGER_S: Final = 0.0005
 CONNECT_RETRY_S: Final = 0.05
 #: Sends in a row followed by a ``recv`` within ``LINGER_S`` that turn batching back on.
 BATCH_AGAIN_AFTER: Final = 8
+#: Seconds :meth:`ZenohBus.shutdown` waits for Zenoh's session to close (the
+#: default of ``close_timeout``); past it the session is abandoned, with a warning.
+CLOSE_TIMEOUT_S: Final = 5.0
+#: Seconds shutdown waits for the batch flusher thread before that.
+FLUSHER_JOIN_S: Final = 1.0
 _HEADER = struct.Struct("<BdIBB")
 _EXTENDED, _REMOTE, _ERROR, _FD, _BRS, _ESI = (1 << i for i in range(6))
 _BUS_TOKEN = "_bus"
@@ -340,7 +345,8 @@ class ZenohBus(can.BusABC):
     :param rx_queue_size: receive queue bound; 0 = unbounded. When full the
         oldest frame is dropped and counted in :attr:`stats`.
     :param preserve_timestamps: keep the sender's timestamps.
-    :param close_timeout: seconds :meth:`shutdown` waits for Zenoh to close.
+    :param close_timeout: seconds :meth:`shutdown` waits for Zenoh to close;
+        :meth:`shutdown` returns within ``close_timeout + FLUSHER_JOIN_S``.
     :param batch: queue frames and send them as batches (module docstring);
         ``False``: one put per frame, at once.
     """
@@ -355,7 +361,7 @@ class ZenohBus(can.BusABC):
         mode: str = "peer",
         rx_queue_size: int = 0,
         preserve_timestamps: bool = False,
-        close_timeout: float = 5.0,
+        close_timeout: float = CLOSE_TIMEOUT_S,
         batch: bool = True,
         **kwargs: object,
     ) -> None:
@@ -540,7 +546,7 @@ class ZenohBus(can.BusABC):
         _LIVE.discard(self)
         if self._timer is not None and self._flusher is not None:
             self._timer.fire_now()  # the flusher sees _closing and ends
-            self._flusher.join(1.0)
+            self._flusher.join(FLUSHER_JOIN_S)
             if not self._flusher.is_alive():
                 self._timer.close()
         self._enqueue(_CLOSED)

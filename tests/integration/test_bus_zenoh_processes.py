@@ -13,13 +13,16 @@ from pathlib import Path
 import can
 import pytest
 
-from bus.zenoh_bus import ZenohBus
+from bus.zenoh_bus import CLOSE_TIMEOUT_S, FLUSHER_JOIN_S, ZenohBus
 from tests.integration.runtime_helpers import free_port
 
 pytestmark = pytest.mark.timeout(60)
 
 ROOT = Path(__file__).resolve().parents[2]
 STOP_ID = 0x7FF
+#: "Shutdown does not hang": the bus's own bound plus scheduling slack (quiet,
+#: a shutdown takes milliseconds; on a loaded machine Zenoh's close, seconds).
+SHUTDOWN_BOUND_S = CLOSE_TIMEOUT_S + FLUSHER_JOIN_S + 1.0
 
 # The other process: joins the channel, echoes every frame back until STOP_ID.
 ECHO = r"""
@@ -122,7 +125,7 @@ def test_thousand_frames_round_trip_between_processes(
     assert proc.wait(timeout=10) == 0
     word, count, close_s = line.split()
     assert word == "DONE" and int(count) == 1200
-    assert float(close_s) < 2.0, "child shutdown did not hang"
+    assert float(close_s) < SHUTDOWN_BOUND_S, "child shutdown did not hang"
 
 
 def test_child_killed_does_not_hang_the_survivor(
@@ -135,4 +138,4 @@ def test_child_killed_does_not_hang_the_survivor(
     assert bus.recv(timeout=0.2) is None
     t0 = time.monotonic()
     bus.shutdown()
-    assert time.monotonic() - t0 < 2.0
+    assert time.monotonic() - t0 < SHUTDOWN_BOUND_S

@@ -11,9 +11,21 @@ import can
 import pytest
 
 from bus import zenoh_bus
-from bus.zenoh_bus import ZenohBus, frame_key, pack_frame, unpack_frame
+from bus.zenoh_bus import (
+    CLOSE_TIMEOUT_S,
+    FLUSHER_JOIN_S,
+    ZenohBus,
+    frame_key,
+    pack_frame,
+    unpack_frame,
+)
 
 pytestmark = pytest.mark.timeout(30)
+
+#: "Shutdown does not hang": the bound the bus itself promises, plus scheduling
+#: slack. Quiet, a shutdown takes 5-50 ms; on a loaded machine Zenoh's own close
+#: has taken 2.5 s. How fast it is belongs in the bench, not here.
+SHUTDOWN_BOUND_S = CLOSE_TIMEOUT_S + FLUSHER_JOIN_S + 1.0
 
 Make = Callable[..., ZenohBus]
 
@@ -188,7 +200,7 @@ def test_shutdown_is_idempotent_fast_and_final(make_bus: Make, port: int) -> Non
     b.shutdown()  # frames still queued, subscriber still fed
     b.shutdown()
     a.shutdown()
-    assert time.monotonic() - t0 < 2.0
+    assert time.monotonic() - t0 < SHUTDOWN_BOUND_S
     with pytest.raises(can.CanOperationError):
         b.recv(timeout=0)
     with pytest.raises(can.CanOperationError):
@@ -231,7 +243,7 @@ def test_shutdown_while_peer_floods(make_bus: Make, port: int) -> None:
     time.sleep(0.2)
     t0 = time.monotonic()
     b.shutdown()
-    assert time.monotonic() - t0 < 2.0
+    assert time.monotonic() - t0 < SHUTDOWN_BOUND_S
     stop.set()
     t.join(timeout=2)
     a.shutdown()
