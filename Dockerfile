@@ -8,6 +8,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 
 WORKDIR /app
 COPY pyproject.toml README.md ./
+COPY paper ./paper
 COPY bus ./bus
 COPY controller ./controller
 COPY emulator ./emulator

@@ -71,8 +71,8 @@ def bench_controller(ticks: int = 20000) -> dict[str, Any]:
 
     import numpy as np
 
-    from controller.ffrls import TABLE1_G1, TABLE1_G2
     from controller.law import SyncLaw
+    from paper.arx import TABLE1_G1, TABLE1_G2
     from twinrig.paramsets import law_base
 
     law = SyncLaw(law_base("tuned", TABLE1_G1, TABLE1_G2))

@@ -19,14 +19,14 @@ inflates P in the unexcited directions ("covariance wind-up"); here P is
 symmetrised every step and rescaled whenever trace(P)/n exceeds ``p_max``
 so it cannot blow up.
 
-Table 1 of the paper, with a14 = +0.0761 (the printed -0.0761 puts a pole at
-z = 1.12; with + G1 has its integrator at z = 1 like G2), is provided as
-``TABLE1_G1`` and ``TABLE1_G2``.
+Table 1 of the paper (``TABLE1_G1``, ``TABLE1_G2``), the period and the ARX
+model's own helpers (``simulate_arx``, ``nrmse_fit_percent``,
+``velocity_gain``) live in :mod:`paper.arx`, which the emulator's ARX plant
+imports too.
 
 Batch helpers: ``identify`` (runs the recursion over a record and reports
-the NRMSE fit of the *simulated*, not one-step-predicted, model),
-``simulate_arx``, ``nrmse_fit_percent`` and a seeded PRBS generator whose
-levels stay outside the valve dead-zone.
+the NRMSE fit of the *simulated*, not one-step-predicted, model) and a
+seeded PRBS generator whose levels stay outside the valve dead-zone.
 
 Identification through the dead-zone. A 7 V step stays on the right branch
 of Eq. (20), where DZ is affine, so the 8-parameter ARX of a step is exact
@@ -50,15 +50,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from paper.arx import (
+    N_THETA,
+    ORDER,
+    Theta,
+    nrmse_fit_percent,
+    simulate_arx,
+)
+
 FloatArray = NDArray[np.float64]
-Theta = tuple[float, float, float, float, float, float, float, float]
-
-ORDER = 4
-N_THETA = 2 * ORDER
-
-TABLE1_G1: Theta = (-1.118, 0.1751, -0.1332, 0.0761, 4.437e-5, 1.81e-5, 1.099e-6, -6.873e-7)
-TABLE1_G2: Theta = (-1.003, 0.03041, -0.01021, -0.0172, 5.795e-5, 1.504e-6, -1.342e-5, 3.025e-5)
-PAPER_PERIOD_S = 0.005
 
 
 @dataclass(frozen=True)
@@ -156,60 +156,6 @@ class FFRLS:
         self.P = P
         self.n_updates += 1
         return err
-
-
-def simulate_arx(theta: ArrayLike, u: ArrayLike, y0: float = 0.0) -> FloatArray:
-    """Pure simulation of A(q) y = B(q) u from rest at y0 (u before k=0 is 0).
-
-    Uses only the model's own past outputs (not measured ones), so errors
-    accumulate: this is what the paper's Figure 4 "fit" compares against.
-    Returns y_hat with y_hat[0] = y0 and len(y_hat) == len(u).
-    """
-    th = np.asarray(theta, dtype=np.float64)
-    if th.shape != (N_THETA,):
-        raise ValueError(f"theta must have {N_THETA} entries, got shape {th.shape}")
-    uu = np.asarray(u, dtype=np.float64)
-    a = [float(x) for x in th[:ORDER]]
-    b = [float(x) for x in th[ORDER:]]
-    n = uu.shape[0]
-    # Deviation form: the rest state y0 is a steady state only for
-    # integrating models; for others start from deviation 0 around y0.
-    ys = [0.0] * ORDER
-    us = [0.0] * ORDER
-    out = np.empty(n, dtype=np.float64)
-    ul = uu.tolist()
-    for k in range(n):
-        yk = 0.0
-        for i in range(ORDER):
-            yk += -a[i] * ys[i] + b[i] * us[i]
-        out[k] = yk + y0
-        ys = [yk, *ys[:-1]]
-        us = [ul[k], *us[:-1]]
-    return out
-
-
-def velocity_gain(theta: tuple[float, ...], period_s: float = PAPER_PERIOD_S) -> float:
-    """Steady velocity per volt, (m/s)/V, of an integrating ARX model: B(1) / (T A'(1)).
-
-    A(q) = (1 - q) A'(q) with q = z^-1, so A'(1) = -(a1 + 2 a2 + 3 a3 + 4 a4).
-    """
-    a, b = theta[:4], theta[4:]
-    a_prime_1 = -(a[0] + 2.0 * a[1] + 3.0 * a[2] + 4.0 * a[3])
-    if a_prime_1 == 0.0:
-        raise ValueError(f"theta={theta} has a double integrator; no velocity gain")
-    return float(sum(b)) / (period_s * a_prime_1)
-
-
-def nrmse_fit_percent(y: ArrayLike, y_hat: ArrayLike) -> float:
-    """Fit = 100 (1 - ||y - y_hat|| / ||y - mean(y)||), in percent."""
-    yy = np.asarray(y, dtype=np.float64)
-    yh = np.asarray(y_hat, dtype=np.float64)
-    if yy.shape != yh.shape:
-        raise ValueError(f"y and y_hat shapes differ: {yy.shape} vs {yh.shape}")
-    den = float(np.linalg.norm(yy - yy.mean()))
-    if den == 0.0:
-        raise ValueError("y is constant; the NRMSE fit is undefined")
-    return 100.0 * (1.0 - float(np.linalg.norm(yy - yh)) / den)
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from controller.ffrls import velocity_gain
+from paper.arx import velocity_gain
 
 
 def sync_input_gain(theta1: tuple[float, ...], theta2: tuple[float, ...], period_s: float) -> float:

@@ -36,12 +36,12 @@ from dataclasses import dataclass, field, replace
 from typing import Literal
 
 from controller.deadzone_inverse import Delta, FixedInverse, FixedInverseParams, inverse
-from controller.ffrls import TABLE1_G1, TABLE1_G2, Theta, velocity_gain
 from controller.ladrc import LADRC, LADRCParams
 from controller.mradic import DELTA10, DELTA20, MRADIC, MRADICParams
 from controller.pi import PI, PIParams
 from controller.pid_sync import NoSync, PIDSync, PIDSyncParams, SyncController
 from controller.td import TDParams, TrackingDifferentiator
+from paper.arx import TABLE1_G1, TABLE1_G2, Theta, velocity_gain
 
 SyncMode = Literal["none", "pid", "ladrc"]
 InverseMode = Literal["adaptive", "fixed", "none"]

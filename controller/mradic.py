@@ -99,7 +99,7 @@ from typing import Literal
 import numpy as np
 
 from controller.deadzone_inverse import Delta, inverse, validate_delta
-from controller.ffrls import TABLE1_G1, Theta
+from paper.arx import TABLE1_G1, Theta
 
 UpdateMode = Literal["continuous", "stepped"]
 

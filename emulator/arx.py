@@ -26,13 +26,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from controller.ffrls import PAPER_PERIOD_S, TABLE1_G1, TABLE1_G2
 from emulator.params import DeadZone
 from emulator.valve import deadzone
+from paper.arx import PAPER_PERIOD_S, TABLE1_G1, TABLE1_G2
 
 SAMPLE_S = PAPER_PERIOD_S
 # One copy of Table 1 (with a14 = +0.0761) and of the ARX free-run simulation, in
-# controller.ffrls: the plant mode here and the identification there use the same.
+# paper.arx: the plant mode here and the controller's identification use the same.
 TABLE1 = {1: TABLE1_G1, 2: TABLE1_G2}
 IDENT_STEP_V = 7.0
 

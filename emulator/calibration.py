@@ -15,10 +15,10 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from controller.ffrls import velocity_gain
 from emulator.arx import IDENT_STEP_V, TABLE1
 from emulator.openloop import arx_fit_percent, mean_velocity_m_s, run_step
 from emulator.params import RigParams
+from paper.arx import velocity_gain
 
 
 def measured_velocity(params: RigParams, axis: int) -> float:

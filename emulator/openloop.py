@@ -10,10 +10,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.ffrls import nrmse_fit_percent, simulate_arx
 from emulator.arx import SAMPLE_S, TABLE1, ArxAxis
 from emulator.params import RigParams
 from emulator.rig import Rig
+from paper.arx import nrmse_fit_percent, simulate_arx
 
 PLANTS = ("physics", "arx")
 

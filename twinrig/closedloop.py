@@ -19,12 +19,12 @@ from typing import Any, cast
 
 import numpy as np
 
-from controller.ffrls import PAPER_PERIOD_S, Theta
 from controller.law import InverseMode, LawParams, SyncLaw, SyncMode
 from controller.metrics import error_metrics
 from controller.trajectories import Trajectory, by_name
 from emulator.daq import dac_code, position_from_counts
 from emulator.station import Station, StationParams
+from paper.arx import PAPER_PERIOD_S, Theta
 
 PERIOD_S = PAPER_PERIOD_S  # the control period: the paper's (its models are discrete at it)
 TICKS_PER_PERIOD = 5

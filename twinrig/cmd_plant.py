@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 
-from controller.ffrls import simulate_arx
 from emulator.arx import TABLE1
 from emulator.openloop import arx_fit_percent, mean_velocity_m_s, run_step
 from emulator.params import RigParams
+from paper.arx import simulate_arx
 from twinrig.output import prepare_dir, write_csv, write_json
 from twinrig.plots import plot_step
 

@@ -17,9 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from controller.deadzone_inverse import deadzone_delta
-from controller.ffrls import identify, identify_with_deadzone, nrmse_fit_percent, prbs, simulate_arx
+from controller.ffrls import identify, identify_with_deadzone, prbs
 from emulator.daq import dac_code, dac_volts, position_from_counts
 from emulator.station import Station
+from paper.arx import nrmse_fit_percent, simulate_arx
 
 TICKS_PER_PERIOD = 5
 EXCITATIONS = ("step", "prbs")

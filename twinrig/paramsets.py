@@ -44,11 +44,11 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import cast
 
-from controller.ffrls import PAPER_PERIOD_S
 from controller.ladrc import LADRCParams, sync_input_gain
 from controller.law import LawParams
 from controller.mradic import UpdateMode
 from controller.pid_sync import PIDSyncParams
+from paper.arx import PAPER_PERIOD_S
 
 PARAM_SETS = ("tuned", "paper")
 PID_GAINS = ("set", "paper")

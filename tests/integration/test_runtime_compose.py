@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import re
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -104,7 +105,9 @@ def test_each_twinrig_command_is_a_valid_invocation(compose: dict[str, Any]) -> 
 def test_dockerfile_builds_what_the_compose_file_runs() -> None:
     text = (ROOT / "Dockerfile").read_text()
     assert re.search(r"^FROM python:3\.11", text, re.M)
-    for folder in ("bus", "controller", "emulator", "twinrig", "config"):
+    packages = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "packages"]
+    for folder in {p.split(".")[0] for p in packages} | {"config"}:  # every installed package
         assert re.search(rf"^COPY {folder} ", text, re.M), folder
     assert "pip install" in text and "USER " in text
     cmd = re.search(r"^CMD (.*)$", text, re.M)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from controller.ffrls import TABLE1_G1, TABLE1_G2
+from paper.arx import TABLE1_G1, TABLE1_G2
 from tests.integration.runtime_helpers import alive, read_until, reaped, twinrig
 
 LAUNCHERS = pytest.mark.parametrize("launcher", ["exec", "fork"])

@@ -19,7 +19,7 @@ import pytest
 from bus.codec import Codec
 from bus.messages import DacCommand, Heartbeat, Process, ProcessState, from_decoded
 from bus.zenoh_bus import ZenohBus
-from controller.ffrls import TABLE1_G1, TABLE1_G2
+from paper.arx import TABLE1_G1, TABLE1_G2
 from tests.integration.runtime_helpers import free_port, read_until, reaped, twinrig
 from twinrig.output import read_csv
 

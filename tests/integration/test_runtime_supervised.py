@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.ffrls import TABLE1_G1, TABLE1_G2
+from paper.arx import TABLE1_G1, TABLE1_G2
 from tests.integration.runtime_helpers import reaped, twinrig
 from twinrig.faults.inject import read_events
 from twinrig.output import read_csv

@@ -60,7 +60,7 @@ from bus.messages import (  # noqa: E402
     from_decoded,
 )
 from bus.transport import open_bus, open_recorder  # noqa: E402
-from controller.ffrls import TABLE1_G1, TABLE1_G2  # noqa: E402
+from paper.arx import TABLE1_G1, TABLE1_G2  # noqa: E402
 from tests.integration.bus_traffic import traffic  # noqa: E402
 from tests.integration.runtime_helpers import free_port  # noqa: E402
 from tests.uml.guest import INSTALL_HINT, RESULTS_ENV  # noqa: E402

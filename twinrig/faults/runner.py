@@ -76,7 +76,7 @@ def base_config(sc: Scenario, transport: str, config: str | None,
 
 
 def default_thetas() -> tuple[tuple[float, ...], tuple[float, ...]]:
-    from controller.ffrls import TABLE1_G1, TABLE1_G2
+    from paper.arx import TABLE1_G1, TABLE1_G2
 
     return tuple(TABLE1_G1), tuple(TABLE1_G2)
 

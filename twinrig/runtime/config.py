@@ -46,7 +46,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from bus import DBC_PATH
-from controller.ffrls import PAPER_PERIOD_S
+from paper.arx import PAPER_PERIOD_S
 from twinrig.output import UserError, read_toml
 
 if TYPE_CHECKING:

@@ -81,9 +81,9 @@ from bus.messages import (
     from_decoded,
 )
 from bus.transport import open_bus, send_all, send_now
-from controller.ffrls import PAPER_PERIOD_S
 from emulator import plc as eplc
 from emulator.station import Station, StationParams
+from paper.arx import PAPER_PERIOD_S
 from twinrig.runtime.clock import GcWatch, Percentiles, PeriodicTimer, Stopwatch
 from twinrig.runtime.common import CsvStream
 from twinrig.runtime.config import Config

@@ -8,17 +8,8 @@ import numpy as np
 import pytest
 
 from controller.deadzone_inverse import deadzone, deadzone_delta
-from controller.ffrls import (
-    FFRLS,
-    TABLE1_G1,
-    TABLE1_G2,
-    FFRLSParams,
-    identify,
-    identify_with_deadzone,
-    nrmse_fit_percent,
-    prbs,
-    simulate_arx,
-)
+from controller.ffrls import FFRLS, FFRLSParams, identify, identify_with_deadzone, prbs
+from paper.arx import TABLE1_G1, TABLE1_G2, nrmse_fit_percent, simulate_arx
 
 ADC_LSB_M = 0.2 / 4096  # 12-bit ADC over the 200 mm stroke
 T_S = 0.005

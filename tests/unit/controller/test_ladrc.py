@@ -138,8 +138,8 @@ def test_params_validation_names_the_value(field: str, value: float) -> None:
 
 
 def test_sync_input_gain_of_table1() -> None:
-    from controller.ffrls import TABLE1_G1, TABLE1_G2
     from controller.ladrc import sync_input_gain
+    from paper.arx import TABLE1_G1, TABLE1_G2
 
     # ~0.1 m/s at 7 V per axis: 2 * 0.1/7 = 0.029 (m/s)/V.
     assert sync_input_gain(TABLE1_G1, TABLE1_G2, T_S) == pytest.approx(0.0292, abs=2e-4)

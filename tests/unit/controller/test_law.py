@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from controller.deadzone_inverse import deadzone, inverse
-from controller.ffrls import TABLE1_G1, TABLE1_G2, Theta
 from controller.law import LawParams, SyncLaw
 from controller.metrics import error_metrics
 from controller.mradic import DELTA10, DELTA20, MRADICParams
 from controller.trajectories import by_name
+from paper.arx import TABLE1_G1, TABLE1_G2, Theta
 
 T_S = 0.005
 SYNCS = ("none", "pid", "ladrc")

@@ -10,7 +10,6 @@ import pytest
 from scipy.signal import lfilter
 
 from controller.deadzone_inverse import Delta, breakpoints, deadzone
-from controller.ffrls import TABLE1_G1, TABLE1_G2, Theta
 from controller.mradic import (
     DELTA10,
     MRADIC,
@@ -20,6 +19,7 @@ from controller.mradic import (
     sigma_flow_norm,
 )
 from controller.pi import PI
+from paper.arx import TABLE1_G1, TABLE1_G2, Theta
 
 T_S = 0.005
 DZ_TRUE = (1.0, 2.8, 1.1, -3.0)  # axis-1 valve: m_r, b_r, m_l, b_l

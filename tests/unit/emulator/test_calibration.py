@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.ffrls import simulate_arx, velocity_gain
 from emulator.arx import TABLE1
 from emulator.calibration import calibrate_axis
 from emulator.openloop import arx_fit_percent, mean_velocity_m_s, run_step
 from emulator.params import RigParams
+from paper.arx import simulate_arx, velocity_gain
 
 
 def test_table1_a14_sign_gives_integrator() -> None:

@@ -242,7 +242,7 @@ def test_the_heartbeat_and_dead_zone_frames_ride_in_the_period_burst(tmp_path: P
     period's burst (one Zenoh message), not as three messages of their own."""
     import io as text_io
 
-    from controller.ffrls import TABLE1_G1, TABLE1_G2
+    from paper.arx import TABLE1_G1, TABLE1_G2
     from twinrig.runtime.controller_proc import HEARTBEAT_PERIODS, Session
 
     cfg = load_config(None, {"controller.clock": "lockstep", "controller.scenario": "step",
