@@ -283,7 +283,7 @@ def bench_paper_bus() -> dict[str, Any]:
     import sys
     import tempfile
 
-    from twinrig.runtime.config import PERIOD_S
+    from runtime.config import PERIOD_S
 
     out: dict[str, Any] = {"target_x_realtime": 20.0}
     # every core busy with run loops and nothing else: the most CPU a period may take
@@ -324,7 +324,7 @@ def bench_paper_bus() -> dict[str, Any]:
 
 _CYCLIC = r"""
 import json, sys
-from twinrig.runtime.clock import PeriodicTimer, realtime_priority
+from runtime.clock import PeriodicTimer, realtime_priority
 sched = realtime_priority(20)
 n = int(sys.argv[1])
 lat, missed = [], 0

@@ -82,6 +82,7 @@ from bus.messages import (
     SupervisorState,
     from_decoded,
 )
+from runtime.output import UserError, read_toml
 from supervisor.inputs import SupervisorInputs
 from supervisor.interlocks import ALARM_NAMES, InterlockParams
 from supervisor.opcua_server import OpcUaConfig, SupervisorOpcServer
@@ -94,7 +95,6 @@ from supervisor.state_machine import (
     SupervisorStateMachine,
 )
 from supervisor.telemetry import AxisTelemetry, Telemetry, TimingTelemetry
-from twinrig.output import UserError, read_toml
 
 if TYPE_CHECKING:
     from supervisor.station_link import StationLink
@@ -227,10 +227,10 @@ def _with_auto_profile(seq: SupervisorParams, auto: str) -> SupervisorParams:
 
 class EventWriter:
     """State changes and newly latched alarms as JSON lines, flushed per line
-    (:class:`twinrig.faults.inject.EventLog`, the processes' event log)."""
+    (:class:`runtime.faults.EventLog`, the processes' event log)."""
 
     def __init__(self, path: str) -> None:
-        from twinrig.faults.inject import EventLog
+        from runtime.faults import EventLog
 
         self._log = EventLog(Path(path), "supervisor")
         self._state: SupervisorState | None = None
@@ -567,13 +567,13 @@ def main(cfg: SupervisorProcessConfig, *, station: bool = False) -> int:
     if station:
         summary = asyncio.run(run(None))
     else:
-        from twinrig.faults.inject import load_for
-        from twinrig.runtime.clock import (
+        from runtime.clock import (
             GcWatch,
             Stopwatch,
             bus_thread_priority,
             realtime_priority,
         )
+        from runtime.faults import load_for
 
         # the PLC scan is a realtime loop too: next to SCHED_FIFO control loops a
         # normal-priority supervisor can go silent for seconds on a busy CPU

@@ -7,7 +7,7 @@ through ``submit``: they are queued and applied at the next scan, as a PLC
 reads its command bits once per cycle, and ``submit`` returns that scan's
 ``CommandResult``.
 
-Periods come from a ``twinrig.runtime.clock.PeriodicTimer`` (timerfd,
+Periods come from a ``runtime.clock.PeriodicTimer`` (timerfd,
 absolute CLOCK_MONOTONIC deadlines) registered with the loop; missed
 periods are counted from the expiration count and never caught up in a
 burst. ``speed`` scales the period for simulated plants: with a
@@ -23,9 +23,9 @@ import math
 from collections import deque
 from collections.abc import Awaitable, Callable, Sequence
 
+from runtime.clock import Expiry, PeriodicTimer
 from supervisor.state_machine import Command, CommandResult, SupervisorOutputs
 from supervisor.telemetry import TimingTelemetry
-from twinrig.runtime.clock import Expiry, PeriodicTimer
 
 ScanFn = Callable[[Sequence[Command]], SupervisorOutputs]
 OnScan = Callable[[SupervisorOutputs], Awaitable[None]]

@@ -6,13 +6,13 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from runtime.output import UserError
 from twinrig.argtypes import axis as _axis
 from twinrig.argtypes import bounded
 from twinrig.argtypes import duration as _duration
 from twinrig.argtypes import seed as _seed
 from twinrig.argtypes import start_mm as _start_mm
 from twinrig.argtypes import volts as _volts
-from twinrig.output import UserError
 
 
 def _jobs(text: str) -> int:
@@ -92,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "seconds (the table is then not the paper's experiment)")
     pap.add_argument("--seed", type=_seed, default=0)
     pap.add_argument("--out", default="out/paper")
-    from twinrig.runtime.common import LAUNCHERS
+    from runtime.common import LAUNCHERS
 
     pap.add_argument("--launcher", choices=LAUNCHERS, default="fork",
                      help="with a bus transport: each run's processes are forked from a warm "
@@ -199,9 +199,9 @@ def _simulate(args: argparse.Namespace) -> int:
 def _paper(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from runtime.common import RuntimeFailure
     from twinrig.experiments import run_paper, run_paper_bus
     from twinrig.report import print_tables
-    from twinrig.runtime.common import RuntimeFailure
 
     sets = ("tuned", "paper") if args.params == "both" else (args.params,)
     if args.transport == "inprocess":

@@ -9,8 +9,8 @@ from emulator.arx import TABLE1
 from emulator.openloop import arx_fit_percent, mean_velocity_m_s, run_step
 from emulator.params import RigParams
 from paper.arx import simulate_arx
-from twinrig.output import prepare_dir, write_csv, write_json
-from twinrig.plots import plot_step
+from runtime.output import prepare_dir, write_csv, write_json
+from runtime.plots import plot_step
 
 
 def run(args: argparse.Namespace) -> int:

@@ -21,10 +21,10 @@ from typing import Any
 from controller.metrics import reduction_percent
 from emulator.params import RigParams
 from emulator.valve import deadzone
-from twinrig import plots
+from runtime import plots
+from runtime.output import prepare_dir, read_csv, write_csv, write_json
 from twinrig.closedloop import RunResult, RunSpec, run
 from twinrig.identification import Identified, identify_axis
-from twinrig.output import prepare_dir, read_csv, write_csv, write_json
 from twinrig.paramsets import PARAM_SETS, law_base, law_variant
 
 # Paper Section 5.3: LADRC-SC reductions against PID-SC, % (M_e, mu_e, sigma_e).
@@ -340,7 +340,7 @@ def _run_length_s(pr: PaperRun, duration_s: float | None) -> float:
 def _bus_config(pr: PaperRun, plant: str, seed: int, transport: str, clock: str,
                 th1: tuple[float, ...], th2: tuple[float, ...],
                 duration_s: float | None) -> Any:
-    from twinrig.runtime.config import load_config
+    from runtime.config import load_config
 
     return load_config(None, {
         "bus.transport": transport,

@@ -20,8 +20,8 @@ import pytest
 from bus.codec import Codec
 from bus.replay import ReplayError, group_answers
 from paper.arx import TABLE1_G1, TABLE1_G2
+from runtime.output import read_csv
 from tests.integration.runtime_helpers import ROOT, free_port, read_until, reaped, twinrig
-from twinrig.output import read_csv
 
 LAW = ("v1_v", "v2_v", "y1_m", "y2_m", "sync_error_m", "u_e_v", "d1_mr", "d2_ml")
 

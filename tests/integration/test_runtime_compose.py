@@ -15,8 +15,8 @@ from typing import Any
 
 import pytest
 
+from runtime.config import load_config
 from twinrig.cli import build_parser
-from twinrig.runtime.config import load_config
 
 pytestmark = pytest.mark.timeout(30)
 ROOT = Path(__file__).resolve().parents[2]
@@ -105,9 +105,9 @@ def test_each_twinrig_command_is_a_valid_invocation(compose: dict[str, Any]) -> 
 def test_dockerfile_builds_what_the_compose_file_runs() -> None:
     text = (ROOT / "Dockerfile").read_text()
     assert re.search(r"^FROM python:3\.11", text, re.M)
-    packages = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
-        "packages"]
-    for folder in {p.split(".")[0] for p in packages} | {"config"}:  # every installed package
+    find = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "packages"]["find"]
+    for folder in {p.rstrip("*") for p in find["include"]} | {"config"}:  # every package
         assert re.search(rf"^COPY {folder} ", text, re.M), folder
     assert "pip install" in text and "USER " in text
     cmd = re.search(r"^CMD (.*)$", text, re.M)

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from runtime.output import read_csv
 from twinrig.closedloop import RunResult, RunSpec, run
 from twinrig.experiments import identify_both
-from twinrig.output import read_csv
 from twinrig.paramsets import law_variant
 
 ROOT = Path(__file__).resolve().parents[2]

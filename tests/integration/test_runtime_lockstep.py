@@ -20,12 +20,12 @@ from typing import Any
 import numpy as np
 import pytest
 
+from runtime.config import load_config
+from runtime.output import read_csv
 from twinrig.closedloop import RunResult, RunSpec, run
 from twinrig.experiments import identify_both
-from twinrig.output import read_csv
 from twinrig.paramsets import law_base
 from twinrig.runtime import controller_proc, emulator_proc
-from twinrig.runtime.config import load_config
 from twinrig.runtime.orchestrate import INPROCESS_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[2]

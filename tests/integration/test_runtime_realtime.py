@@ -20,8 +20,8 @@ from bus.codec import Codec
 from bus.messages import DacCommand, Heartbeat, Process, ProcessState, from_decoded
 from bus.zenoh_bus import ZenohBus
 from paper.arx import TABLE1_G1, TABLE1_G2
+from runtime.output import read_csv
 from tests.integration.runtime_helpers import free_port, read_until, reaped, twinrig
-from twinrig.output import read_csv
 
 STATS = ("p50", "p99", "max")
 

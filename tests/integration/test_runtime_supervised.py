@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from paper.arx import TABLE1_G1, TABLE1_G2
+from runtime.faults import read_events
+from runtime.output import read_csv
 from tests.integration.runtime_helpers import reaped, twinrig
-from twinrig.faults.inject import read_events
-from twinrig.output import read_csv
 from twinrig.runtime.runconfig import dumps
 
 SEQUENCE = ["OFF", "PUMP_STARTING", "PRESSURISED", "READY", "RUNNING", "STOPPING", "OFF"]

@@ -475,7 +475,7 @@ def test_lockstep_experiment_over_vcan_equals_simulate(runtime: None, tmp_path: 
     import numpy as np
 
     from controller.metrics import error_metrics
-    from twinrig.output import read_csv
+    from runtime.output import read_csv
     from twinrig.runtime.orchestrate import INPROCESS_COLUMNS
 
     ref_dir, exp_dir = tmp_path / "simulate", tmp_path / "experiment"
@@ -848,7 +848,7 @@ def test_recorded_commands_replayed_by_canplayer_drive_the_emulator(
     inputs, period by period -- must equal the run's exactly."""
     import numpy as np
 
-    from twinrig.output import read_csv
+    from runtime.output import read_csv
 
     need_tools("canplayer")
     log = tmp_path / "run.log"
@@ -1239,7 +1239,7 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
 
     import numpy as np
 
-    from twinrig.output import read_csv
+    from runtime.output import read_csv
 
     events = tmp_path / "events.jsonl"
     port = free_port()

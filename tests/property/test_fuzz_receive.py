@@ -47,8 +47,8 @@ from hypothesis import strategies as st
 from bus.codec import DEFAULT_DBC_PATH, Codec, CodecStats
 from bus.messages import AdcSample, DacCommand, Heartbeat, PlcInputs, Process, ProcessState
 from emulator.daq import dac_volts
+from runtime.config import Config, load_config
 from supervisor.process import BusSupervisor, SupervisorProcessConfig
-from twinrig.runtime.config import Config, load_config
 from twinrig.runtime.controller_proc import ControllerIO, Session
 from twinrig.runtime.emulator_proc import EmulatorNode
 

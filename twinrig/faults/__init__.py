@@ -3,7 +3,7 @@
 - :mod:`twinrig.faults.spec`: the scenario file (TOML): the run, timed fault
   events (bus, plant, process) and the expected outcomes; validated with
   one-line errors.
-- :mod:`twinrig.faults.inject`: what a process does with its part of a
+- :mod:`runtime.faults`: what a process does with its part of a
   scenario (the ``[faults]`` table of the run's config): its bus wrapped in
   :class:`bus.faults.FaultyBus` on the run's clock, the plant faults of
   :mod:`emulator.plant_faults`, a stalled loop, and an event log (JSON lines,

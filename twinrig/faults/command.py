@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from twinrig.output import UserError
+from runtime.output import UserError
 
 
 def add_command(sub: Any) -> None:

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from runtime.output import write_json
 from twinrig.faults.runner import ScenarioResult
-from twinrig.output import write_json
 
 WIDTHS = (26, 40, 44, 12, 4)
 

@@ -25,12 +25,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from twinrig.faults.inject import read_events
+from runtime.common import RuntimeFailure
+from runtime.config import Config, load_config
+from runtime.faults import read_events
+from runtime.output import prepare_dir, read_csv, write_json
 from twinrig.faults.measure import Outcome, RunRecord, evaluate
 from twinrig.faults.spec import Scenario
-from twinrig.output import prepare_dir, read_csv, write_json
-from twinrig.runtime.common import RuntimeFailure
-from twinrig.runtime.config import Config, load_config
 
 STALE = ("metrics.json", "trace.csv", "emulator_trace.csv", "run.png", "deadzone.png",
          "fault_report.json", "events_emulator.jsonl", "events_controller.jsonl",

@@ -70,7 +70,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from twinrig.output import UserError, read_toml
+from runtime.output import UserError, read_toml
 
 BUS_KINDS: Mapping[str, tuple[str, ...]] = {
     "drop": ("p",),

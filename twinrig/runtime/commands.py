@@ -2,7 +2,7 @@
 
 Options left out (``None``) keep the config file's value (or the default);
 given options override it. Errors: bad config, bad transport, a port in use
--> :class:`~twinrig.output.UserError` (one line, exit 2); a run that cannot
+-> :class:`~runtime.output.UserError` (one line, exit 2); a run that cannot
 go on (peer lost, child crashed) -> one line, exit 1.
 """
 
@@ -12,10 +12,8 @@ import argparse
 import sys
 from typing import Any
 
-from twinrig.argtypes import seed
-from twinrig.output import UserError
-from twinrig.runtime.common import LAUNCHERS, RuntimeFailure
-from twinrig.runtime.config import (
+from runtime.common import LAUNCHERS, RuntimeFailure
+from runtime.config import (
     CLOCKS,
     INVERSES,
     MRADIC_UPDATES,
@@ -27,6 +25,8 @@ from twinrig.runtime.config import (
     Config,
     load_config,
 )
+from runtime.output import UserError
+from twinrig.argtypes import seed
 
 COMMANDS = ("emulator", "controller", "experiment")
 

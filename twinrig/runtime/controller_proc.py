@@ -17,7 +17,7 @@ Clocks:
   the two processes go. A lost answer is asked for again (TICK k resent
   after 0.5 s); none within ``timing.lockstep_timeout_s`` ends the run.
   A plain loop: there is nothing to wait on but the bus.
-- ``realtime``: asyncio; a timerfd (:mod:`twinrig.runtime.clock`) expires on
+- ``realtime``: asyncio; a timerfd (:mod:`runtime.clock`) expires on
   the absolute 5 ms grid and its reader callback runs the period: drain the
   receive queue into the latest-value cache (positions with their arrival
   time: the sample age at use is reported), law, send. Missed periods come
@@ -50,7 +50,7 @@ CONTROLLER_FAULT interlock), and again every 100 ms while it lasts; the
 event log (fault injection runs) says when. The law's output is clamped to
 +-10 V (and the DAC code to its range) whatever happens.
 
-Fault injection (a ``[faults]`` table, :mod:`twinrig.faults.inject`): the bus
+Fault injection (a ``[faults]`` table, :mod:`runtime.faults`): the bus
 is wrapped in :class:`bus.faults.FaultyBus` on the run clock (period 0 =
 0 s: virtual in lockstep, monotonic in realtime); a stall blocks the loop for
 its milliseconds at its time (realtime); ``RUN controller wall_s=...`` on
@@ -87,15 +87,15 @@ from bus.transport import open_bus, send_all, send_now
 from bus.zenoh_bus import ZenohBus
 from controller.law import SyncLaw
 from controller.trajectories import by_name
+from runtime.clock import GcWatch, Percentiles, PeriodicTimer, Stopwatch
+from runtime.common import CsvStream, RuntimeFailure
+from runtime.config import Config
+from runtime.output import UserError, prepare_dir, write_json
 from twinrig.closedloop import RunSpec, law_params, summarise
-from twinrig.output import UserError, prepare_dir, write_json
 from twinrig.paramsets import law_variant
-from twinrig.runtime.clock import GcWatch, Percentiles, PeriodicTimer, Stopwatch
-from twinrig.runtime.common import CsvStream, RuntimeFailure
-from twinrig.runtime.config import Config
 
 if TYPE_CHECKING:
-    from twinrig.faults.inject import ProcessFaults
+    from runtime.faults import ProcessFaults
 
 NO_TICK = 0xFFFF
 HOLD_TICK = 0xFFFE  # command tick of the 0 V hold before a supervised run
@@ -1006,7 +1006,7 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
                         "in the config, pass --ident FILE, or identify first (--identify-axis)")
     out_dir = prepare_dir(c.out)
     stop = stop or threading.Event()
-    from twinrig.faults.inject import load_for
+    from runtime.faults import load_for
 
     holder: list[Session] = []
     lockstep = c.clock == "lockstep"
@@ -1014,7 +1014,7 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
                       (lambda: holder[0].virtual_t if holder else 0.0) if lockstep
                       else time.monotonic)
     if not lockstep:
-        from twinrig.runtime.clock import bus_thread_priority
+        from runtime.clock import bus_thread_priority
 
         bus_thread_priority(cfg.timing.rt_priority)
     # CanInitializationError: the CLI's one-line user error
@@ -1022,7 +1022,7 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
                    fault_clock=None if faults is None else faults.clock)
     scheduler = "SCHED_OTHER"
     if not lockstep:  # this thread: above the bus library's threads (bus_thread_priority)
-        from twinrig.runtime.clock import realtime_priority
+        from runtime.clock import realtime_priority
 
         scheduler = realtime_priority(cfg.timing.rt_priority)
         log.write(f"controller: realtime loop under {scheduler}\n")
@@ -1096,7 +1096,7 @@ def _signals(handler: Callable[[], None]) -> None:
 
 
 def _plot(s: Session, m: dict[str, Any]) -> None:
-    from twinrig import plots
+    from runtime import plots
 
     cols = s.core.cols
     done = ~np.isnan(cols["tick"])

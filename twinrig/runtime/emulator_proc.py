@@ -43,7 +43,7 @@ the instant the period's commands were applied (the columns the in-process
 loop records next to its measurements).
 
 Fault injection (a ``[faults]`` table in the config, written by `twinrig
-faults`; :mod:`twinrig.faults.inject`): the bus is wrapped in
+faults`; :mod:`runtime.faults`): the bus is wrapped in
 :class:`bus.faults.FaultyBus`; run time is anchored at the first command of
 the scenario (its tick k is run time k * 5 ms; station time in lockstep, the
 monotonic clock in realtime); plant faults (:mod:`emulator.plant_faults`) are
@@ -82,14 +82,15 @@ from bus.messages import (
 )
 from bus.transport import open_bus, send_all, send_now
 from emulator import plc as eplc
+from emulator.plant_faults import PlantFaultSchedule
 from emulator.station import Station, StationParams
 from paper.arx import PAPER_PERIOD_S
-from twinrig.runtime.clock import GcWatch, Percentiles, PeriodicTimer, Stopwatch
-from twinrig.runtime.common import CsvStream
-from twinrig.runtime.config import Config
+from runtime.clock import GcWatch, Percentiles, PeriodicTimer, Stopwatch
+from runtime.common import CsvStream
+from runtime.config import Config
 
 if TYPE_CHECKING:
-    from twinrig.faults.inject import ProcessFaults
+    from runtime.faults import ProcessFaults
 
 TICKS_PER_PERIOD = 5
 NO_TICK = 0xFFFF
@@ -504,7 +505,7 @@ def serve_replay(cfg: Config, stop: threading.Event, *, ready: threading.Event |
                  out: TextIO = sys.stdout, log: TextIO = sys.stderr) -> EmulatorStats:
     """``--replay``: answer each TICK from the recording (:mod:`bus.replay`)."""
     from bus.replay import ReplayError, load_recorded_plant
-    from twinrig.output import UserError
+    from runtime.output import UserError
 
     codec = cfg.codec()
     try:
@@ -575,23 +576,23 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
     """Open the bus, run the emulator until ``stop``, close everything."""
     if cfg.emulator.replay:
         return serve_replay(cfg, stop, ready=ready, out=out, log=log)
-    from twinrig.faults.inject import load_for
+    from runtime.faults import load_for
 
     codec = cfg.codec()
     station_clock: list[Station] = []
     lockstep = cfg.emulator.clock == "lockstep"
     if not lockstep:
-        from twinrig.runtime.clock import bus_thread_priority
+        from runtime.clock import bus_thread_priority
 
         bus_thread_priority(cfg.timing.rt_priority)
     # lockstep: run time is station time (virtual); realtime: the monotonic clock
     faults = load_for("emulator", cfg.source, cfg.bus.dbc,
                       (lambda: station_clock[0].t_s if station_clock else 0.0) if lockstep
-                      else time.monotonic)
+                      else time.monotonic, plant=PlantFaultSchedule.from_mapping)
     bus = open_bus(cfg.emulator.transport, faults=None if faults is None else faults.bus_config,
                    fault_clock=None if faults is None else faults.clock)
     if not lockstep:  # this thread: above the bus library's threads (bus_thread_priority)
-        from twinrig.runtime.clock import realtime_priority
+        from runtime.clock import realtime_priority
 
         log.write(f"emulator: realtime loop under {realtime_priority(cfg.timing.rt_priority)}\n")
     node = EmulatorNode(cfg, bus, codec, log, faults)

@@ -37,7 +37,7 @@ import threading
 from collections.abc import Sequence
 from typing import IO, Any
 
-from twinrig.runtime.common import LAUNCHERS
+from runtime.common import LAUNCHERS
 
 log = logging.getLogger(__name__)
 PR_SET_PDEATHSIG = 1

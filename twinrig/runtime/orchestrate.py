@@ -62,10 +62,10 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
 
-from twinrig.output import UserError, prepare_dir, read_csv, write_json
+from runtime.common import RuntimeFailure
+from runtime.config import Config
+from runtime.output import UserError, prepare_dir, read_csv, write_json
 from twinrig.runtime import launch
-from twinrig.runtime.common import RuntimeFailure
-from twinrig.runtime.config import Config
 from twinrig.runtime.launch import ForkedChild
 
 INPROCESS_COLUMNS = (
@@ -408,7 +408,7 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
             signal.signal(sig, h)
     m = collect(cfg, out_dir, ident, stats)
     if supervisor:
-        from twinrig.faults.inject import read_events
+        from runtime.faults import read_events
 
         states = [ev["state"] for ev in read_events(out_dir / "events_supervisor.jsonl")]
         m["supervisor"] = {"states": [s for i, s in enumerate(states)
@@ -707,7 +707,7 @@ def collect(cfg: Config, out: Path, ident: dict[str, Any] | None,
         return m
     trace = read_csv(out / "trace.csv", PLOT_COLUMNS + (DEADZONE_COLUMNS if adaptive else ()))
     if len(trace["t_s"]) > 1:
-        from twinrig import plots
+        from runtime import plots
 
         plots.plot_run(trace, f"{c.scenario}, {c.sync}, {c.clock} over {m['transport']}, "
                        f"{c.params}", out / "run.png")

@@ -16,7 +16,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from twinrig.runtime.config import Config, load_config
+from runtime.config import Config, load_config
 
 
 def _scalar(v: Any) -> str:

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from runtime.output import read_csv
 from twinrig.cli import main
-from twinrig.output import read_csv
 
 
 def test_plant_json_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

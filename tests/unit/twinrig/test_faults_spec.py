@@ -32,7 +32,8 @@ from bus.faults import (
     Silence,
 )
 from emulator.plant_faults import PlantFaultSchedule
-from twinrig.faults.inject import (
+from runtime.config import load_config
+from runtime.faults import (
     PROCESS_SEED,
     EventLog,
     ProcessFaults,
@@ -42,6 +43,7 @@ from twinrig.faults.inject import (
     read_events,
     rule_for,
 )
+from runtime.output import UserError, read_csv, write_csv
 from twinrig.faults.measure import RunRecord, check_expectation, evaluate
 from twinrig.faults.runner import cut_short_metrics
 from twinrig.faults.spec import (
@@ -54,8 +56,6 @@ from twinrig.faults.spec import (
     load_scenario,
     parse_scenario,
 )
-from twinrig.output import UserError, read_csv, write_csv
-from twinrig.runtime.config import load_config
 from twinrig.runtime.controller_proc import TRACE_COLUMNS
 
 REPO = Path(__file__).resolve().parents[3]
@@ -684,7 +684,10 @@ def test_load_for_gives_each_process_its_own_part(
     tmp_path: Path, mixed_spec: dict[str, Any]
 ) -> None:
     cfg = write_faults_config(tmp_path, mixed_spec)
-    parts = {p: load_for(p, str(cfg), clock_source=FakeTime()) for p in PROCESS_SEED}
+    # the emulator passes the plant-fault factory (as its process does); the others do not
+    parts = {p: load_for(p, str(cfg), clock_source=FakeTime(),
+                         plant=PlantFaultSchedule.from_mapping if p == "emulator" else None)
+             for p in PROCESS_SEED}
     try:
         ctl, emu, sup = parts["controller"], parts["emulator"], parts["supervisor"]
         assert ctl is not None and emu is not None and sup is not None
@@ -733,7 +736,7 @@ def test_load_for_without_bus_rules_or_plant(tmp_path: Path) -> None:
         )
     )
     cfg = write_faults_config(tmp_path, sc.to_process_spec())
-    emu = load_for("emulator", str(cfg))
+    emu = load_for("emulator", str(cfg), plant=PlantFaultSchedule.from_mapping)
     assert emu is not None
     try:
         assert emu.bus_config is None  # no wrapper for a process without rules

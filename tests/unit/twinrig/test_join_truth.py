@@ -10,8 +10,8 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from twinrig.output import read_csv, write_csv
-from twinrig.runtime.common import CsvStream
+from runtime.common import CsvStream
+from runtime.output import read_csv, write_csv
 from twinrig.runtime.orchestrate import INPROCESS_COLUMNS, TRUTH_JOIN, join_truth
 
 CONTROLLER = (*[c for c in INPROCESS_COLUMNS if c not in TRUTH_JOIN], "tick", "stale",

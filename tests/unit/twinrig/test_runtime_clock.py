@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from twinrig.runtime.clock import Percentiles, PeriodicTimer, timerfd_available
+from runtime.clock import Percentiles, PeriodicTimer, timerfd_available
 
 pytestmark = [pytest.mark.timeout(30),
               pytest.mark.skipif(not timerfd_available(), reason="no timerfd (not Linux)")]
@@ -92,7 +92,7 @@ def test_percentiles(values: list[float], p50: float | None, p99: float | None,
 def test_gc_watch_freezes_the_start_up_heap_and_times_collections() -> None:
     import gc
 
-    from twinrig.runtime.clock import GcWatch
+    from runtime.clock import GcWatch
 
     junk = [[i] for i in range(50_000)]  # a start-up heap
     w = GcWatch().start()
@@ -118,7 +118,7 @@ def test_stopwatch_tells_its_thread_from_the_others() -> None:
     the stopwatch (a report splits the run loop from the bus's threads with it)."""
     import threading
 
-    from twinrig.runtime.clock import Stopwatch
+    from runtime.clock import Stopwatch
 
     def burn(seconds: float) -> None:
         start = time.thread_time()

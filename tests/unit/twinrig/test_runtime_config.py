@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from runtime.config import ConfigError, load_config
 from twinrig.cli import main
-from twinrig.runtime.config import ConfigError, load_config
 
 ROOT = Path(__file__).resolve().parents[3]
 

@@ -12,7 +12,7 @@ import pytest
 from bus.messages import AdcPressures, AdcSample, DacCommand, Heartbeat, Tick, from_message
 from emulator.daq import dac_code, position_from_counts
 from emulator.station import Station, StationParams
-from twinrig.runtime.config import load_config
+from runtime.config import load_config
 from twinrig.runtime.controller_proc import NO_TICK, ControllerIO
 from twinrig.runtime.emulator_proc import EmulatorNode
 

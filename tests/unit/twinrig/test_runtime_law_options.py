@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
+from runtime.config import ConfigError, load_config
 from twinrig.cli import build_parser, main
-from twinrig.runtime.config import ConfigError, load_config
 from twinrig.runtime.orchestrate import child_argv
 
 

@@ -14,7 +14,9 @@ controller``, ``twinrig supervisor``) calls :func:`load_for` with its name:
   names resolved to ids), for ``open_bus(url, faults=..., fault_clock=clock)``;
 - ``clock``: a :class:`RunClock`, -inf until the process knows where the run's
   period 0 is (:meth:`RunClock.anchor`), then run seconds;
-- ``plant``: the emulator's :class:`emulator.plant_faults.PlantFaultSchedule`;
+- ``plant``: the emulator's plant faults, built by the ``plant`` factory the
+  emulator passes (:meth:`emulator.plant_faults.PlantFaultSchedule.from_mapping`:
+  this package knows no plant);
 - ``stalls``: the controller's blocked-loop events;
 - ``events``: an :class:`EventLog`.
 
@@ -158,8 +160,10 @@ def faults_table(source: str) -> Mapping[str, Any] | None:
 
 
 def load_for(process: str, source: str, dbc: str | None = None,
-             clock_source: Callable[[], float] = time.monotonic) -> ProcessFaults | None:
-    """``process``'s part of the run's faults, from the config file ``source``."""
+             clock_source: Callable[[], float] = time.monotonic,
+             plant: Callable[[list[Any], int], Any] | None = None) -> ProcessFaults | None:
+    """``process``'s part of the run's faults, from the config file ``source``;
+    ``plant(entries, seed)`` builds the plant faults (the emulator's)."""
     table = faults_table(source)
     if table is None:
         return None
@@ -171,10 +175,8 @@ def load_for(process: str, source: str, dbc: str | None = None,
     rules = [rule_for(b, dbc) for b in spec.get("bus", []) if b["process"] == process]
     pf = ProcessFaults(process, clock,
                        bus_config=FaultConfig(seed=seed, rules=tuple(rules)) if rules else None)
-    if process == "emulator" and spec.get("plant"):
-        from emulator.plant_faults import PlantFaultSchedule
-
-        pf.plant = PlantFaultSchedule.from_mapping(spec["plant"], seed=seed)
+    if plant is not None and spec.get("plant"):
+        pf.plant = plant(spec["plant"], seed)
     if process == "controller":
         pf.stalls = [Stall(float(s["at_s"]), float(s["ms"])) for s in spec.get("stall", [])]
     events_dir = base / str(table.get("events_dir", "."))

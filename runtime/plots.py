@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Protocol
 
 import matplotlib
 
@@ -11,10 +12,25 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from emulator.openloop import StepTrace
+
+class StepRecord(Protocol):
+    """An open-loop step's trace (``emulator.openloop.StepTrace`` is one), SI units."""
+
+    @property
+    def p1_pa(self) -> np.ndarray: ...
+    @property
+    def p2_pa(self) -> np.ndarray: ...
+    @property
+    def pos_m(self) -> np.ndarray: ...
+    @property
+    def ps_pa(self) -> np.ndarray: ...
+    @property
+    def t_s(self) -> np.ndarray: ...
+    @property
+    def vel_m_s(self) -> np.ndarray: ...
 
 
-def plot_step(trace: StepTrace, arx_pos_m: np.ndarray, title: str, path: Path) -> Path:
+def plot_step(trace: StepRecord, arx_pos_m: np.ndarray, title: str, path: Path) -> Path:
     fig, axs = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
     axs[0].plot(trace.t_s, trace.pos_m * 1e3, label="emulated rig")
     axs[0].plot(trace.t_s, arx_pos_m * 1e3, "--", label="Table 1 ARX model")

@@ -29,7 +29,7 @@ and in the controller process alike):
 The result is a frozen :class:`Config` tree passed down to the processes; no
 module keeps mutable defaults. Every mistake (unknown table or key, wrong
 type, value out of its set, a signal the DBC does not have) raises
-:class:`ConfigError`, a :class:`~twinrig.output.UserError`: the CLI prints
+:class:`ConfigError`, a :class:`~runtime.output.UserError`: the CLI prints
 it on one line and exits 2. Command-line options override the file
 (``overrides`` maps ``"section.key"`` to a value; ``None`` means "not given").
 
@@ -47,7 +47,7 @@ from typing import TYPE_CHECKING, Any
 
 from bus import DBC_PATH
 from paper.arx import PAPER_PERIOD_S
-from twinrig.output import UserError, read_toml
+from runtime.output import UserError, read_toml
 
 if TYPE_CHECKING:
     from bus.codec import Codec
@@ -228,7 +228,7 @@ class Config:
 
 
 #: Tables of the same deployment file read elsewhere (`twinrig supervisor`; the fault
-#: injection of a `twinrig faults` run, twinrig.faults.inject).
+#: injection of a `twinrig faults` run, runtime.faults).
 _FOREIGN_TABLES = ("supervisor", "faults")
 
 _SECTIONS: Mapping[str, type] = {"bus": BusConfig, "emulator": EmulatorConfig,
