@@ -7,9 +7,10 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     NUMBA_CACHE_DIR=/tmp/numba
 
 WORKDIR /app
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md LICENSE ./
 COPY paper ./paper
 COPY bus ./bus
+COPY runtime ./runtime
 COPY controller ./controller
 COPY emulator ./emulator
 COPY supervisor ./supervisor

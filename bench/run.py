@@ -11,12 +11,34 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import platform
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+import can
+import numpy as np
+
+from bus.codec import Codec
+from bus.load import DEFAULT_BITRATE, compute_bus_load, measured_load
+from bus.zenoh_bus import ZenohBus
+from controller.law import SyncLaw
+from controller.paramsets import law_base
+from emulator.daq import dac_code
+from emulator.rig import Rig
+from emulator.station import Station
+from paper.arx import TABLE1_G1, TABLE1_G2
+from runtime.config import PERIOD_S
+from twinrig.closedloop import RunSpec, run
+from twinrig.identification import identify_axis
+from twinrig.orchestration.children import free_port
 
 
 def _best_cpu(fn: Callable[[], None], repeats: int = 3) -> float:
@@ -29,10 +51,6 @@ def _best_cpu(fn: Callable[[], None], repeats: int = 3) -> float:
 
 
 def bench_physics(sim_s: float = 10.0) -> dict[str, Any]:
-    from emulator.daq import dac_code
-    from emulator.rig import Rig
-    from emulator.station import Station
-
     rig = Rig(start_pos_m=(0.1, 0.1))
     rig.advance(1e-3)  # load the compiled code outside the timing
 
@@ -67,13 +85,7 @@ def bench_physics(sim_s: float = 10.0) -> dict[str, Any]:
 
 def bench_controller(ticks: int = 20000) -> dict[str, Any]:
     """Compute time of one law.step (both axes' PI + MRADIC, LADRC, TD), per tick."""
-    import math
 
-    import numpy as np
-
-    from controller.law import SyncLaw
-    from paper.arx import TABLE1_G1, TABLE1_G2
-    from twinrig.paramsets import law_base
 
     law = SyncLaw(law_base("tuned", TABLE1_G1, TABLE1_G2))
     rng = np.random.default_rng(0)
@@ -99,9 +111,6 @@ def bench_controller(ticks: int = 20000) -> dict[str, Any]:
 
 def bench_paper_suite() -> dict[str, Any]:
     """The in-process Section 5 runs (identification + 8 runs per parameter set), CPU time."""
-    from twinrig.closedloop import RunSpec, run
-    from twinrig.identification import identify_axis
-    from twinrig.paramsets import law_base
 
     t0 = time.process_time()
     th1, th2 = identify_axis(1, "physics").theta, identify_axis(2, "physics").theta
@@ -130,14 +139,7 @@ def bench_bus() -> dict[str, Any]:
     """All three processes over Zenoh, realtime for 60 s (a 30 s slope, then holding
     its end; the supervisor sequences the rig): timing, CPU per process; the bus load
     of a recorded 10 s realtime run; a lockstep step run."""
-    import json
-    import subprocess
-    import sys
-    import tempfile
 
-    import can
-
-    from bus.load import DEFAULT_BITRATE, compute_bus_load, measured_load
 
     exe = str(Path(sys.executable).parent / "twinrig")
     out: dict[str, Any] = {}
@@ -196,7 +198,6 @@ def bench_bus() -> dict[str, Any]:
 
 def _frame_id(name: str) -> int:
     """The frame id of message ``name`` in the DBC."""
-    from bus.codec import Codec
 
     return int(Codec().frame_id(name))
 
@@ -225,14 +226,7 @@ def bench_zenoh_bursts(periods: int = 2000, burst: int = 4) -> dict[str, Any]:
     """The lockstep pattern on the Zenoh plugin alone, between two processes: a burst
     of ``burst`` frames each way per period, one frame-by-frame (``batch=False``,
     a put each) and batched (one put per burst, sent at the recv)."""
-    import statistics
-    import subprocess
-    import sys
 
-    import can
-
-    from bus.zenoh_bus import ZenohBus
-    from twinrig.runtime.orchestrate import free_port
 
     out: dict[str, Any] = {"burst_frames": burst, "periods": periods}
     for batch in (False, True):
@@ -279,11 +273,6 @@ def bench_paper_bus() -> dict[str, Any]:
     included, two at a time): wall clock against simulated time, start-up included;
     each run's processes forked from the warm fork server (the default), then as
     fresh interpreters (``--launcher exec``) for comparison."""
-    import subprocess
-    import sys
-    import tempfile
-
-    from runtime.config import PERIOD_S
 
     out: dict[str, Any] = {"target_x_realtime": 20.0}
     # every core busy with run loops and nothing else: the most CPU a period may take
@@ -347,9 +336,6 @@ def bench_platform(periods: int = 4000) -> dict[str, Any]:
     measured against this floor: a rig's loop cannot be later than the platform
     wakes it, and on a kernel without forced preemption (``PREEMPT_NONE``, a
     VM's shared vCPUs) that is often over a millisecond."""
-    import subprocess
-    import sys
-    import tempfile
 
     def cyclic() -> dict[str, Any]:
         got = subprocess.run([sys.executable, "-c", _CYCLIC, str(periods)], check=True,

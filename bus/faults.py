@@ -75,7 +75,7 @@ from typing import Literal
 import can
 from can.typechecking import CanFilters
 
-from bus.transport import send_all, send_now
+from bus.send import send_all, send_now
 
 Direction = Literal["recv", "send", "both"]
 _DIRECTIONS = ("recv", "send", "both")
@@ -315,7 +315,7 @@ class FaultyBus(can.BusABC):
 
     def flush(self) -> None:
         """Send what is due now, and have ``inner`` publish what it queues
-        (:func:`bus.transport.send_now`)."""
+        (:func:`bus.send.send_now`)."""
         self._flush_send()
         send_now(self.inner)
 

@@ -27,6 +27,11 @@ from bus.codec import Codec, Decoded, SignalValue
 
 Axis = Literal[1, 2]
 
+#: ``TICK_LO`` of a sample that reflects no command yet (and of the initial sample).
+NO_TICK = 0xFFFF
+#: ``TICK_LO`` of the controller's 0 V hold before a supervised run.
+HOLD_TICK = 0xFFFE
+
 
 class ProcessState(IntEnum):
     """HB_EMULATOR / HB_CONTROLLER ``STATE``."""

@@ -32,19 +32,17 @@ from __future__ import annotations
 import re
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
-from typing import TYPE_CHECKING, Any, Self
+from typing import Any, Self
 
 import can
 from can.io.generic import MessageWriter
 
+from bus.faults import FaultConfig, FaultyBus
 from bus.zenoh_bus import DEFAULT_CHANNEL
-
-if TYPE_CHECKING:
-    from bus.faults import FaultConfig
 
 VALID_FORMS = (
     "zenoh",
@@ -131,31 +129,7 @@ def open_bus(url: str, *, faults: FaultConfig | None = None,
         raise can.CanInitializationError(f"{url}: {exc.strerror or exc}") from exc
     if faults is None:
         return bus
-    from bus.faults import FaultyBus
-
     return FaultyBus(bus, faults, clock=fault_clock or time.monotonic)
-
-
-def send_now(bus: can.BusABC) -> None:
-    """Publish what ``bus`` holds back now (the Zenoh plugin queues a burst until
-    the next ``recv``): a node that works between its sends and its wait for the
-    answer calls this first, so the peer works at the same time. A no-op for
-    buses that send at once (SocketCAN, virtual)."""
-    flush = getattr(bus, "flush", None)
-    if callable(flush):
-        flush()
-
-
-def send_all(bus: can.BusABC, msgs: Sequence[can.Message]) -> None:
-    """Send ``msgs`` in order, as one burst where the transport has one (the
-    Zenoh plugin's ``send_many``: one message on the wire instead of one per
-    frame), else frame by frame. Raises what ``send`` raises."""
-    many = getattr(bus, "send_many", None)
-    if callable(many) and len(msgs) > 1:
-        many(msgs)
-        return
-    for msg in msgs:
-        bus.send(msg)
 
 
 # --------------------------------------------------------------------------- recording

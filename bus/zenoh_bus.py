@@ -511,7 +511,7 @@ class ZenohBus(can.BusABC):
 
     def send_many(self, msgs: Sequence[can.Message]) -> None:
         """Send ``msgs`` in order as one Zenoh message (after anything queued),
-        on ``batch=False`` buses too: an explicit burst (bus.transport.send_all)."""
+        on ``batch=False`` buses too: an explicit burst (bus.send.send_all)."""
         items = [self._prepare(m) for m in msgs]
         with self._tx_lock:
             self._tx.extend(items)

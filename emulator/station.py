@@ -22,7 +22,7 @@ import numpy as np
 
 from emulator.daq import AdcSample, AxisDaq, DaqParams, dac_volts
 from emulator.params import RigParams
-from emulator.plc import AxisReading, Plc, PlcInputs, PlcOutputs, PlcParams
+from emulator.plc import AxisReading, Plc, PlcInputs, PlcOutputs, PlcParams, all_on
 from emulator.valve import Amplifier
 
 if TYPE_CHECKING:
@@ -62,10 +62,11 @@ class Station:
             raise ValueError(f"plant must be one of {PLANTS}, got {plant!r}")
         self.params = params or StationParams()
         self.plant = plant
-        # imported here: the physics loads numba, which a controller-side import of
-        # StationParams (twinrig.closedloop.RunSpec) should not pay for
+        # imported here: the physics loads numba (~0.2 s), which the arx plant and
+        # a controller-side import of StationParams (twinrig.closedloop.RunSpec)
+        # should not pay for
         if plant == "physics":
-            from emulator.rig import Rig as rig_cls
+            from emulator.rig import Rig as rig_cls  # numba, see above
         else:
             from emulator.arx_rig import ArxRig as rig_cls  # type: ignore[assignment]
         self.rig: Rig | ArxRig = rig_cls(
@@ -88,7 +89,6 @@ class Station:
         self.t_s = 0.0
         self.ticks = 0
         if pressurised:
-            from emulator.plc import all_on
 
             self.plc.write_outputs(all_on())
         self._scan_plc()

@@ -29,9 +29,11 @@ Two ways to wait, the same timer:
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import ctypes
 import ctypes.util
 import errno
+import gc
 import math
 import os
 import struct
@@ -203,24 +205,6 @@ class PeriodicTimer:
         self.close()
 
 
-class Percentiles:
-    """Running sample of a duration, summarised as p50 / p99 / max (seconds)."""
-
-    def __init__(self) -> None:
-        self.values: list[float] = []
-
-    def add(self, v: float) -> None:
-        self.values.append(v)
-
-    def summary(self) -> dict[str, float | None]:
-        if not self.values:
-            return {"p50": None, "p99": None, "max": None}
-        s = sorted(self.values)
-        n = len(s)
-        return {"p50": s[(n - 1) // 2] if n % 2 else 0.5 * (s[n // 2 - 1] + s[n // 2]),
-                "p99": s[min(n - 1, math.ceil(0.99 * n) - 1)], "max": s[-1]}
-
-
 class Stopwatch:
     """Wall time and this process's CPU (every thread: ``time.process_time``)
     since it was made: what a run loop took, and of how much of a core; and the
@@ -261,8 +245,6 @@ class GcWatch:
         self._on = False
 
     def start(self) -> GcWatch:
-        import gc
-
         gc.collect()
         gc.freeze()
         if not self._on:
@@ -271,16 +253,12 @@ class GcWatch:
         return self
 
     def stop(self) -> None:
-        import gc
-
         if self._on:
             gc.callbacks.remove(self._callback)
             self._on = False
             gc.unfreeze()  # a later run in this process freezes its own heap
 
     def _callback(self, phase: str, info: dict[str, int]) -> None:
-        import time
-
         if phase == "start":
             self._t0 = time.perf_counter()
             return
@@ -299,8 +277,6 @@ def bus_thread_priority(priority: int) -> None:
     """Before a bus is opened: its library's receive/send threads (which inherit
     the opening thread's policy) run SCHED_FIFO at ``priority // 2`` (above a
     loaded host's normal processes, below the control loops); no-op if refused."""
-    import contextlib
-    import os
 
     if priority <= 1:
         return
@@ -314,7 +290,6 @@ def realtime_priority(priority: int) -> str:
     report (e.g. ``"SCHED_FIFO 20"`` or ``"SCHED_OTHER (SCHED_FIFO refused: ...)"``).
     A loop that sleeps on a timerfd between periods yields the CPU at every period,
     and the kernel's RT throttling (``sched_rt_runtime_us``) bounds it anyway."""
-    import os
 
     if priority <= 0:
         return "SCHED_OTHER"

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
-#: How the orchestrator starts a child (twinrig.runtime.launch): a fresh interpreter,
+#: How the orchestrator starts a child (twinrig.orchestration.launch): a fresh interpreter,
 #: or forked from a warm fork server.
 LAUNCHERS = ("exec", "fork")
 

@@ -14,7 +14,7 @@ Layout (every table and key optional; see ``config/local.toml``)::
     [supervisor] `twinrig supervisor`'s own table (skipped here, checked there)
 
 The law's comparison variants (what `twinrig paper` compares besides the
-parameter sets; ``twinrig.paramsets.law_variant`` applies them, in-process
+parameter sets; ``controller.paramsets.law_variant`` applies them, in-process
 and in the controller process alike):
 
 - ``pid_gains``: ``"set"`` (the parameter set's PID-SC gains) or ``"paper"``
@@ -46,20 +46,24 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from bus import DBC_PATH
+from bus.codec import Codec
+from bus.transport import parse_bus_url
 from paper.arx import PAPER_PERIOD_S
+from paper.names import (
+    INVERSES,
+    MRADIC_UPDATES,
+    PARAM_SETS,
+    PID_GAINS,
+    PLANTS,
+    SCENARIOS,
+    SYNCS,
+)
 from runtime.output import UserError, read_toml
 
 if TYPE_CHECKING:
     from bus.codec import Codec
 
 CLOCKS = ("lockstep", "realtime")
-PLANTS = ("physics", "arx")
-SCENARIOS = ("sine", "step", "slope")
-SYNCS = ("none", "pid", "ladrc")
-PARAM_SETS = ("tuned", "paper")
-INVERSES = ("adaptive", "fixed", "none")
-PID_GAINS = ("set", "paper")
-MRADIC_UPDATES = ("set", "stepped", "continuous")
 EXPERIMENT_TRANSPORTS = ("zenoh", "socketcan:<ifname>", "virtual")
 PERIOD_S = PAPER_PERIOD_S  # the control period: the paper's (its models are discrete at it)
 
@@ -109,7 +113,7 @@ class EmulatorConfig:
     """Truth trace CSV (one row per applied command period); empty: none."""
     replay: str = ""
     """A lockstep recording (.log/.blf) to answer from instead of the physics
-    (bus.replay: the recorded plant, for controller regression runs)."""
+    (emulator.process.replay: the recorded plant, for controller regression runs)."""
 
 
 @dataclass(frozen=True)
@@ -222,7 +226,6 @@ class Config:
     source: str = "defaults"
 
     def codec(self) -> Codec:
-        from bus.codec import Codec
 
         return Codec(self.bus.dbc)
 
@@ -398,7 +401,6 @@ def validate(cfg: Config) -> None:
 
 
 def _check_transport(src: str, section: str, url: str) -> None:
-    from bus.transport import parse_bus_url
 
     try:
         parse_bus_url(url)

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from bus.codec import Codec
 from bus.faults import (
     BurstLoss,
     Corrupt,
@@ -187,7 +188,6 @@ def load_for(process: str, source: str, dbc: str | None = None,
 
 def rule_for(b: Mapping[str, Any], dbc: str | None = None) -> FaultRule:
     """One bus fault of the spec as a :mod:`bus.faults` rule."""
-    from bus.codec import Codec
 
     ids: frozenset[int] | None = None
     if b.get("ids"):

@@ -3,7 +3,7 @@
 * ``supervisor.state_machine``: the pure sequence, stepped once per PLC scan.
 * ``supervisor.interlocks``: named interlocks, latched alarms and their reset rules.
 * ``supervisor.inputs``: the input image one scan latches.
-* ``supervisor.station_link``: the supervisor around an in-process ``emulator.station.Station``.
+* ``twinrig.station_link``: the supervisor around an in-process ``emulator.station.Station``.
 * ``supervisor.opcua_server``: the OPC UA server (asyncua) operators use.
 """
 

@@ -5,7 +5,7 @@ latches its process image (emulator.plc does the same on the other side):
 
 * ``di``: the PLC's digital inputs, ``bus.messages.PlcInputs`` (PLC_DI).
   The supervisor uses the bus records as its I/O types throughout because it
-  only ever sees the PLC through the bus; ``supervisor.station_link`` maps
+  only ever sees the PLC through the bus; ``twinrig.station_link`` maps
   them to and from ``emulator.plc`` exactly as the emulator process does.
 * ``supply_pa``: supply pressure per axis from the ADC (PS_COUNTS of
   ADC_AXn scaled by the DBC), ``None`` while no sample has arrived.

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
+from typing import Any
+
+from paper.names import MRADIC_UPDATES, PID_GAINS
 
 
 def axis(text: str) -> int:
@@ -43,3 +46,66 @@ def seed(text: str) -> int:
     if not 0 <= v < 2**32:
         raise argparse.ArgumentTypeError(f"seed must be within 0..2^32-1, got {v}")
     return v
+
+
+def jobs(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 1 <= n <= 64:
+        raise argparse.ArgumentTypeError(f"jobs must be within 1..64, got {n}")
+    return n
+
+
+def port(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"port must be an integer, got {text!r}") from None
+    if not 1 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be within 1..65535, got {v}")
+    return v
+
+
+def number(lo: float, hi: float, what: str) -> Callable[[str], float]:
+    """An argparse type: a float within lo..hi, named ``what`` in the error."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{what} must be within {lo:g}..{hi:g}, got {v:g}")
+        return v
+
+    return parse
+
+
+def hold_band(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"hold band must be within [0, 1) V, got {v:g}")
+    return v
+
+
+def law_options(p: argparse.ArgumentParser) -> None:
+    """The law's comparison variants (config [controller], paramsets.law_variant)."""
+    p.add_argument("--pid-gains", choices=PID_GAINS, default=None,
+                   help="PID-SC gains: the parameter set's (set) or the paper's kps = 80, "
+                        "kis = 5 (paper)")
+    p.add_argument("--mradic-update", choices=MRADIC_UPDATES, default=None,
+                   help="adaptive law update: the set's, stepped or continuous")
+    p.add_argument("--hold-band", type=hold_band, default=None, metavar="V",
+                   help="hold band on the inverse's input, V in [0, 1) (default: the set's)")
+
+
+def law_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """Config overrides of :func:`law_options` (None: keep the config's)."""
+    return {"controller.pid_gains": args.pid_gains,
+            "controller.mradic_update": args.mradic_update,
+            "controller.hold_band_v": args.hold_band}

@@ -1,9 +1,17 @@
-"""The closed loop in one process: controller law against the emulated station, DAQ in the loop.
+"""The closed loop in one process: the controller process's core against the
+emulator process's core, joined by an in-process bus side; no bus, no clock.
 
-Every 5 ms period: read the held ADC counts of both axes (what the PCI-1710
-delivers), convert to metres on the controller side, run the law, write the
-valve commands as DAC codes (PCI-1723), then advance the station five 1 ms
-I/O ticks. No bus, no clock: as fast as the CPU allows.
+The same per-period code as the processes over a bus, so a lockstep run over
+Zenoh or SocketCAN is this run bit for bit by construction. Every 5 ms period
+k, as the lockstep controller does it:
+
+1. read the samples answering period k-1 (the initial sample for k = 0): the
+   held ADC counts of both axes (what the PCI-1710 delivers), in metres and
+   pascals on the controller side;
+2. :meth:`ControllerCore.step`: the law, the reference, the row;
+3. the valve commands as DAC codes (PCI-1723) and TICK k go to
+   :class:`EmulatorCore`, which writes them, runs the station's five 1 ms
+   I/O ticks and answers with the new samples (and the truth row).
 
 The caller passes the identified models (twinrig.experiments identifies each
 axis first: FFRLS on the paper's 7 V step, through the same DAQ); the MRADIC
@@ -12,52 +20,44 @@ reference model and filter are built from them, as in the paper.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
-from typing import Any, cast
+from dataclasses import dataclass, field
+from functools import cache
+from typing import Any
 
 import numpy as np
 
-from controller.law import InverseMode, LawParams, SyncLaw, SyncMode
-from controller.metrics import error_metrics
-from controller.trajectories import Trajectory, by_name
-from emulator.daq import dac_code, position_from_counts
+from bus.messages import NO_TICK, AdcPressures, AdcSample, DacCommand, Tick
+from controller.process.core import TRACE_COLUMNS, ControllerCore
+from controller.run import ControlSpec
+from emulator.daq import dac_code, position_from_counts, pressure_from_counts
+from emulator.process.core import TRUTH_COLUMNS, EmulatorCore
 from emulator.station import Station, StationParams
-from paper.arx import PAPER_PERIOD_S, Theta
+from paper.arx import PAPER_PERIOD_S
+from runtime.config import Config, load_config
 
 PERIOD_S = PAPER_PERIOD_S  # the control period: the paper's (its models are discrete at it)
-TICKS_PER_PERIOD = 5
-SCENARIOS = ("sine", "step", "slope")
-SYNCS = ("none", "pid", "ladrc")
-INVERSES = ("adaptive", "fixed", "none")
+#: The columns of a run's trace, first those every run has (the controller's
+#: measurements and law internals, the emulator's truth), in this order.
+INPROCESS_COLUMNS = (
+    "t_s", "r_m", "r_ref_m", "y1_m", "y2_m", "y1_true_m", "y2_true_m", "v1_v", "v2_v",
+    "u_e_v", "u_c1_v", "u_c2_v", "sync_error_m", "track_error1_m", "track_error2_m",
+    "d1_mr", "d1_mrbr", "d1_ml", "d1_mlbl", "d2_mr", "d2_mrbr", "d2_ml", "d2_mlbl",
+    "p1_ax1_pa", "p2_ax1_pa", "p1_ax2_pa", "p2_ax2_pa")
+#: The emulator's truth columns joined into the controller's trace, by tick.
+TRUTH_JOIN = ("y1_true_m", "y2_true_m", "p1_ax1_pa", "p2_ax1_pa", "p1_ax2_pa", "p2_ax2_pa",
+              "valve1_v", "valve2_v")
+#: The joined trace's columns: INPROCESS_COLUMNS, then the controller's other
+#: columns, then the rest of the truth.
+JOINED_COLUMNS = (*INPROCESS_COLUMNS,
+                  *[c for c in (*TRACE_COLUMNS, *TRUTH_JOIN) if c not in INPROCESS_COLUMNS])
 
 
 @dataclass(frozen=True)
-class RunSpec:
-    scenario: str
-    sync: str = "ladrc"
-    plant: str = "physics"
-    seed: int = 0
-    inverse: str = "adaptive"
-    use_td: bool | None = None  # None: the paper's choice (TD on the step only)
+class RunSpec(ControlSpec):
+    """A run in one process: what the controller runs, and the emulated station."""
+
     station: StationParams = field(default_factory=StationParams)
-    law: LawParams | None = None  # base law parameters (thetas filled in by identification)
-    param_set: str = "tuned"  # label only, reported in metrics.json
-
-    def __post_init__(self) -> None:
-        for name, value, allowed in (
-            ("scenario", self.scenario, SCENARIOS),
-            ("sync", self.sync, SYNCS),
-            ("plant", self.plant, ("physics", "arx")),
-            ("inverse", self.inverse, INVERSES),
-        ):
-            if value not in allowed:
-                raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
-
-    @property
-    def td(self) -> bool:
-        return self.scenario == "step" if self.use_td is None else self.use_td
 
 
 @dataclass
@@ -67,17 +67,53 @@ class RunResult:
     metrics: dict[str, Any]
 
 
-def law_params(spec: RunSpec, theta1: tuple[float, ...], theta2: tuple[float, ...]) -> LawParams:
-    base = spec.law or LawParams()
-    # RunSpec checked sync and inverse; LawParams checks all four (thetas: 8 finite numbers)
-    return replace(
-        base,
-        sync=cast(SyncMode, spec.sync),
-        inverse=cast(InverseMode, spec.inverse),
-        use_td=spec.td,
-        theta1=cast(Theta, tuple(theta1)),
-        theta2=cast(Theta, tuple(theta2)),
-    )
+@cache
+def _emulator_config() -> Config:
+    """The emulator core's settings in one process: lockstep, the defaults."""
+    return load_config(None, {"emulator.clock": "lockstep"})
+
+
+class InProcessLink:
+    """The bus side that joins the two cores in one process: typed frames handed
+    over directly, the controller's side of the DAQ (counts to SI units, volts
+    to DAC codes) done with the DAQ's own models."""
+
+    def __init__(self, emulator: EmulatorCore) -> None:
+        self.emulator = emulator
+        self._seq = 0
+        self._pos: dict[int, float] = {}
+        self._pressures: dict[int, tuple[float, float]] = {}
+        emulator.publish_samples()  # the initial sample (TICK_LO = NO_TICK)
+        self._collect(NO_TICK)
+
+    def _collect(self, tick_lo: int) -> None:
+        for frame in self.emulator.outbox:
+            if isinstance(frame, AdcSample) and frame.tick_lo == tick_lo:
+                self._pos[frame.axis] = position_from_counts(frame.pos_counts)
+            elif isinstance(frame, AdcPressures) and frame.tick_lo == tick_lo:
+                self._pressures[frame.axis] = (pressure_from_counts(frame.p1_counts),
+                                               pressure_from_counts(frame.p2_counts))
+        self.emulator.outbox.clear()
+
+    def positions(self) -> tuple[float, float]:
+        return self._pos[1], self._pos[2]
+
+    def pressures(self) -> tuple[float, float, float, float]:
+        (p11, p21), (p12, p22) = self._pressures[1], self._pressures[2]
+        return p11, p21, p12, p22
+
+    def command(self, k: int, v1: float, v2: float) -> None:
+        """Period k's commands and TICK k; the emulator answers at once."""
+        tick_lo = k & 0xFFFF
+        emu = self.emulator
+        emu.on_frame(DacCommand(1, dac_code(v1), self._seq & 0xFF, tick_lo))
+        emu.on_frame(DacCommand(2, dac_code(v2), (self._seq + 1) & 0xFF, tick_lo))
+        self._seq += 2
+        emu.on_frame(Tick(k, round(PERIOD_S * 1e6)))
+        if not emu.lockstep_ready():  # pragma: no cover - both commands were just given
+            raise RuntimeError(f"the emulator core is not ready for period {k}")
+        emu.lockstep_advance()
+        self._collect(tick_lo)
 
 
 def run(
@@ -86,124 +122,24 @@ def run(
     theta2: tuple[float, ...],
     progress: Callable[[float], None] | None = None,
 ) -> RunResult:
-    traj: Trajectory = by_name(spec.scenario)
-    params = law_params(spec, theta1, theta2)
-    law = SyncLaw(params)
-    r0 = traj(0.0)
-    st = Station(
-        spec.station, plant=spec.plant, seed=spec.seed, start_pos_m=(r0, r0), pressurised=True
-    )
-    n = round(traj.duration_s / PERIOD_S)
-    names = (
-        "t_s",
-        "r_m",
-        "r_ref_m",
-        "y1_m",
-        "y2_m",
-        "y1_true_m",
-        "y2_true_m",
-        "v1_v",
-        "v2_v",
-        "u_e_v",
-        "u_c1_v",
-        "u_c2_v",
-        "sync_error_m",
-        "track_error1_m",
-        "track_error2_m",
-        "d1_mr",
-        "d1_mrbr",
-        "d1_ml",
-        "d1_mlbl",
-        "d2_mr",
-        "d2_mrbr",
-        "d2_ml",
-        "d2_mlbl",
-        "p1_ax1_pa",
-        "p2_ax1_pa",
-        "p1_ax2_pa",
-        "p2_ax2_pa",
-    )
-    rows: list[tuple[float, ...]] = []
+    core = ControllerCore(spec, theta1, theta2, PERIOD_S)
+    r0 = core.traj(0.0)
+    station = Station(spec.station, plant=spec.plant, seed=spec.seed, start_pos_m=(r0, r0),
+                      pressurised=True)
+    emulator = EmulatorCore(_emulator_config(), station=station, want_truth=True)
+    link = InProcessLink(emulator)
+    n = core.n
     every = max(1, n // 20)
     for k in range(n):
-        t = k * PERIOD_S
-        y1 = position_from_counts(st.read_adc(1).pos_counts)
-        y2 = position_from_counts(st.read_adc(2).pos_counts)
-        r = traj(t)
-        v1, v2 = law.step(r, y1, y2, PERIOD_S)
-        st.write_dac(1, dac_code(v1))
-        st.write_dac(2, dac_code(v2))
-        r_ref, u_e, u_c1, u_c2, *deltas = law.trace_values()
-        x1, p11, p21, _ = st.rig.sensed(1)
-        x2, p12, p22, _ = st.rig.sensed(2)
-        rows.append(
-            (
-                t,
-                r,
-                r_ref,
-                y1,
-                y2,
-                x1,
-                x2,
-                v1,
-                v2,
-                u_e,
-                u_c1,
-                u_c2,
-                y1 - y2,
-                r_ref - y1,
-                r_ref - y2,
-                *deltas,
-                p11,
-                p21,
-                p12,
-                p22,
-            )
-        )
-        st.advance_ticks(TICKS_PER_PERIOD)
+        y1, y2 = link.positions()
+        v1, v2 = core.step(k, y1, y2, link.pressures())
+        link.command(k, v1, v2)
         if progress is not None and (k + 1) % every == 0:
             progress((k + 1) / n)
-    table = np.asarray(rows, dtype=float).reshape(n, len(names))
-    cols = {name: table[:, j].copy() for j, name in enumerate(names)}
-    metrics = summarise(spec, cols, traj.duration_s)
-    return RunResult(spec, cols, metrics)
-
-
-def _reversals(v: np.ndarray, band_v: float = 0.5) -> int:
-    s = np.sign(np.where(np.abs(v) > band_v, v, 0.0))
-    s = s[s != 0.0]
-    return int(np.count_nonzero(np.diff(s)))
-
-
-def summarise(spec: RunSpec, cols: dict[str, np.ndarray], duration_s: float) -> dict[str, Any]:
-    last = {a: [float(cols[f"d{a}_{k}"][-1]) for k in ("mr", "mrbr", "ml", "mlbl")] for a in (1, 2)}
-    out: dict[str, Any] = {
-        "scenario": spec.scenario,
-        "sync": spec.sync,
-        "plant": spec.plant,
-        "inverse": spec.inverse,
-        "transport": "inprocess",
-        "clock": "none",
-        "seed": spec.seed,
-        "duration_s": duration_s,
-        "td": spec.td,
-        "param_set": spec.param_set,
-        "sync_error": error_metrics(cols["sync_error_m"]),
-        "tracking_error": {
-            "axis1": error_metrics(cols["track_error1_m"]),
-            "axis2": error_metrics(cols["track_error2_m"]),
-        },
-        "deadzone_estimate": {"axis1": last[1], "axis2": last[2]},
-    }
-    # valve reversals: sign changes of the command beyond +-0.5 V (what the stepped
-    # update mode of the adaptive law is meant to reduce, Section 5.2)
-    out["valve_reversals"] = {f"axis{a}": _reversals(cols[f"v{a}_v"]) for a in (1, 2)}
-    if spec.scenario == "sine":  # the paper's criterion: error within +-2.5 mm after 15 s
-        late = cols["t_s"] >= 15.0
-        out["tracking_error_after_15s_max_abs_m"] = {
-            f"axis{a}": float(np.max(np.abs(cols[f"track_error{a}_m"][late]))) for a in (1, 2)
-        }
-    for v in out["sync_error"].values():
-        if not math.isfinite(v):
-            raise RuntimeError("closed loop produced non-finite errors")
-    return out
+    truth = np.asarray(emulator.truth_rows, dtype=float).reshape(n, len(TRUTH_COLUMNS))
+    cols = {name: core.cols[name].copy() for name in TRACE_COLUMNS}
+    for j, name in enumerate(TRUTH_COLUMNS):
+        if name in TRUTH_JOIN:
+            cols[name] = truth[:, j].copy()
+    trace = {name: cols[name] for name in JOINED_COLUMNS}
+    return RunResult(spec, trace, core.metrics(completed=True))

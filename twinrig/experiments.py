@@ -18,19 +18,18 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from controller.metrics import reduction_percent
-from emulator.params import RigParams
-from emulator.valve import deadzone
+from controller.paramsets import law_base, law_variant
+from controller.run import summarise
+from controller.trajectories import by_name
+from paper.names import PARAM_SETS
 from runtime import plots
+from runtime.config import load_config
 from runtime.output import prepare_dir, read_csv, write_csv, write_json
 from twinrig.closedloop import RunResult, RunSpec, run
-from twinrig.identification import Identified, identify_axis
-from twinrig.paramsets import PARAM_SETS, law_base, law_variant
-
-# Paper Section 5.3: LADRC-SC reductions against PID-SC, % (M_e, mu_e, sigma_e).
-PAPER_REDUCTION_VS_PID = {"step": (22.22, 24.24, 12.96), "slope": (25.00, 20.69, 11.36)}
-INDEXES = ("max_abs_m", "mean_abs_m", "std_abs_m")
-INDEX_LABELS = ("M_e", "mu_e", "sigma_e")
+from twinrig.identification import Identified, identify_both, true_delta_relative
+from twinrig.orchestration.children import transports
+from twinrig.orchestration.experiment import run_experiment
+from twinrig.report import write_report
 
 Progress = Callable[[str], None]
 
@@ -98,21 +97,6 @@ def paper_runs(param_sets: tuple[str, ...] = PARAM_SETS) -> list[PaperRun]:
 def stderr_progress(msg: str) -> None:
     sys.stderr.write(msg + "\n")
     sys.stderr.flush()
-
-
-def identify_both(plant: str, seed: int) -> dict[int, Identified]:
-    return {a: identify_axis(a, plant, "step", seed=seed) for a in (1, 2)}
-
-
-def true_delta_relative(axis: int, rig: RigParams) -> tuple[float, float, float, float]:
-    """The valve's dead-zone as seen through a model identified from the 7 V step.
-
-    That model absorbs the gain DZ(7)/7, so relative to it the slopes are
-    m * 7/DZ(7) while the break-points are the valve's own.
-    """
-    dz = rig.axis(axis).deadzone
-    g = 7.0 / deadzone(7.0, dz)
-    return (dz.m_r * g, dz.m_r * g * dz.b_r_v, dz.m_l * g, dz.m_l * g * dz.b_l_v)
 
 
 def write_run(res: RunResult, folder: Path, title: str) -> None:
@@ -255,7 +239,6 @@ def _finish_paper(out: Path, plant: str, seed: int, summary: dict[str, Any], sim
         "transport": transport,
     }
     write_json(out / "summary.json", result)
-    from twinrig.report import write_report
 
     write_report(out, result)
     progress(f"[paper] done: {sim_s:.0f} s simulated in {cpu:.1f} s ({sim_s / cpu:.1f}x real time)")
@@ -277,7 +260,7 @@ def run_paper_bus(
     """Section 5 over the bus: every run of :func:`paper_runs` (the same list as
     in-process, variants included: `twinrig experiment --pid-gains/--mradic-update/
     --inverse`) is one experiment across an emulator and a controller process
-    (`twinrig.runtime.orchestrate.run_experiment`). The identification is the
+    (`twinrig.orchestration.experiment.run_experiment`). The identification is the
     in-process one, shared by all runs (the models `twinrig simulate` uses), so in
     lockstep every run, the Figure 15 table and the report's numbers equal the
     in-process ones bit for bit.
@@ -287,8 +270,7 @@ def run_paper_bus(
     for the other). Realtime runs go one at a time (they measure timing).
     ``duration_s`` cuts every run short (tests, smoke runs). ``launcher``: each
     worker forks its runs' processes from a warm fork server (``"fork"``,
-    :mod:`twinrig.runtime.launch`) or starts fresh interpreters (``"exec"``)."""
-    from twinrig.runtime.orchestrate import transports
+    :mod:`twinrig.orchestration.launch`) or starts fresh interpreters (``"exec"``)."""
 
     out = prepare_dir(out)
     t0 = time.perf_counter()
@@ -332,15 +314,12 @@ def run_paper_bus(
 
 
 def _run_length_s(pr: PaperRun, duration_s: float | None) -> float:
-    from controller.trajectories import by_name
-
     return duration_s or by_name(pr.scenario).duration_s
 
 
 def _bus_config(pr: PaperRun, plant: str, seed: int, transport: str, clock: str,
                 th1: tuple[float, ...], th2: tuple[float, ...],
                 duration_s: float | None) -> Any:
-    from runtime.config import load_config
 
     return load_config(None, {
         "bus.transport": transport,
@@ -356,7 +335,6 @@ def _bus_config(pr: PaperRun, plant: str, seed: int, transport: str, clock: str,
 
 def _bus_job(cfg: Any, folder: Path, launcher: str) -> tuple[dict[str, Any], float]:
     """One run over the bus (in a worker process): its metrics and wall time."""
-    from twinrig.runtime.orchestrate import run_experiment
 
     t0 = time.perf_counter()
     prepare_dir(folder)
@@ -371,7 +349,6 @@ def cut_run(res: RunResult, duration_s: float) -> RunResult:
     """The first ``duration_s`` of an in-process run, summarised as the controller
     process summarises a run of that length (a sine shorter than 15 s without its
     after-15-s criterion): what ``--duration`` gives over the bus, bit for bit."""
-    from twinrig.closedloop import summarise
 
     n = round(duration_s / 0.005)
     cols = {k: v[:n].copy() for k, v in res.trace.items()}
@@ -393,7 +370,3 @@ def figure15(runs: dict[str, dict[str, Any]]) -> dict[str, dict[str, dict[str, f
             if key in runs:
                 tab[scen][sync] = dict(runs[key]["metrics"]["sync_error"])
     return tab
-
-
-def reductions(tab: dict[str, dict[str, float]], against: str) -> tuple[float, ...]:
-    return tuple(reduction_percent(tab[against][k], tab["ladrc"][k]) for k in INDEXES)

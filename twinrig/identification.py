@@ -19,7 +19,9 @@ import numpy as np
 from controller.deadzone_inverse import deadzone_delta
 from controller.ffrls import identify, identify_with_deadzone, prbs
 from emulator.daq import dac_code, dac_volts, position_from_counts
+from emulator.params import RigParams
 from emulator.station import Station
+from emulator.valve import deadzone
 from paper.arx import nrmse_fit_percent, simulate_arx
 
 TICKS_PER_PERIOD = 5
@@ -84,3 +86,18 @@ def identify_axis(
     u_eff = np.array([deadzone_delta(float(x), dres.delta) for x in u])
     fit = nrmse_fit_percent(y, simulate_arx(dres.theta, u_eff, float(y[0])))
     return Identified(axis, plant, excitation, dres.theta, fit, dres.delta)
+
+
+def identify_both(plant: str, seed: int) -> dict[int, Identified]:
+    return {a: identify_axis(a, plant, "step", seed=seed) for a in (1, 2)}
+
+
+def true_delta_relative(axis: int, rig: RigParams) -> tuple[float, float, float, float]:
+    """The valve's dead-zone as seen through a model identified from the 7 V step.
+
+    That model absorbs the gain DZ(7)/7, so relative to it the slopes are
+    m * 7/DZ(7) while the break-points are the valve's own.
+    """
+    dz = rig.axis(axis).deadzone
+    g = 7.0 / deadzone(7.0, dz)
+    return (dz.m_r * g, dz.m_r * g * dz.b_r_v, dz.m_l * g, dz.m_l * g * dz.b_l_v)

@@ -6,7 +6,16 @@ import html
 from pathlib import Path
 from typing import Any
 
-from twinrig.experiments import INDEX_LABELS, INDEXES, PAPER_REDUCTION_VS_PID, reductions
+from controller.metrics import reduction_percent
+
+#: The paper's LADRC-SC reductions against PID-SC (Figure 15), % of M_e, mu_e, sigma_e.
+PAPER_REDUCTION_VS_PID = {"step": (22.22, 24.24, 12.96), "slope": (25.00, 20.69, 11.36)}
+INDEXES = ("max_abs_m", "mean_abs_m", "std_abs_m")
+INDEX_LABELS = ("M_e", "mu_e", "sigma_e")
+
+
+def reductions(tab: dict[str, dict[str, float]], against: str) -> tuple[float, ...]:
+    return tuple(reduction_percent(tab[against][k], tab["ladrc"][k]) for k in INDEXES)
 
 
 def figure15_markdown(tab: dict[str, dict[str, dict[str, float]]]) -> str:

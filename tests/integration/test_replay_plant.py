@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from bus.codec import Codec
-from bus.replay import ReplayError, group_answers
+from emulator.process.replay import ReplayError, group_answers
 from paper.arx import TABLE1_G1, TABLE1_G2
 from runtime.output import read_csv
 from tests.integration.runtime_helpers import ROOT, free_port, read_until, reaped, twinrig

@@ -88,7 +88,7 @@ def test_each_twinrig_command_is_a_valid_invocation(compose: dict[str, Any]) -> 
         if args.config:  # the config the container sees is the repo's config/
             path = ROOT / Path(args.config).relative_to("/app")
             if name == "supervisor":
-                from supervisor.process import load_process_config
+                from supervisor.process.config import load_process_config
 
                 transport = load_process_config(path).transport
             else:
@@ -109,6 +109,10 @@ def test_dockerfile_builds_what_the_compose_file_runs() -> None:
         "packages"]["find"]
     for folder in {p.rstrip("*") for p in find["include"]} | {"config"}:  # every package
         assert re.search(rf"^COPY {folder} ", text, re.M), folder
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    copied = " ".join(re.findall(r"^COPY (.*) \./$", text, re.M))
+    for needed in (project["readme"], *project.get("license-files", [])):  # the build reads them
+        assert needed in copied.split(), needed
     assert "pip install" in text and "USER " in text
     cmd = re.search(r"^CMD (.*)$", text, re.M)
     assert cmd is not None and json.loads(cmd.group(1))[0] == "twinrig"

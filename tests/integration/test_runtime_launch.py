@@ -1,4 +1,4 @@
-"""twinrig.runtime.launch: a child forked from the warm fork server is the same
+"""twinrig.orchestration.launch: a child forked from the warm fork server is the same
 child as an exec'd one (output, exit code, session, signals), through the same
 ``subprocess.Popen``-like handle."""
 
@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from tests.integration.runtime_helpers import free_port
-from twinrig.runtime import launch
-from twinrig.runtime.launch import ForkedChild
+from twinrig.orchestration import launch
+from twinrig.orchestration.launch import ForkedChild
 
 pytestmark = pytest.mark.timeout(120)
 CLI = [sys.executable, "-m", "twinrig.cli"]

@@ -16,10 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from controller.paramsets import law_variant
 from runtime.output import read_csv
 from twinrig.closedloop import RunResult, RunSpec, run
-from twinrig.experiments import identify_both
-from twinrig.paramsets import law_variant
+from twinrig.identification import identify_both
 
 ROOT = Path(__file__).resolve().parents[2]
 DURATION_S = 1.0

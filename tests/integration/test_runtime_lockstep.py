@@ -20,13 +20,13 @@ from typing import Any
 import numpy as np
 import pytest
 
+from controller.paramsets import law_base
+from controller.process import driver as controller_driver
+from emulator.process import driver as emulator_driver
 from runtime.config import load_config
 from runtime.output import read_csv
-from twinrig.closedloop import RunResult, RunSpec, run
-from twinrig.experiments import identify_both
-from twinrig.paramsets import law_base
-from twinrig.runtime import controller_proc, emulator_proc
-from twinrig.runtime.orchestrate import INPROCESS_COLUMNS
+from twinrig.closedloop import INPROCESS_COLUMNS, RunResult, RunSpec, run
+from twinrig.identification import identify_both
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -71,12 +71,12 @@ def _serve_pair(cfg: Any, log_path: Path) -> dict[str, Any]:
     """Emulator node in a thread, controller node in this one, on the config's bus."""
     stop, ready = threading.Event(), threading.Event()
     with open(log_path, "w") as sink:
-        emu = threading.Thread(target=emulator_proc.serve, args=(cfg, stop),
+        emu = threading.Thread(target=emulator_driver.serve, args=(cfg, stop),
                                kwargs={"ready": ready, "out": sink, "log": sink}, daemon=True)
         emu.start()
         try:
             assert ready.wait(30)
-            m: dict[str, Any] = controller_proc.serve(cfg, out=sink, log=sink)
+            m: dict[str, Any] = controller_driver.serve(cfg, out=sink, log=sink)
         finally:
             stop.set()
             emu.join(10)
@@ -165,7 +165,7 @@ def test_identification_over_the_bus_is_the_inprocess_one(tmp_path: Path, axis: 
 
 def test_orchestrator_identification_commands_parse(tmp_path: Path) -> None:
     from twinrig.cli import build_parser
-    from twinrig.runtime.orchestrate import child_argv
+    from twinrig.orchestration.children import child_argv
 
     cfg = load_config(None)
     for which in ("emulator", "controller"):

@@ -13,7 +13,7 @@ from paper.arx import TABLE1_G1, TABLE1_G2
 from runtime.faults import read_events
 from runtime.output import read_csv
 from tests.integration.runtime_helpers import reaped, twinrig
-from twinrig.runtime.runconfig import dumps
+from twinrig.orchestration.runconfig import dumps
 
 SEQUENCE = ["OFF", "PUMP_STARTING", "PRESSURISED", "READY", "RUNNING", "STOPPING", "OFF"]
 

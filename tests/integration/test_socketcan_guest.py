@@ -464,10 +464,10 @@ def twinrig(*args: str, timeout_s: float) -> subprocess.CompletedProcess[str]:
 
 @pytest.fixture(scope="module")
 def runtime(vcan: str) -> None:
-    """Skip until `twinrig experiment` (twinrig/runtime) exists."""
+    """Skip until `twinrig experiment` (twinrig/orchestration) exists."""
     probe = twinrig("experiment", "--help", timeout_s=60)
     if probe.returncode != 0 or "--transport" not in probe.stdout:
-        pytest.skip("`twinrig experiment` is not available (twinrig/runtime not there yet)")
+        pytest.skip("`twinrig experiment` is not available (twinrig/orchestration not there yet)")
 
 
 @pytest.mark.timeout(400)
@@ -476,7 +476,7 @@ def test_lockstep_experiment_over_vcan_equals_simulate(runtime: None, tmp_path: 
 
     from controller.metrics import error_metrics
     from runtime.output import read_csv
-    from twinrig.runtime.orchestrate import INPROCESS_COLUMNS
+    from twinrig.closedloop import INPROCESS_COLUMNS
 
     ref_dir, exp_dir = tmp_path / "simulate", tmp_path / "experiment"
     sim = twinrig("simulate", "step", "--seed", "0", "--out", str(ref_dir), timeout_s=300)
@@ -991,17 +991,8 @@ CANGEN_NOISE = (
 )
 
 
-@pytest.mark.timeout(240)
-def test_cangen_noise_does_not_disturb_a_running_rig(runtime: None, tmp_path: Path) -> None:
-    """A clean realtime step, then the same step with cangen streams on the
-    bus for the whole run: it completes, both processes count the noise, the
-    controller raises no decode fault and its sync error stays in the clean
-    run's range."""
-    need_tools("cangen")
-    ident = table1_ident(tmp_path)
-    clean, clean_emu = RigPair(tmp_path / "clean", ident).run()
-
-    noisy = RigPair(tmp_path / "noisy", ident)
+def _noisy_run(pair: RigPair) -> tuple[dict[str, object], dict[str, int]]:
+    """``pair``'s run with every :data:`CANGEN_NOISE` stream on the bus throughout."""
     gens: list[subprocess.Popen[bytes]] = []
     try:
         for args, _ in CANGEN_NOISE:  # before the controller starts: the whole run
@@ -1013,7 +1004,7 @@ def test_cangen_noise_does_not_disturb_a_running_rig(runtime: None, tmp_path: Pa
         time.sleep(0.2)
         dead = [(g.args, g.stderr.read()) for g in gens if g.poll() is not None and g.stderr]
         assert not dead, dead
-        m, emu = noisy.run()
+        return pair.run()
     finally:
         for g in gens:
             if g.poll() is None:
@@ -1021,50 +1012,62 @@ def test_cangen_noise_does_not_disturb_a_running_rig(runtime: None, tmp_path: Pa
             g.wait(timeout=5)
             if g.stderr:
                 g.stderr.close()
-        noisy.kill()
+        pair.kill()
+
+
+@pytest.mark.timeout(300)
+def test_cangen_noise_does_not_disturb_a_running_rig(runtime: None, tmp_path: Path) -> None:
+    """cangen streams on the bus for a whole run. Lockstep, a clean step and the
+    same step with the noise: the noisy run's synchronisation and tracking
+    errors are the clean run's to the bit (the noise is counted and rejected,
+    never fed to the law). Realtime, the step with the noise: it completes,
+    both processes count the noise, and the controller raises no decode fault
+    (its rate threshold runs on wall time).
+
+    The errors of realtime runs are not compared: in a guest on a loaded host
+    they measure the scheduling (missed periods), not the noise."""
+    need_tools("cangen")
+    ident = table1_ident(tmp_path)
+    clean, clean_emu = RigPair(tmp_path / "clean", ident, clock="lockstep").run()
+    same, same_emu = _noisy_run(RigPair(tmp_path / "noisy_lockstep", ident, clock="lockstep"))
+    m, emu = _noisy_run(RigPair(tmp_path / "noisy_realtime", ident))
 
     n = round(REALTIME_S / PERIOD_S)
-    for run in (clean, m):
-        check_timing_block(run, n)
-    se_clean, se = clean["sync_error"], m["sync_error"]
+    check_timing_block(m, n)
+    se_clean, se = clean["sync_error"], same["sync_error"]
     report(
         "cangen_running_rig",
         {
             "streams": len(CANGEN_NOISE),
-            "emulator_rejected": emu["rejected"],
-            "emulator_frames_in": emu["frames_in"],
-            "controller_rejected": m["bus"]["rejected"],
-            "controller_frames_in": m["bus"]["frames_in"],
+            "lockstep_rejected": {"emulator": same_emu["rejected"],
+                                  "controller": same["bus"]["rejected"]},
+            "realtime_rejected": {"emulator": emu["rejected"],
+                                  "controller": m["bus"]["rejected"]},
+            "realtime_frames_in": {"emulator": emu["frames_in"],
+                                   "controller": m["bus"]["frames_in"]},
             "fault_bits": m.get("fault_bits"),
-            "sync_max_mm": {
+            "lockstep_sync_max_mm": {
                 "clean": round(se_clean["max_abs_m"] * 1e3, 3),
                 "noisy": round(se["max_abs_m"] * 1e3, 3),
             },
-            "sync_mean_mm": {
-                "clean": round(se_clean["mean_abs_m"] * 1e3, 3),
-                "noisy": round(se["mean_abs_m"] * 1e3, 3),
-            },
-            "missed_periods": {
-                "clean": clean["timing"]["missed_periods"],
-                "noisy": m["timing"]["missed_periods"],
-            },
-            "stale_periods": {
-                "clean": clean["timing"]["stale_periods"],
-                "noisy": m["timing"]["stale_periods"],
-            },
+            "realtime_sync_max_mm": round(m["sync_error"]["max_abs_m"] * 1e3, 3),
+            "realtime_missed_periods": m["timing"]["missed_periods"],
+            "realtime_stale_periods": m["timing"]["stale_periods"],
+            "lockstep_timing": {
+                run: {k: t["timing"].get(k) for k in (
+                    "stale_periods", "missed_periods", "unanswered_commands", "resent_ticks")}
+                for run, t in (("clean", clean), ("noisy", same))},
+            "lockstep_bus": {"clean": clean["bus"], "noisy": same["bus"]},
         },
     )
-    assert m["completed"], m["timing"]
+    assert clean["completed"] and same["completed"] and m["completed"], m["timing"]
     assert clean_emu["rejected"] == 0 and clean["bus"]["rejected"] == 0
-    assert emu["rejected"] > 0, emu
-    assert m["bus"]["rejected"] > 0, m["bus"]
+    for counters, metrics in ((same_emu, same), (emu, m)):
+        assert counters["rejected"] > 0, counters
+        assert metrics["bus"]["rejected"] > 0, metrics["bus"]
     assert not int(m.get("fault_bits", 0)) & 2, "FAULT_DECODE: foreign frames held the rig at 0 V"
-    # Realtime in the guest: both runs wobble with the scheduling, so the
-    # bound is generous -- noise that disturbed the loop (samples lost to
-    # rejected frames, 0 V periods, a decode fault) shows as several times
-    # the clean error, not as a fraction more.
-    for k in ("max_abs_m", "mean_abs_m"):
-        assert se[k] <= 3.0 * se_clean[k] + 0.5e-3, (k, se, se_clean)
+    assert same["sync_error"] == clean["sync_error"], (same["sync_error"], clean["sync_error"])
+    assert same["tracking_error"] == clean["tracking_error"]
 
 
 # ------------------------------------------------------------------ the supervisor over vcan
@@ -1219,6 +1222,23 @@ def supervisor_states(events: Path) -> list[tuple[float, str, list[str]]]:
 
 
 @pytest.mark.timeout(300)
+def _rods_above(trace: Path, level_m: float) -> bool:
+    """Whether the last complete row of a live ``trace.csv`` has both rods above ``level_m``."""
+    try:
+        lines = trace.read_text().splitlines()
+    except FileNotFoundError:
+        return False
+    if len(lines) < 3:
+        return False
+    names = lines[0].split(",")
+    row = lines[-2].split(",")  # the last line may be half written
+    try:
+        y1, y2 = (float(row[names.index(c)] or "nan") for c in ("y1_m", "y2_m"))
+    except (ValueError, IndexError):
+        return False
+    return y1 > level_m and y2 > level_m
+
+
 def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_path: Path) -> None:
     """`twinrig emulator` (unpressurised), `twinrig supervisor` (OPC UA on
     127.0.0.1) and `twinrig controller` (start = "supervisor") on vcan0, an
@@ -1229,11 +1249,12 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
        RESET is refused until a controller is back, then OFF.
     2. START x3 -> RUNNING: the controller runs the sine profile (the rods
        move: the supervisor pressurised the rig); the profile ends -> READY;
-       STOP -> OFF. The sine stays within 50..150 mm: part 1's kill leaves
-       the rods wherever the guest's scheduling let them get (the step holds
-       0 mm for only 1 s), and a profile that starts at 0 mm (the step) would
-       then drive them into the min end switch, which the supervisor rightly
-       trips on (LIMIT_MIN_AXn, seen once under a fully loaded `make test`).
+       STOP -> OFF. Part 1 kills the controller once its step has lifted both
+       rods above 30 mm, and part 2's sine stays within 50..150 mm: the rods
+       stay where the kill leaves them, and a profile that starts near the
+       min end switches can drive a rod into one (the synchronisation loop
+       pulls the higher rod down), which the supervisor rightly trips on
+       (LIMIT_MIN_AXn, seen under a loaded `make test`).
     """
     import asyncio
 
@@ -1290,6 +1311,15 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
                     "the step's start",
                     lambda: bool(ctl1.lines("controller: supervisor RUNNING", "err")),
                     10,
+                )
+                # kill once the step has lifted both rods clear of the min end switches
+                # (1 mm): the rods stay where the kill leaves them, and part 2's profile
+                # starts from there (the supervisor has no homing move)
+                await asyncio.to_thread(
+                    ctl1.wait_for,
+                    "both rods above 30 mm",
+                    lambda: _rods_above(tmp_path / "controller1" / "trace.csv", 0.03),
+                    30,
                 )
                 result["kill"] = time.time()
                 await asyncio.to_thread(ctl1.kill)

@@ -80,7 +80,7 @@ def runtime_missing() -> str | None:
         check=False,
     )
     if probe.returncode != 0 or "--transport" not in probe.stdout:
-        return "`twinrig experiment` is not available (twinrig/runtime not there yet)"
+        return "`twinrig experiment` is not available (twinrig/orchestration not there yet)"
     return None
 
 
@@ -173,7 +173,7 @@ EXPECTED_S = {
     "test_killed_controller_leaves_the_valves_centred": 30.0,
     "test_realtime_experiment_over_vcan_reports_its_timing": 27.0,
     "test_recorded_commands_replayed_by_canplayer_drive_the_emulator": 45.0,
-    "test_cangen_noise_does_not_disturb_a_running_rig": 50.0,
+    "test_cangen_noise_does_not_disturb_a_running_rig": 60.0,
     "test_supervisor_sequence_and_heartbeat_loss_over_vcan": 95.0,
     "tools": 20.0,
     "hung_guest": 6.0,

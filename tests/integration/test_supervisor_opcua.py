@@ -21,9 +21,9 @@ from asyncua import Client, ua
 from bus.messages import SupervisorState as S
 from emulator.station import Station
 from supervisor.opcua_server import OpcUaConfig, OpcUser, SupervisorOpcServer
-from supervisor.scan_loop import ScanLoop
+from supervisor.process.scan_loop import ScanLoop
 from supervisor.state_machine import Command, CommandResult, SupervisorOutputs
-from supervisor.station_link import StationLink
+from twinrig.station_link import StationLink
 
 pytestmark = [pytest.mark.timeout(60), pytest.mark.asyncio(loop_scope="module")]
 

@@ -29,14 +29,10 @@ from bus.messages import (
     from_decoded,
 )
 from bus.transport import open_bus
-from supervisor.process import (
-    BusSupervisor,
-    SupervisorProcessConfig,
-    fault_code,
-    load_process_config,
-    serve,
-)
-from supervisor.scan_loop import ScanLoop
+from supervisor.process.bus_side import BusSupervisor, fault_code
+from supervisor.process.config import SupervisorProcessConfig, load_process_config
+from supervisor.process.driver import serve
+from supervisor.process.scan_loop import ScanLoop
 from supervisor.state_machine import Command, SupervisorOutputs
 from tests.integration.runtime_helpers import free_port, read_until, reaped, twinrig
 

@@ -16,7 +16,7 @@ from emulator.daq import dac_code
 from emulator.plc import PlcOutputs as StationOutputs
 from emulator.station import Station
 from supervisor.state_machine import Command, SupervisorOutputs
-from supervisor.station_link import StationLink
+from twinrig.station_link import StationLink
 
 pytestmark = pytest.mark.timeout(60)
 

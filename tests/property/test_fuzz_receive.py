@@ -46,11 +46,13 @@ from hypothesis import strategies as st
 
 from bus.codec import DEFAULT_DBC_PATH, Codec, CodecStats
 from bus.messages import AdcSample, DacCommand, Heartbeat, PlcInputs, Process, ProcessState
+from controller.process.bus_side import ControllerIO
+from controller.process.session import Session
 from emulator.daq import dac_volts
+from emulator.process.driver import EmulatorNode
 from runtime.config import Config, load_config
-from supervisor.process import BusSupervisor, SupervisorProcessConfig
-from twinrig.runtime.controller_proc import ControllerIO, Session
-from twinrig.runtime.emulator_proc import EmulatorNode
+from supervisor.process.bus_side import BusSupervisor
+from supervisor.process.config import SupervisorProcessConfig
 
 pytestmark = pytest.mark.timeout(120)
 

@@ -22,7 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from twinrig.faults.spec import Expectation, ScenarioError
+from supervisor.interlocks import ALARM_NAMES
+from twinrig.faults.expectation import Expectation, ScenarioError
 
 
 @dataclass
@@ -265,12 +266,9 @@ def check_expectation(where: str, e: Expectation) -> None:
                             f"{', '.join(MEASURES)})")
     if e.measure == "alarm_ms" and not e.alarm:
         raise ScenarioError(f"{where}: alarm_ms needs alarm = \"<ALARM NAME>\"")
-    if e.alarm is not None:
-        from supervisor.interlocks import ALARM_NAMES
-
-        if e.alarm not in ALARM_NAMES:
-            raise ScenarioError(f"{where}: unknown alarm {e.alarm!r} (valid: "
-                                f"{', '.join(ALARM_NAMES)})")
+    if e.alarm is not None and e.alarm not in ALARM_NAMES:
+        raise ScenarioError(f"{where}: unknown alarm {e.alarm!r} (valid: "
+                            f"{', '.join(ALARM_NAMES)})")
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@
    default the paper's Table 1 models, which the emulated rig is calibrated
    to), and a ``[faults]`` table pointing at ``<out>/faults.json`` (the
    processes' part: bus rules, plant faults, stalls) and the event logs.
-2. ``twinrig.runtime.orchestrate.run_processes``: emulator, controller (and
+2. ``twinrig.orchestration.experiment.run_processes``: emulator, controller (and
    the supervisor's sequence when ``supervisor = true``); kills and restarts
    at their run times.
 3. The record (:class:`twinrig.faults.measure.RunRecord`) from what the run
@@ -25,12 +25,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+import numpy as np
+
+from controller.metrics import error_metrics
+from paper.arx import TABLE1_G1, TABLE1_G2
 from runtime.common import RuntimeFailure
 from runtime.config import Config, load_config
 from runtime.faults import read_events
 from runtime.output import prepare_dir, read_csv, write_json
 from twinrig.faults.measure import Outcome, RunRecord, evaluate
 from twinrig.faults.spec import Scenario
+from twinrig.orchestration.children import transports
+from twinrig.orchestration.experiment import Action, run_processes, supervised_config
+from twinrig.orchestration.results import collect, join_truth
+from twinrig.orchestration.runconfig import write_run_config
 
 STALE = ("metrics.json", "trace.csv", "emulator_trace.csv", "run.png", "deadzone.png",
          "fault_report.json", "events_emulator.jsonl", "events_controller.jsonl",
@@ -76,8 +84,6 @@ def base_config(sc: Scenario, transport: str, config: str | None,
 
 
 def default_thetas() -> tuple[tuple[float, ...], tuple[float, ...]]:
-    from paper.arx import TABLE1_G1, TABLE1_G2
-
     return tuple(TABLE1_G1), tuple(TABLE1_G2)
 
 
@@ -87,14 +93,6 @@ def run_scenario(sc: Scenario, out_dir: Path, *, transport: str = "zenoh",
                  log: TextIO = sys.stderr) -> ScenarioResult:
     """Run ``sc`` into ``out_dir``; a failed run is a result with ``error``, not an
     exception (the matrix goes on), except for bad settings and Ctrl-C."""
-    from twinrig.runtime.orchestrate import (
-        Action,
-        collect,
-        run_processes,
-        supervised_config,
-        transports,
-    )
-    from twinrig.runtime.runconfig import write_run_config
 
     t0 = time.monotonic()
     out_dir = prepare_dir(out_dir)
@@ -177,10 +175,6 @@ def cut_short_metrics(cfg: Config, out_dir: Path, emulator_stats: dict[str, int]
                       ) -> dict[str, Any]:
     """metrics.json of a run whose controller left none: from its trace as far as
     it got (flushed every 100 ms), the truth joined, ``cut_short`` and why."""
-    import numpy as np
-
-    from controller.metrics import error_metrics
-    from twinrig.runtime.orchestrate import join_truth
 
     c, e = cfg.controller, cfg.emulator
     reason = _reason(killed) if killed else f"controller exited with code {codes.get('controller')}"

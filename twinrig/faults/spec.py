@@ -70,7 +70,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from runtime.output import UserError, read_toml
+from bus.codec import Codec
+from emulator.plant_faults import PlantFaultError, parse_fault
+from runtime.output import read_toml
+from twinrig.faults.expectation import Expectation, ScenarioError
+from twinrig.faults.measure import check_expectation
 
 BUS_KINDS: Mapping[str, tuple[str, ...]] = {
     "drop": ("p",),
@@ -97,10 +101,6 @@ SYNCS = ("none", "pid", "ladrc")
 CLOCKS = ("lockstep", "realtime")
 #: Kinds that only make sense on the wall clock.
 REALTIME_ONLY = ("delay", "kill", "stall", "restart")
-
-
-class ScenarioError(UserError):
-    """A bad scenario file; the message names the file, the entry and the key."""
 
 
 @dataclass(frozen=True)
@@ -134,38 +134,6 @@ class ProcessFault:
     at_s: float
     ms: float = 0.0
     down_s: float = 0.0
-
-
-@dataclass(frozen=True)
-class Expectation:
-    measure: str
-    max: float | None = None
-    min: float | None = None
-    equals: Any = None
-    window_s: tuple[float, float] | None = None
-    alarm: str | None = None
-    axis: int | None = None
-
-    def text(self) -> str:
-        """What is expected, for the matrix (e.g. ``alarm_ms(HEARTBEAT_CONTROLLER) <= 500``)."""
-        what = self.measure
-        args = [a for a in (self.alarm, None if self.axis is None else f"axis {self.axis}") if a]
-        if self.window_s is not None:
-            args.append(f"{self.window_s[0]:g}-{self.window_s[1]:g} s")
-        if args:
-            what += f"({', '.join(args)})"
-        parts = []
-        if self.equals is not None:
-            parts.append(f"== {_show(self.equals)}")
-        if self.min is not None:
-            parts.append(f">= {self.min:g}")
-        if self.max is not None:
-            parts.append(f"<= {self.max:g}")
-        return f"{what} {' and '.join(parts)}"
-
-
-def _show(v: Any) -> str:
-    return str(v).lower() if isinstance(v, bool) else str(v)
 
 
 @dataclass(frozen=True)
@@ -263,8 +231,6 @@ def parse_scenario(raw: Mapping[str, Any], src: str = "<scenario>",
     if run.supervisor and run.clock != "realtime":
         raise ScenarioError(f"{src}: [run] supervisor = true needs clock = \"realtime\" "
                             f"(the supervisor scans on the wall clock)")
-    from twinrig.faults.measure import check_expectation
-
     expects = raw.get("expect", [])
     if not isinstance(expects, list) or not expects:
         raise ScenarioError(f"{src}: a scenario needs at least one [[expect]]")
@@ -350,7 +316,6 @@ def _bus(where: str, f: Mapping[str, Any]) -> BusFault:
                 isinstance(i, (str, int)) and not isinstance(i, bool) for i in ids):
             raise ScenarioError(f"{where}: ids must be a non-empty list of DBC message names "
                                 f"or frame ids")
-        from bus.codec import Codec
 
         codec = Codec()
         for i in ids:
@@ -405,7 +370,6 @@ def _process(where: str, f: Mapping[str, Any], run: RunSpec) -> ProcessFault:
 
 def _check_plant(where: str, entry: Mapping[str, Any]) -> None:
     """One plant fault, checked by emulator.plant_faults (its message names the key)."""
-    from emulator.plant_faults import PlantFaultError, parse_fault
 
     try:
         parse_fault(dict(entry), where)

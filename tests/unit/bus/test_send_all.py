@@ -1,4 +1,4 @@
-"""bus.transport.send_all / send_now: a period's burst as one Zenoh message, in order,
+"""bus.send.send_all / send_now: a period's burst as one Zenoh message, in order,
 and the fault wrapper still acting on every frame of it when it has send rules."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import can
 import pytest
 
 from bus.faults import Delay, FaultConfig, FaultyBus
-from bus.transport import send_all, send_now
+from bus.send import send_all, send_now
 from tests.unit.bus.conftest import free_port
 from tests.unit.bus.test_zenoh_bus import Make, drain, pair, std
 

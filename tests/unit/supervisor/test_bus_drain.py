@@ -23,7 +23,8 @@ from bus.messages import (
     SyncMode,
     Tick,
 )
-from supervisor.process import BusSupervisor, SupervisorProcessConfig
+from supervisor.process.bus_side import BusSupervisor
+from supervisor.process.config import SupervisorProcessConfig
 
 CODEC = Codec()
 counts = st.integers(0, 4095)

@@ -9,16 +9,11 @@ from pathlib import Path
 import pytest
 
 from emulator.station import Station
-from supervisor.process import (
-    EventWriter,
-    SupervisorConfigError,
-    _with_auto_profile,
-    load_process_config,
-    operate,
-)
-from supervisor.scan_loop import ScanLoop
+from supervisor.process.config import SupervisorConfigError, _with_auto_profile, load_process_config
+from supervisor.process.driver import EventWriter, operate
+from supervisor.process.scan_loop import ScanLoop
 from supervisor.state_machine import SupervisorParams, SupervisorStateMachine
-from supervisor.station_link import StationLink
+from twinrig.station_link import StationLink
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -94,7 +89,8 @@ def test_a_fault_heartbeat_cleared_within_one_scan_still_counts() -> None:
     input image says controller fault (the supervisor must not miss a short fault)."""
     from bus.codec import Codec
     from bus.messages import Heartbeat, Process, ProcessState
-    from supervisor.process import BusSupervisor, SupervisorProcessConfig
+    from supervisor.process.bus_side import BusSupervisor
+    from supervisor.process.config import SupervisorProcessConfig
 
     codec = Codec()
 

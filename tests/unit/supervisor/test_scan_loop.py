@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import pytest
 
 from bus.messages import SupervisorState as S
-from supervisor.scan_loop import ScanLoop
+from supervisor.process.scan_loop import ScanLoop
 from supervisor.state_machine import Command, SupervisorOutputs, SupervisorStateMachine
 from tests.unit.supervisor.helpers import healthy
 

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from controller.paramsets import law_base
 from emulator.daq import dac_code
 from emulator.station import Station
 from twinrig.closedloop import RunSpec, run
 from twinrig.identification import identify_axis
-from twinrig.paramsets import law_base
 
 INDEXES = ("max_abs_m", "mean_abs_m", "std_abs_m")
 

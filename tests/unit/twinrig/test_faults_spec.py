@@ -31,6 +31,7 @@ from bus.faults import (
     Reorder,
     Silence,
 )
+from controller.process.core import TRACE_COLUMNS
 from emulator.plant_faults import PlantFaultSchedule
 from runtime.config import load_config
 from runtime.faults import (
@@ -44,19 +45,17 @@ from runtime.faults import (
     rule_for,
 )
 from runtime.output import UserError, read_csv, write_csv
+from twinrig.faults.expectation import Expectation, ScenarioError
 from twinrig.faults.measure import RunRecord, check_expectation, evaluate
 from twinrig.faults.runner import cut_short_metrics
 from twinrig.faults.spec import (
     BUS_KINDS,
     CATEGORIES,
-    Expectation,
     Scenario,
-    ScenarioError,
     ScenarioSet,
     load_scenario,
     parse_scenario,
 )
-from twinrig.runtime.controller_proc import TRACE_COLUMNS
 
 REPO = Path(__file__).resolve().parents[3]
 SHIPPED = ScenarioSet().paths()

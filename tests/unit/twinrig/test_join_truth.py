@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from runtime.common import CsvStream
 from runtime.output import read_csv, write_csv
-from twinrig.runtime.orchestrate import INPROCESS_COLUMNS, TRUTH_JOIN, join_truth
+from twinrig.orchestration.results import INPROCESS_COLUMNS, TRUTH_JOIN, join_truth
 
 CONTROLLER = (*[c for c in INPROCESS_COLUMNS if c not in TRUTH_JOIN], "tick", "stale",
               "round_trip_s")

@@ -7,7 +7,8 @@ import time
 
 import pytest
 
-from runtime.clock import Percentiles, PeriodicTimer, timerfd_available
+from runtime.clock import PeriodicTimer, timerfd_available
+from runtime.stats import Percentiles
 
 pytestmark = [pytest.mark.timeout(30),
               pytest.mark.skipif(not timerfd_available(), reason="no timerfd (not Linux)")]

@@ -128,7 +128,7 @@ def test_port_in_use_is_a_one_line_error(capsys: pytest.CaptureFixture[str]) -> 
     ("socketcan:can0", "ip link set can0 up type can bitrate 1000000"),
 ])
 def test_an_unavailable_socketcan_interface_says_how_to_set_it_up(url: str, hint: str) -> None:
-    from twinrig.runtime.orchestrate import socketcan_unavailable
+    from twinrig.orchestration.children import socketcan_unavailable
 
     # what bus.transport.open_bus raises: the URL, then the OS's reason
     exc = OSError(f"{url}: No such device\nsecond line")

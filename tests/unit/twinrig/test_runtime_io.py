@@ -9,12 +9,12 @@ import can
 import numpy as np
 import pytest
 
-from bus.messages import AdcPressures, AdcSample, DacCommand, Heartbeat, Tick, from_message
+from bus.messages import NO_TICK, AdcPressures, AdcSample, DacCommand, Heartbeat, Tick, from_message
+from controller.process.bus_side import ControllerIO
 from emulator.daq import dac_code, position_from_counts
+from emulator.process.driver import EmulatorNode
 from emulator.station import Station, StationParams
 from runtime.config import load_config
-from twinrig.runtime.controller_proc import NO_TICK, ControllerIO
-from twinrig.runtime.emulator_proc import EmulatorNode
 
 
 class ListBus(can.BusABC):
@@ -74,6 +74,27 @@ def test_garbage_never_raises(io: ControllerIO) -> None:
         io.handle(can.Message(arbitration_id=int(rng.choice([0x30, 0x31, 0x40, 0x300, 0x7FF])),
                               is_extended_id=False, data=bytes(rng.integers(0, 256, n).tolist())))
     assert io.rejected > 400
+
+
+def test_foreign_traffic_is_ignored_not_rejected(io: ControllerIO) -> None:
+    """Frames of ids the controller does not read (unknown ids, the emulator's
+    command ids, 29-bit ids) never count as decode errors, whatever their
+    payload; a bad frame of an id it reads does."""
+    codec = io.codec
+    foreign = [
+        can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x01\x02"),
+        can.Message(arbitration_id=codec.frame_id("DAC_CMD_AX1"), is_extended_id=False,
+                    data=b"\x00\x00"),  # wrong DLC for a command: the emulator's problem
+        can.Message(arbitration_id=codec.frame_id("ADC_AX1"), is_extended_id=True,
+                    data=AdcSample(1, 10, 0, 0, 3).to_message(codec).data),
+    ]
+    for msg in foreign * 100:
+        assert not io.receive(msg)
+    assert io.rejected == 0 and io.ignored == 300 and io.position(1) is None
+    bad = can.Message(arbitration_id=codec.frame_id("ADC_P_AX1"), is_extended_id=False,
+                      data=b"\x00\x00\x00")
+    assert not io.receive(bad) and io.rejected == 1
+    assert io.receive(AdcSample(1, 10, 0, 0, 3).to_message(codec)) and io.position(1) is not None
 
 
 def _node(**over: object) -> tuple[EmulatorNode, ListBus]:
@@ -184,7 +205,7 @@ def test_realtime_commands_act_at_arrival_and_the_plant_keeps_pace(act: str) -> 
     import threading
     import time
 
-    from twinrig.runtime.emulator_proc import run_realtime
+    from emulator.process.driver import run_realtime
 
     cfg = load_config(None, {"emulator.clock": "realtime", "emulator.commands_act": act,
                              "emulator.command_timeout_s": 1.0})
@@ -242,8 +263,8 @@ def test_the_heartbeat_and_dead_zone_frames_ride_in_the_period_burst(tmp_path: P
     period's burst (one Zenoh message), not as three messages of their own."""
     import io as text_io
 
+    from controller.process.session import HEARTBEAT_PERIODS, Session
     from paper.arx import TABLE1_G1, TABLE1_G2
-    from twinrig.runtime.controller_proc import HEARTBEAT_PERIODS, Session
 
     cfg = load_config(None, {"controller.clock": "lockstep", "controller.scenario": "step",
                              "controller.theta1": list(TABLE1_G1),

@@ -8,7 +8,8 @@ import pytest
 
 from runtime.config import ConfigError, load_config
 from twinrig.cli import build_parser, main
-from twinrig.runtime.orchestrate import child_argv
+from twinrig.commands import experiment
+from twinrig.orchestration.children import child_argv
 
 
 @pytest.mark.parametrize(("key", "value", "words"), [
@@ -49,12 +50,10 @@ def test_bad_flags_are_one_line_errors(argv: list[str], capsys: pytest.CaptureFi
 
 
 def test_experiment_passes_the_options_to_the_controller(tmp_path: Path) -> None:
-    from twinrig.runtime.commands import config_from_args
-
     args = build_parser().parse_args(["experiment", "slope", "--sync", "pid", "--pid-gains",
                                       "paper", "--mradic-update", "continuous",
                                       "--hold-band", "0.05", "--inverse", "fixed"])
-    cfg = config_from_args(args)
+    cfg = experiment.config(args)
     argv = child_argv(cfg, "controller", "zenoh:x?connect=tcp/127.0.0.1:9", tmp_path,
                       tmp_path / "identify.json")
     child = build_parser().parse_args(argv[3:])

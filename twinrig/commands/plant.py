@@ -6,14 +6,30 @@ import argparse
 import json
 
 from emulator.arx import TABLE1
-from emulator.openloop import arx_fit_percent, mean_velocity_m_s, run_step
 from emulator.params import RigParams
 from paper.arx import simulate_arx
+from paper.names import PLANTS
 from runtime.output import prepare_dir, write_csv, write_json
-from runtime.plots import plot_step
+from twinrig.argtypes import axis, duration, start_mm, volts
+
+HELP = "open-loop step of one axis on the emulated rig"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--volts", type=volts, default=7.0, help="valve input, V (default 7)")
+    p.add_argument("--duration", type=duration, default=1.5, help="seconds (default 1.5)")
+    p.add_argument("--start-mm", type=start_mm, default=10.0, help="start position, mm")
+    p.add_argument("--axis", type=axis, default=1)
+    p.add_argument("--plant", choices=PLANTS, default="physics")
+    p.add_argument("--out", default=None, help="output folder (default out/plant)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
+    # imported here: the physics loads numba, the plot matplotlib (start-up cost)
+    from emulator.openloop import arx_fit_percent, mean_velocity_m_s, run_step
+    from runtime.plots import plot_step
+
     out = prepare_dir(args.out or "out/plant")
     params = RigParams()
     trace = run_step(

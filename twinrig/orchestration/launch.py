@@ -6,7 +6,7 @@ physics' numba kernels from their cache. One experiment pays that once; a
 suite of them (``twinrig paper`` over the bus, 13-26 runs, CPU-bound on a
 small machine) pays it twice per run. With ``fork`` the children are forked
 from a fork server that did all of it once (:mod:`multiprocessing`'s
-``forkserver``, preloading :mod:`twinrig.runtime.warm`), so a child starts in
+``forkserver``, preloading :mod:`twinrig.orchestration.warm`), so a child starts in
 milliseconds; it then runs the very same ``twinrig.cli.main(argv)``.
 
 Both give the orchestrator the same handle (``subprocess.Popen``'s ``pid``,
@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import importlib
 import logging
 import multiprocessing as mp
 import multiprocessing.reduction
@@ -42,7 +43,7 @@ from runtime.common import LAUNCHERS
 log = logging.getLogger(__name__)
 PR_SET_PDEATHSIG = 1
 #: Imported by the fork server before it forks anything.
-WARM_MODULE = "twinrig.runtime.warm"
+WARM_MODULE = "twinrig.orchestration.warm"
 _CLI_PREFIX = ("-m", "twinrig.cli")
 
 
@@ -168,9 +169,10 @@ def _child_main(argv: list[str], env: dict[str, str], out_fd: int, err_fd: int,
     os.environ.clear()
     os.environ.update(env)
     _watch(orchestrator)
-    from twinrig.cli import main
-
-    raise SystemExit(main(argv))
+    # The command an exec'd child runs (``python -m twinrig.cli``), found by the
+    # same module name: the launcher knows the command line, not the CLI module.
+    cli = importlib.import_module(_CLI_PREFIX[1])
+    raise SystemExit(cli.main(argv))
 
 
 def _watch(pid: int) -> None:

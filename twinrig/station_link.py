@@ -5,9 +5,10 @@ its ADC (supply pressure, positions), steps the state machine at the
 Station's time, writes the DO image and advances the Station by one scan.
 Simulated time, so runs are deterministic and faster than real time.
 
-``station_outputs`` / ``bus_inputs`` map between the supervisor's I/O types
-(``bus.messages``) and the emulated PLC's (``emulator.plc``) exactly as the
-emulator process does for PLC_DO / PLC_DI: ESTOP_CMD forces every output off.
+The supervisor's I/O types (``bus.messages``) and the emulated PLC's
+(``emulator.plc``) are mapped by the emulator core's own ``plc_outputs`` /
+``plc_inputs``, as the emulator process maps PLC_DO / PLC_DI: ESTOP_CMD
+forces every output off.
 
 Heartbeats: with no processes in the loop, each of the emulator and the
 controller is "alive" by default, its heartbeat arriving every
@@ -21,37 +22,14 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from bus.messages import PlcInputs, PlcOutputs
-from emulator import plc as eplc
 from emulator.daq import position_from_counts, pressure_from_counts
+from emulator.process.core import plc_inputs, plc_outputs
 from emulator.station import Station
 from supervisor.inputs import SupervisorInputs
 from supervisor.state_machine import Command, SupervisorOutputs, SupervisorStateMachine
 from supervisor.telemetry import AxisTelemetry, Telemetry, TimingTelemetry
 
 PROCESSES = ("emulator", "controller")
-
-
-def station_outputs(do: PlcOutputs) -> eplc.PlcOutputs:
-    if do.estop_cmd:
-        return eplc.PlcOutputs()
-    return eplc.PlcOutputs(
-        motor_1=do.motor_contactor_ax1, motor_2=do.motor_contactor_ax2,
-        unload_closed_1=do.unload_valve_ax1, unload_closed_2=do.unload_valve_ax2,
-        amp_enable_1=do.amp_enable_ax1, amp_enable_2=do.amp_enable_ax2,
-    )
-
-
-def bus_inputs(di: eplc.PlcInputs, scan_cnt: int = 0) -> PlcInputs:
-    return PlcInputs(
-        pump_running_ax1=di.pump_running_1, pump_running_ax2=di.pump_running_2,
-        pressure_ok_ax1=di.pressure_ok_1, pressure_ok_ax2=di.pressure_ok_2,
-        limit_min_ax1=di.limit_min_1, limit_max_ax1=di.limit_max_1,
-        limit_min_ax2=di.limit_min_2, limit_max_ax2=di.limit_max_2,
-        estop_pressed=di.estop,
-        amp_enabled_ax1=di.amp_enabled_1, amp_enabled_ax2=di.amp_enabled_2,
-        scan_cnt=scan_cnt & 0xFF,
-    )
 
 
 @dataclass(frozen=True)
@@ -112,7 +90,7 @@ class StationLink:
         self._heartbeats(t)
         m1, m2 = self._measured = self.measure(1), self.measure(2)
         return SupervisorInputs(
-            di=bus_inputs(self.station.read_inputs(), self.machine.scan_cnt),
+            di=plc_inputs(self.station.read_inputs(), self.machine.scan_cnt),
             supply_pa=(m1.supply_pa, m2.supply_pa),
             hb_age_emulator_s=max(0.0, t - self._last_hb["emulator"]),
             hb_age_controller_s=max(0.0, t - self._last_hb["controller"]),
@@ -124,7 +102,7 @@ class StationLink:
         """Read, step, write, then advance the Station by one supervisor scan."""
         self.inputs = self.read()
         out = self.machine.step(self.station.t_s, self.inputs, commands)
-        self.station.write_outputs(station_outputs(out.do))
+        self.station.write_outputs(plc_outputs(out.do))
         if self.before_run is not None:
             self.before_run(self.station, out)
         self.station.run(self.machine.params.scan_s)
@@ -162,3 +140,9 @@ class StationLink:
                                    f"phase {out.phase!r}, alarms {out.alarm_names}")
             out = self.scan()
         return out
+
+
+def station_target(machine: SupervisorStateMachine) -> StationLink:
+    """``twinrig supervisor --station``: a fresh, unpressurised Station for the
+    supervisor's scan loop (no bus)."""
+    return StationLink(Station(pressurised=False), machine)

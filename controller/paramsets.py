@@ -49,10 +49,8 @@ from controller.law import LawParams
 from controller.mradic import UpdateMode
 from controller.pid_sync import PIDSyncParams
 from paper.arx import PAPER_PERIOD_S
+from paper.names import MRADIC_UPDATES, PARAM_SETS, PID_GAINS
 
-PARAM_SETS = ("tuned", "paper")
-PID_GAINS = ("set", "paper")
-MRADIC_UPDATES = ("set", "stepped", "continuous")
 PERIOD_S = PAPER_PERIOD_S  # the control period: the paper's (its models are discrete at it)
 TUNED_L_E = 10.0
 TUNED_W_O_FACTOR = 4.0

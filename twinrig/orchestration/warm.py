@@ -1,4 +1,4 @@
-"""Preloaded by the fork server of :mod:`twinrig.runtime.launch`: every module a
+"""Preloaded by the fork server of :mod:`twinrig.orchestration.launch`: every module a
 child imports, and the physics' numba kernels loaded (one scratch tick), so
 each child forked from the server starts without that work. Never raises:
 what fails here is simply done again in the child."""
@@ -8,10 +8,7 @@ from __future__ import annotations
 import contextlib
 
 with contextlib.suppress(Exception):
-    import twinrig.cli
-    import twinrig.runtime.commands
-    import twinrig.runtime.controller_proc
-    import twinrig.runtime.emulator_proc  # noqa: F401
+    import emulator.process.driver  # noqa: F401
     from emulator.station import Station, StationParams
 
     Station(StationParams(), plant="physics", seed=0, start_pos_m=(0.0, 0.0)).tick()

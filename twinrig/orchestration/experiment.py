@@ -21,7 +21,7 @@
    itself is killed, the kernel stops them: no orphans). Each is ready when
    it prints its ``READY`` line; stderr goes to ``<out>/<name>.log``. A suite
    (``twinrig paper``) forks them from a warm fork server instead
-   (``launcher="fork"``, :mod:`twinrig.runtime.launch`): the same children,
+   (``launcher="fork"``, :mod:`twinrig.orchestration.launch`): the same children,
    without ~1.5 s of start-up CPU each.
 4. Run until the controller exits. A child that exits early or fails stops
    the other; the message names it, its exit code and its last log line;
@@ -34,7 +34,7 @@
    HB_SUPERVISOR says RUNNING (``[controller] start = "supervisor"``), the
    supervisor starts the pumps, waits for pressure, enables the amplifiers,
    runs the profile, and stops once the controller is done. The run's whole
-   config goes to ``<out>/run.toml`` (:mod:`twinrig.runtime.runconfig`) and
+   config goes to ``<out>/run.toml`` (:mod:`twinrig.orchestration.runconfig`) and
    every child reads it; the supervisor's state changes and alarms go to
    ``<out>/events_supervisor.jsonl``.
 5. Results in ``--out``: the controller's ``trace.csv`` with the emulator's
@@ -49,9 +49,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -62,226 +60,16 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
 
+from bus.transport import open_bus, open_recorder
+from bus.zenoh_bus import ZenohBus
+from controller.trajectories import by_name
 from runtime.common import RuntimeFailure
 from runtime.config import Config
-from runtime.output import UserError, prepare_dir, read_csv, write_json
-from twinrig.runtime import launch
-from twinrig.runtime.launch import ForkedChild
-
-INPROCESS_COLUMNS = (
-    "t_s", "r_m", "r_ref_m", "y1_m", "y2_m", "y1_true_m", "y2_true_m", "v1_v", "v2_v",
-    "u_e_v", "u_c1_v", "u_c2_v", "sync_error_m", "track_error1_m", "track_error2_m",
-    "d1_mr", "d1_mrbr", "d1_ml", "d1_mlbl", "d2_mr", "d2_mrbr", "d2_ml", "d2_mlbl",
-    "p1_ax1_pa", "p2_ax1_pa", "p1_ax2_pa", "p2_ax2_pa")
-TRUTH_JOIN = ("y1_true_m", "y2_true_m", "p1_ax1_pa", "p2_ax1_pa", "p1_ax2_pa", "p2_ax2_pa",
-              "valve1_v", "valve2_v")
-#: What the run and dead-zone plots read of the joined trace.
-PLOT_COLUMNS = ("t_s", "r_m", "r_ref_m", "y1_m", "y2_m", "track_error1_m", "track_error2_m",
-                "sync_error_m", "v1_v", "v2_v", "u_e_v")
-DEADZONE_COLUMNS = tuple(f"d{a}_{k}" for a in (1, 2) for k in ("mr", "mrbr", "ml", "mlbl"))
-STOP_GRACE_S = 5.0
-
-
-class Interrupted(Exception):
-    """SIGINT/SIGTERM to the orchestrator."""
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@dataclass
-class Child:
-    """One child process, its stdout lines (a reader thread) and its log file."""
-
-    name: str
-    argv: list[str]
-    log_path: Path
-    launcher: str = "exec"  # twinrig.runtime.launch: exec (fresh interpreter) or fork
-    proc: subprocess.Popen[str] | ForkedChild | None = None
-    lines: queue.Queue[str] = field(default_factory=queue.Queue)
-    stdout: list[str] = field(default_factory=list)
-    _log: TextIO | None = None
-    _reader: threading.Thread | None = None
-
-    def start(self, env: dict[str, str]) -> None:
-        self._log = self.log_path.open("w")
-        self.proc = launch.start(self.argv, self._log, env, self.launcher)
-        self._reader = threading.Thread(target=self._read, name=f"{self.name}-stdout",
-                                        daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc is not None and self.proc.stdout is not None
-        for line in self.proc.stdout:
-            line = line.rstrip("\n")
-            self.stdout.append(line)
-            self.lines.put(line)
-
-    def wait_ready(self, timeout_s: float) -> str:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                line = self.lines.get(timeout=0.05)
-            except queue.Empty:
-                line = None
-            if line is not None and line.startswith("READY"):
-                return line
-            code = self.poll()
-            if code is not None and self.lines.empty():
-                raise RuntimeFailure(f"{self.name} exited with code {code} before it was ready"
-                                     f"{self.last_words()}")
-            if time.monotonic() > deadline:
-                raise RuntimeFailure(f"{self.name} not ready within {timeout_s:g} s"
-                                     f"{self.last_words()}")
-
-    def poll(self) -> int | None:
-        return None if self.proc is None else self.proc.poll()
-
-    def last_words(self) -> str:
-        """': <last non-empty log line>' or ''."""
-        if self._log is not None and not self._log.closed:
-            self._log.flush()
-        try:
-            lines = [ln.strip() for ln in self.log_path.read_text().splitlines() if ln.strip()]
-        except OSError:
-            lines = []
-        return f": {lines[-1]}" if lines else ""
-
-    def stop(self, grace_s: float = STOP_GRACE_S) -> int | None:
-        """SIGTERM, then SIGKILL after ``grace_s``; returns the exit code."""
-        p = self.proc
-        if p is None:
-            return None
-        if p.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                p.send_signal(signal.SIGTERM)
-            try:
-                p.wait(grace_s)
-            except subprocess.TimeoutExpired:
-                with contextlib.suppress(ProcessLookupError):
-                    p.kill()
-                p.wait(5.0)
-        self.close()
-        return p.returncode
-
-    def close(self) -> None:
-        if self._reader is not None:
-            self._reader.join(timeout=2.0)
-        if self.proc is not None and self.proc.stdout is not None:
-            self.proc.stdout.close()
-        if self._log is not None and not self._log.closed:
-            self._log.close()
-
-    def line_values(self, prefix: str) -> dict[str, str] | None:
-        """``key=value`` items of the newest stdout line starting with ``prefix``."""
-        for line in reversed(self.stdout):
-            if line.startswith(prefix):
-                items = (item.partition("=") for item in line[len(prefix):].split())
-                return {k: v for k, eq, v in items if eq}
-        return None
-
-    def stopped_line(self) -> dict[str, int]:
-        """The counters of the emulator's ``STOPPED`` line."""
-        out: dict[str, int] = {}
-        for key, value in (self.line_values("STOPPED ") or {}).items():
-            with contextlib.suppress(ValueError):
-                out[key] = int(value)
-        return out
-
-
-# --------------------------------------------------------------------------- set-up
-
-
-def transports(cfg: Config) -> tuple[str, str]:
-    """(emulator URL, controller URL) for the experiment's transport kind."""
-    kind = cfg.bus.transport.strip()
-    if kind.startswith("virtual"):
-        raise UserError("transport 'virtual' is python-can's in-process bus and cannot connect "
-                        "separate processes; use zenoh (default) or socketcan:vcan0")
-    if kind == "zenoh" or kind.startswith("zenoh:"):
-        if "?" in kind:
-            raise UserError("experiment --transport takes 'zenoh' (it picks the endpoints); "
-                            "for fixed endpoints run `twinrig emulator` and `twinrig controller`")
-        chan = kind.partition(":")[2] or f"{cfg.bus.channel}-{os.getpid()}"
-        port = free_port()
-        return (f"zenoh:{chan}?listen=tcp/127.0.0.1:{port}",
-                f"zenoh:{chan}?connect=tcp/127.0.0.1:{port}")
-    if kind.startswith("socketcan:"):
-        from bus.transport import open_bus
-
-        try:
-            open_bus(kind).shutdown()
-        except Exception as exc:
-            raise UserError(socketcan_unavailable(kind, exc)) from None
-        return kind, kind
-    raise UserError(f"unknown experiment transport {kind!r}: zenoh, socketcan:<ifname>")
-
-
-def socketcan_unavailable(url: str, exc: BaseException) -> str:
-    """One line: why ``url`` (``socketcan:<ifname>``) cannot be opened, and what sets
-    that interface up (a vcan is created; a real CAN interface is brought up)."""
-    ifname = url.partition(":")[2]
-    reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-    reason = reason.removeprefix(f"{url}: ")
-    if ifname.startswith("vcan"):
-        hint = f"modprobe vcan; ip link add dev {ifname} type vcan; ip link set up {ifname}"
-    else:
-        hint = f"ip link set {ifname} up type can bitrate 1000000"
-    return f"{url}: {reason} (on Linux: {hint})"
-
-
-def thetas(cfg: Config, out: Path, log: TextIO) -> tuple[Path, dict[str, Any] | None]:
-    """The identified models as a file for the controller (identifying if needed)."""
-    path = out / "identify.json"
-    c = cfg.controller
-    if c.theta1 and c.theta2:
-        write_json(path, {"theta1": list(c.theta1), "theta2": list(c.theta2)})
-        return path, None
-    from twinrig.experiments import identify_both
-
-    log.write(f"[experiment] identifying both axes (FFRLS, 7 V step, {cfg.emulator.plant} "
-              f"plant, seed {cfg.emulator.seed})\n")
-    ident = identify_both(cfg.emulator.plant, cfg.emulator.seed)
-    obj = {f"axis{a}": ident[a].as_json() for a in (1, 2)}
-    write_json(path, obj)
-    return path, obj
-
-
-def child_argv(cfg: Config, which: str, url: str, out: Path, ident: Path | None,
-               identify_axis: int = 0) -> list[str]:
-    argv = [sys.executable, "-m", "twinrig.cli", which]
-    if cfg.source != "defaults":
-        argv += ["--config", cfg.source]
-    c, e = cfg.controller, cfg.emulator
-    if which == "emulator":
-        from controller.trajectories import by_name
-
-        # identification starts at 10 mm, as twinrig.identification does
-        start_mm = 10.0 if identify_axis else by_name(c.scenario)(0.0) * 1000.0
-        argv += ["--transport", url, "--plant", e.plant, "--seed", str(e.seed),
-                 "--clock", c.clock, "--start-mm", repr(start_mm),
-                 "--command-timeout", repr(e.command_timeout_s)]
-        if not identify_axis:
-            argv += ["--trace", str(out / "emulator_trace.csv")]
-    elif identify_axis:
-        argv += ["--transport", url, "--clock", c.clock, "--identify-axis", str(identify_axis),
-                 "--out", str(out)]
-    else:
-        assert ident is not None
-        argv += ["--no-plots"]  # collect() draws run.png (one matplotlib per run, not two)
-        argv += ["--transport", url, "--scenario", c.scenario, "--sync", c.sync,
-                 "--params", c.params, "--inverse", c.inverse, "--clock", c.clock,
-                 "--pid-gains", c.pid_gains, "--mradic-update", c.mradic_update,
-                 "--ident", str(ident), "--out", str(out)]
-        if c.hold_band_v >= 0.0:
-            argv += ["--hold-band", repr(c.hold_band_v)]
-        if c.duration_s > 0.0:
-            argv += ["--duration", repr(c.duration_s)]
-    return argv
-
+from runtime.faults import read_events
+from runtime.output import UserError, prepare_dir, write_json
+from twinrig.orchestration.children import Child, Interrupted, child_argv, thetas, transports
+from twinrig.orchestration.results import collect
+from twinrig.orchestration.runconfig import write_run_config
 
 # --------------------------------------------------------------------------- run
 
@@ -349,7 +137,7 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
     (SIGINT/SIGTERM; the children are stopped first). Usable from other
     code (e.g. a suite of experiments): the signal handlers are restored.
     ``launcher="fork"``: the children are forked from a warm fork server
-    (:mod:`twinrig.runtime.launch`; for suites, where start-up adds up)."""
+    (:mod:`twinrig.orchestration.launch`; for suites, where start-up adds up)."""
     c, e = cfg.controller, cfg.emulator
     if not clock_given and c.clock != e.clock:
         raise UserError(f"{cfg.source}: [emulator] clock {e.clock!r} and [controller] clock "
@@ -408,7 +196,6 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
             signal.signal(sig, h)
     m = collect(cfg, out_dir, ident, stats)
     if supervisor:
-        from runtime.faults import read_events
 
         states = [ev["state"] for ev in read_events(out_dir / "events_supervisor.jsonl")]
         m["supervisor"] = {"states": [s for i, s in enumerate(states)
@@ -421,7 +208,6 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
 
 def run_duration_s(cfg: Config) -> float:
     """The controller's run length: ``duration_s`` or the scenario's own."""
-    from controller.trajectories import by_name
 
     c = cfg.controller
     return c.duration_s if c.duration_s > 0.0 else by_name(c.scenario).duration_s
@@ -431,7 +217,6 @@ def supervised_config(cfg: Config, out_dir: Path,
                       extra: dict[str, dict[str, Any]] | None = None) -> Config:
     """``<out>/run.toml``: the emulator depressurised, the controller gated by the
     supervisor, the supervisor's operator script and event log (module docstring)."""
-    from twinrig.runtime.runconfig import write_run_config
 
     run_s = run_duration_s(cfg)
     cfg = replace(cfg, emulator=replace(cfg.emulator, pressurised=False),
@@ -657,8 +442,6 @@ def identify_over_bus(cfg: Config, out: Path, log: TextIO) -> tuple[Path, dict[s
 def _recorder(path: str, url: str) -> Any:
     """A bus of the orchestrator's own on the experiment's network, recorded
     with python-can's writers (a bus does not receive its own frames)."""
-    from bus.transport import open_bus, open_recorder
-    from bus.zenoh_bus import ZenohBus
 
     bus = open_bus(url)
     if isinstance(bus, ZenohBus):
@@ -681,85 +464,3 @@ def _supervise(emulator: Child, controller: Child) -> int:
         time.sleep(0.05)
 
 
-# --------------------------------------------------------------------------- results
-
-
-def collect(cfg: Config, out: Path, ident: dict[str, Any] | None,
-            emulator_stats: dict[str, int]) -> dict[str, Any]:
-    """Join the truth trace, complete metrics.json, draw the run and dead-zone plots."""
-    metrics_path = out / "metrics.json"
-    try:
-        m: dict[str, Any] = json.loads(metrics_path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise RuntimeFailure(f"the controller left no readable metrics.json: {exc}") from None
-    join_truth(out / "trace.csv", out / "emulator_trace.csv")
-    e = cfg.emulator
-    m["plant"] = e.plant
-    m["seed"] = e.seed
-    m["transport"] = cfg.bus.transport
-    if ident is not None:
-        m["identified"] = ident
-    m["emulator"] = emulator_stats
-    write_json(metrics_path, m)
-    c = cfg.controller
-    adaptive = c.inverse == "adaptive"
-    if not c.plots:
-        return m
-    trace = read_csv(out / "trace.csv", PLOT_COLUMNS + (DEADZONE_COLUMNS if adaptive else ()))
-    if len(trace["t_s"]) > 1:
-        from runtime import plots
-
-        plots.plot_run(trace, f"{c.scenario}, {c.sync}, {c.clock} over {m['transport']}, "
-                       f"{c.params}", out / "run.png")
-        if adaptive:
-            from emulator.params import RigParams
-            from twinrig.experiments import true_delta_relative
-
-            rig = RigParams()
-            plots.plot_deadzone(trace, {a: true_delta_relative(a, rig) for a in (1, 2)},
-                                f"dead-zone estimates: {cfg.controller.scenario}, "
-                                f"{cfg.controller.sync}, over the bus", out / "deadzone.png")
-    return m
-
-
-def join_truth(trace_path: Path, truth_path: Path) -> None:
-    """Rewrite the controller's ``trace_path`` with the emulator's truth row of the
-    same tick (``TRUTH_JOIN``; empty where the emulator has none), in the column
-    order of `twinrig simulate`, then the runtime's extra columns.
-
-    On the text: both files are :class:`CsvStream`'s (floats as ``repr``, NaN
-    empty: what ``write_csv`` writes), so no value is parsed or formatted but the
-    ticks, and the file is the one ``write_csv`` would write of the joined columns.
-    A row cut short (the last line of a controller that was killed) is dropped."""
-    names, rows = _csv_text(trace_path)
-    t_names, t_rows = _csv_text(truth_path) if truth_path.exists() else ([], [])
-    merged = [*names, *[k for k in TRUTH_JOIN if k not in names]]
-    order = [*INPROCESS_COLUMNS, *[k for k in merged if k not in INPROCESS_COLUMNS]]
-    index: dict[int, list[str]] = {}
-    if "tick" in t_names:
-        tk = t_names.index("tick")
-        index = {int(float(r[tk])): r for r in t_rows if r[tk]}
-    t_col = {n: i for i, n in enumerate(t_names)}
-    col = {n: i for i, n in enumerate(names)}
-    # where each output column comes from: (from the truth row?, index)
-    source = [(True, t_col.get(n, -1)) if n in TRUTH_JOIN else (False, col[n]) for n in order]
-    k = col["tick"]
-    lines = [",".join(order)]
-    for r in rows:
-        t = index.get(int(float(r[k]))) if r[k] else None
-        lines.append(",".join(
-            ((t[i] if t is not None and i >= 0 else "") if from_truth else r[i])
-            for from_truth, i in source))
-    tmp = trace_path.with_suffix(".csv.tmp")
-    tmp.write_text("\r\n".join(lines) + "\r\n", newline="")
-    tmp.replace(trace_path)  # a crash meanwhile leaves the controller's file whole
-
-
-def _csv_text(path: Path) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of a CSV of numbers, as strings; rows of another width dropped."""
-    lines = path.read_text().splitlines()
-    if not lines:
-        raise ValueError(f"{path}: empty")
-    names = lines[0].split(",")
-    width = len(names)
-    return names, [r for r in (ln.split(",") for ln in lines[1:]) if len(r) == width]

@@ -3,34 +3,36 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 from runtime.output import UserError
 
-
-def add_command(sub: Any) -> None:
-    fa = sub.add_parser(
-        "faults", help="fault and latency injection scenarios (bus, plant, process) with "
+HELP = ("fault and latency injection scenarios (bus, plant, process) with "
         "expected outcomes; --matrix runs the shipped set")
-    fa.add_argument("scenario", nargs="*",
-                    help="scenario name (see --list) or .toml file; several run one by one")
-    fa.add_argument("--matrix", action="store_true",
-                    help="run every shipped scenario and print the matrix")
-    fa.add_argument("--category", choices=("bus", "plant", "process"), default=None,
-                    help="with --matrix: only this category")
-    fa.add_argument("--list", action="store_true", help="list the shipped scenarios")
-    fa.add_argument("--transport", default="zenoh",
-                    help="zenoh (default) or socketcan:<interface>")
-    fa.add_argument("--config", default=None, help="deployment TOML under the scenarios' [run]")
-    fa.add_argument("--ident", default=None,
-                    help="identified models JSON (default: the paper's Table 1 models)")
-    fa.add_argument("--out", default="out/faults", help="output folder (one per scenario)")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", nargs="*",
+                   help="scenario name (see --list) or .toml file; several run one by one")
+    p.add_argument("--matrix", action="store_true",
+                   help="run every shipped scenario and print the matrix")
+    p.add_argument("--category", choices=("bus", "plant", "process"), default=None,
+                   help="with --matrix: only this category")
+    p.add_argument("--list", action="store_true", help="list the shipped scenarios")
+    p.add_argument("--transport", default="zenoh",
+                   help="zenoh (default) or socketcan:<interface>")
+    p.add_argument("--config", default=None, help="deployment TOML under the scenarios' [run]")
+    p.add_argument("--ident", default=None,
+                   help="identified models JSON (default: the paper's Table 1 models)")
+    p.add_argument("--out", default="out/faults", help="output folder (one per scenario)")
 
 
 def run(args: argparse.Namespace) -> int:
+    # imported here: the runner loads the experiments (numba, matplotlib; start-up cost)
+    from controller.process.driver import load_thetas
     from twinrig.faults.matrix import print_row, print_summary, table_header, write_matrix
     from twinrig.faults.runner import run_scenario
     from twinrig.faults.spec import ScenarioSet, load_scenario
@@ -43,8 +45,6 @@ def run(args: argparse.Namespace) -> int:
                 print(f"{sc.name:30s} {sc.category:8s} {sc.run.clock:9s} {sc.description}")
             sys.stdout.flush()
         except BrokenPipeError:  # `twinrig faults --list | head`
-            import os
-
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
     if args.matrix and args.scenario:
@@ -59,8 +59,6 @@ def run(args: argparse.Namespace) -> int:
         scenarios = [s for s in scenarios if s.category == args.category]
     thetas = None
     if args.ident:
-        from twinrig.runtime.controller_proc import load_thetas
-
         thetas = load_thetas(args.ident)
     out = Path(args.out)
     results = []

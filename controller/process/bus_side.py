@@ -1,0 +1,260 @@
+"""The controller's bus side: frames to typed readings and back, through the
+signal map (config ``[signals]``): the only part of the process that knows the DBC."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import can
+
+from bus.codec import Codec, Decoded
+from bus.messages import HOLD_TICK, SyncMode
+from runtime.config import Config
+
+SUPERVISOR_RUNNING = 4  # HB_SUPERVISOR STATE (bus.messages.SupervisorState.RUNNING)
+_STATE = {"INIT": 0, "READY": 1, "RUNNING": 2, "STOPPING": 3, "STOPPED": 4, "FAULT": 5}
+
+
+
+# --------------------------------------------------------------------------- bus side
+
+
+@dataclass
+class Reading:
+    value: float
+    echo: int | None
+    arrival: float  # time.time() when the frame reached this process's bus
+    fresh: float = math.nan
+    """When the first frame with this ``echo`` arrived: a sample that still echoes an
+    old command (a frozen or replayed frame) ages from there, whatever its arrival."""
+
+
+@dataclass
+class _Role:
+    role: str
+    signal: str
+
+
+class ControllerIO:
+    """The controller's view of the bus through the signal map (config ``[signals]``)."""
+
+    def __init__(self, cfg: Config, codec: Codec) -> None:
+        self.cfg = cfg
+        self.codec = codec
+        sm = cfg.signals
+        self._by_msg: dict[str, list[_Role]] = {}
+        for role in ("position_ax1", "position_ax2", "position_tick_ax1", "position_tick_ax2",
+                     "p1_ax1", "p2_ax1", "p1_ax2", "p2_ax2", "pressure_tick_ax1",
+                     "pressure_tick_ax2"):
+            split = sm.split(role)
+            if split is not None:
+                self._by_msg.setdefault(split[0], []).append(_Role(role, split[1]))
+        self.readings: dict[str, Reading] = {}
+        self.has_pressures = bool(sm.p1_ax1 and sm.p1_ax2)
+        self.has_echo = bool(sm.position_tick_ax1 and sm.position_tick_ax2)
+        self.has_pressure_echo = self.has_pressures and bool(
+            sm.pressure_tick_ax1 and sm.pressure_tick_ax2)
+        self.emulator_state: int | None = None
+        self.emulator_fault = 0
+        self.emulator_seen = 0.0
+        self.supervisor_state: int | None = None
+        self.supervisor_seen = 0.0
+        self.frames_in = 0
+        self.rejected = 0
+        self._first_echo: dict[int, dict[int, float]] = {}  # tick_lo -> axis -> arrival
+        self._cmd: dict[int, tuple[str, str]] = {}
+        for axis in (1, 2):
+            split = sm.split(f"command_ax{axis}")
+            assert split is not None
+            self._cmd[axis] = split
+        self._seq = 0
+        self.superseded = 0  # older frames of an id a newer valid frame replaced, never decoded
+        self.ignored = 0  # frames of ids the controller does not read (other nodes' traffic)
+        # the ids whose frames the controller reads (others are not decoded)
+        pos = [sm.split(f"position_ax{a}") for a in (1, 2)]
+        self.position_ids = [codec.frame_id(p[0]) for p in pos if p is not None]
+        self.wanted_ids = {codec.frame_id(name) for name in self._by_msg}
+        for hb in (sm.emulator_heartbeat, sm.supervisor_heartbeat):
+            if hb:
+                self.wanted_ids.add(codec.frame_id(hb))
+        self._plans()
+
+    # ------------------------------------------------------------------ in
+
+    def receive(self, msg: can.Message) -> bool:
+        """A frame off the bus, for both clocks: one of an id the controller does
+        not read (other nodes' traffic, any 29-bit id) is counted as ignored and
+        never decoded, so it can never count towards ``FAULT_DECODE``; the others
+        go to :meth:`handle`. True if it was decoded into the cache."""
+        if msg.is_extended_id or msg.arbitration_id not in self.wanted_ids:
+            self.ignored += 1
+            return False
+        return self.handle(msg)
+
+    def handle(self, msg: can.Message) -> bool:
+        """Decode ``msg`` into the cache; False if the codec refused it (counted)."""
+        d = self.codec.try_decode(msg)
+        if d is None:
+            self.rejected += 1
+            return False
+        self.frames_in += 1
+        roles = self._by_msg.get(d.name)
+        if roles is not None:
+            self._readings(d, roles, msg.timestamp)
+        elif d.name == self.cfg.signals.emulator_heartbeat:
+            self.emulator_state = int(d.raw.get("STATE", 0))
+            self.emulator_fault = int(d.raw.get("FAULT_CODE", 0))
+            self.emulator_seen = time.monotonic()
+        elif d.name == self.cfg.signals.supervisor_heartbeat:
+            self.supervisor_state = int(d.raw.get("STATE", 0))
+            self.supervisor_seen = time.monotonic()
+        return True
+
+    def _readings(self, d: Decoded, roles: list[_Role], arrival: float) -> None:
+        echo: int | None = None
+        for r in roles:
+            if r.role.startswith(("position_tick", "pressure_tick")):
+                echo = int(d.raw[r.signal])
+        for r in roles:
+            if not r.role.startswith(("position_tick", "pressure_tick")):
+                old = self.readings.get(r.role)
+                fresh = arrival
+                if (echo is not None and echo < HOLD_TICK and old is not None
+                        and old.echo == echo):
+                    fresh = old.fresh
+                self.readings[r.role] = Reading(float(d.values[r.signal]), echo, arrival, fresh)
+                if echo is not None and r.role.startswith("position_ax"):
+                    axis = int(r.role[-1])
+                    self._first_echo.setdefault(echo, {}).setdefault(axis, arrival)
+
+    def position(self, axis: int) -> Reading | None:
+        return self.readings.get(f"position_ax{axis}")
+
+    def pressure(self, name: str) -> float:
+        r = self.readings.get(name)
+        return math.nan if r is None else r.value
+
+    def answered(self, tick_lo: int) -> bool:
+        """Both positions (and pressures, if mapped) reflect the command of ``tick_lo``."""
+        roles = ["position_ax1", "position_ax2"]
+        if self.has_pressure_echo:
+            roles += ["p1_ax1", "p1_ax2"]
+        for role in roles:
+            r = self.readings.get(role)
+            if r is None or r.echo != tick_lo:
+                return False
+        return True
+
+    def answer_arrival(self, tick_lo: int) -> float | None:
+        """When the first samples of both axes reflecting ``tick_lo`` arrived."""
+        got = self._first_echo.get(tick_lo)
+        if got is None or len(got) < 2:
+            return None
+        return max(got.values())
+
+    def forget_echo(self, tick_lo: int) -> None:
+        self._first_echo.pop(tick_lo, None)
+        if len(self._first_echo) > 64:  # answers that never completed
+            for key in list(self._first_echo)[:-8]:
+                del self._first_echo[key]
+
+    # ------------------------------------------------------------------ out
+
+    def _plans(self) -> None:
+        """What the 5 ms path encodes, worked out once: per command frame the
+        template, the code window and the counter masks; the tick frame's."""
+        sm, codec = self.cfg.signals, self.codec
+        self._cmd_plan: dict[int, tuple[str, dict[str, int], str, tuple[int, int, float, float],
+                                        int, int]] = {}
+        for axis in (1, 2):
+            name, sig = self._cmd[axis]
+            template = dict.fromkeys(codec.signal_names(name), 0)
+            seq_mask = codec.scaling(name, sm.command_seq).raw_max if sm.command_seq else 0
+            tick_mask = codec.scaling(name, sm.command_tick).raw_max if sm.command_tick else 0
+            self._cmd_plan[axis] = (name, template, sig, self._code_window(name, sig),
+                                    seq_mask, tick_mask)
+        self._tick_plan: tuple[str, dict[str, int], str, int] | None = None
+        split = sm.split("tick")
+        if split is not None:
+            name, sig = split
+            template = dict.fromkeys(codec.signal_names(name), 0)
+            per = sm.split("tick_period_us")
+            if per is not None and per[0] == name:
+                template[per[1]] = round(self.cfg.timing.period_s * 1e6)
+            self._tick_plan = (name, template, sig, codec.scaling(name, sig).raw_max)
+
+    def _code_window(self, name: str, sig: str) -> tuple[int, int, float, float]:
+        """(lowest code, highest code, factor, offset) of a command signal."""
+        sc = self.codec.scaling(name, sig)
+        lo_raw = math.ceil(sc.to_raw(sc.minimum) - 1e-9)
+        hi_raw = math.floor(sc.to_raw(sc.maximum) + 1e-9)
+        if lo_raw > hi_raw:
+            lo_raw, hi_raw = hi_raw, lo_raw
+        return max(lo_raw, sc.raw_min), min(hi_raw, sc.raw_max), sc.factor, sc.offset
+
+    def command_messages(self, v1: float, v2: float, tick: int) -> list[can.Message]:
+        out = []
+        sm = self.cfg.signals
+        self._seq = (self._seq + 1) & 0xFF
+        for axis, volts in ((1, v1), (2, v2)):
+            name, template, sig, window, seq_mask, tick_mask = self._cmd_plan[axis]
+            raw = template.copy()
+            raw[sig] = _to_code(window, volts)
+            if seq_mask:
+                raw[sm.command_seq] = self._seq & seq_mask
+            if tick_mask:
+                raw[sm.command_tick] = tick & tick_mask
+            out.append(self.codec.encode(name, raw, scaling=False))
+        return out
+
+    def command_volts(self, volts: float, axis: int = 1) -> float:
+        """The voltage the code sent for ``volts`` stands for (DBC scaling)."""
+        name, _, sig, window, _, _ = self._cmd_plan[axis]
+        return self.codec.scaling(name, sig).to_physical(_to_code(window, volts))
+
+    def tick_message(self, k: int) -> can.Message | None:
+        plan = self._tick_plan
+        if plan is None:
+            return None
+        name, template, sig, mask = plan
+        raw = template.copy()
+        raw[sig] = k & mask
+        return self.codec.encode(name, raw, scaling=False)
+
+    def heartbeat(self, state: str, alive: int, fault: int = 0) -> can.Message | None:
+        name = self.cfg.signals.controller_heartbeat
+        if not name:
+            return None
+        return self.codec.encode(name, {"STATE": _STATE[state], "ALIVE_CNT": alive & 0xFF,
+                                        "FAULT_CODE": fault}, scaling=False)
+
+    def status(self, sync: str, sync_err_m: float, tick: int) -> can.Message | None:
+        name = self.cfg.signals.status
+        if not name:
+            return None
+        mode = {"none": SyncMode.NONE, "pid": SyncMode.PID, "ladrc": SyncMode.LADRC}[sync]
+        err = min(max(sync_err_m, -8.388608), 8.388607) if sync_err_m == sync_err_m else 0.0
+        return self.codec.encode(name, {"MODE": int(mode), "SYNC_ERR": err,
+                                        "TICK_LO": tick & 0xFFFF})
+
+    def deadzone(self, axis: int, delta: tuple[float, ...]) -> can.Message | None:
+        name = getattr(self.cfg.signals, f"deadzone_ax{axis}")
+        if not name:
+            return None
+        vals = [min(max(round(v, 3), -32.768), 32.767) if v == v else 0.0 for v in delta]
+        return self.codec.encode(name, dict(zip(("M_R", "M_R_B_R", "M_L", "M_L_B_L"), vals,
+                                                strict=True)))
+
+
+def _to_code(window: tuple[int, int, float, float], physical: float) -> int:
+    """The DAQ policy on the command side: nearest code, clamped to the signal's
+    range (NaN: the code of 0 V, spool centred)."""
+    lo_raw, hi_raw, factor, offset = window
+    if physical != physical:
+        physical = 0.0
+    raw = round((physical - offset) / factor)
+    return lo_raw if raw < lo_raw else (hi_raw if raw > hi_raw else int(raw))
+
+

@@ -1,0 +1,170 @@
+"""The controller's core: the law, the reference and the per-period record.
+
+No I/O, no clock: :class:`ControllerCore` is stepped once per period with the
+positions a bus side decoded, by the controller process's driver over a bus
+and by :func:`twinrig.closedloop.run` in one process: the same core both ways.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from controller.ffrls import identify
+from controller.law import SyncLaw
+from controller.paramsets import law_variant
+from controller.run import ControlSpec, law_params, summarise
+from controller.trajectories import by_name
+from runtime.common import RuntimeFailure
+from runtime.config import Config
+
+LAW_COLUMNS = ("t_s", "r_m", "r_ref_m", "y1_m", "y2_m", "v1_v", "v2_v", "u_e_v", "u_c1_v",
+               "u_c2_v", "sync_error_m", "track_error1_m", "track_error2_m",
+               "d1_mr", "d1_mrbr", "d1_ml", "d1_mlbl", "d2_mr", "d2_mrbr", "d2_ml", "d2_mlbl",
+               "p1_ax1_meas_pa", "p2_ax1_meas_pa", "p1_ax2_meas_pa", "p2_ax2_meas_pa")
+TIMING_COLUMNS = ("tick", "lateness_s", "compute_s", "sensor_age_s", "round_trip_s", "stale")
+TRACE_COLUMNS = LAW_COLUMNS + TIMING_COLUMNS
+_N_LAW = len(LAW_COLUMNS)
+
+
+def trace_table(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The per-period record: one row per period (a trace row is one slice) and
+    the columns by name (views into it)."""
+    table = np.full((n, len(TRACE_COLUMNS)), np.nan)
+    return table, {name: table[:, i] for i, name in enumerate(TRACE_COLUMNS)}
+
+
+class ControllerCore:
+    """Law, reference and the per-period record of one run of ``spec``."""
+
+    def __init__(self, spec: ControlSpec, theta1: tuple[float, ...], theta2: tuple[float, ...],
+                 period_s: float, duration_s: float = 0.0) -> None:
+        self.spec = spec
+        self.traj = by_name(spec.scenario)
+        self.period_s = period_s
+        self.duration_s = duration_s if duration_s > 0.0 else self.traj.duration_s
+        self.n = round(self.duration_s / self.period_s)
+        self.theta1, self.theta2 = theta1, theta2
+        self.law = SyncLaw(law_params(spec, theta1, theta2))
+        self.table, self.cols = trace_table(self.n)
+        self.last_v = (0.0, 0.0)
+
+    @classmethod
+    def from_config(cls, cfg: Config, theta1: tuple[float, ...],
+                    theta2: tuple[float, ...]) -> ControllerCore:
+        """The core of the controller process: the ``[controller]`` table's run."""
+        c = cfg.controller
+        law = law_variant(c.params, theta1, theta2, pid_gains=c.pid_gains,
+                          mradic_update=c.mradic_update, hold_band_v=c.hold_band_v)
+        spec = ControlSpec(c.scenario, sync=c.sync, inverse=c.inverse, param_set=c.params,
+                           law=law)
+        return cls(spec, theta1, theta2, cfg.timing.period_s, c.duration_s)
+
+    def step(self, k: int, y1: float, y2: float,
+             pressures: tuple[float, ...]) -> tuple[float, float]:
+        """Period k: law on (y1, y2) at t = k T; records the row; returns (v1, v2)."""
+        t = k * self.period_s
+        r = self.traj(t)
+        v1, v2 = self.law.step(r, y1, y2, self.period_s)
+        r_td, u_e, u_c1, u_c2, *deltas = self.law.trace_values()
+        row = (t, r, r_td, y1, y2, v1, v2, u_e, u_c1, u_c2, y1 - y2, r_td - y1, r_td - y2,
+               *deltas, *pressures)
+        self.table[k, :_N_LAW] = row
+        cols = self.cols
+        cols["tick"][k] = k
+        cols["stale"][k] = 0.0
+        self.last_v = (v1, v2)
+        return v1, v2
+
+    def hold(self, k: int, pressures: tuple[float, ...]) -> tuple[float, float]:
+        """Period k with stale sensors: 0 V, the law is not stepped."""
+        t = k * self.period_s
+        r = self.traj(t)
+        row = (t, r, math.nan, math.nan, math.nan, 0.0, 0.0, *(math.nan,) * 14, *pressures)
+        self.table[k, :_N_LAW] = row
+        self.cols["tick"][k] = k
+        self.cols["stale"][k] = 1.0
+        self.last_v = (0.0, 0.0)
+        return 0.0, 0.0
+
+    def row(self, k: int) -> list[float]:
+        """Trace row k, in TRACE_COLUMNS order."""
+        return self.table[k].tolist()  # type: ignore[no-any-return]
+
+    def metrics(self, completed: bool, stale: int = 0, missed: int = 0) -> dict[str, Any]:
+        """The run's metrics (``controller.run.summarise``) over the periods that ran
+        the law; ``duration_s`` is the run's when it completed with no stale or
+        missed period, else what ran. The caller adds where it ran."""
+        done = ~np.isnan(self.cols["tick"]) & (self.cols["stale"] == 0.0)
+        cols = {k: v[done] for k, v in self.cols.items()}
+        if not np.any(done):
+            raise RuntimeFailure("no control period ran: nothing to report")
+        duration = self.duration_s if completed and stale == 0 and missed == 0 \
+            else float(np.sum(done)) * self.period_s
+        spec = self.spec
+        if spec.scenario == "sine" and not np.any(cols["t_s"] >= 15.0):
+            # summarise's after-15-s criterion needs rows past 15 s: a short
+            # sine is summarised without it (labels restored below)
+            spec = replace(spec, scenario="step", use_td=spec.td)
+        m = summarise(spec, cols, duration)
+        m["scenario"] = self.spec.scenario
+        m["completed"] = completed
+        m["thetas"] = {"axis1": list(self.theta1), "axis2": list(self.theta2)}
+        return m
+
+    def deadzone_values(self) -> tuple[float, ...] | None:
+        return self.law.trace_values()[4:]
+
+
+class IdentifyCore(ControllerCore):
+    """The paper's identification experiment on one axis (Section 2.3): 7 V
+    for 1.5 s (300 periods) on ``axis``, 0 V on the other, the measured
+    position recorded, then FFRLS (``controller.ffrls.identify``, lambda = 1)
+    on (applied volts, measured metres) -- `twinrig.identification` over the
+    bus. ``quantise`` maps a commanded voltage to the one the DAC code sent
+    for it stands for (the DBC's scaling), so u is what the valve received."""
+
+    VOLTS = 7.0
+    PERIODS = 300
+
+    def __init__(self, axis: int, quantise: Callable[[float], float], period_s: float) -> None:
+        self.axis = axis
+        self.period_s = period_s
+        self.n = self.PERIODS
+        self.duration_s = self.n * self.period_s
+        self.table, self.cols = trace_table(self.n)
+        self.last_v = (0.0, 0.0)
+        self._quantise = quantise
+        self.u = np.full(self.n, np.nan)
+        self.y = np.full(self.n, np.nan)
+
+    def step(self, k: int, y1: float, y2: float,
+             pressures: tuple[float, ...]) -> tuple[float, float]:
+        v = (self.VOLTS, 0.0) if self.axis == 1 else (0.0, self.VOLTS)
+        self.u[k] = self._quantise(self.VOLTS)
+        self.y[k] = y1 if self.axis == 1 else y2
+        row = dict(zip(LAW_COLUMNS, (k * self.period_s, math.nan, math.nan, y1, y2, *v),
+                       strict=False))
+        for name, value in row.items():
+            self.cols[name][k] = value
+        self.cols["tick"][k] = k
+        self.cols["stale"][k] = 0.0
+        self.last_v = v
+        return v
+
+    def hold(self, k: int, pressures: tuple[float, ...]) -> tuple[float, float]:
+        raise RuntimeFailure(f"identification: position samples stale at period {k}")
+
+    def deadzone_values(self) -> tuple[float, ...] | None:
+        return None
+
+    def metrics(self, completed: bool, stale: int = 0, missed: int = 0) -> dict[str, Any]:
+        if not completed or np.isnan(self.y).any():
+            raise RuntimeFailure("identification did not complete: no models")
+        res = identify(self.u, self.y, lam=1.0)
+        return {"axis": self.axis, "excitation": "step", "theta": list(res.theta),
+                "fit_percent": res.fit_percent, "completed": True}

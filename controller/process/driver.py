@@ -1,0 +1,343 @@
+"""`twinrig controller`: the synchronisation law behind the bus, every 5 ms.
+
+Per period k (both clocks; the same :class:`ControllerCore`)::
+
+    y_i  = latest position samples (DBC scaling of the mapped signals)
+    v_i  = SyncLaw.step(r(t_k), y1, y2, 5 ms)          (controller.law)
+    send TICK k, command_ax1/2 = DAC codes of v_i (TICK_LO = k)
+
+which is the order of `twinrig.closedloop.run` (read counts at the period
+start -> law -> write codes -> the plant runs 5 ms).
+
+Clocks:
+
+- ``lockstep``: the period starts when the samples answering tick k-1 have
+  arrived (``*_tick`` signals echo k-1; the initial sample echoes 0xFFFF).
+  No deadline, no waiting beyond the answer: deterministic and as fast as
+  the two processes go. A lost answer is asked for again (TICK k resent
+  after 0.5 s); none within ``timing.lockstep_timeout_s`` ends the run.
+  A plain loop: there is nothing to wait on but the bus.
+- ``realtime``: asyncio; a timerfd (:mod:`runtime.clock`) expires on
+  the absolute 5 ms grid and its reader callback runs the period: drain the
+  receive queue into the latest-value cache (positions with their arrival
+  time: the sample age at use is reported), law, send. Missed periods come
+  from the expiration count; the next period simply runs at the newest
+  deadline (its row index is the grid index), never a burst of catch-up
+  periods. A position older than ``timing.max_sample_age_s`` is stale: the
+  period commands 0 V and is counted. So is one that, by its echo
+  (``position_tick``), has reflected no newer command for that long: a frozen
+  or replayed frame arrives fresh but carries old news. With ``controller.start =
+  "supervisor"`` the scenario waits (0 V each period) for HB_SUPERVISOR
+  RUNNING and stops when the supervisor leaves RUNNING or goes silent.
+
+Thetas (the identified ARX models the law's MRADIC and feedforward need)
+come from the config (``controller.theta1/2``) or ``--ident FILE``.
+``--identify-axis N`` runs the paper's identification experiment instead of a
+scenario (:class:`IdentifyCore`: 7 V step for 1.5 s on axis N, FFRLS) over
+the bus and writes ``identify.json``: on a real rig, do it once and put the
+models in the deployment's config.
+
+Safety chain (each period, both clocks; ``fault_bits``): a stale period
+always commands 0 V (above); stale for ``STALE_FAULT_PERIODS`` in a row
+(100 ms: not a scheduling hiccup of a loaded host) is ``FAULT_STALE``; more than
+``MAX_BAD_FRAMES_PER_S`` rejected frames of the ids it reads in the last
+second (``FAULT_DECODE``: corrupted ADC frames, not foreign traffic on other
+ids), a position outside ``POSITION_RANGE_M`` (``FAULT_POSITION``, latched
+for the rest of the run: a sensor at its rail or a broken wire must not drive
+a rod into its end stop): the period commands 0 V, the heartbeat goes out at
+once with STATE = FAULT and FAULT_CODE = the bits (the supervisor's
+CONTROLLER_FAULT interlock), and again every 100 ms while it lasts; the
+event log (fault injection runs) says when. The law's output is clamped to
++-10 V (and the DAC code to its range) whatever happens.
+
+Fault injection (a ``[faults]`` table, :mod:`runtime.faults`): the bus
+is wrapped in :class:`bus.faults.FaultyBus` on the run clock (period 0 =
+0 s: virtual in lockstep, monotonic in realtime); a stall blocks the loop for
+its milliseconds at its time (realtime); ``RUN controller wall_s=...`` on
+stdout marks period 0 for the orchestrator.
+
+On SIGINT/SIGTERM (or at the end) the last command is 0 V on both axes, the
+heartbeat says STOPPED, and the results are written: ``trace.csv`` (row by
+row, flushed every ``timing.trace_flush_s``), ``metrics.json`` (the keys of
+`twinrig simulate` plus a ``timing`` block), ``run.png``.
+"""
+
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TextIO
+
+import numpy as np
+
+from bus.send import send_now
+from bus.transport import open_bus
+from runtime.clock import GcWatch, PeriodicTimer, Stopwatch
+from runtime.common import RuntimeFailure
+from runtime.config import Config
+from runtime.output import UserError, prepare_dir
+
+if TYPE_CHECKING:
+    pass
+
+
+from controller.process.session import RESEND_AFTER_S, Session
+from runtime.clock import bus_thread_priority
+from runtime.faults import load_for
+
+
+def run_lockstep(s: Session, stop: threading.Event) -> None:
+    """Periods 0..n-1, each started by the answer to the previous (after :meth:`wait_ready`)."""
+    timeout = s.cfg.timing.lockstep_timeout_s
+    watch = Stopwatch()
+    bus, io = s.bus, s.io
+    for k in range(s.core.n):
+        if stop.is_set():
+            break
+        started = time.monotonic()
+        if k == 0:
+            s.virtual_t = 0.0
+            s.run_started()
+        s.period(k, started, None)
+        send_now(bus)  # the period's frames go out now; the previous row while the emulator works
+        s.write_row_up_to(k)
+        tick_lo = k & 0xFFFF
+        asked = started
+        while not io.answered(tick_lo):
+            if stop.is_set():
+                break
+            msg = bus.recv(timeout=0.05)
+            if msg is not None:
+                io.receive(msg)
+                continue
+            s.trace.flush_if_due()
+            now = time.monotonic()
+            if now - started > timeout:
+                raise RuntimeFailure(f"lockstep: no answer to tick {k} within {timeout:g} s "
+                                     f"(emulator gone?)")
+            if now - asked > RESEND_AFTER_S:
+                for f in [io.tick_message(k), *io.command_messages(*s.core.last_v, k)]:
+                    s.send(f)
+                s.timing.resent += 1
+                asked = now
+        s.collect_round_trips()
+    else:
+        s.completed = True
+    s.timing.wall_s, s.timing.cpu_s = watch.elapsed()
+    s.timing.loop_cpu_s = watch.thread_cpu_s()
+
+
+async def run_realtime(s: Session, stop: asyncio.Event) -> None:
+    """Periods on the timerfd grid until n or ``stop`` (after :meth:`wait_ready`)."""
+    loop = asyncio.get_running_loop()
+    done = asyncio.Event()
+    n = s.core.n
+
+    c = s.cfg.controller
+    gated = c.start == "supervisor"
+    k0: list[int] = [] if gated else [0]  # grid index of the scenario's period 0
+
+    def on_expiry(exp: Any) -> None:
+        if done.is_set():  # an expiry read before the loop got to stop: not the run's
+            return
+        if k0 and exp.index - k0[0] >= n:  # past the end (the last periods may be missed)
+            # the periods missed before the end count; those after it are not the run's
+            s.timing.missed += max(0, n - 1 - s.last_tick)  # no expiry since the last
+            s.completed = True
+            done.set()
+            return
+        if stop.is_set():
+            done.set()
+            return
+        s.drain()
+        if gated and not s.supervisor_allows(exp.index, started=bool(k0)):
+            if k0:  # it left RUNNING (or went silent) during the run: stop here
+                done.set()
+            return
+        if not k0:
+            k0.append(exp.index)
+            if gated:
+                s.log.write(f"controller: supervisor RUNNING: {c.scenario} starts\n")
+                s.log.flush()
+        if not s.announced:
+            s.run_started()
+        k = exp.index - k0[0]
+        s.timing.missed += exp.missed
+        s.period(k, exp.woke, exp.lateness_s)
+        s.collect_round_trips()
+        s.write_row_up_to(k)
+        if k == n - 1:
+            s.completed = True
+        stall = s.faults.due_stall() if s.faults is not None else None
+        if stall is not None:  # fault injection: the loop blocked (e.g. a GC pause, a lock)
+            s.faults.event("stall", ms=stall.ms, period=k)  # type: ignore[union-attr]
+            s.log.write(f"controller: stalled {stall.ms:g} ms at period {k} (injected)\n")
+            time.sleep(stall.ms / 1e3)
+
+    timer = PeriodicTimer(s.cfg.timing.period_s, nonblocking=True)
+    watch = Stopwatch()
+    try:
+        timer.attach(loop, on_expiry)
+        timer.start()
+        stopper = asyncio.ensure_future(stop.wait())
+        finisher = asyncio.ensure_future(done.wait())
+        await asyncio.wait({stopper, finisher}, return_when=asyncio.FIRST_COMPLETED)
+        for fut in (stopper, finisher):
+            fut.cancel()
+    finally:
+        timer.close()
+    s.timing.wall_s, s.timing.cpu_s = watch.elapsed()
+    s.timing.loop_cpu_s = watch.thread_cpu_s()
+    # answers to the last commands
+    end = time.monotonic() + 0.02
+    while time.monotonic() < end:
+        s.drain()
+        await asyncio.sleep(0.002)
+    s.collect_round_trips()
+
+
+def load_thetas(path: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``--ident FILE``: ``{"axis1": {"theta": [...]}, "axis2": {...}}`` (identify.json)
+    or ``{"theta1": [...], "theta2": [...]}``."""
+    try:
+        obj = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise UserError(f"cannot read --ident file {path!r}: {exc.strerror}") from None
+    except json.JSONDecodeError as exc:
+        raise UserError(f"--ident file {path!r} is not JSON: {exc}") from None
+    try:
+        if "axis1" in obj:
+            th = (obj["axis1"]["theta"], obj["axis2"]["theta"])
+        else:
+            th = (obj["theta1"], obj["theta2"])
+        out = tuple(tuple(float(v) for v in t) for t in th)
+    except (KeyError, TypeError, ValueError):
+        raise UserError(f"--ident file {path!r}: expected axis1/axis2 theta lists") from None
+    if any(len(t) != 8 for t in out):
+        raise UserError(f"--ident file {path!r}: each theta needs 8 values")
+    return out[0], out[1]
+
+
+def serve(cfg: Config, stop: threading.Event | None = None, *,
+          out: TextIO = sys.stdout, log: TextIO = sys.stderr,
+          install_signals: bool = False) -> dict[str, Any]:
+    """Run one experiment against whatever rig is on the bus; returns metrics."""
+    c = cfg.controller
+    if not (c.theta1 and c.theta2) and not c.identify_axis:
+        raise UserError("the controller needs the identified models: set controller.theta1/2 "
+                        "in the config, pass --ident FILE, or identify first (--identify-axis)")
+    out_dir = prepare_dir(c.out)
+    stop = stop or threading.Event()
+
+    holder: list[Session] = []
+    lockstep = c.clock == "lockstep"
+    faults = load_for("controller", cfg.source, cfg.bus.dbc,
+                      (lambda: holder[0].virtual_t if holder else 0.0) if lockstep
+                      else time.monotonic)
+    if not lockstep:
+
+        bus_thread_priority(cfg.timing.rt_priority)
+    # CanInitializationError: the CLI's one-line user error
+    bus = open_bus(c.transport, faults=None if faults is None else faults.bus_config,
+                   fault_clock=None if faults is None else faults.clock)
+    scheduler = "SCHED_OTHER"
+    if not lockstep:  # this thread: above the bus library's threads (bus_thread_priority)
+        from runtime.clock import realtime_priority
+
+        scheduler = realtime_priority(cfg.timing.rt_priority)
+        log.write(f"controller: realtime loop under {scheduler}\n")
+    s = Session(cfg, out_dir, bus, log, faults, out)
+    s.timing.scheduler = scheduler
+    holder.append(s)
+    gc_watch = GcWatch()
+    try:
+        if c.clock == "lockstep":
+            if install_signals:
+                _signals(lambda: stop.set())
+            s.wait_ready(lockstep=True, stop=stop.is_set)
+            _ready(out, cfg)
+            gc_watch.start()
+            run_lockstep(s, stop)
+        else:
+            async def main_async() -> None:
+                aio_stop = asyncio.Event()
+                loop = asyncio.get_running_loop()
+                if install_signals:
+                    for sig in (signal.SIGINT, signal.SIGTERM):
+                        loop.add_signal_handler(sig, aio_stop.set)
+
+                async def watch() -> None:  # a threading stop (tests) -> the loop's
+                    while not stop.is_set():
+                        await asyncio.sleep(0.05)
+                    aio_stop.set()
+
+                w = asyncio.ensure_future(watch())
+                await loop.run_in_executor(
+                    None, lambda: s.wait_ready(lockstep=False, stop=aio_stop.is_set))
+                _ready(out, cfg)
+                gc_watch.start()
+                await run_realtime(s, aio_stop)
+                w.cancel()
+
+            asyncio.run(main_async())
+    finally:
+        try:
+            s.stop_outputs()
+        finally:
+            bus.shutdown()
+            gc_watch.stop()
+            s.timing.gc = gc_watch.summary()
+            if faults is not None:
+                faults.event("stop", completed=s.completed)
+                faults.close()
+    m = s.finish()
+    if not c.identify_axis and c.plots:
+        _plot(s, m)
+    t = m["timing"]
+    out.write(f"DONE controller ticks={t['ticks']} missed={t['missed_periods']} "
+              f"completed={m['completed']} out={out_dir}\n")
+    out.flush()
+    return m
+
+
+def _ready(out: TextIO, cfg: Config) -> None:
+    c = cfg.controller
+    out.write(f"READY controller clock={c.clock} scenario={c.scenario} sync={c.sync} "
+              f"transport={c.transport}\n")
+    out.flush()
+
+
+def _signals(handler: Callable[[], None]) -> None:
+    def on_signal(signum: int, frame: object) -> None:
+        handler()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+
+def _plot(s: Session, m: dict[str, Any]) -> None:
+    # imported here: matplotlib costs ~0.4 s of start-up, and only a run that
+    # draws its own plot (`twinrig controller` alone) needs it
+    from runtime import plots
+
+    cols = s.core.cols
+    done = ~np.isnan(cols["tick"])
+    if np.sum(done) < 2:
+        return
+    trace = {k: v[done] for k, v in cols.items()}
+    c = s.cfg.controller
+    plots.plot_run(trace, f"{c.scenario}, {c.sync}, {c.clock} over {m['transport']}, {c.params}",
+                   s.out_dir / "run.png")
+
+
+def main(cfg: Config) -> int:
+    """The `twinrig controller` process."""
+    serve(cfg, install_signals=True)
+    return 0

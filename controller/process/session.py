@@ -1,0 +1,428 @@
+"""One controller run on the bus: the bus, the bus side, the core, the trace
+file and the timing record, and the safety chain that every period passes
+through (both clocks drive the same :class:`Session`; see :mod:`.driver`)."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TextIO
+
+import can
+
+from bus.faults import FaultyBus, counts_dict
+from bus.messages import HOLD_TICK, NO_TICK
+from bus.send import send_all
+from bus.zenoh_bus import ZenohBus
+from controller.process.bus_side import SUPERVISOR_RUNNING, ControllerIO, Reading
+from controller.process.core import TRACE_COLUMNS, ControllerCore, IdentifyCore
+from runtime.common import CsvStream, RuntimeFailure
+from runtime.config import Config
+from runtime.output import write_json
+from runtime.stats import Percentiles
+
+if TYPE_CHECKING:
+    from runtime.faults import ProcessFaults
+
+
+
+RESEND_AFTER_S = 0.5
+HEARTBEAT_PERIODS = 20  # 100 ms (timing.heartbeat_s at 5 ms)
+FAULT_STALE, FAULT_DECODE, FAULT_POSITION = 1, 2, 4
+FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
+               FAULT_POSITION: "position out of range"}
+#: Rejected frames of the controller's own input ids per second above which it holds 0 V.
+MAX_BAD_FRAMES_PER_S = 200
+#: Consecutive stale periods that make a fault (each one commands 0 V anyway).
+STALE_FAULT_PERIODS = 20
+#: Plausible positions (m): the sensor spans 0..200 mm, the rods stop at 0 and the stroke.
+POSITION_RANGE_M = (-0.002, 0.202)
+
+
+# --------------------------------------------------------------------------- drivers
+
+
+@dataclass
+class Timing:
+    lateness: Percentiles = field(default_factory=Percentiles)
+    compute: Percentiles = field(default_factory=Percentiles)
+    round_trip: Percentiles = field(default_factory=Percentiles)
+    sensor_age: Percentiles = field(default_factory=Percentiles)
+    ticks: int = 0
+    missed: int = 0
+    stale: int = 0
+    scheduler: str = "SCHED_OTHER"
+    gc: dict[str, float | int] = field(default_factory=dict)
+    unanswered: int = 0
+    resent: int = 0
+    wall_s: float = 0.0
+    cpu_s: float = 0.0  # of the whole process (every thread) during the run loop
+    loop_cpu_s: float = 0.0  # of those, the run loop's own thread
+
+
+def transport_kind(url: str) -> str:
+    base = url.split("?", 1)[0]
+    return base if base.startswith("socketcan") else base.split(":", 1)[0]
+
+
+class Session:
+    """One run: bus, IO, core, trace file, timing; shared by both drivers."""
+
+    def __init__(self, cfg: Config, out_dir: Path, bus: can.BusABC, log: TextIO,
+                 faults: ProcessFaults | None = None, out: TextIO | None = None) -> None:
+        self.cfg = cfg
+        self.bus = bus
+        self.log = log
+        self.faults = faults
+        self.out = out
+        self.virtual_t = 0.0  # lockstep run time (the fault clock there)
+        self.announced = False  # run_started() done
+        self.fault_bits = 0
+        self._hb_index = -HEARTBEAT_PERIODS  # grid index of the last heartbeat while gated
+        self._hb_k = 0  # period of the last heartbeat while running
+        self._latched_bits = 0
+        self._stale_run = 0
+        self._bad: deque[tuple[float, int]] = deque()
+        self._bad_total = 0
+        self._rejected_seen = 0
+        self.codec = cfg.codec()
+        self.io = ControllerIO(cfg, self.codec)
+        c = cfg.controller
+        self.core: ControllerCore
+        if c.identify_axis:
+            self.core = IdentifyCore(c.identify_axis, self.io.command_volts, cfg.timing.period_s)
+        else:
+            self.core = ControllerCore.from_config(cfg, c.theta1, c.theta2)
+        self.timing = Timing()
+        self.out_dir = out_dir
+        self.trace = CsvStream(out_dir / "trace.csv", TRACE_COLUMNS, cfg.timing.trace_flush_s)
+        self._alive = 0
+        self._pending_row: int | None = None
+        self._sent_at: dict[int, float] = {}
+        self.last_tick = -1
+        self.completed = False
+
+    def send(self, msg: can.Message | None) -> None:
+        if msg is None:
+            return
+        try:
+            self.bus.send(msg)
+        except can.CanError as exc:
+            self.log.write(f"controller: send 0x{msg.arbitration_id:03X}: {exc}\n")
+
+    def send_all(self, msgs: list[can.Message]) -> None:
+        """The period's frames as one burst (:func:`bus.send.send_all`)."""
+        try:
+            send_all(self.bus, msgs)
+        except can.CanError as exc:
+            self.log.write(f"controller: send {len(msgs)} frames: {exc}\n")
+
+    def drain(self) -> None:
+        """Everything received since the last period into the cache.
+
+        Only what the cache keeps is decoded: per id the controller reads, the
+        newest frame the codec accepts (a refused newer frame does not hide a
+        valid older one: it is counted and the next older is tried), and, for
+        the round trip, position frames in arrival order up to the first that
+        reflects the newest command. Every frame is counted once: decoded
+        (``frames_in``), refused (``rejected``), replaced by a newer valid frame
+        of its id (``superseded``) or of an id not read here (``ignored``)."""
+        bus, io = self.bus, self.io
+        batch: list[can.Message] = []
+        while (msg := bus.recv(timeout=0)) is not None:
+            batch.append(msg)
+        if not batch:
+            return
+        handled: set[int] = set()
+        if self._sent_at and io.has_echo:
+            newest_tick = (self.last_tick & 0xFFFF) if self.last_tick >= 0 else NO_TICK
+            for axis, frame_id in enumerate(io.position_ids, 1):
+                for msg in batch:
+                    if msg.arbitration_id != frame_id or msg.is_extended_id:
+                        continue
+                    io.handle(msg)
+                    handled.add(id(msg))
+                    r = io.position(axis)
+                    if r is not None and r.echo == newest_tick:
+                        break
+        done: set[int] = set()  # ids whose newest valid frame is in
+        for msg in reversed(batch):
+            if id(msg) in handled:
+                continue
+            fid = msg.arbitration_id
+            if msg.is_extended_id or fid not in io.wanted_ids:
+                io.ignored += 1
+            elif fid in done:
+                io.superseded += 1
+            elif io.handle(msg):
+                done.add(fid)
+
+    def heartbeat(self, state: str) -> None:
+        self.send(self.heartbeat_message(state))
+
+    def heartbeat_message(self, state: str) -> can.Message | None:
+        """The next heartbeat frame (``RUNNING`` reads ``FAULT`` while a fault is on)."""
+        if self.fault_bits and state == "RUNNING":
+            state = "FAULT"
+        msg = self.io.heartbeat(state, self._alive, self.fault_bits)
+        self._alive += 1
+        return msg
+
+    def run_started(self) -> None:
+        """Period 0 is now: anchor the fault clock, tell the orchestrator."""
+        self.announced = True
+        if self.faults is not None and self.faults.clock.anchor(0.0):
+            self.faults.event("run_start")
+        if self.out is not None:
+            self.out.write(f"RUN controller wall_s={time.time():.6f}\n")
+            self.out.flush()
+
+    def safety(self, k: int, p1: Reading | None, p2: Reading | None, stale: bool) -> int:
+        """This period's fault bits (see the module docstring); reports changes."""
+        now = time.monotonic()
+        self._stale_run = self._stale_run + 1 if stale else 0
+        bits = self._latched_bits
+        if self._stale_run >= STALE_FAULT_PERIODS:
+            bits |= FAULT_STALE
+        new_bad = self.io.rejected - self._rejected_seen
+        self._rejected_seen = self.io.rejected
+        if new_bad:
+            self._bad.append((now, new_bad))
+            self._bad_total += new_bad
+        while self._bad and self._bad[0][0] < now - 1.0:
+            self._bad_total -= self._bad.popleft()[1]
+        if self._bad_total > MAX_BAD_FRAMES_PER_S:
+            bits |= FAULT_DECODE
+        lo, hi = POSITION_RANGE_M
+        for axis, r in ((1, p1), (2, p2)):
+            if r is not None and not lo <= r.value <= hi:
+                if not self._latched_bits & FAULT_POSITION:
+                    self.log.write(f"controller: axis {axis} position {r.value * 1e3:.1f} mm out "
+                                   f"of range: 0 V for the rest of the run\n")
+                bits |= FAULT_POSITION
+                self._latched_bits |= FAULT_POSITION
+        if bits != self.fault_bits:
+            raised = bits & ~self.fault_bits
+            names = [FAULT_NAMES[b] for b in FAULT_NAMES if bits & b]
+            if raised:
+                self.log.write(f"controller: FAULT at period {k}: {', '.join(names)}: 0 V\n")
+                if self.faults is not None:
+                    self.faults.event("fault", bits=bits, period=k, what=names)
+            else:
+                self.log.write(f"controller: fault cleared at period {k}"
+                               f"{': ' + ', '.join(names) if names else ''}\n")
+                if self.faults is not None:
+                    self.faults.event("fault_cleared", bits=bits, period=k)
+            self.fault_bits = bits
+            self.heartbeat("FAULT" if bits else "RUNNING")  # at once, not at the next 100 ms
+            self.log.flush()
+        return bits
+
+    def wait_ready(self, lockstep: bool, stop: Callable[[], bool]) -> None:
+        """Until the emulator's heartbeat and first samples of both axes are in."""
+        deadline = time.monotonic() + self.cfg.timing.ready_timeout_s
+        inner = getattr(self.bus, "inner", self.bus)  # under a fault injector
+        if isinstance(inner, ZenohBus):
+            inner.wait_for_peers(1, timeout=self.cfg.timing.ready_timeout_s)
+        next_hb = 0.0
+        while not stop():
+            now = time.monotonic()
+            if now >= next_hb:
+                self.heartbeat("INIT")
+                next_hb = now + self.cfg.timing.heartbeat_s
+            msg = self.bus.recv(timeout=0.02)
+            if msg is not None:
+                self.io.receive(msg)
+            io = self.io
+            p1, p2 = io.position(1), io.position(2)
+            hb_ok = io.emulator_state is not None or not self.cfg.signals.emulator_heartbeat
+            if hb_ok and p1 is not None and p2 is not None and (
+                    not lockstep or io.answered(NO_TICK)):
+                io.forget_echo(NO_TICK)
+                return
+            if now > deadline:
+                what = "samples of both axes" if hb_ok else "heartbeat"
+                raise RuntimeFailure(
+                    f"no emulator {what} on {self.cfg.controller.transport} within "
+                    f"{self.cfg.timing.ready_timeout_s:g} s: is the emulator running?")
+
+    def supervisor_allows(self, grid_index: int, started: bool) -> bool:
+        """``start = "supervisor"``: True while HB_SUPERVISOR says RUNNING and is
+        fresh. Before the run, every period sends 0 V (the amplifier
+        watchdog stays fed, the spools centred) and a READY heartbeat."""
+        io = self.io
+        fresh = time.monotonic() - io.supervisor_seen <= self.cfg.controller.supervisor_timeout_s
+        if fresh and io.supervisor_state == SUPERVISOR_RUNNING:
+            return True
+        if started:
+            why = "went silent" if not fresh else f"left RUNNING (state {io.supervisor_state})"
+            self.log.write(f"controller: the supervisor {why}: stopping\n")
+            self.log.flush()
+            return False
+        for f in io.command_messages(0.0, 0.0, HOLD_TICK):
+            self.send(f)
+        if grid_index - self._hb_index >= HEARTBEAT_PERIODS:
+            self._hb_index = grid_index
+            self.heartbeat("READY")
+        return False
+
+    def pressures(self) -> tuple[float, ...]:
+        p = self.io.pressure
+        return (p("p1_ax1"), p("p2_ax1"), p("p1_ax2"), p("p2_ax2"))
+
+    def period(self, k: int, started: float, lateness: float | None) -> None:
+        """Run period k (law + send) from the cache; ``started`` = monotonic."""
+        io, core, cfg = self.io, self.core, self.cfg
+        p1, p2 = io.position(1), io.position(2)
+        now_wall = time.time()
+        age = None
+        echo_age = math.inf  # since the samples last reflected a newer command
+        if p1 is not None and p2 is not None:
+            age = now_wall - min(p1.arrival, p2.arrival)
+            echo_age = now_wall - min(p1.fresh, p2.fresh)
+        realtime = cfg.controller.clock == "realtime"
+        self.virtual_t = k * cfg.timing.period_s
+        stale = p1 is None or p2 is None or age is None or (
+            realtime and max(age, echo_age) > cfg.timing.max_sample_age_s)
+        bits = self.safety(k, p1, p2, stale) if not isinstance(core, IdentifyCore) else 0
+        if stale or bits:
+            v1, v2 = core.hold(k, self.pressures())
+            if self.timing.stale == 0:
+                why = "position samples stale" if stale else "fault"
+                self.log.write(f"controller: {why} at period {k}: 0 V\n")
+            self.timing.stale += 1
+        else:
+            assert p1 is not None and p2 is not None
+            v1, v2 = core.step(k, p1.value, p2.value, self.pressures())
+        frames = [io.tick_message(k), *io.command_messages(v1, v2, k)]
+        sent = time.time()
+        if k % 2 == 0:  # the status rides along (one burst)
+            frames.append(io.status(cfg.controller.sync, float(core.cols["sync_error_m"][k]), k))
+        # by elapsed periods, not k % 20: missed periods skip k values, and a
+        # heartbeat skipped with them is an e-stop at the supervisor
+        if k - self._hb_k >= HEARTBEAT_PERIODS or k == 0:  # in the same burst
+            self._hb_k = k
+            frames.append(self.heartbeat_message("RUNNING"))
+            d = core.deadzone_values()
+            if d is not None:
+                frames += [io.deadzone(1, d[:4]), io.deadzone(2, d[4:])]
+        self.send_all([f for f in frames if f is not None])
+        self._sent_at[k & 0xFFFF] = sent
+        done = time.monotonic()
+        compute = done - started
+        t = self.timing
+        t.ticks += 1
+        t.compute.add(compute)
+        if lateness is not None:
+            t.lateness.add(lateness)
+        if age is not None:
+            t.sensor_age.add(age)
+        cols = core.cols
+        cols["compute_s"][k] = compute
+        cols["lateness_s"][k] = math.nan if lateness is None else lateness
+        cols["sensor_age_s"][k] = math.nan if age is None else age
+        self.last_tick = k
+
+    def collect_round_trips(self) -> None:
+        for tick_lo, sent in list(self._sent_at.items()):
+            got = self.io.answer_arrival(tick_lo)
+            if got is not None:
+                rtt = got - sent
+                self.timing.round_trip.add(rtt)
+                k = self._row_for(tick_lo)
+                if k is not None:
+                    self.core.cols["round_trip_s"][k] = rtt
+                del self._sent_at[tick_lo]
+                self.io.forget_echo(tick_lo)
+        if len(self._sent_at) > 8:  # commands never answered
+            for key in sorted(self._sent_at, key=self._sent_at.__getitem__)[:-8]:
+                del self._sent_at[key]
+                self.timing.unanswered += 1
+
+    def _row_for(self, tick_lo: int) -> int | None:
+        k = (self.last_tick & ~0xFFFF) | tick_lo
+        if k > self.last_tick:
+            k -= 0x10000
+        return k if 0 <= k < self.core.n else None
+
+    def write_row_up_to(self, k: int) -> None:
+        """Stream rows (one period late, so the round trip is in)."""
+        if self._pending_row is not None and self._pending_row < k:
+            self.trace.write(self.core.row(self._pending_row))
+            self._pending_row = None
+        if self._pending_row is None:
+            self._pending_row = k
+
+    def stop_outputs(self) -> None:
+        """Last command 0 V on both axes, heartbeat STOPPED."""
+        self.heartbeat("STOPPING")
+        nxt = self.last_tick + 1
+        for _ in range(2):  # twice: a single lost frame must not leave the valve open
+            for f in self.io.command_messages(0.0, 0.0, nxt):
+                self.send(f)
+        self.heartbeat("STOPPED")
+
+    def metrics(self) -> dict[str, Any]:
+        """The core's metrics with where and how it ran, and the timing block."""
+        c, t, core = self.cfg.controller, self.timing, self.core
+        r = core.metrics(self.completed, t.stale, t.missed)
+        where = {"transport": transport_kind(c.transport), "clock": c.clock}
+        if isinstance(core, IdentifyCore):
+            return {"axis": r["axis"], "plant": c.plant_label or None,
+                    "excitation": r["excitation"], "theta": r["theta"],
+                    "fit_percent": r["fit_percent"], **where, "completed": r["completed"],
+                    "timing": self.timing_block()}
+        r["plant"] = c.plant_label or None
+        r["seed"] = c.seed_label if c.seed_label >= 0 else None
+        r.update(where)
+        r["timing"] = self.timing_block()
+        return r
+
+    def timing_block(self) -> dict[str, Any]:
+        c, timing, period_s = self.cfg.controller, self.timing, self.core.period_s
+        block: dict[str, Any] = {
+            "clock": c.clock,
+            "period_s": period_s,
+            "ticks": timing.ticks,
+            "missed_periods": timing.missed,
+            "stale_periods": timing.stale,
+            "unanswered_commands": timing.unanswered,
+            "lateness_s": timing.lateness.summary(),
+            "compute_s": timing.compute.summary(),
+            "round_trip_s": timing.round_trip.summary(),
+            "sensor_age_s": timing.sensor_age.summary(),
+            "wall_s": timing.wall_s,
+            "x_realtime": (timing.ticks * period_s / timing.wall_s) if timing.wall_s else None,
+            # CPU of this process (all its threads) in the run loop, and as a share of one core
+            "cpu_s": timing.cpu_s,
+            "cpu_share": timing.cpu_s / timing.wall_s if timing.wall_s else None,
+            # of it, the loop's own thread (the rest: the bus's threads, e.g. Zenoh's)
+            "loop_cpu_s": timing.loop_cpu_s,
+            "gc": timing.gc,
+        }
+        if c.clock == "lockstep":
+            block["resent_ticks"] = timing.resent
+        else:
+            block["scheduler"] = timing.scheduler
+        return block
+
+    def finish(self) -> dict[str, Any]:
+        if self._pending_row is not None:
+            self.trace.write(self.core.row(self._pending_row))
+            self._pending_row = None
+        self.trace.close()
+        m = self.metrics()
+        m["bus"] = {"frames_in": self.io.frames_in, "rejected": self.io.rejected}
+        m["fault_bits"] = self.fault_bits | self._latched_bits
+        if isinstance(self.bus, FaultyBus):
+            m["faults"] = counts_dict(self.bus.counts)
+        if isinstance(self.core, IdentifyCore):
+            write_json(self.out_dir / "identify.json", {f"axis{self.core.axis}": m})
+        write_json(self.out_dir / "metrics.json", m)
+        return m
+
+

@@ -1,0 +1,370 @@
+"""The emulator's core: the Station (both axes, DAQ, PLC I/O) behind the typed
+frames of the bus contract, for both clocks.
+
+Lockstep: :meth:`EmulatorCore.lockstep_advance` runs a period (5 ticks) once
+both commands of the requested TICK are in; realtime:
+:meth:`EmulatorCore.realtime_tick` runs 1 ms ticks with the latched commands.
+Each emits the frames the period or tick sends (see the process docstring in
+:mod:`emulator.process.driver` for which and when).
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING, TextIO
+
+from bus.messages import (
+    HOLD_TICK,
+    NO_TICK,
+    AdcPressures,
+    AdcSample,
+    DacCommand,
+    Frame,
+    Heartbeat,
+    PlcInputs,
+    PlcOutputs,
+    Process,
+    ProcessState,
+    Tick,
+)
+from emulator import plc as eplc
+from emulator.station import Station, StationParams
+from paper.arx import PAPER_PERIOD_S
+from runtime.config import Config
+from runtime.stats import Percentiles
+
+if TYPE_CHECKING:
+    from runtime.faults import ProcessFaults
+
+TICKS_PER_PERIOD = 5
+PERIOD_S = PAPER_PERIOD_S  # the control period: the paper's (its models are discrete at it)
+#: Realtime: ticks run at one expiry after missed ones (plant time follows the
+#: wall clock through small hiccups; a long stall is not replayed).
+MAX_CATCH_UP_TICKS = 5
+#: Phased ADC schedule: ticks after the one that applied a command when
+#: samples go out: 0 is the answer (it reflects the command); 2 and 3 are fresh
+#: for the controller's next period, whose command comes 5 ticks after the
+#: last (3 arrives in time when its compute and the hops take under ~1 ms,
+#: 2 always does).
+PHASED_TICKS = (0, 2, 3)
+TRUTH_COLUMNS = ("tick", "t_s", "y1_true_m", "y2_true_m", "p1_ax1_pa", "p2_ax1_pa",
+                 "p1_ax2_pa", "p2_ax2_pa", "valve1_v", "valve2_v")
+
+
+@dataclass
+class EmulatorStats:
+    periods: int = 0
+    ticks: int = 0
+    missed_ticks: int = 0
+    frames_in: int = 0
+    frames_out: int = 0
+    rejected: int = 0
+    stale_commands: int = 0
+    repeated_ticks: int = 0
+    watchdog_trips: int = 0
+    tick_compute_s: Percentiles = field(default_factory=Percentiles)
+    early_ticks: int = 0  # realtime, commands_act = at_arrival: ticks run at the commands' arrival
+    lateness_s: Percentiles = field(default_factory=Percentiles)
+
+
+
+def station_for(cfg: Config) -> Station:
+    e = cfg.emulator
+    start = e.start_mm / 1000.0
+    params = replace(StationParams(), command_timeout_s=e.command_timeout_s)
+    return Station(params, plant=e.plant, seed=e.seed, start_pos_m=(start, start),
+                   pressurised=e.pressurised)
+
+
+class EmulatorCore:
+    """The Station behind typed frames (``bus.messages``): what each frame in does,
+    what each period or tick sends back. No bus, no clock, no files: frames out
+    go through :meth:`emit_burst` / :meth:`emit_one` / :meth:`flush`, truth rows
+    through :meth:`record_truth`; here they are collected (``outbox``,
+    ``truth_rows``), the process's driver sends and writes them."""
+
+    def __init__(self, cfg: Config, log: TextIO = sys.stderr,
+                 faults: ProcessFaults | None = None, want_truth: bool = False,
+                 station: Station | None = None) -> None:
+        self.cfg = cfg
+        self.faults = faults
+        self._plant_active: tuple[str, ...] = ()
+        self.log = log
+        self.want_truth = want_truth
+        self.outbox: list[Frame] = []
+        self.truth_rows: list[tuple[float, ...]] = []
+        if station is None:
+            # The first tick compiles (or loads) the numba kernels: do it on a
+            # scratch station, not inside the first period of a run.
+            station_for(cfg).tick()
+            station = station_for(cfg)
+        self.station = station
+        self.stats = EmulatorStats()
+        self.state = ProcessState.READY
+        self._alive = 0
+        self._pending_codes: dict[int, dict[int, int]] = {}  # lockstep: tick_lo -> axis -> code
+        self._tick_req: int | None = None  # lockstep: TICK received, not yet served
+        self.served_tick: int | None = None  # lockstep: last TICK advanced
+        self.applied_tick_lo = [NO_TICK, NO_TICK]  # per axis: tick of the newest command applied
+        self._truth_tick_lo = NO_TICK
+        self._phase_tick = 0  # realtime: station tick that applied the newest command
+        self._latched: dict[int, tuple[int, int]] = {}  # realtime: axis -> (code, tick_lo)
+        self._commanded = [False, False]
+        self._timed_out = [False, False]
+        self.controller_state: ProcessState | None = None
+        self._tick_unwrap = 0
+
+    # ------------------------------------------------------------------ out (hooks)
+
+    def emit_burst(self, frames: Sequence[Frame]) -> None:
+        """Frames that go out together (one burst where the transport has them)."""
+        self.outbox.extend(frames)
+
+    def emit_one(self, frame: Frame) -> None:
+        """A frame that goes out alone."""
+        self.outbox.append(frame)
+
+    def flush(self) -> None:
+        """What was emitted goes out now (the lockstep answer)."""
+
+    def record_truth(self, row: tuple[float, ...]) -> None:
+        """One row of the truth trace (``TRUTH_COLUMNS``)."""
+        self.truth_rows.append(row)
+
+    # ------------------------------------------------------------------ frames in
+
+    def on_frame(self, rec: Frame) -> None:
+        """One decoded frame from the bus."""
+        if isinstance(rec, DacCommand):
+            self._on_command(rec)
+        elif isinstance(rec, Tick):
+            self._on_tick(rec)
+        elif isinstance(rec, PlcOutputs):
+            self.station.write_outputs(plc_outputs(rec))
+        elif isinstance(rec, Heartbeat) and rec.process is Process.CONTROLLER:
+            assert isinstance(rec.state, ProcessState)
+            self.controller_state = rec.state
+
+    def _on_command(self, cmd: DacCommand) -> None:
+        pf = self.faults
+        if pf is not None and not pf.clock.anchored and cmd.tick_lo < HOLD_TICK:
+            pf.clock.anchor(cmd.tick_lo * PERIOD_S)  # the scenario's first command
+            pf.event("run_start", tick=cmd.tick_lo)
+        if self.cfg.emulator.clock == "lockstep":
+            served = self.served_tick
+            if served is not None and cmd.tick_lo == served & 0xFFFF:
+                self.stats.stale_commands += 1  # a retry of a served period
+                return
+            # The card holds the newest code; physics only moves on a TICK, so
+            # writing now or at the TICK is the same instant of station time.
+            self.station.write_dac(cmd.axis, cmd.dac_code)
+            self._pending_codes.setdefault(cmd.tick_lo, {})[cmd.axis] = cmd.dac_code
+        else:
+            self._latched[cmd.axis] = (cmd.dac_code, cmd.tick_lo)
+
+    def _on_tick(self, tick: Tick) -> None:
+        if self.cfg.emulator.clock != "lockstep":
+            return
+        k = tick.tick
+        if self.served_tick is not None and k == self.served_tick:
+            self.stats.repeated_ticks += 1
+            self.publish_samples()  # the answer was lost: say it again
+            return
+        expected = 0 if self.served_tick is None else self.served_tick + 1
+        if k != expected:
+            self.stats.rejected += 1
+            hint = " (a lockstep emulator serves one run: restart it)" if k == 0 else ""
+            self.log.write(f"emulator: unexpected TICK {k} (expected {expected}); ignored{hint}\n")
+            return
+        self._tick_req = k
+
+    # ------------------------------------------------------------------ lockstep
+
+    def lockstep_ready(self) -> bool:
+        k = self._tick_req
+        return k is not None and len(self._pending_codes.get(k & 0xFFFF, {})) == 2
+
+    def lockstep_advance(self) -> None:
+        k = self._tick_req
+        assert k is not None
+        self._pending_codes.clear()
+        st = self.station
+        if self.faults is not None:
+            self.apply_plant_faults()
+        truth = self._truth_values(k)  # the state the period starts from
+        st.advance_ticks(TICKS_PER_PERIOD)  # = 5 x tick(), the quiet ticks in one integration
+        self.stats.ticks += TICKS_PER_PERIOD
+        self.stats.periods += 1
+        self.served_tick = k
+        self._tick_req = None
+        self.applied_tick_lo = [k & 0xFFFF, k & 0xFFFF]
+        self.state = ProcessState.RUNNING
+        burst: list[Frame] = [*self._positions(), *self._pressures()]
+        if self.stats.periods % 2 == 0:
+            burst.append(plc_inputs(st.read_inputs(), st.ticks))
+        if self.stats.periods % 20 == 0:  # in the same burst: one Zenoh message
+            burst.append(self._heartbeat_frame())
+        self.emit_burst(burst)
+        self.flush()  # the answer goes out; the truth row while the controller works
+        if truth is not None:
+            self.record_truth(truth)
+
+    # ------------------------------------------------------------------ realtime
+
+    def commands_ready(self) -> bool:
+        """Both axes' commands of a period not applied yet are latched."""
+        latched = self._latched
+        if len(latched) < 2:
+            return False
+        t1, t2 = latched[1][1], latched[2][1]
+        return t1 == t2 and (t1 != self.applied_tick_lo[0] or t2 != self.applied_tick_lo[1])
+
+    def realtime_tick(self, n_ticks: int) -> None:
+        st = self.station
+        for axis, (code, tick_lo) in self._latched.items():
+            st.write_dac(axis, code)
+            if tick_lo != self.applied_tick_lo[axis - 1]:
+                self._phase_tick = st.ticks + n_ticks  # the tick that applies it
+            self.applied_tick_lo[axis - 1] = tick_lo
+            self._commanded[axis - 1] = True
+        a1, a2 = self.applied_tick_lo
+        if a1 == a2 != self._truth_tick_lo:  # both commands of a period are in
+            self._truth_tick_lo = a1
+            if a1 < HOLD_TICK:  # not the 0 V hold before a supervised run
+                self._truth_row(self._unwrap(a1))
+        self._latched.clear()
+        if self.faults is not None:
+            self.apply_plant_faults()
+        st.advance_ticks(n_ticks)
+        self.stats.ticks += n_ticks
+        self._watchdog()
+        burst: list[Frame] = [*self._positions()] if self._positions_due(st.ticks) else []
+        if st.ticks % TICKS_PER_PERIOD == 0:
+            burst += self._pressures()
+        if st.ticks % 10 == 0:
+            burst.append(plc_inputs(st.read_inputs(), st.ticks))
+        if burst:
+            self.emit_burst(burst)
+
+    def apply_plant_faults(self) -> None:
+        """The scenario's plant faults at the current run time (before the physics runs)."""
+        pf = self.faults
+        assert pf is not None
+        if pf.plant is None or not pf.clock.anchored:
+            return
+        t = pf.clock()
+        pf.plant.apply(self.station, t)
+        active = tuple(sorted(f.kind + (f" axis {f.axis}" if getattr(f, "axis", None) else "")
+                              for f in pf.plant.active(t)))
+        if active != self._plant_active:
+            for name in sorted(set(active) - set(self._plant_active)):
+                pf.event("plant_fault_on", fault=name)
+                self.log.write(f"emulator: plant fault on: {name}\n")
+            for name in sorted(set(self._plant_active) - set(active)):
+                pf.event("plant_fault_off", fault=name)
+                self.log.write(f"emulator: plant fault off: {name}\n")
+            self._plant_active = active
+
+    def _positions_due(self, ticks: int) -> bool:
+        if self.cfg.emulator.adc_schedule == "every_tick":
+            return True
+        d = ticks - self._phase_tick
+        # the answer to a new command, a fresh sample before the next one
+        # (commands come every 5 ticks), and every 5 ms when they stop
+        return d in PHASED_TICKS or (d >= TICKS_PER_PERIOD and d % TICKS_PER_PERIOD == 0)
+
+    def _unwrap(self, tick_lo: int) -> int:
+        base = self._tick_unwrap
+        k = (base & ~0xFFFF) | tick_lo
+        if k < base - 0x8000:
+            k += 0x10000
+        self._tick_unwrap = k
+        return k
+
+    def _watchdog(self) -> None:
+        for i, amp in enumerate(self.station.amps):
+            if not self._commanded[i]:
+                continue
+            if amp.timed_out and not self._timed_out[i]:
+                self.stats.watchdog_trips += 1
+                self.log.write(
+                    f"emulator: command timeout axis {i + 1}: no command for "
+                    f"{self.cfg.emulator.command_timeout_s * 1e3:.0f} ms, valve input "
+                    f"{self.station.valve_input_v(i + 1):.3f} V (spool centred)\n")
+                self.log.flush()
+                if self.faults is not None:
+                    self.faults.event("command_timeout", axis=i + 1,
+                                      valve_v=self.station.valve_input_v(i + 1))
+            elif not amp.timed_out and self._timed_out[i]:
+                self.log.write(f"emulator: commands resumed axis {i + 1}\n")
+                self.log.flush()
+                if self.faults is not None:
+                    self.faults.event("commands_resumed", axis=i + 1)
+            self._timed_out[i] = amp.timed_out
+        running = any(self._commanded) and not all(
+            t for t, c in zip(self._timed_out, self._commanded, strict=True) if c)
+        self.state = ProcessState.RUNNING if running else ProcessState.READY
+
+    # ------------------------------------------------------------------ frames built
+
+    def _sample_cnt(self, axis: int) -> int:
+        held = self.station.read_adc(axis)
+        return round(held.t_s * self.station.params.daq.scan_rate_hz) & 0xFF
+
+    def _positions(self) -> list[AdcSample | AdcPressures]:
+        """ADC_AX1/2: displacement and supply pressure counts, as the DAQ holds them."""
+        return self._adc_frames(pressures=False)
+
+    def _pressures(self) -> list[AdcSample | AdcPressures]:
+        """ADC_P_AX1/2: the two chamber pressures' counts."""
+        return self._adc_frames(pressures=True)
+
+    def _adc_frames(self, *, pressures: bool) -> list[AdcSample | AdcPressures]:
+        out: list[AdcSample | AdcPressures] = []
+        for axis in (1, 2):
+            s = self.station.read_adc(axis)
+            frame = AdcPressures if pressures else AdcSample
+            a, b = (s.p1_counts, s.p2_counts) if pressures else (s.pos_counts, s.ps_counts)
+            out.append(frame(axis, a, b, self._sample_cnt(axis), self.applied_tick_lo[axis - 1]))
+        return out
+
+    def publish_samples(self) -> None:
+        self.emit_burst(self._positions() + self._pressures())
+
+    def heartbeat(self) -> None:
+        self.emit_one(self._heartbeat_frame())
+
+    def _heartbeat_frame(self) -> Heartbeat:
+        fault = sum(1 << i for i in (0, 1) if self._timed_out[i])
+        alive, self._alive = self._alive, self._alive + 1
+        return Heartbeat(Process.EMULATOR, self.state, alive & 0xFF, fault)
+
+    def _truth_values(self, tick: int) -> tuple[float, ...] | None:
+        if not self.want_truth:
+            return None
+        st = self.station
+        s1, s2 = st.truth(1), st.truth(2)
+        return (tick, st.t_s, s1.pos_m, s2.pos_m, s1.p1_pa, s1.p2_pa, s2.p1_pa,
+                s2.p2_pa, st.valve_input_v(1), st.valve_input_v(2))
+
+    def _truth_row(self, tick: int) -> None:
+        row = self._truth_values(tick)
+        if row is not None:
+            self.record_truth(row)
+
+
+def plc_outputs(rec: PlcOutputs) -> eplc.PlcOutputs:
+    if rec.estop_cmd:
+        return eplc.PlcOutputs()
+    return eplc.PlcOutputs(motor_1=rec.motor_contactor_ax1, motor_2=rec.motor_contactor_ax2,
+                           unload_closed_1=rec.unload_valve_ax1,
+                           unload_closed_2=rec.unload_valve_ax2,
+                           amp_enable_1=rec.amp_enable_ax1, amp_enable_2=rec.amp_enable_ax2)
+
+
+def plc_inputs(i: eplc.PlcInputs, scan: int) -> PlcInputs:
+    return PlcInputs(i.pump_running_1, i.pump_running_2, i.pressure_ok_1, i.pressure_ok_2,
+                     i.limit_min_1, i.limit_max_1, i.limit_min_2, i.limit_max_2, i.estop,
+                     i.amp_enabled_1, i.amp_enabled_2, scan & 0xFF)

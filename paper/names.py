@@ -1,0 +1,24 @@
+"""The names of the paper's experiments and their variants, defined once for
+the configuration, the command line, the controller and the emulator.
+
+- ``SCENARIOS``: Section 5's reference signals (sine with MRADIC, step, slope);
+- ``SYNCS``: the synchronisation structures compared there: none (W-SC),
+  PID-SC, LADRC-SC;
+- ``INVERSES``: the dead-zone inverse: adaptive (MRADIC), fixed (its initial
+  estimate), none;
+- ``PLANTS``: the emulated rig's models: the nonlinear physics, or Table 1's
+  ARX models (:mod:`paper.arx`);
+- ``PARAM_SETS``: the controller's parameter sets: the paper's values as
+  printed, or those tuned for this rig (``controller.paramsets``), and their
+  comparison variants ``PID_GAINS`` and ``MRADIC_UPDATES``.
+"""
+
+from __future__ import annotations
+
+SCENARIOS = ("sine", "step", "slope")
+SYNCS = ("none", "pid", "ladrc")
+INVERSES = ("adaptive", "fixed", "none")
+PLANTS = ("physics", "arx")
+PARAM_SETS = ("tuned", "paper")
+PID_GAINS = ("set", "paper")
+MRADIC_UPDATES = ("set", "stepped", "continuous")

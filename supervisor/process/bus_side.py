@@ -1,0 +1,224 @@
+"""The supervisor's bus side: frames in to the scan's input image, the scan's
+outputs to frames (PLC_DO, HB_SUPERVISOR), through the codec: the only part of
+the process that knows the DBC. Each scan steps the pure sequence
+(:mod:`supervisor.state_machine`, :mod:`supervisor.interlocks`: the
+supervisor's core) on that image."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import can
+
+from bus.codec import Codec, Decoded
+from bus.messages import (
+    AdcPressures,
+    AdcSample,
+    CtrlStatus,
+    DeadZoneEstimate,
+    Heartbeat,
+    PlcInputs,
+    PlcOutputs,
+    Process,
+    ProcessState,
+    SupervisorState,
+    from_decoded,
+)
+from supervisor.inputs import SupervisorInputs
+from supervisor.interlocks import ALARM_NAMES
+from supervisor.process.config import SupervisorProcessConfig
+from supervisor.state_machine import (
+    Command,
+    SupervisorOutputs,
+    SupervisorStateMachine,
+)
+from supervisor.telemetry import AxisTelemetry, Telemetry, TimingTelemetry
+
+log = logging.getLogger("twinrig.supervisor")
+
+# ---------------------------------------------------------------------------- the node
+
+
+@dataclass
+class _Seen:
+    t_s: float = -math.inf
+
+
+#: Messages whose handling only sets a latest value: read once a scan, the newest.
+_LATEST = ("PLC_DI", "ADC_AX1", "ADC_AX2", "ADC_P_AX1", "ADC_P_AX2", "CTRL_STATUS",
+           "CTRL_DZ_AX1", "CTRL_DZ_AX2")
+#: Messages the supervisor does not read (the controller's commands and ticks, its own).
+_IGNORED = ("TICK", "DAC_CMD_AX1", "DAC_CMD_AX2", "PLC_DO", "HB_SUPERVISOR")
+
+
+class BusSupervisor:
+    """Frames in, one scan, frames out; no sockets of its own (``recv``/``send`` are given)."""
+
+    def __init__(self, cfg: SupervisorProcessConfig, codec: Codec,
+                 recv: Callable[[], can.Message | None], send: Callable[[can.Message], None],
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.cfg = cfg
+        self.codec = codec
+        self.machine = SupervisorStateMachine(cfg.sequence)
+        self._recv = recv
+        self._send = send
+        self._clock = clock
+        self.di = PlcInputs()
+        self._hb = {Process.EMULATOR: _Seen(), Process.CONTROLLER: _Seen()}
+        self.controller_state: ProcessState | None = None
+        self.controller_fault_code = 0
+        self._fault_in_scan = False
+        self.sync_error_m: float | None = None
+        self._axis = {1: AxisTelemetry(), 2: AxisTelemetry()}
+        self.frames_in = 0
+        self.rejected = 0  # unknown or malformed (the codec's stats say which)
+        self.superseded = 0  # a newer valid frame of the same id came in the same scan
+        self.ignored = 0  # frames the supervisor does not read (commands, ticks)
+        self.frames_out = 0
+        ids = {n: codec.frame_id(n) for n in codec.message_names}
+        # read once a scan, the newest valid frame: each only sets the latest value
+        self._latest_ids = {ids[n] for n in _LATEST if n in ids}
+        self._ignored_ids = {ids[n] for n in _IGNORED if n in ids}
+        self.inputs = SupervisorInputs()
+        self._last_do: PlcOutputs | None = None
+        self._t_hb = -math.inf
+        self._alive = 0
+
+    # ---- in ----
+    def drain(self) -> None:
+        """Everything received since the last scan. Per id of ``_LATEST`` only the
+        newest frame the codec accepts is decoded (older ones are ``superseded``; a
+        refused newer one does not hide a valid older one); the commands and ticks
+        are not read (``ignored``); heartbeats and the rest in arrival order."""
+        frames: list[can.Message] = []
+        while (msg := self._recv()) is not None:
+            frames.append(msg)
+        if not frames:
+            return
+        chosen: dict[int, tuple[int, Decoded]] = {}  # id -> (index, its decoding)
+        skip: set[int] = set()
+        for i in range(len(frames) - 1, -1, -1):
+            msg = frames[i]
+            fid = msg.arbitration_id
+            if msg.is_extended_id:
+                continue
+            if fid in self._ignored_ids:
+                self.ignored += 1
+                skip.add(i)
+            elif fid in self._latest_ids:
+                skip.add(i)
+                if fid in chosen:
+                    self.superseded += 1
+                    continue
+                d = self.codec.try_decode(msg)
+                if d is None:
+                    self.rejected += 1
+                else:
+                    chosen[fid] = (i, d)
+        newest = {i: d for i, d in chosen.values()}
+        for i, msg in enumerate(frames):
+            if i in newest:
+                self._apply(newest[i], self._clock())
+            elif i not in skip:
+                self.handle(msg, self._clock())
+
+    def handle(self, msg: can.Message, t_s: float) -> None:
+        d = self.codec.try_decode(msg)
+        if d is None:
+            self.rejected += 1
+            return
+        self._apply(d, t_s)
+
+    def _apply(self, d: Decoded, t_s: float) -> None:
+        self.frames_in += 1
+        try:
+            rec = from_decoded(d)
+        except (KeyError, ValueError):  # a frame of the DBC without a record, or a bad enum
+            self.rejected += 1
+            return
+        if isinstance(rec, PlcInputs):
+            self.di = rec
+        elif isinstance(rec, Heartbeat) and rec.process in self._hb:
+            self._hb[rec.process].t_s = t_s
+            if rec.process is Process.CONTROLLER:
+                assert isinstance(rec.state, ProcessState)
+                self.controller_state = rec.state
+                self.controller_fault_code = rec.fault_code
+                # a FAULT heartbeat followed by a cleared one within one scan still counts
+                self._fault_in_scan |= rec.state is ProcessState.FAULT or rec.fault_code != 0
+        elif isinstance(rec, CtrlStatus):
+            self.sync_error_m = rec.sync_err_m
+        elif isinstance(rec, AdcSample):
+            ax = self._axis[rec.axis]
+            self._axis[rec.axis] = dataclasses.replace(
+                ax, pos_m=float(d.values["POS_COUNTS"]), supply_pa=float(d.values["PS_COUNTS"]))
+        elif isinstance(rec, AdcPressures):
+            ax = self._axis[rec.axis]
+            self._axis[rec.axis] = dataclasses.replace(
+                ax, p1_pa=float(d.values["P1_COUNTS"]), p2_pa=float(d.values["P2_COUNTS"]))
+        elif isinstance(rec, DeadZoneEstimate):
+            self._axis[rec.axis] = dataclasses.replace(self._axis[rec.axis], deadzone=rec.theta)
+
+    def controller_done(self) -> bool:
+        """The controller said it is stopping or stopped (its run is over)."""
+        return self.controller_state in (ProcessState.STOPPING, ProcessState.STOPPED)
+
+    def latch_inputs(self, t_s: float) -> SupervisorInputs:
+        ps = tuple(None if math.isnan(self._axis[a].supply_pa) else self._axis[a].supply_pa
+                   for a in (1, 2))
+        return SupervisorInputs(
+            di=self.di,
+            supply_pa=(ps[0], ps[1]),
+            hb_age_emulator_s=max(0.0, t_s - self._hb[Process.EMULATOR].t_s),
+            hb_age_controller_s=max(0.0, t_s - self._hb[Process.CONTROLLER].t_s),
+            controller_fault=(self.controller_state is ProcessState.FAULT
+                              or self.controller_fault_code != 0 or self._fault_in_scan),
+            sync_error_m=self.sync_error_m,
+        )
+
+    # ---- one scan ----
+    def scan(self, commands: Sequence[Command] = ()) -> SupervisorOutputs:
+        self.drain()
+        t = self._clock()
+        self.inputs = self.latch_inputs(t)
+        self._fault_in_scan = False
+        out = self.machine.step(t, self.inputs, commands)
+        bits = dataclasses.replace(out.do, scan_cnt=0)
+        if bits != self._last_do or out.scan_cnt % self.cfg.do_every_scans == 0:
+            self._emit(out.do.to_message(self.codec))
+            self._last_do = bits
+        if t - self._t_hb >= self.cfg.heartbeat_s - 1e-6:
+            self._t_hb = t
+            self._alive = (self._alive + 1) & 0xFF
+            self._emit(Heartbeat(Process.SUPERVISOR, SupervisorState(out.state), self._alive,
+                                 fault_code(out)).to_message(self.codec))
+        return out
+
+    def _emit(self, msg: can.Message) -> None:
+        try:
+            self._send(msg)
+            self.frames_out += 1
+        except can.CanError as exc:  # a full queue or a lost link: the next scan retries
+            log.warning("supervisor: send failed: %s", exc)
+
+    def telemetry(self, timing: TimingTelemetry | None = None) -> Telemetry:
+        return Telemetry(axis1=self._axis[1], axis2=self._axis[2],
+                         sync_error_m=NAN if self.sync_error_m is None else self.sync_error_m,
+                         timing=timing or TimingTelemetry())
+
+
+NAN = math.nan
+
+
+def fault_code(out: SupervisorOutputs) -> int:
+    """HB_SUPERVISOR FAULT_CODE: 1 + index of the first latched alarm in ALARM_NAMES; 0 = none."""
+    if not out.alarms:
+        return 0
+    return 1 + ALARM_NAMES.index(out.alarms[0].name)
+
+

@@ -1,0 +1,142 @@
+"""The supervisor process's settings: the ``[supervisor]`` table of a deployment's
+TOML (sequence, interlocks, profiles, OPC UA, bus), loaded once with one-line errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bus import DBC_PATH
+from runtime.output import UserError, read_toml
+from supervisor.interlocks import InterlockParams
+from supervisor.opcua_server import OpcUaConfig
+from supervisor.state_machine import (
+    Profile,
+    SupervisorParams,
+)
+
+
+class SupervisorConfigError(UserError):
+    """A bad [supervisor] setting; the message names the file and key."""
+
+
+@dataclass(frozen=True)
+class SupervisorProcessConfig:
+    transport: str = "zenoh:twinrig?connect=tcp/127.0.0.1:7450"
+    dbc: str = str(DBC_PATH)
+    heartbeat_s: float = 0.1
+    do_every_scans: int = 2
+    opcua_enabled: bool = True
+    sequence: SupervisorParams = field(default_factory=SupervisorParams)
+    opcua: OpcUaConfig = field(default_factory=OpcUaConfig)
+    auto: str = ""
+    events: str = ""
+    source: str = "defaults"
+    rt_priority: int = 15
+    """SCHED_FIFO priority of the scan loop where allowed (0: normal priority).
+    ``[supervisor] rt_priority``, else 5 below the control loops' ``[timing]
+    rt_priority`` of the same file (20: 15; 0 there: 0 here)."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.heartbeat_s) and self.heartbeat_s > 0.0):
+            raise ValueError(f"heartbeat_s must be finite and > 0, got {self.heartbeat_s!r}")
+        if not (isinstance(self.do_every_scans, int) and self.do_every_scans >= 1):
+            raise ValueError(f"do_every_scans must be an int >= 1, got {self.do_every_scans!r}")
+
+
+_TOP_KEYS = {"transport", "dbc", "heartbeat_s", "do_every_scans", "opcua_enabled", "opcua",
+             "interlocks", "auto", "events", "rt_priority"}
+_SEQ_KEYS = {f.name for f in dataclasses.fields(SupervisorParams)} - {"interlocks", "profiles"}
+
+
+def load_process_config(path: str | Path | None = None,
+                        overrides: Mapping[str, Any] | None = None) -> SupervisorProcessConfig:
+    """The ``[supervisor]`` table of ``path`` (if given) with ``overrides`` (``None`` = not
+    given) on top: ``transport``, ``opcua_port``, ``opcua_host``, ``opcua_enabled``,
+    ``auto``, ``events``."""
+    source = "defaults"
+    table: dict[str, Any] = {}
+    timing: dict[str, Any] = {}
+    base = Path.cwd()
+    if path is not None:
+        source = str(path)
+        doc = read_toml(path, "config file", SupervisorConfigError)
+        table = dict(doc.get("supervisor", {}))
+        timing = dict(doc.get("timing", {})) if isinstance(doc.get("timing"), dict) else {}
+        base = Path(path).resolve().parent
+    try:
+        unknown = set(table) - _TOP_KEYS - _SEQ_KEYS
+        if unknown:
+            raise ValueError(f"unknown keys in [supervisor]: {sorted(unknown)}")
+        opcua_table = dict(table.get("opcua", {}))
+        opcua_enabled = table.get("opcua_enabled", True)
+        ov = {k: v for k, v in (overrides or {}).items() if v is not None}
+        if "opcua_port" in ov:
+            opcua_table["port"] = ov["opcua_port"]
+        if "opcua_host" in ov:
+            opcua_table["host"] = ov["opcua_host"]
+        if "opcua_enabled" in ov:
+            opcua_enabled = ov["opcua_enabled"]
+        if not isinstance(opcua_enabled, bool):
+            raise ValueError(f"opcua_enabled must be true or false, got {opcua_enabled!r}")
+        interlocks = InterlockParams(**table.get("interlocks", {}))
+        seq = SupervisorParams(interlocks=interlocks,
+                               **{k: table[k] for k in _SEQ_KEYS if k in table})
+        auto = str(ov.get("auto", table.get("auto", "")))
+        if auto:
+            seq = _with_auto_profile(seq, auto)
+        if "rt_priority" in table:
+            rt = _scan_priority(table["rt_priority"], "[supervisor]")
+        else:  # just below the control loops of the same deployment
+            loops = _scan_priority(timing.get("rt_priority", 20), "[timing]")
+            rt = 0 if loops == 0 else max(1, loops - 5)
+        events = str(ov.get("events", table.get("events", "")))
+        if events and not Path(events).is_absolute():
+            events = str((base if "events" not in ov else Path.cwd()) / events)
+        dbc = str(table.get("dbc", DBC_PATH))
+        if "dbc" in table and not Path(dbc).is_absolute():
+            dbc = str(base / dbc)
+        return SupervisorProcessConfig(
+            transport=str(ov.get("transport", table.get("transport",
+                                                         SupervisorProcessConfig.transport))),
+            dbc=dbc,
+            heartbeat_s=float(table.get("heartbeat_s", 0.1)),
+            do_every_scans=int(table.get("do_every_scans", 2)),
+            opcua_enabled=opcua_enabled,
+            sequence=seq,
+            opcua=OpcUaConfig.from_mapping(opcua_table),
+            auto=auto.partition(":")[0], events=events, source=source,
+            rt_priority=rt,
+        )
+    except (TypeError, ValueError) as exc:
+        raise SupervisorConfigError(f"{source}: [supervisor]: {exc}") from None
+
+
+def _scan_priority(value: Any, table: str) -> int:
+    """A checked SCHED_FIFO priority (0 = normal priority)."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 99:
+        raise ValueError(f"{table} rt_priority must be an integer 0..99, got {value!r}")
+    return int(value)
+
+
+def _with_auto_profile(seq: SupervisorParams, auto: str) -> SupervisorParams:
+    """``PROFILE[:SECONDS]``: the profile must exist; a duration replaces its own."""
+    name, _, secs = auto.partition(":")
+    prof = seq.profile(name)
+    if prof is None:
+        raise ValueError(f"auto: no profile {name!r} (profiles: "
+                         f"{', '.join(p.name for p in seq.profiles)})")
+    if not secs:
+        return seq
+    try:
+        duration = float(secs)
+    except ValueError:
+        raise ValueError(f"auto: {auto!r}: the duration must be seconds, e.g. step:12") from None
+    profiles = tuple(Profile(p.name, duration) if p.name == name else p for p in seq.profiles)
+    return dataclasses.replace(seq, profiles=profiles)
+
+

@@ -1,0 +1,288 @@
+"""`twinrig supervisor`: the supervisor on the bus, scanning every 10 ms, with its OPC UA server.
+
+Frames in (decoded by the codec, typed by ``bus.messages``; unknown and
+malformed frames are counted and skipped): PLC_DI (the DI image),
+HB_EMULATOR and HB_CONTROLLER (heartbeat ages; the controller's STATE =
+FAULT or a non-zero FAULT_CODE is the controller fault), CTRL_STATUS (sync
+error), ADC_AXn (supply pressure for the interlocks; position for the
+tags), ADC_P_AXn and CTRL_DZ_AXn (tags only).
+
+Frames out: PLC_DO every ``do_every_scans`` scans (20 ms, the DBC's cycle)
+and at once when the image changes; HB_SUPERVISOR every ``heartbeat_s`` with
+STATE = the sequence state and FAULT_CODE = 1 + the index in
+``supervisor.interlocks.ALARM_NAMES`` of the first latched alarm (0 = none).
+
+Each scan drains the frames received since the last one, then steps the
+state machine at ``time.monotonic()``: the input image is latched once per
+scan, as a PLC does. Scans are paced by ``supervisor.process.scan_loop.ScanLoop``
+(timerfd). Operators use the OPC UA server (``supervisor.opcua_server``).
+
+Config: a TOML file whose ``[supervisor]`` table (other tables are ignored,
+so it can live in the deployment's file)::
+
+    [supervisor]
+    transport = "zenoh:twinrig?connect=tcp/127.0.0.1:7450"
+    dbc = "..."                 # default: the packaged DBC
+    heartbeat_s = 0.1
+    do_every_scans = 2
+    opcua_enabled = true        # serve OPC UA
+    scan_s = 0.01               # and any other SupervisorParams timeout
+    [supervisor.interlocks]     # InterlockParams
+    heartbeat_timeout_s = 0.3
+    [supervisor.opcua]          # OpcUaConfig
+    host = "127.0.0.1"
+    port = 4840
+    [[supervisor.opcua.users]]
+    name = "operator"
+    password_sha256 = "..."     # sha256 hex of the password (or password = "...")
+    auto = "step:12"            # optional: operate a run unattended (below)
+    events = "events.jsonl"     # optional: state changes and alarms, one JSON line each
+
+``auto = "PROFILE[:SECONDS]"`` (``--auto``) is an operator script, what
+`twinrig experiment` and `twinrig faults` use: select the profile (with its
+duration replaced, if given), START through the sequence (pumps, pressure,
+amplifiers, profile) as each stage completes, wait for the profile to end
+(or for the controller to report STOPPING/STOPPED), STOP, and exit once OFF.
+On FAULT or ESTOP it stops operating and keeps the safe outputs, alarms
+latched, until SIGTERM (a person would look before pressing RESET).
+
+``events``: every state change and every newly latched alarm as a JSON line
+(``wall_s``, ``state``, ``tripped``, ``alarms``), flushed at once, so a test
+or a fault scenario can time the safety chain against the wall clock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Protocol
+
+import can
+
+from bus.codec import Codec
+from bus.messages import (
+    PlcOutputs,
+    SupervisorState,
+)
+from bus.transport import open_bus
+from runtime.clock import (
+    GcWatch,
+    Stopwatch,
+    bus_thread_priority,
+    realtime_priority,
+)
+from runtime.faults import EventLog, load_for
+from runtime.output import UserError
+from supervisor.inputs import SupervisorInputs
+from supervisor.opcua_server import SupervisorOpcServer
+from supervisor.process.bus_side import BusSupervisor
+from supervisor.process.config import SupervisorProcessConfig
+from supervisor.process.scan_loop import ScanLoop
+from supervisor.state_machine import (
+    Command,
+    SupervisorOutputs,
+    SupervisorStateMachine,
+)
+from supervisor.telemetry import Telemetry, TimingTelemetry
+
+log = logging.getLogger("twinrig.supervisor")
+
+
+# ---------------------------------------------------------------------------- the operator
+
+
+class EventWriter:
+    """State changes and newly latched alarms as JSON lines, flushed per line
+    (:class:`runtime.faults.EventLog`, the processes' event log)."""
+
+    def __init__(self, path: str) -> None:
+        self._log = EventLog(Path(path), "supervisor")
+        self._state: SupervisorState | None = None
+
+    def on_scan(self, out: SupervisorOutputs) -> None:
+        if out.state == self._state and not out.tripped:
+            return
+        self._state = out.state
+        self._log.write("scan", state=out.state.name, tripped=list(out.tripped),
+                        alarms=list(out.alarm_names), phase=out.phase)
+
+    def close(self) -> None:
+        self._log.close()
+
+
+async def operate(loop: ScanLoop, profile: str, stop: asyncio.Event,
+                  controller_done: Callable[[], bool] = lambda: False) -> str:
+    """The ``auto`` operator script (module docstring); returns how it ended."""
+    S = SupervisorState
+    await loop.submit(Command.select_profile(profile))
+    ran = False
+    while not stop.is_set():
+        await asyncio.sleep(loop.scan_s)
+        last = loop.last
+        if last is None:
+            continue
+        state = last.state
+        if state in (S.FAULT, S.ESTOP):
+            log.warning("supervisor: %s (%s): operator stops; alarms latched until reset",
+                        state.name, ", ".join(last.alarm_names) or "no alarm")
+            return state.name
+        if state is S.RUNNING:
+            ran = True
+            if controller_done():
+                await loop.submit(Command.stop())
+        elif state is S.READY and ran:
+            await loop.submit(Command.stop())
+        elif state in (S.OFF,) and ran:
+            stop.set()
+            return "done"
+        elif state in (S.OFF, S.PRESSURISED, S.READY) and last.phase != "enabling amplifiers":
+            res = await loop.submit(Command.start())
+            if not res.accepted and state is S.OFF:
+                log.warning("supervisor: START refused: %s", res.reason)
+                await asyncio.sleep(0.2)
+    return "stopped"
+
+
+# ---------------------------------------------------------------------------- the process
+
+
+class ScanTarget(Protocol):
+    """What the scan loop scans: the bus side (:class:`BusSupervisor`) or, with no
+    bus, an in-process station (``twinrig.station_link.StationLink``)."""
+
+    machine: SupervisorStateMachine
+
+    @property
+    def inputs(self) -> SupervisorInputs: ...
+
+    def scan(self, commands: Sequence[Command] = ()) -> SupervisorOutputs: ...
+
+    def telemetry(self, timing: TimingTelemetry | None = None) -> Telemetry: ...
+
+
+async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
+                       stop: asyncio.Event, ready: Callable[..., None] | None) -> None:
+    """Scan ``target`` (and serve OPC UA if enabled) until ``stop`` is set; ``ready`` is
+    called once scanning has begun (``ScanLoop.submit`` takes commands)."""
+    server: SupervisorOpcServer | None = None
+    loop: ScanLoop
+
+    async def publish(out: SupervisorOutputs) -> None:
+        if server is not None:
+            await server.publish(out, target.inputs, target.telemetry(loop.timing()))
+
+    events = EventWriter(cfg.events) if cfg.events else None
+
+    async def publish_and_log(out: SupervisorOutputs) -> None:
+        if events is not None:
+            events.on_scan(out)
+        await publish(out)
+
+    loop = ScanLoop(target.scan, cfg.sequence.scan_s, speed=1.0, on_scan=publish_and_log)
+    if cfg.opcua_enabled:
+        server = SupervisorOpcServer(
+            cfg.opcua, loop.submit, profiles=tuple(p.name for p in cfg.sequence.profiles),
+            sync_error_limit_m=cfg.sequence.interlocks.sync_error_limit_m)
+        await server.start()
+    operator: asyncio.Task[str] | None = None
+    try:
+        task = asyncio.create_task(loop.run(stop))
+        if ready is not None:
+            ready(target, loop, server)
+        if cfg.auto:
+            done = getattr(target, "controller_done", lambda: False)
+            operator = asyncio.create_task(operate(loop, cfg.auto, stop, done))
+        await task
+    finally:
+        if operator is not None:
+            operator.cancel()
+        if server is not None:
+            await server.stop()
+        if events is not None:
+            events.close()
+
+
+async def serve(cfg: SupervisorProcessConfig, bus: can.BusABC, stop: asyncio.Event,
+                ready: Callable[[BusSupervisor, ScanLoop, SupervisorOpcServer | None], None]
+                | None = None) -> BusSupervisor:
+    """Scan on ``bus`` (and serve OPC UA if enabled) until ``stop`` is set; ``ready`` is
+    called once scanning has begun (``ScanLoop.submit`` takes commands)."""
+    node = BusSupervisor(cfg, Codec(cfg.dbc), lambda: bus.recv(timeout=0), bus.send)
+    try:
+        await _serve_scans(cfg, node, stop, ready)
+    finally:
+        # leave the rig safe: one last image with everything off
+        node._emit(PlcOutputs(scan_cnt=(node.machine.scan_cnt + 1) & 0xFF)
+                   .to_message(node.codec))
+    return node
+
+
+def main(cfg: SupervisorProcessConfig, *,
+         station: Callable[[SupervisorStateMachine], ScanTarget] | None = None) -> int:
+    """Run until SIGINT/SIGTERM. Setup errors (bus, OPC UA port) -> UserError.
+    ``station``: no bus, the sequence scans what it builds around the machine
+    (an in-process station), in real time."""
+
+    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
+    logging.getLogger("asyncua").setLevel(logging.ERROR)
+
+    async def run(bus: can.BusABC | None) -> str:
+        stop = asyncio.Event()
+        aloop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            aloop.add_signal_handler(sig, stop.set)
+
+        def ready(node: object, loop: ScanLoop, server: SupervisorOpcServer | None) -> None:
+            where = f"OPC UA on {server.endpoint}" if server is not None else "no OPC UA"
+            on = "an in-process station" if bus is None else cfg.transport
+            print(f"READY supervisor scan={cfg.sequence.scan_s * 1e3:.0f}ms on={on} {where}",
+                  flush=True)
+
+        try:
+            if station is not None:
+                target = station(SupervisorStateMachine(cfg.sequence))
+                await _serve_scans(cfg, target, stop, ready)
+                return f"state={target.machine.state.name}"
+            assert bus is not None
+            node = await serve(cfg, bus, stop, ready)
+        except OSError as exc:
+            raise UserError(f"cannot serve OPC UA on {cfg.opcua.endpoint}: "
+                            f"{exc.strerror or exc}") from None
+        return (f"state={node.machine.state.name} frames_in={node.frames_in} "
+                f"rejected={node.rejected} superseded={node.superseded} "
+                f"ignored={node.ignored} frames_out={node.frames_out}")
+
+    if station is not None:
+        summary = asyncio.run(run(None))
+    else:
+
+        # the PLC scan is a realtime loop too: next to SCHED_FIFO control loops a
+        # normal-priority supervisor can go silent for seconds on a busy CPU
+        bus_thread_priority(cfg.rt_priority)
+        faults = load_for("supervisor", cfg.source, cfg.dbc)
+        if faults is not None:  # the run clock: the supervisor's own start (it leads the sequence)
+            faults.clock.anchor(0.0)
+        try:
+            bus = open_bus(cfg.transport, faults=None if faults is None else faults.bus_config,
+                           fault_clock=None if faults is None else faults.clock)
+        except (can.CanError, ValueError) as exc:
+            where = "" if cfg.transport in str(exc) else f" {cfg.transport!r}"  # said once
+            raise UserError(f"cannot open the bus{where}: {exc}") from None
+        log.info("supervisor: scan loop under %s", realtime_priority(cfg.rt_priority))
+        gc_watch = GcWatch().start()  # no start-up heap scans inside a scan
+        watch = Stopwatch()
+        try:
+            summary = asyncio.run(run(bus))
+        finally:
+            gc_watch.stop()
+            bus.shutdown()
+        wall_s, cpu_s = watch.elapsed()
+        summary += (f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}"
+                    f" wall_ms={round(wall_s * 1e3)} cpu_ms={round(cpu_s * 1e3)}"
+                    f" loop_cpu_ms={round(watch.thread_cpu_s() * 1e3)}")
+    print(f"STOPPED supervisor {summary}", flush=True)
+    return 0

@@ -1,0 +1,45 @@
+"""`twinrig emulator`: the emulated rig behind the bus, one process.
+
+Options left out (``None``) keep the config file's value (or the default);
+given options override it."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from paper.names import PLANTS
+from runtime.config import CLOCKS, load_config
+from twinrig.argtypes import number, seed
+
+HELP = "the emulated rig behind the bus (one process)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=None, help="deployment TOML (e.g. config/local.toml)")
+    p.add_argument("--transport", default=None,
+                   help="bus URL: zenoh[:chan][?listen=..&connect=..], socketcan:vcan0")
+    p.add_argument("--plant", choices=PLANTS, default=None)
+    p.add_argument("--seed", type=seed, default=None)
+    p.add_argument("--clock", choices=CLOCKS, default=None)
+    p.add_argument("--start-mm", type=number(0.0, 200.0, "start position"), default=None,
+                   help="both rods' start position, mm")
+    p.add_argument("--command-timeout", type=number(0.001, 10.0, "command timeout"),
+                   default=None, help="amplifier watchdog, s (default 0.015)")
+    p.add_argument("--trace", default=None, help="truth trace CSV (one row per period)")
+    p.add_argument("--replay", default=None, metavar="RECORDING",
+                   help="answer a lockstep controller from a recording (.log/.blf of "
+                        "`twinrig experiment --record`) instead of the physics")
+
+
+def run(args: argparse.Namespace) -> int:
+    # imported here: the emulator loads numba and the bus libraries (start-up cost)
+    from emulator.process import driver
+
+    o: dict[str, Any] = {
+        "emulator.transport": args.transport, "emulator.plant": args.plant,
+        "emulator.seed": args.seed, "emulator.clock": args.clock,
+        "emulator.start_mm": args.start_mm,
+        "emulator.command_timeout_s": args.command_timeout, "emulator.trace": args.trace,
+        "emulator.replay": args.replay}
+    return driver.main(load_config(args.config, o))

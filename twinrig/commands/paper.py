@@ -1,0 +1,68 @@
+"""`twinrig paper`: all of the paper's Section 5, the Figure 15 table, a report."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from paper.names import PLANTS
+from runtime.common import LAUNCHERS, RuntimeFailure
+from runtime.output import UserError
+from twinrig.argtypes import bounded, jobs, seed
+
+HELP = "all of the paper's Section 5, the Figure 15 table, a report"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--plant", choices=PLANTS, default="physics")
+    p.add_argument("--params", choices=("both", "tuned", "paper"), default="both")
+    p.add_argument(
+        "--transport",
+        default="zenoh",
+        help="zenoh (default) or socketcan:vcan0: every run is an experiment across an "
+        "emulator and a controller process over that bus; inprocess: the same runs in "
+        "one process each, no bus",
+    )
+    p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
+                   help="with a bus transport (default lockstep: the in-process numbers, "
+                   "bit for bit; realtime runs go one at a time)")
+    p.add_argument("--jobs", type=jobs, default=None,
+                   help="runs at once (default: one per CPU; realtime: 1)")
+    p.add_argument("--duration", type=bounded("duration", 0.005, 600.0, "s"), default=None,
+                   help="for tests and smoke runs only: cut every run to this many "
+                   "seconds (the table is then not the paper's experiment)")
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--out", default="out/paper")
+    p.add_argument("--launcher", choices=LAUNCHERS, default="fork",
+                   help="with a bus transport: each run's processes are forked from a warm "
+                   "fork server (default; no start-up cost per run) or fresh interpreters")
+
+
+def run(args: argparse.Namespace) -> int:
+    # imported here: the experiments load numba, matplotlib and Zenoh (start-up cost)
+    from twinrig.experiments import run_paper, run_paper_bus
+    from twinrig.report import print_tables
+
+    sets = ("tuned", "paper") if args.params == "both" else (args.params,)
+    if args.transport == "inprocess":
+        result = run_paper(Path(args.out), plant=args.plant, seed=args.seed, param_sets=sets,
+                           jobs=args.jobs, duration_s=args.duration)
+    else:
+        if args.transport.split(":")[0] not in ("zenoh", "socketcan") or "?" in args.transport:
+            raise UserError(f"--transport {args.transport!r}: use zenoh, socketcan:<interface> "
+                            "or inprocess")
+        try:
+            result = run_paper_bus(Path(args.out), plant=args.plant, seed=args.seed,
+                                   param_sets=sets, transport=args.transport, clock=args.clock,
+                                   jobs=args.jobs, duration_s=args.duration,
+                                   launcher=args.launcher)
+        except RuntimeFailure as exc:
+            sys.stderr.write(f"twinrig paper: error: {exc}\n")
+            return 1
+    print_tables(result)
+    print(
+        f"\nreport: {args.out}/report.html (and report.md); per-run metrics.json, trace.csv, "
+        f"plots under {args.out}/<set>/"
+    )
+    return 0

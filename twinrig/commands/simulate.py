@@ -1,0 +1,53 @@
+"""`twinrig simulate`: one closed-loop experiment in one process, no bus."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from paper.names import INVERSES, PARAM_SETS, PLANTS, SCENARIOS, SYNCS
+from twinrig.argtypes import seed
+
+HELP = "one closed-loop experiment in one process, no bus"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", choices=SCENARIOS)
+    p.add_argument("--sync", choices=SYNCS, default="ladrc")
+    p.add_argument("--plant", choices=PLANTS, default="physics")
+    p.add_argument("--inverse", choices=INVERSES, default="adaptive")
+    p.add_argument(
+        "--params",
+        choices=PARAM_SETS,
+        default="tuned",
+        help="controller parameter set (default: tuned; see README)",
+    )
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--out", default=None, help="output folder (default out/<scenario>_<sync>)")
+
+
+def run(args: argparse.Namespace) -> int:
+    # imported here: the closed loop loads numba and matplotlib (start-up cost)
+    from twinrig.closedloop import RunSpec
+    from twinrig.experiments import simulate, stderr_progress
+
+    out = Path(args.out or f"out/{args.scenario}_{args.sync}")
+    spec = RunSpec(
+        args.scenario,
+        sync=args.sync,
+        plant=args.plant,
+        seed=args.seed,
+        inverse=args.inverse,
+        param_set=args.params,
+    )
+    res = simulate(spec, out, progress=stderr_progress)
+    m = res.metrics
+    se = m["sync_error"]
+    print(
+        f"{args.scenario} / {args.sync} / {args.plant} / {args.params}: sync error "
+        f"M_e {se['max_abs_m'] * 1e3:.3f} mm, mu_e {se['mean_abs_m'] * 1e3:.3f} mm, "
+        f"sigma_e {se['std_abs_m'] * 1e3:.3f} mm; tracking M_e "
+        f"{m['tracking_error']['axis1']['max_abs_m'] * 1e3:.3f} / "
+        f"{m['tracking_error']['axis2']['max_abs_m'] * 1e3:.3f} mm; wrote {out}/"
+    )
+    return 0
