@@ -10,7 +10,7 @@ contact (omega ~ 1000 rad/s), the friction smoothing slope (F_s / (v_tanh m)
 ~ 4000 1/s), the hydraulic mode (omega_h ~ 400-700 rad/s) and the
 pressure/orifice modes at small chamber volume (<= ~1e4 1/s); with h = 0.2 ms
 all lie inside RK4's stability region (|lambda h| < 2.78 on both axes), which
-`tests/unit/emulator/test_integration.py` checks numerically from the
+`tests/unit/emulator/test_rk4.py` checks numerically from the
 Jacobian over the operating envelope. RK4's 4th-order accuracy then gives
 position errors far below the 0.05 mm required against a tight implicit
 reference (scipy Radau). An implicit scheme would allow larger steps, but
