@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
-from typing import Literal
 
 from controller.deadzone_inverse import Delta, FixedInverse, FixedInverseParams, inverse
 from controller.ladrc import LADRC, LADRCParams
@@ -42,9 +41,10 @@ from controller.pi import PI, PIParams
 from controller.pid_sync import NoSync, PIDSync, PIDSyncParams, SyncController
 from controller.td import TDParams, TrackingDifferentiator
 from paper.arx import TABLE1_G1, TABLE1_G2, Theta, velocity_gain
+from paper.names import Inverse, Sync
 
-SyncMode = Literal["none", "pid", "ladrc"]
-InverseMode = Literal["adaptive", "fixed", "none"]
+SyncMode = Sync
+InverseMode = Inverse
 _NO_DELTA: Delta = (0.0, 0.0, 0.0, 0.0)
 
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 import math
 
 from emulator.arx import SAMPLE_S, TABLE1, ArxAxis
+from emulator.model import AxisState
 from emulator.params import RigParams
-from emulator.rig import AxisState
 
 _SUPPLY_TAU_S = 0.2
 

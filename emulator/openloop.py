@@ -14,8 +14,7 @@ from emulator.arx import SAMPLE_S, TABLE1, ArxAxis
 from emulator.params import RigParams
 from emulator.rig import Rig
 from paper.arx import nrmse_fit_percent, simulate_arx
-
-PLANTS = ("physics", "arx")
+from paper.names import PLANTS
 
 
 @dataclass(frozen=True)

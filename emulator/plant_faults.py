@@ -136,6 +136,7 @@ import numpy as np
 from emulator.params import CouplingParams, RigParams
 from emulator.rig import Rig
 from emulator.station import Station
+from paper.names import PLANTS
 
 _EPS_S = 1e-9  # slack when comparing run times (k * 0.005 is not exact in binary)
 SPIKE_LISTED_S = 0.005  # a one-sample spike is listed by active() for one control period
@@ -231,7 +232,7 @@ class SensorStuck(PlantFault):
     """Displacement sensor output frozen at its value at start_s."""
 
     kind: ClassVar[str] = "sensor_stuck"
-    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+    plants: ClassVar[tuple[str, ...]] = PLANTS
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -239,7 +240,7 @@ class SensorBias(PlantFault):
     """Constant offset of the sensed position [m]."""
 
     kind: ClassVar[str] = "sensor_bias"
-    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+    plants: ClassVar[tuple[str, ...]] = PLANTS
     bias_m: float
 
     def _check(self) -> None:
@@ -251,7 +252,7 @@ class SensorDrift(PlantFault):
     """Offset growing at rate_m_s [m/s] from start_s."""
 
     kind: ClassVar[str] = "sensor_drift"
-    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+    plants: ClassVar[tuple[str, ...]] = PLANTS
     rate_m_s: float
 
     def _check(self) -> None:
@@ -263,7 +264,7 @@ class SensorNoise(PlantFault):
     """Extra Gaussian noise of standard deviation std_m [m] on the sensed position, seeded."""
 
     kind: ClassVar[str] = "sensor_noise"
-    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+    plants: ClassVar[tuple[str, ...]] = PLANTS
     std_m: float
 
     def _check(self) -> None:
@@ -275,7 +276,7 @@ class SensorSpike(PlantFault):
     """+spike_m on one sample at start_s (end_s None) or on every scan until end_s."""
 
     kind: ClassVar[str] = "sensor_spike"
-    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+    plants: ClassVar[tuple[str, ...]] = PLANTS
     spike_m: float
 
     def _check(self) -> None:
@@ -322,7 +323,7 @@ class DeadzoneDrift(PlantFault):
     """Dead-zone wear: break-points move at given V/s, or ramp to given values over ramp_s."""
 
     kind: ClassVar[str] = "deadzone_drift"
-    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+    plants: ClassVar[tuple[str, ...]] = PLANTS
     b_r_rate_v_s: float = 0.0
     b_l_rate_v_s: float = 0.0
     b_r_target_v: float | None = None
@@ -403,7 +404,7 @@ class PumpTrip(PlantFault):
     """Pump motor overload trip: the motor stops whatever its contactor."""
 
     kind: ClassVar[str] = "pump_trip"
-    plants: ClassVar[tuple[str, ...]] = ("physics", "arx")
+    plants: ClassVar[tuple[str, ...]] = PLANTS
 
 
 # ---------------------------------------------------------------- mechanical faults

@@ -19,24 +19,12 @@ needs a Jacobian solve per step; RK4 compiled with numba is cheaper here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from emulator import hydraulics as hy
+from emulator.model import AxisState
 from emulator.params import RigParams, pack
 from emulator.valve import spool_command
-
-
-@dataclass(frozen=True)
-class AxisState:
-    pos_m: float
-    vel_m_s: float
-    p1_pa: float
-    p2_pa: float
-    ps_pa: float
-    spool: float
-    motor_speed: float
 
 
 def initial_state(

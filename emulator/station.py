@@ -24,13 +24,12 @@ from emulator.daq import AdcSample, AxisDaq, DaqParams, dac_volts
 from emulator.params import RigParams
 from emulator.plc import AxisReading, Plc, PlcInputs, PlcOutputs, PlcParams, all_on
 from emulator.valve import Amplifier
+from paper.names import PLANTS
 
 if TYPE_CHECKING:
-    from emulator.arx_rig import ArxRig
-    from emulator.rig import AxisState, Rig
+    from emulator.model import AxisState, RigModel
 
 IO_TICK_S = 1.0e-3
-PLANTS = ("physics", "arx")
 
 
 @dataclass(frozen=True)
@@ -65,13 +64,15 @@ class Station:
         # imported here: the physics loads numba (~0.2 s), which the arx plant and
         # a controller-side import of StationParams (twinrig.closedloop.RunSpec)
         # should not pay for
+        self.rig: RigModel
         if plant == "physics":
-            from emulator.rig import Rig as rig_cls  # numba, see above
+            from emulator.rig import Rig  # numba, see above
+
+            self.rig = Rig(self.params.rig, start_pos_m=start_pos_m, pressurised=pressurised)
         else:
-            from emulator.arx_rig import ArxRig as rig_cls  # type: ignore[assignment]
-        self.rig: Rig | ArxRig = rig_cls(
-            self.params.rig, start_pos_m=start_pos_m, pressurised=pressurised
-        )
+            from emulator.arx_rig import ArxRig  # the ARX plant, see above
+
+            self.rig = ArxRig(self.params.rig, start_pos_m=start_pos_m, pressurised=pressurised)
         for i, f in enumerate(self.params.load_force_n):
             self.rig.set_load_force(i + 1, f)
         # one noise stream per axis: what one axis reads never shifts the other's noise

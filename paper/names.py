@@ -11,13 +11,23 @@ the configuration, the command line, the controller and the emulator.
 - ``PARAM_SETS``: the controller's parameter sets: the paper's values as
   printed, or those tuned for this rig (``controller.paramsets``), and their
   comparison variants ``PID_GAINS`` and ``MRADIC_UPDATES``.
+
+The ``Literal`` types are the same names for the type checker. On the bus the
+synchronisation mode is a number (``bus.messages.SyncMode``, CTRL_STATUS
+``MODE``: the same names, upper case).
 """
 
 from __future__ import annotations
 
-SCENARIOS = ("sine", "step", "slope")
-SYNCS = ("none", "pid", "ladrc")
-INVERSES = ("adaptive", "fixed", "none")
+from typing import Literal, get_args
+
+Scenario = Literal["sine", "step", "slope"]
+Sync = Literal["none", "pid", "ladrc"]
+Inverse = Literal["adaptive", "fixed", "none"]
+
+SCENARIOS: tuple[Scenario, ...] = get_args(Scenario)
+SYNCS: tuple[Sync, ...] = get_args(Sync)
+INVERSES: tuple[Inverse, ...] = get_args(Inverse)
 PLANTS = ("physics", "arx")
 PARAM_SETS = ("tuned", "paper")
 PID_GAINS = ("set", "paper")

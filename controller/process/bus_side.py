@@ -10,11 +10,11 @@ from dataclasses import dataclass
 import can
 
 from bus.codec import Codec, Decoded
-from bus.messages import HOLD_TICK, SyncMode
+from bus.messages import HOLD_TICK, ProcessState, SupervisorState, SyncMode
 from runtime.config import Config
 
-SUPERVISOR_RUNNING = 4  # HB_SUPERVISOR STATE (bus.messages.SupervisorState.RUNNING)
-_STATE = {"INIT": 0, "READY": 1, "RUNNING": 2, "STOPPING": 3, "STOPPED": 4, "FAULT": 5}
+#: HB_SUPERVISOR STATE while the supervisor runs a profile.
+SUPERVISOR_RUNNING = int(SupervisorState.RUNNING)
 
 
 
@@ -227,8 +227,9 @@ class ControllerIO:
         name = self.cfg.signals.controller_heartbeat
         if not name:
             return None
-        return self.codec.encode(name, {"STATE": _STATE[state], "ALIVE_CNT": alive & 0xFF,
-                                        "FAULT_CODE": fault}, scaling=False)
+        return self.codec.encode(name, {"STATE": int(ProcessState[state]),
+                                        "ALIVE_CNT": alive & 0xFF, "FAULT_CODE": fault},
+                                 scaling=False)
 
     def status(self, sync: str, sync_err_m: float, tick: int) -> can.Message | None:
         name = self.cfg.signals.status

@@ -72,6 +72,7 @@ from typing import Any
 
 from bus.codec import Codec
 from emulator.plant_faults import PlantFaultError, parse_fault
+from paper.names import PLANTS
 from runtime.output import read_toml
 from twinrig.faults.expectation import Expectation, ScenarioError
 from twinrig.faults.measure import check_expectation
@@ -297,7 +298,7 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
         seed=seed, supervisor=sup,
         command_timeout_s=_number(where, "command_timeout_s",
                                   t.get("command_timeout_s", d.command_timeout_s), 0.001, 10.0),
-        plant=_choice(where, "plant", t.get("plant", d.plant), ("physics", "arx")),
+        plant=_choice(where, "plant", t.get("plant", d.plant), PLANTS),
     )
 
 
