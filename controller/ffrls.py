@@ -57,6 +57,7 @@ from paper.arx import (
     nrmse_fit_percent,
     simulate_arx,
 )
+from paper.checks import require_positive
 
 FloatArray = NDArray[np.float64]
 
@@ -75,8 +76,7 @@ class FFRLSParams:
     def __post_init__(self) -> None:
         if not (0.0 < self.lam <= 1.0):
             raise ValueError(f"lam must be in (0, 1], got {self.lam}")
-        if not (math.isfinite(self.p0) and self.p0 > 0.0):
-            raise ValueError(f"p0 must be finite and > 0, got {self.p0}")
+        require_positive("p0", self.p0)
         if not (math.isfinite(self.p_max) and self.p_max >= self.p0):
             raise ValueError(f"p_max must be finite and >= p0 = {self.p0}, got {self.p_max}")
 

@@ -41,6 +41,7 @@ from controller.pi import PI, PIParams
 from controller.pid_sync import NoSync, PIDSync, PIDSyncParams, SyncController
 from controller.td import TDParams, TrackingDifferentiator
 from paper.arx import TABLE1_G1, TABLE1_G2, Theta, velocity_gain
+from paper.checks import require_positive
 from paper.names import Inverse, Sync
 
 SyncMode = Sync
@@ -79,12 +80,10 @@ class LawParams:
             raise ValueError(f"sync must be 'none', 'pid' or 'ladrc', got {self.sync!r}")
         if self.inverse not in ("adaptive", "fixed", "none"):
             raise ValueError(f"inverse must be 'adaptive', 'fixed' or 'none', got {self.inverse!r}")
-        if not (math.isfinite(self.period_s) and self.period_s > 0.0):
-            raise ValueError(f"period_s must be finite and > 0, got {self.period_s}")
+        require_positive("period_s", self.period_s)
         if not (math.isfinite(self.hold_band_v) and 0.0 <= self.hold_band_v < 1.0):
             raise ValueError(f"hold_band_v must be within [0, 1) V, got {self.hold_band_v}")
-        if not (math.isfinite(self.v_limit_v) and self.v_limit_v > 0.0):
-            raise ValueError(f"v_limit_v must be finite and > 0, got {self.v_limit_v}")
+        require_positive("v_limit_v", self.v_limit_v)
         # Fail early on bad thetas / deltas (the per-axis parameter objects validate).
         self.axis_mradic(1)
         self.axis_mradic(2)

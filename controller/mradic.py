@@ -100,6 +100,7 @@ import numpy as np
 
 from controller.deadzone_inverse import Delta, inverse, validate_delta
 from paper.arx import TABLE1_G1, Theta
+from paper.checks import require_positive
 
 UpdateMode = Literal["continuous", "stepped"]
 
@@ -159,8 +160,7 @@ class MRADICParams:
             raise ValueError(
                 f"need 0 < b_min_v < b_max_v, got b_min_v={self.b_min_v}, b_max_v={self.b_max_v}"
             )
-        if not (math.isfinite(self.v_limit_v) and self.v_limit_v > 0.0):
-            raise ValueError(f"v_limit_v must be finite and > 0, got {self.v_limit_v}")
+        require_positive("v_limit_v", self.v_limit_v)
         validate_delta(self.delta0, "delta0")
 
 

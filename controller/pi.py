@@ -23,6 +23,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from paper.checks import require_non_negative, require_positive
+
 
 @dataclass(frozen=True)
 class PIParams:
@@ -36,12 +38,9 @@ class PIParams:
     """Conditional integration; False only to demonstrate windup in tests."""
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.kp_v_m) and self.kp_v_m >= 0.0):
-            raise ValueError(f"kp_v_m must be finite and >= 0, got {self.kp_v_m}")
-        if not (math.isfinite(self.ki_v_ms) and self.ki_v_ms >= 0.0):
-            raise ValueError(f"ki_v_ms must be finite and >= 0, got {self.ki_v_ms}")
-        if not (math.isfinite(self.u_max_v) and self.u_max_v > 0.0):
-            raise ValueError(f"u_max_v must be finite and > 0, got {self.u_max_v}")
+        require_non_negative("kp_v_m", self.kp_v_m)
+        require_non_negative("ki_v_ms", self.ki_v_ms)
+        require_positive("u_max_v", self.u_max_v)
 
 
 @dataclass

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from controller.pi import PI, PIParams
+from paper.checks import require_positive
 
 
 class SyncController(Protocol):
@@ -36,8 +37,7 @@ class PIDSyncParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
-        if not (math.isfinite(self.u_limit_v) and self.u_limit_v > 0.0):
-            raise ValueError(f"u_limit_v must be finite and > 0, got {self.u_limit_v}")
+        require_positive("u_limit_v", self.u_limit_v)
 
 
 class PIDSync:

@@ -31,6 +31,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from paper.checks import require_positive
+
 
 def _sign(x: float) -> float:
     """Eq. (63): sign with sign(0) = 0."""
@@ -62,10 +64,8 @@ class TDParams:
     """Filter factor h0, s (4 control periods)."""
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.r0_m_s2) and self.r0_m_s2 > 0.0):
-            raise ValueError(f"r0_m_s2 must be finite and > 0, got {self.r0_m_s2}")
-        if not (math.isfinite(self.h0_s) and self.h0_s > 0.0):
-            raise ValueError(f"h0_s must be finite and > 0, got {self.h0_s}")
+        require_positive("r0_m_s2", self.r0_m_s2)
+        require_positive("h0_s", self.h0_s)
 
 
 @dataclass

@@ -41,6 +41,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from paper.checks import require_positive
+
 CLOCK_MONOTONIC = 1
 TFD_TIMER_ABSTIME = 1
 TFD_NONBLOCK = os.O_NONBLOCK
@@ -113,8 +115,7 @@ class PeriodicTimer:
     """Absolute-deadline periodic timer on CLOCK_MONOTONIC (see module docstring)."""
 
     def __init__(self, period_s: float, *, nonblocking: bool = False) -> None:
-        if not (math.isfinite(period_s) and period_s > 0.0):
-            raise ValueError(f"period_s must be finite and > 0, got {period_s!r}")
+        require_positive("period_s", period_s)
         self.period_s = float(period_s)
         flags = TFD_CLOEXEC | (TFD_NONBLOCK if nonblocking else 0)
         fd = _lib().timerfd_create(CLOCK_MONOTONIC, flags)
