@@ -45,7 +45,6 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from enum import StrEnum
 from pathlib import Path
 from types import MappingProxyType
 from typing import NoReturn
@@ -58,175 +57,25 @@ from cantools.database.can import Message as DbcMessage
 from cantools.database.can import Signal as DbcSignal
 from cantools.database.errors import Error as CantoolsError
 
+from bus.crc import CRC8_J1850_TABLE, frame_crc
+from bus.decoded import (
+    FAILURE_COUNTER,
+    CodecError,
+    CodecStats,
+    Decoded,
+    DecodeError,
+    DecodeFailure,
+    EncodeError,
+    SignalScaling,
+    SignalValue,
+    UnknownFrame,
+)
+
 DEFAULT_DBC_PATH = Path(__file__).with_name("twinrig.dbc")
 
 #: Name of the checksum signal; the codec fills and checks it.
 CRC_SIGNAL = "CRC8"
 
-SignalValue = int | float
-RawValues = Mapping[str, int]
-PhysValues = Mapping[str, SignalValue]
-
-
-# --------------------------------------------------------------------------- errors
-
-
-class CodecError(Exception):
-    """Base of the codec's errors."""
-
-
-class EncodeError(CodecError, ValueError):
-    """A message could not be encoded; ``signal`` names the offending signal
-    (``None`` when the message itself is the problem, e.g. an unknown name)."""
-
-    def __init__(self, message_name: str, signal: str | None, reason: str) -> None:
-        self.message_name = message_name
-        self.signal = signal
-        self.reason = reason
-        where = f"{message_name}.{signal}" if signal is not None else message_name
-        super().__init__(f"cannot encode {where}: {reason}")
-
-
-class DecodeFailure(StrEnum):
-    """Why a frame with a known id was rejected."""
-
-    WRONG_DLC = "wrong_dlc"
-    BAD_CHECKSUM = "bad_checksum"
-    EXTENDED_ID = "extended_id"
-    REMOTE_FRAME = "remote_frame"
-    ERROR_FRAME = "error_frame"
-    FD_FRAME = "fd_frame"
-    OUT_OF_RANGE = "out_of_range"
-    BAD_PAYLOAD = "bad_payload"
-
-
-class DecodeError(CodecError):
-    """A malformed frame: known id, but not a valid frame of the DBC."""
-
-    def __init__(
-        self, arbitration_id: int, failure: DecodeFailure, detail: str, name: str | None = None
-    ) -> None:
-        self.arbitration_id = arbitration_id
-        self.failure = failure
-        self.detail = detail
-        self.message_name = name
-        label = f"{name} (0x{arbitration_id:03X})" if name else f"0x{arbitration_id:X}"
-        super().__init__(f"malformed frame {label}: {failure.value}: {detail}")
-
-
-class UnknownFrame(CodecError):
-    """A frame whose id is not in the DBC."""
-
-    def __init__(self, arbitration_id: int, is_extended_id: bool) -> None:
-        self.arbitration_id = arbitration_id
-        self.is_extended_id = is_extended_id
-        width = 8 if is_extended_id else 3
-        super().__init__(f"unknown frame id 0x{arbitration_id:0{width}X}")
-
-
-# --------------------------------------------------------------------------- records
-
-
-@dataclass(frozen=True)
-class Decoded:
-    """One decoded frame.
-
-    ``raw``: integer wire values (counts, codes, counters, enum numbers).
-    ``values``: DBC physical values (``raw * factor + offset``).
-    ``timestamp``: the :class:`can.Message` timestamp (seconds).
-    The checksum signal is verified and left out of both mappings.
-    """
-
-    name: str
-    frame_id: int
-    values: PhysValues
-    raw: RawValues
-    timestamp: float
-
-
-@dataclass(frozen=True)
-class CodecStats:
-    """Counters since the codec was created (a snapshot)."""
-
-    encoded: int = 0
-    decoded: int = 0
-    unknown: int = 0
-    wrong_dlc: int = 0
-    bad_checksum: int = 0
-    bad_frame_type: int = 0
-    out_of_range: int = 0
-    bad_payload: int = 0
-
-    @property
-    def malformed(self) -> int:
-        return (
-            self.wrong_dlc
-            + self.bad_checksum
-            + self.bad_frame_type
-            + self.out_of_range
-            + self.bad_payload
-        )
-
-
-_FAILURE_COUNTER: Mapping[DecodeFailure, str] = {
-    DecodeFailure.WRONG_DLC: "wrong_dlc",
-    DecodeFailure.BAD_CHECKSUM: "bad_checksum",
-    DecodeFailure.EXTENDED_ID: "bad_frame_type",
-    DecodeFailure.REMOTE_FRAME: "bad_frame_type",
-    DecodeFailure.ERROR_FRAME: "bad_frame_type",
-    DecodeFailure.FD_FRAME: "bad_frame_type",
-    DecodeFailure.OUT_OF_RANGE: "out_of_range",
-    DecodeFailure.BAD_PAYLOAD: "bad_payload",
-}
-
-
-@dataclass(frozen=True)
-class SignalScaling:
-    """DBC scaling of one signal: ``physical = raw * factor + offset``."""
-
-    factor: float
-    offset: float
-    minimum: float
-    maximum: float
-    unit: str
-    raw_min: int
-    raw_max: int
-
-    def to_physical(self, raw: int) -> float:
-        return raw * self.factor + self.offset
-
-    def to_raw(self, physical: float) -> float:
-        """Unrounded, unclamped inverse; rounding/clamping is the caller's policy."""
-        return (physical - self.offset) / self.factor
-
-
-# --------------------------------------------------------------------------- CRC
-
-
-def _crc8_table(poly: int) -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-        table.append(crc)
-    return tuple(table)
-
-
-_CRC8_J1850 = _crc8_table(0x1D)
-
-
-def crc8_sae_j1850(data: bytes | bytearray | memoryview) -> int:
-    """CRC-8/SAE-J1850: poly 0x1D, init 0xFF, no reflection, xorout 0xFF."""
-    crc = 0xFF
-    for byte in bytes(data):
-        crc = _CRC8_J1850[crc ^ byte]
-    return crc ^ 0xFF
-
-
-def frame_crc(frame_id: int, payload_without_crc: bytes | bytearray) -> int:
-    """The checksum carried by control-path frames (see module docstring)."""
-    return crc8_sae_j1850(frame_id.to_bytes(2, "big") + bytes(payload_without_crc))
 
 
 # --------------------------------------------------------------------------- codec
@@ -350,7 +199,7 @@ def _message_spec(msg: DbcMessage) -> _MessageSpec:
         signals.append(_signal_spec(sig))
     seed = 0xFF
     for byte in msg.frame_id.to_bytes(2, "big"):
-        seed = _CRC8_J1850[seed ^ byte]
+        seed = CRC8_J1850_TABLE[seed ^ byte]
     return _MessageSpec(
         message=msg,
         signals=tuple(signals),
@@ -528,7 +377,7 @@ class Codec:
             crc = spec.crc_seed
             for i, byte in enumerate(data):
                 if i != crc_at:
-                    crc = _CRC8_J1850[crc ^ byte]
+                    crc = CRC8_J1850_TABLE[crc ^ byte]
             crc ^= 0xFF
             if data[crc_at] != crc:
                 self._fail(arb_id, DecodeFailure.BAD_CHECKSUM,
@@ -643,7 +492,7 @@ class Codec:
         spec: _MessageSpec | None,
         cause: BaseException | None = None,
     ) -> NoReturn:
-        self._count(_FAILURE_COUNTER[failure])
+        self._count(FAILURE_COUNTER[failure])
         name = spec.message.name if spec else None
         raise DecodeError(arb_id, failure, detail, name) from cause
 
@@ -684,7 +533,7 @@ def _pack(spec: _MessageSpec, values: Mapping[str, SignalValue | str],
     crc = spec.crc_seed
     for i, byte in enumerate(data):
         if i != at:
-            crc = _CRC8_J1850[crc ^ byte]
+            crc = CRC8_J1850_TABLE[crc ^ byte]
     return data[:at] + bytes((crc ^ 0xFF,)) + data[at + 1:]
 
 

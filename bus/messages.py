@@ -23,7 +23,8 @@ from typing import ClassVar, Literal, Protocol
 
 import can
 
-from bus.codec import Codec, Decoded, SignalValue
+from bus.codec import Codec
+from bus.decoded import Decoded, SignalValue
 
 Axis = Literal[1, 2]
 

@@ -15,7 +15,7 @@ controller``, ``twinrig supervisor``) calls :func:`load_for` with its name:
 - ``clock``: a :class:`RunClock`, -inf until the process knows where the run's
   period 0 is (:meth:`RunClock.anchor`), then run seconds;
 - ``plant``: the emulator's plant faults, built by the ``plant`` factory the
-  emulator passes (:meth:`emulator.plant_faults.PlantFaultSchedule.from_mapping`:
+  emulator passes (:meth:`emulator.fault_schedule.PlantFaultSchedule.from_mapping`:
   this package knows no plant);
 - ``stalls``: the controller's blocked-loop events;
 - ``events``: an :class:`EventLog`.
@@ -126,7 +126,7 @@ class ProcessFaults:
     process: str
     clock: RunClock
     bus_config: FaultConfig | None = None
-    plant: Any = None  # emulator.plant_faults.PlantFaultSchedule
+    plant: Any = None  # emulator.fault_schedule.PlantFaultSchedule
     stalls: list[Stall] = field(default_factory=list)
     events: EventLog | None = None
 

@@ -9,7 +9,8 @@ from dataclasses import dataclass
 
 import can
 
-from bus.codec import Codec, Decoded
+from bus.codec import Codec
+from bus.decoded import Decoded
 from bus.messages import HOLD_TICK, ProcessState, SupervisorState, SyncMode
 from runtime.config import Config
 

@@ -69,7 +69,7 @@ from bus.faults import FaultyBus, counts_dict
 from bus.messages import Frame, Heartbeat, Process, ProcessState
 from bus.send import send_all, send_now
 from bus.transport import open_bus
-from emulator.plant_faults import PlantFaultSchedule
+from emulator.fault_schedule import PlantFaultSchedule
 from emulator.process.bus_side import decode, encode
 from emulator.process.core import (
     MAX_CATCH_UP_TICKS,

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import can
 
-from bus.codec import Codec, Decoded
+from bus.codec import Codec
+from bus.decoded import Decoded
 from bus.messages import (
     AdcPressures,
     AdcSample,

@@ -17,13 +17,8 @@ from pathlib import Path
 import can
 import pytest
 
-from bus.zenoh_bus import (
-    MAX_BATCH,
-    ZenohBus,
-    pack_batch,
-    pack_frame,
-    unpack_batch,
-)
+from bus.zenoh_bus import MAX_BATCH, ZenohBus
+from bus.zenoh_wire import pack_batch, pack_frame, unpack_batch
 from tests.integration.runtime_helpers import free_port
 
 pytestmark = pytest.mark.timeout(60)

@@ -51,7 +51,8 @@ if str(ROOT) not in sys.path:  # the harness lives in tests/uml (not installed)
     sys.path.insert(0, str(ROOT))
 
 from bus import DBC_PATH  # noqa: E402
-from bus.codec import Codec, DecodeError, DecodeFailure  # noqa: E402
+from bus.codec import Codec  # noqa: E402
+from bus.decoded import DecodeError, DecodeFailure  # noqa: E402
 from bus.messages import (  # noqa: E402
     DacCommand,
     Heartbeat,

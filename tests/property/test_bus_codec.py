@@ -7,7 +7,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.codec import Codec, DecodeError, EncodeError, UnknownFrame
+from bus.codec import Codec
+from bus.decoded import DecodeError, EncodeError, UnknownFrame
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bus.zenoh_bus import pack_frame, unpack_frame
+from bus.zenoh_wire import pack_frame, unpack_frame
 
 pytestmark = pytest.mark.timeout(60)
 

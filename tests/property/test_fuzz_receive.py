@@ -44,7 +44,8 @@ from cantools.database.can import Message as DbcMessage
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.codec import DEFAULT_DBC_PATH, Codec, CodecStats
+from bus.codec import DEFAULT_DBC_PATH, Codec
+from bus.decoded import CodecStats
 from bus.messages import AdcSample, DacCommand, Heartbeat, PlcInputs, Process, ProcessState
 from controller.process.bus_side import ControllerIO
 from controller.process.session import Session

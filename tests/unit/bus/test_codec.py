@@ -7,15 +7,9 @@ import dataclasses
 import can
 import pytest
 
-from bus.codec import (
-    Codec,
-    CodecStats,
-    DecodeError,
-    DecodeFailure,
-    EncodeError,
-    UnknownFrame,
-    crc8_sae_j1850,
-)
+from bus.codec import Codec
+from bus.crc import crc8_sae_j1850
+from bus.decoded import CodecStats, DecodeError, DecodeFailure, EncodeError, UnknownFrame
 from bus.messages import (
     AdcPressures,
     AdcSample,

@@ -16,7 +16,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.codec import Codec, CodecError, SignalScaling, _raw_window, _within
+from bus.codec import Codec, _raw_window, _within
+from bus.decoded import CodecError, SignalScaling
 
 pytestmark = pytest.mark.timeout(120)
 

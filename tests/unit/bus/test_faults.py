@@ -10,7 +10,8 @@ from typing import Any
 import can
 import pytest
 
-from bus.codec import Codec, DecodeFailure
+from bus.codec import Codec
+from bus.decoded import DecodeFailure
 from bus.faults import (
     BurstLoss,
     Corrupt,
@@ -122,7 +123,7 @@ def test_probabilities_validated(field: str) -> None:
 def test_failure_kind_is_bad_checksum_not_dlc() -> None:
     codec = Codec()
     got, _ = run(FaultConfig(corrupt=1.0, seed=2), frames(codec, 4))
-    from bus.codec import DecodeError
+    from bus.decoded import DecodeError
 
     for m in got:
         with pytest.raises(DecodeError) as info:

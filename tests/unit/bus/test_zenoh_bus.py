@@ -11,14 +11,8 @@ import can
 import pytest
 
 from bus import zenoh_bus
-from bus.zenoh_bus import (
-    CLOSE_TIMEOUT_S,
-    FLUSHER_JOIN_S,
-    ZenohBus,
-    frame_key,
-    pack_frame,
-    unpack_frame,
-)
+from bus.zenoh_bus import CLOSE_TIMEOUT_S, FLUSHER_JOIN_S, ZenohBus
+from bus.zenoh_wire import frame_key, pack_frame, unpack_frame
 
 pytestmark = pytest.mark.timeout(30)
 

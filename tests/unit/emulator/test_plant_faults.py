@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as hst
 
 from emulator.daq import POS_LSB_M, ChannelParams, dac_code, position_from_counts
+from emulator.fault_schedule import PlantFaultSchedule
 from emulator.plant_faults import (
     KINDS,
     CouplingChange,
@@ -20,7 +21,6 @@ from emulator.plant_faults import (
     LoadStep,
     PlantFault,
     PlantFaultError,
-    PlantFaultSchedule,
     PumpTrip,
     SensorBias,
     SensorDrift,

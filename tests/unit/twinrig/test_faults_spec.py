@@ -32,7 +32,7 @@ from bus.faults import (
     Silence,
 )
 from controller.process.core import TRACE_COLUMNS
-from emulator.plant_faults import PlantFaultSchedule
+from emulator.fault_schedule import PlantFaultSchedule
 from runtime.config import load_config
 from runtime.faults import (
     PROCESS_SEED,
