@@ -243,6 +243,24 @@ def _one_line(exc: BaseException) -> str:
     return text[:cut].rstrip(". ") if cut > 0 else text
 
 
+def _zenoh_config(mode: str, listen: list[str], connect: list[str],
+                  strict_listen: bool) -> zenoh.Config:
+    """The session's settings: multicast scouting always off, the given endpoints."""
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", json.dumps(listen))
+    config.insert_json5("connect/endpoints", json.dumps(connect))
+    # a bus that starts before its peer listens connects within CONNECT_RETRY_S of the
+    # listener appearing (Zenoh's default first retry is 1 s, backing off to 4 s)
+    config.insert_json5("connect/retry", json.dumps({
+        "period_init_ms": round(CONNECT_RETRY_S * 1e3), "period_max_ms": 1000,
+        "period_increase_factor": 2}))
+    if not strict_listen:
+        config.insert_json5("listen/exit_on_failure", "false")
+    return config
+
+
 class ZenohBus(can.BusABC):
     """A CAN bus whose frames travel over Zenoh (see the module docstring).
 
@@ -323,18 +341,7 @@ class ZenohBus(can.BusABC):
             f"Zenoh CAN channel '{channel}' ({mode}, listen={listen_eps}, connect={connect_eps})"
         )
 
-        config = zenoh.Config()
-        config.insert_json5("mode", json.dumps(mode))
-        config.insert_json5("scouting/multicast/enabled", "false")
-        config.insert_json5("listen/endpoints", json.dumps(listen_eps))
-        config.insert_json5("connect/endpoints", json.dumps(connect_eps))
-        # a bus that starts before its peer listens connects within CONNECT_RETRY_S of the
-        # listener appearing (Zenoh's default first retry is 1 s, backing off to 4 s)
-        config.insert_json5("connect/retry", json.dumps({
-            "period_init_ms": round(CONNECT_RETRY_S * 1e3), "period_max_ms": 1000,
-            "period_increase_factor": 2}))
-        if not strict_listen:
-            config.insert_json5("listen/exit_on_failure", "false")
+        config = _zenoh_config(mode, listen_eps, connect_eps, strict_listen)
         try:
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
@@ -342,6 +349,18 @@ class ZenohBus(can.BusABC):
                 f"zenoh bus '{channel}' ({mode}, listen={listen_eps}, connect={connect_eps}): "
                 f"{_one_line(exc)}"
             ) from exc
+        self._declare(channel)
+        self._batch_key = f"{channel}/{_BATCH_KEY}"
+        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
+        if self._timer is not None:
+            # daemon: a program that never shuts the bus down still exits (atexit flushes)
+            self._flusher = threading.Thread(target=self._flush_loop, name="zenoh-bus-flush",
+                                             daemon=True)
+            self._flusher.start()
+            _LIVE.add(self)
+
+    def _declare(self, channel: str) -> None:
+        """The subscriber, the probe publisher and the liveliness token."""
         try:
             # indirect=False: run the callback on Zenoh's own network thread.
             # With a plain Python callable the binding starts a non-daemon
@@ -362,14 +381,6 @@ class ZenohBus(can.BusABC):
         except zenoh.ZError as exc:
             self._session.close()  # type: ignore[no-untyped-call]
             raise can.CanInitializationError(f"zenoh bus '{channel}': {_one_line(exc)}") from exc
-        self._batch_key = f"{channel}/{_BATCH_KEY}"
-        super().__init__(channel=channel, can_filters=can_filters, **kwargs)
-        if self._timer is not None:
-            # daemon: a program that never shuts the bus down still exits (atexit flushes)
-            self._flusher = threading.Thread(target=self._flush_loop, name="zenoh-bus-flush",
-                                             daemon=True)
-            self._flusher.start()
-            _LIVE.add(self)
 
     # ------------------------------------------------------------------ python-can API
 

@@ -46,6 +46,16 @@ def print_tables(result: dict[str, Any]) -> None:
 
 
 def write_report(out: Path, result: dict[str, Any]) -> None:
+    md = _header_md(result)
+    for ps, tab in result["figure15"].items():
+        md += _parameter_set_md(ps, tab, result["runs"][ps])
+    text = "\n".join(md) + "\n"
+    (out / "report.md").write_text(text)
+    (out / "report.html").write_text(_html(text))
+
+
+def _header_md(result: dict[str, Any]) -> list[str]:
+    """The report's title, the suite's speed and the identified models."""
     md = [
         f"# twinrig: the paper's Section 5 on the emulated rig ({result['plant']} plant, "
         f"seed {result['seed']})",
@@ -64,87 +74,88 @@ def write_report(out: Path, result: dict[str, Any]) -> None:
         md.append(
             f"- axis {a}: fit {ident['fit_percent']:.2f} % (paper: 98.9 / 98.84 %), theta = [{th}]"
         )
-    for ps, tab in result["figure15"].items():
-        runs = result["runs"][ps]
-        md += [
-            "",
-            f"## {ps} parameters",
-            "",
-            "### Sinusoidal tracking with MRADIC (Section 5.2)",
-            "",
-        ]
-        for name, m in runs.items():
-            if name.startswith("sine"):
-                after = m.get("tracking_error_after_15s_max_abs_m", {})
-                md.append(
-                    f"- `{name}` (inverse {m['inverse']}): tracking error mean |e| axis 1 "
-                    f"{m['tracking_error']['axis1']['mean_abs_m'] * 1e3:.3f} mm, axis 2 "
-                    f"{m['tracking_error']['axis2']['mean_abs_m'] * 1e3:.3f} mm; "
-                    "max |e| after 15 s "
-                    f"{after.get('axis1', float('nan')) * 1e3:.2f} / "
-                    f"{after.get('axis2', float('nan')) * 1e3:.2f} mm (paper: within 2.5 mm)"
-                )
-        md += [
-            "",
-            f"![sine]({ps}/sine_ladrc/run.png)",
-            "",
-            f"![dead-zone estimates]({ps}/sine_ladrc/deadzone.png)",
-            "",
-            "### Synchronisation (Section 5.3, Figure 15)",
-            "",
-            figure15_markdown(tab),
-            "",
-        ]
-        if "pid_paper" in tab.get("step", {}):
+    return md
+
+
+def _parameter_set_md(ps: str, tab: dict[str, Any], runs: dict[str, Any]) -> list[str]:
+    """One parameter set's section: the sine, Figure 15, the update-mode table, plots."""
+    md = [
+        "",
+        f"## {ps} parameters",
+        "",
+        "### Sinusoidal tracking with MRADIC (Section 5.2)",
+        "",
+    ]
+    for name, m in runs.items():
+        if name.startswith("sine"):
+            after = m.get("tracking_error_after_15s_max_abs_m", {})
             md.append(
-                "Here PID-SC is tuned by the same bandwidth method as LADRC-SC "
-                "(kps = l_e / b0, kis = kps l_e / 4). With the paper's gains "
-                "(kps = 80, kis = 5) instead: "
-                + "; ".join(
-                    f"{scen} M_e {tab[scen]['pid_paper']['max_abs_m'] * 1e3:.3f} mm, "
-                    f"mu_e {tab[scen]['pid_paper']['mean_abs_m'] * 1e3:.3f} mm, "
-                    f"sigma_e {tab[scen]['pid_paper']['std_abs_m'] * 1e3:.3f} mm"
-                    for scen in tab
-                )
-                + "."
+                f"- `{name}` (inverse {m['inverse']}): tracking error mean |e| axis 1 "
+                f"{m['tracking_error']['axis1']['mean_abs_m'] * 1e3:.3f} mm, axis 2 "
+                f"{m['tracking_error']['axis2']['mean_abs_m'] * 1e3:.3f} mm; "
+                "max |e| after 15 s "
+                f"{after.get('axis1', float('nan')) * 1e3:.2f} / "
+                f"{after.get('axis2', float('nan')) * 1e3:.2f} mm (paper: within 2.5 mm)"
             )
-            md.append("")
-        if "slope_ladrc_continuous" in runs:
-            md += [
-                "### The adaptive law's update mode (Section 5.2)",
-                "",
-                "| run | update | sync mu_e [mm] | tracking mu_e axis 1 / 2 [mm] | "
-                "valve reversals axis 1 / 2 |",
-                "|---|---|---|---|---|",
-            ]
-            for name in (
-                "sine_ladrc",
-                "sine_ladrc_continuous",
-                "slope_ladrc",
-                "slope_ladrc_continuous",
-            ):
-                m = runs[name]
-                te = m["tracking_error"]
-                mode = "continuous" if name.endswith("continuous") else "stepped"
-                md.append(
-                    f"| {name.split('_')[0]} | {mode} | "
-                    f"{m['sync_error']['mean_abs_m'] * 1e3:.3f} | "
-                    f"{te['axis1']['mean_abs_m'] * 1e3:.3f} / "
-                    f"{te['axis2']['mean_abs_m'] * 1e3:.3f} | "
-                    f"{m['valve_reversals']['axis1']} / {m['valve_reversals']['axis2']} |"
-                )
-            md.append("")
+    md += [
+        "",
+        f"![sine]({ps}/sine_ladrc/run.png)",
+        "",
+        f"![dead-zone estimates]({ps}/sine_ladrc/deadzone.png)",
+        "",
+        "### Synchronisation (Section 5.3, Figure 15)",
+        "",
+        figure15_markdown(tab),
+        "",
+    ]
+    if "pid_paper" in tab.get("step", {}):
+        md.append(
+            "Here PID-SC is tuned by the same bandwidth method as LADRC-SC "
+            "(kps = l_e / b0, kis = kps l_e / 4). With the paper's gains "
+            "(kps = 80, kis = 5) instead: "
+            + "; ".join(
+                f"{scen} M_e {tab[scen]['pid_paper']['max_abs_m'] * 1e3:.3f} mm, "
+                f"mu_e {tab[scen]['pid_paper']['mean_abs_m'] * 1e3:.3f} mm, "
+                f"sigma_e {tab[scen]['pid_paper']['std_abs_m'] * 1e3:.3f} mm"
+                for scen in tab
+            )
+            + "."
+        )
+        md.append("")
+    if "slope_ladrc_continuous" in runs:
         md += [
-            f"![figure 15]({ps}/figure15.png)",
+            "### The adaptive law's update mode (Section 5.2)",
             "",
-            f"![step]({ps}/sync_step.png)",
-            "",
-            f"![slope]({ps}/sync_slope.png)",
-            "",
+            "| run | update | sync mu_e [mm] | tracking mu_e axis 1 / 2 [mm] | "
+            "valve reversals axis 1 / 2 |",
+            "|---|---|---|---|---|",
         ]
-    text = "\n".join(md) + "\n"
-    (out / "report.md").write_text(text)
-    (out / "report.html").write_text(_html(text))
+        for name in (
+            "sine_ladrc",
+            "sine_ladrc_continuous",
+            "slope_ladrc",
+            "slope_ladrc_continuous",
+        ):
+            m = runs[name]
+            te = m["tracking_error"]
+            mode = "continuous" if name.endswith("continuous") else "stepped"
+            md.append(
+                f"| {name.split('_')[0]} | {mode} | "
+                f"{m['sync_error']['mean_abs_m'] * 1e3:.3f} | "
+                f"{te['axis1']['mean_abs_m'] * 1e3:.3f} / "
+                f"{te['axis2']['mean_abs_m'] * 1e3:.3f} | "
+                f"{m['valve_reversals']['axis1']} / {m['valve_reversals']['axis2']} |"
+            )
+        md.append("")
+    md += [
+        f"![figure 15]({ps}/figure15.png)",
+        "",
+        f"![step]({ps}/sync_step.png)",
+        "",
+        f"![slope]({ps}/sync_slope.png)",
+        "",
+    ]
+    return md
 
 
 def _html(md: str) -> str:

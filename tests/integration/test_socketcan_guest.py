@@ -1222,7 +1222,6 @@ def supervisor_states(events: Path) -> list[tuple[float, str, list[str]]]:
     return out
 
 
-@pytest.mark.timeout(300)
 def _rods_above(trace: Path, level_m: float) -> bool:
     """Whether the last complete row of a live ``trace.csv`` has both rods above ``level_m``."""
     try:
@@ -1240,6 +1239,7 @@ def _rods_above(trace: Path, level_m: float) -> bool:
     return y1 > level_m and y2 > level_m
 
 
+@pytest.mark.timeout(300)
 def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_path: Path) -> None:
     """`twinrig emulator` (unpressurised), `twinrig supervisor` (OPC UA on
     127.0.0.1) and `twinrig controller` (start = "supervisor") on vcan0, an

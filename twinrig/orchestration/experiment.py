@@ -266,40 +266,17 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
                 now = time.time()
                 while pending and run0 is not None and now - run0 >= pending[0].at_s:
                     a = pending.pop(0)
-                    victim = by_name[a.process]
-                    if victim.proc is not None and victim.poll() is None:
-                        with contextlib.suppress(ProcessLookupError):
-                            os.killpg(victim.proc.pid, signal.SIGKILL)
-                    wall_s = time.time()
-                    done = {"action": "kill", "process": a.process, "at_s": a.at_s,
-                            "wall_s": wall_s, "t_run_s": wall_s - run0}
-                    outcome.performed.append(done)
-                    log.write(f"[experiment] killed the {a.process} (SIGKILL) at "
-                              f"{done['t_run_s']:.3f} s\n")
+                    _kill(by_name[a.process], a, run0, outcome, log)
                     if a.kind == "restart":
                         restart_at = (time.time() + a.down_s, a)
                 if restart_at is not None and time.time() >= restart_at[0]:
                     a = restart_at[1]
                     restart_at = None
-                    folder = prepare_dir(out_dir / "restarted")
-                    rest_s = max(run_duration_s(cfg) - a.at_s - a.down_s, 0.5)
-                    r_cfg = replace(cfg, controller=replace(cfg.controller, duration_s=rest_s))
-                    argv = child_argv(r_cfg, "controller", co_url, folder, ident_path)
-                    argv[argv.index("--out") + 1] = str(folder)
-                    if "--duration" in argv:
-                        argv[argv.index("--duration") + 1] = repr(rest_s)
-                    else:
-                        argv += ["--duration", repr(rest_s)]
-                    current = Child("controller", argv, folder / "controller.log", launcher)
                     controller.close()
-                    current.start(env)
-                    current.wait_ready(cfg.timing.ready_timeout_s + 30.0)
+                    current = _restart_controller(cfg, a, co_url, ident_path, out_dir,
+                                                  launcher, env, outcome, log)
                     children.append(current)
                     by_name["controller"] = current
-                    outcome.restarted_out = folder
-                    outcome.performed.append({"action": "restart", "process": "controller",
-                                              "wall_s": time.time()})
-                    log.write(f"[experiment] restarted the controller ({rest_s:g} s run)\n")
                 code = current.poll()
                 if code is not None and restart_at is None and not (
                         pending and current is controller and code == -signal.SIGKILL):
@@ -318,20 +295,7 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
             for ch in reversed(children):
                 ch.stop()
             raise
-        for ch in reversed(children):
-            if ch is current or ch is controller:
-                continue
-            if ch.name == "supervisor" and ch.proc is not None:
-                # its operator script stops the sequence and exits once OFF
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    ch.proc.wait(SUPERVISOR_EXIT_S)
-            code = ch.stop()
-            outcome.codes[ch.name] = code
-        for ch in (controller, current):
-            ch.close()
-        outcome.codes["controller"] = controller.poll()
-        if current is not controller:
-            outcome.codes["controller (restarted)"] = current.poll()
+        _stop_the_rest(children, controller, current, outcome)
         outcome.emulator_stats = emulator.stopped_line()
         if supervisor:
             outcome.supervisor_stats = children[2].stopped_line()
@@ -343,6 +307,61 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
             if ch.poll() is None:
                 ch.stop(grace_s=1.0)
     return outcome
+
+
+def _kill(victim: Child, a: Action, run0: float, outcome: RunOutcome, log: TextIO) -> None:
+    """A kill action: SIGKILL to the child's whole session, recorded on the run clock."""
+    if victim.proc is not None and victim.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(victim.proc.pid, signal.SIGKILL)
+    wall_s = time.time()
+    done = {"action": "kill", "process": a.process, "at_s": a.at_s,
+            "wall_s": wall_s, "t_run_s": wall_s - run0}
+    outcome.performed.append(done)
+    log.write(f"[experiment] killed the {a.process} (SIGKILL) at {done['t_run_s']:.3f} s\n")
+
+
+def _restart_controller(cfg: Config, a: Action, co_url: str, ident_path: Path, out_dir: Path,
+                        launcher: str, env: dict[str, str], outcome: RunOutcome,
+                        log: TextIO) -> Child:
+    """A restart action: a new controller for the rest of the run, in ``restarted/``."""
+    folder = prepare_dir(out_dir / "restarted")
+    rest_s = max(run_duration_s(cfg) - a.at_s - a.down_s, 0.5)
+    r_cfg = replace(cfg, controller=replace(cfg.controller, duration_s=rest_s))
+    argv = child_argv(r_cfg, "controller", co_url, folder, ident_path)
+    argv[argv.index("--out") + 1] = str(folder)
+    if "--duration" in argv:
+        argv[argv.index("--duration") + 1] = repr(rest_s)
+    else:
+        argv += ["--duration", repr(rest_s)]
+    current = Child("controller", argv, folder / "controller.log", launcher)
+    current.start(env)
+    current.wait_ready(cfg.timing.ready_timeout_s + 30.0)
+    outcome.restarted_out = folder
+    outcome.performed.append({"action": "restart", "process": "controller",
+                              "wall_s": time.time()})
+    log.write(f"[experiment] restarted the controller ({rest_s:g} s run)\n")
+    return current
+
+
+def _stop_the_rest(children: list[Child], controller: Child, current: Child,
+                   outcome: RunOutcome) -> None:
+    """After the controller's run: the others stop (the supervisor first gets its
+    time to sequence the rig down); every exit code goes to ``outcome``."""
+    for ch in reversed(children):
+        if ch is current or ch is controller:
+            continue
+        if ch.name == "supervisor" and ch.proc is not None:
+            # its operator script stops the sequence and exits once OFF
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                ch.proc.wait(SUPERVISOR_EXIT_S)
+        code = ch.stop()
+        outcome.codes[ch.name] = code
+    for ch in (controller, current):
+        ch.close()
+    outcome.codes["controller"] = controller.poll()
+    if current is not controller:
+        outcome.codes["controller (restarted)"] = current.poll()
 
 
 def _start_children(children: list[Child], cfg: Config, env: dict[str, str], log: TextIO,
