@@ -201,7 +201,7 @@ class EmulatorCore:
         self._tick_req = None
         self.applied_tick_lo = [k & 0xFFFF, k & 0xFFFF]
         self.state = ProcessState.RUNNING
-        burst: list[Frame] = [*self._positions(), *self._pressures()]
+        burst: list[Frame] = [*self._adc_frames(positions=True, pressures=True)]
         if self.stats.periods % 2 == 0:
             burst.append(plc_inputs(st.read_inputs(), st.ticks))
         if self.stats.periods % 20 == 0:  # in the same burst: one Zenoh message
@@ -309,29 +309,32 @@ class EmulatorCore:
 
     # ------------------------------------------------------------------ frames built
 
-    def _sample_cnt(self, axis: int) -> int:
-        held = self.station.read_adc(axis)
-        return round(held.t_s * self.station.params.daq.scan_rate_hz) & 0xFF
-
     def _positions(self) -> list[AdcSample | AdcPressures]:
         """ADC_AX1/2: displacement and supply pressure counts, as the DAQ holds them."""
-        return self._adc_frames(pressures=False)
+        return self._adc_frames(positions=True, pressures=False)
 
     def _pressures(self) -> list[AdcSample | AdcPressures]:
         """ADC_P_AX1/2: the two chamber pressures' counts."""
-        return self._adc_frames(pressures=True)
+        return self._adc_frames(positions=False, pressures=True)
 
-    def _adc_frames(self, *, pressures: bool) -> list[AdcSample | AdcPressures]:
-        out: list[AdcSample | AdcPressures] = []
+    def _adc_frames(self, *, positions: bool, pressures: bool) -> list[AdcSample | AdcPressures]:
+        """ADC_AX1/2 then ADC_P_AX1/2 (those asked for), each axis' held sample read once."""
+        st = self.station
+        rate = st.params.daq.scan_rate_hz
+        pos: list[AdcSample | AdcPressures] = []
+        prs: list[AdcSample | AdcPressures] = []
         for axis in (1, 2):
-            s = self.station.read_adc(axis)
-            frame = AdcPressures if pressures else AdcSample
-            a, b = (s.p1_counts, s.p2_counts) if pressures else (s.pos_counts, s.ps_counts)
-            out.append(frame(axis, a, b, self._sample_cnt(axis), self.applied_tick_lo[axis - 1]))
-        return out
+            s = st.read_adc(axis)
+            cnt = round(s.t_s * rate) & 0xFF
+            tick_lo = self.applied_tick_lo[axis - 1]
+            if positions:
+                pos.append(AdcSample(axis, s.pos_counts, s.ps_counts, cnt, tick_lo))
+            if pressures:
+                prs.append(AdcPressures(axis, s.p1_counts, s.p2_counts, cnt, tick_lo))
+        return pos + prs
 
     def publish_samples(self) -> None:
-        self.emit_burst(self._positions() + self._pressures())
+        self.emit_burst(self._adc_frames(positions=True, pressures=True))
 
     def heartbeat(self) -> None:
         self.emit_one(self._heartbeat_frame())
@@ -345,9 +348,9 @@ class EmulatorCore:
         if not self.want_truth:
             return None
         st = self.station
-        s1, s2 = st.truth(1), st.truth(2)
-        return (tick, st.t_s, s1.pos_m, s2.pos_m, s1.p1_pa, s1.p2_pa, s2.p1_pa,
-                s2.p2_pa, st.valve_input_v(1), st.valve_input_v(2))
+        (y1, p11, p21, _), (y2, p12, p22, _) = st.rig.sensed(1), st.rig.sensed(2)
+        return (tick, st.t_s, y1, y2, p11, p21, p12, p22, st.valve_input_v(1),
+                st.valve_input_v(2))
 
     def _truth_row(self, tick: int) -> None:
         row = self._truth_values(tick)
