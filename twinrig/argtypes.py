@@ -38,34 +38,25 @@ duration = bounded("duration", 0.0, 600.0, "s", lo_open=True)
 start_mm = bounded("start position", 0.0, 200.0, "mm")
 
 
-def seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"seed must be an integer, got {text!r}") from None
-    if not 0 <= v < 2**32:
-        raise argparse.ArgumentTypeError(f"seed must be within 0..2^32-1, got {v}")
-    return v
+def integer(name: str, lo: int, hi: int, span: str | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer within lo..hi (``span`` says the range in the error)."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(
+                f"{name} must be within {span or f'{lo}..{hi}'}, got {v}")
+        return v
+
+    return parse
 
 
-def jobs(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 1 <= n <= 64:
-        raise argparse.ArgumentTypeError(f"jobs must be within 1..64, got {n}")
-    return n
-
-
-def port(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"port must be an integer, got {text!r}") from None
-    if not 1 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"port must be within 1..65535, got {v}")
-    return v
+seed = integer("seed", 0, 2**32 - 1, "0..2^32-1")
+jobs = integer("jobs", 1, 64)
+port = integer("port", 1, 65535)
 
 
 def number(lo: float, hi: float, what: str) -> Callable[[str], float]:
