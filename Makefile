@@ -26,7 +26,7 @@ bench: $(STAMP)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/mypy paper controller bus emulator supervisor twinrig bench
+	$(VENV)/bin/mypy paper bus runtime controller emulator supervisor twinrig bench
 
 clean:
 	rm -rf $(OUT) bench/results .pytest_cache .mypy_cache .ruff_cache
