@@ -1,4 +1,4 @@
-"""`make bench`: measured numbers the issues ask for, printed and written to a file.
+"""`make bench`: the measured performance figures, printed and written to a file.
 
 Numbers are CPU time (time.process_time) of this process, best of several
 repeats, so that a noisy shared machine disturbs them less. The bus benches

@@ -16,9 +16,9 @@ overshoot) at the cost of a slightly slower approach.
 
 Defaults and why (rig: ~0.1 m/s at 7 V, ~0.145 m/s at 10 V, PI lag
 error ~v/(kp*K) = 5 mm at 0.07 m/s): a bang-bang profile over a distance D
-peaks at v = sqrt(r0*D) and takes 2*sqrt(D/r0). The brief asked for a
-0 -> 0.1 m step "in about 0.5-1 s" *and* a velocity peak below ~0.08 m/s;
-both cannot hold (0.1 m in 1 s needs at least 0.1 m/s on average), so the
+peaks at v = sqrt(r0*D) and takes 2*sqrt(D/r0). A 0 -> 0.1 m step
+"in about 0.5-1 s" and a velocity peak below ~0.08 m/s
+cannot both hold (0.1 m in 1 s needs at least 0.1 m/s on average), so the
 velocity bound wins: r0 = 0.05 m/s^2 gives a peak of 0.071 m/s and the
 transition takes ~2.9 s (the 0.1 -> 0.12 m step at 6 s takes ~1.3 s with
 a 0.032 m/s peak). h0 = 4 * T = 0.02 s.

@@ -82,7 +82,7 @@ def paper_runs(param_sets: tuple[str, ...] = PARAM_SETS) -> list[PaperRun]:
         runs.append(PaperRun(ps, "sine", "ladrc"))
         runs.extend(PaperRun(ps, scen, sync) for scen in ("step", "slope")
                     for sync in ("none", "pid", "ladrc"))
-    if "tuned" in param_sets:  # the comparisons the issue asks for
+    if "tuned" in param_sets:  # the comparison variants (inverse modes, gains, update modes)
         runs += [
             PaperRun("tuned", "sine", "ladrc", inverse="fixed"),
             PaperRun("tuned", "sine", "ladrc", inverse="none"),

@@ -1,4 +1,4 @@
-"""The paper's experiments in one process: the results the issue asks for, with seeds."""
+"""The paper's experiments in one process: the results the README states, over seeds."""
 
 from __future__ import annotations
 
