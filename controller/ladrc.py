@@ -45,7 +45,7 @@ controller here (effective PI gains ~b/b0 of the design); b0 near
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from paper.arx import velocity_gain
 
@@ -58,6 +58,46 @@ def sync_input_gain(theta1: tuple[float, ...], theta2: tuple[float, ...], period
     with -, so y_e' = (K1 + K2) u_e + ...
     """
     return velocity_gain(theta1, period_s) + velocity_gain(theta2, period_s)
+
+
+def equivalent_pi(params: LADRCParams, dt_s: float) -> tuple[float, float]:
+    """The PI (kp in V/m, ki in V/(m s)) that LADRC-SC is, as a linear controller.
+
+    Unclamped, the LESO and the law of Eqs. (54)-(57) are linear in y_e, so
+    together they are one transfer function from -y_e to u_e; in continuous
+    time, with beta = [2 w_o, w_o^2] and p = l_e + 2 w_o::
+
+        C(s) = [(l_e b1 + b2) s + b2 l_e] / [b0 s (s + p)]
+             = (Kc + Ki / s) / (1 + s / p),
+        Kc = (l_e b1 + b2) / (b0 p),   Ki = b2 l_e / (b0 p)
+
+    a PI behind a first-order lag at p rad/s. Below p, C(jw) = Kc - Ki/p +
+    Ki/(jw) + O(w): the equivalent PI is kp = Kc - Ki/p, ki = Ki (its step
+    response is the asymptote of LADRC's, the ramp delayed by 1/p). At the
+    5 ms period the discretisation (the current observer above) moves the
+    gains by a few per cent, so the gains returned are those of the discrete controller:
+    the asymptote u_e(t) = Kp e0 + Ki e0 t of its response to a step e0 of
+    -y_e, once the lag and the observer have settled (8 / min(w_o, p) s),
+    fitted over the following 0.1 s. A PI with these gains (``PIDSync``)
+    answers the same step with the same asymptote: the same linear strength
+    at low frequency, without the lag. (In ``controller.pi.PI``'s backward
+    Euler form, whose step response is kp + ki (t + T): kp is the asymptote's
+    intercept less ki T.)"""
+    ladrc = LADRC(replace(params, u_limit_v=1e9), auto_enable=False)  # unclamped
+    ladrc.enable(0.0)
+    e0 = 1e-3  # 1 mm; linear, so any size gives the same gains
+    settle = 8.0 / min(params.w_o, params.l_e + 2.0 * params.w_o)
+    n_fit = max(20, round(0.1 / dt_s))
+    n0 = max(1, math.ceil(settle / dt_s))
+    t, u = [], []
+    for k in range(n0 + n_fit):
+        out = ladrc.step(-e0, dt_s)
+        if k >= n0:
+            t.append(k * dt_s)
+            u.append(out / e0)
+    slope = (u[-1] - u[0]) / (t[-1] - t[0])
+    intercept = u[0] - slope * t[0]
+    return intercept - slope * dt_s, slope
 
 
 @dataclass(frozen=True)

@@ -8,16 +8,19 @@ w_o = 20, b0 = 1.5; PID-SC kps = 80, kis = 5; no feedforward.
 * LADRC-SC by bandwidth tuning: b0 is the actual input gain of the
   synchronisation loop, K1 + K2 from the identified models
   (`ladrc.sync_input_gain`, about 0.029 (m/s)/V here: with y in metres the
-  paper's 1.5 is about 50 times too large, so its LADRC barely acts);
-  l_e = 10 rad/s, just below the position loops' bandwidth kp K ~ 13 rad/s so
-  the two loops do not fight; w_o = 4 l_e = 40 rad/s (the usual 3-10 x).
+  paper's 1.5 is about 50 times too large: with it LADRC-SC is a slow,
+  integral-heavy PI, equivalent kp ~ 12 V/m, ki ~ 92 V/(m s));
+  l_e = 10 rad/s, just below the position loops' bandwidth kp K ~ 13 rad/s;
+  w_o = 4 l_e = 40 rad/s (the usual 3-10 x). (u_e enters inside the position
+  loops, so the b0/s model of the sync loop holds only above ~13 rad/s.)
 * Velocity feedforward r'/K_i on each axis (`LawParams.feedforward`), K_i
   from the identified model, which removes the PI's ramp lag (~3 mm on the
   sine at kp = 900 V/m).
-* PID-SC tuned by the same bandwidth method, so the comparison is between
-  structures, not between a tuned and an untuned controller: kps = l_e / b0
-  (~340 V/m), kis = kps l_e / 4. With the paper's kps = 80 V/m it barely acts
-  on this rig (the report shows it as an extra row).
+* PID-SC tuned by a bandwidth rule: kps = l_e / b0 (~340 V/m), kis =
+  kps l_e / 4. This is weaker than the tuned LADRC-SC (as a linear controller
+  a PI of ~851 V/m and ~6240 V/(m s), ``controller.ladrc.equivalent_pi``), so
+  ``pid_gains = "ladrc"`` gives PID-SC those gains: equal strength. With the
+  paper's kps = 80 V/m PID-SC barely acts on this rig (an extra row).
 * MRADIC in the paper's stepped mode (Section 5.2: "the parameter convergence
   process is stepped ... to avoid frequent reversing of the proportional
   valve"): estimates adapt every tick but the inverse takes them only after
@@ -44,7 +47,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import cast
 
-from controller.ladrc import LADRCParams, sync_input_gain
+from controller.ladrc import LADRCParams, equivalent_pi, sync_input_gain
 from controller.law import LawParams
 from controller.mradic import UpdateMode
 from controller.pid_sync import PIDSyncParams
@@ -79,6 +82,14 @@ def pid_paper_gains(base: LawParams) -> LawParams:
     return replace(base, pid=PIDSyncParams())
 
 
+def pid_equal_to_ladrc(base: LawParams) -> LawParams:
+    """PID-SC with the linear gains of the set's LADRC-SC: the PI that LADRC-SC
+    is below its lag (``controller.ladrc.equivalent_pi``), equally strong."""
+    kps, kis = equivalent_pi(base.ladrc, base.period_s)
+    return replace(base, pid=PIDSyncParams(kps_v_m=kps, kis_v_ms=kis,
+                                           u_limit_v=base.ladrc.u_limit_v))
+
+
 def pid_bandwidth_tuned(base: LawParams) -> LawParams:
     """PID-SC with the LADRC's bandwidth (kps = l_e / b0, kis = kps l_e / 4)."""
     kps = base.ladrc.l_e / base.ladrc.b0
@@ -96,7 +107,8 @@ def law_variant(
 ) -> LawParams:
     """`law_base` of set ``name`` with the comparison variants applied.
 
-    ``pid_gains``: ``"set"`` or ``"paper"`` (kps = 80, kis = 5);
+    ``pid_gains``: ``"set"``, ``"paper"`` (kps = 80, kis = 5) or ``"ladrc"``
+    (LADRC-SC's equivalent PI, :func:`pid_equal_to_ladrc`);
     ``mradic_update``: ``"set"``, ``"stepped"`` or ``"continuous"``;
     ``hold_band_v``: < 0 keeps the set's band, else the band in V (LawParams
     checks [0, 1))."""
@@ -112,6 +124,8 @@ def law_variant(
         base = replace(base, mradic=replace(base.mradic, update_mode=mode))
     if pid_gains == "paper":
         base = pid_paper_gains(base)
+    elif pid_gains == "ladrc":
+        base = pid_equal_to_ladrc(base)
     if hold_band_v >= 0.0:
         base = replace(base, hold_band_v=hold_band_v)
     return base

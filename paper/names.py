@@ -10,7 +10,8 @@ the configuration, the command line, the controller and the emulator.
   ARX models (:mod:`paper.arx`);
 - ``PARAM_SETS``: the controller's parameter sets: the paper's values as
   printed, or those tuned for this rig (``controller.paramsets``), and their
-  comparison variants ``PID_GAINS`` and ``MRADIC_UPDATES``.
+  comparison variants ``PID_GAINS`` (the set's PID-SC, the paper's gains, or
+  LADRC-SC's equivalent PI: equal strength) and ``MRADIC_UPDATES``.
 
 The ``Literal`` types are the same names for the type checker. On the bus the
 synchronisation mode is a number (``bus.messages.SyncMode``, CTRL_STATUS
@@ -30,5 +31,5 @@ SYNCS: tuple[Sync, ...] = get_args(Sync)
 INVERSES: tuple[Inverse, ...] = get_args(Inverse)
 PLANTS = ("physics", "arx")
 PARAM_SETS = ("tuned", "paper")
-PID_GAINS = ("set", "paper")
+PID_GAINS = ("set", "paper", "ladrc")
 MRADIC_UPDATES = ("set", "stepped", "continuous")

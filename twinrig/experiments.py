@@ -34,12 +34,17 @@ from twinrig.report import write_report
 Progress = Callable[[str], None]
 
 
+#: The suite's PID-SC variants besides the set's: label -> ``pid_gains``.
+PID_VARIANTS = {"pid_paper": "paper", "pid_equal": "ladrc"}
+
+
 @dataclass(frozen=True)
 class PaperRun:
     """One run of the suite: a scenario, a controller and a law variant.
 
     ``label`` is the controller as the report names it (``pid_paper`` = PID-SC
-    with the paper's gains); ``sync``/``inverse``/``pid_gains``/``mradic_update``
+    with the paper's gains, ``pid_equal`` = PID-SC with LADRC-SC's equivalent
+    PI gains); ``sync``/``inverse``/``pid_gains``/``mradic_update``
     are what the law takes (`paramsets.law_variant`; the same options as
     `twinrig experiment --pid-gains/--mradic-update/--inverse`)."""
 
@@ -51,11 +56,11 @@ class PaperRun:
 
     @property
     def sync(self) -> str:
-        return "pid" if self.label == "pid_paper" else self.label
+        return "pid" if self.label in PID_VARIANTS else self.label
 
     @property
     def pid_gains(self) -> str:
-        return "paper" if self.label == "pid_paper" else "set"
+        return PID_VARIANTS.get(self.label, "set")
 
     @property
     def name(self) -> str:
@@ -88,6 +93,8 @@ def paper_runs(param_sets: tuple[str, ...] = PARAM_SETS) -> list[PaperRun]:
             PaperRun("tuned", "sine", "ladrc", inverse="none"),
             PaperRun("tuned", "step", "pid_paper"),
             PaperRun("tuned", "slope", "pid_paper"),
+            PaperRun("tuned", "step", "pid_equal"),
+            PaperRun("tuned", "slope", "pid_equal"),
             PaperRun("tuned", "sine", "ladrc", mradic_update="continuous"),
             PaperRun("tuned", "slope", "ladrc", mradic_update="continuous"),
         ]
@@ -212,7 +219,7 @@ def _finish_paper(out: Path, plant: str, seed: int, summary: dict[str, Any], sim
     tables = {ps: figure15(summary["sets"][ps]) for ps in summary["sets"]}
     for ps, tab in tables.items():
         plots.plot_indexes(
-            {s: {k: v for k, v in tab[s].items() if k != "pid_paper"} for s in tab},
+            {s: {k: v for k, v in tab[s].items() if k not in PID_VARIANTS} for s in tab},
             f"Figure 15 on the emulated rig ({ps} parameters)",
             out / ps / "figure15.png",
         )
@@ -365,7 +372,7 @@ def figure15(runs: dict[str, dict[str, Any]]) -> dict[str, dict[str, dict[str, f
     tab: dict[str, dict[str, dict[str, float]]] = {}
     for scen in ("step", "slope"):
         tab[scen] = {}
-        for sync in ("none", "pid", "ladrc", "pid_paper"):
+        for sync in ("none", "pid", "ladrc", *PID_VARIANTS):
             key = f"{scen}_{sync}"
             if key in runs:
                 tab[scen][sync] = dict(runs[key]["metrics"]["sync_error"])

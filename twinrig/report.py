@@ -36,6 +36,32 @@ def figure15_markdown(tab: dict[str, dict[str, dict[str, float]]]) -> str:
     return "\n".join(lines)
 
 
+def equal_strength_markdown(tab: dict[str, dict[str, dict[str, float]]],
+                            runs: dict[str, Any]) -> str:
+    """LADRC-SC against PID-SC with LADRC-SC's own equivalent PI gains (the
+    ``pid_equal`` runs), with the price: valve reversals of both axes."""
+    lines = [
+        "| signal | index | PID-SC, set's gains [mm] | PID-SC, LADRC's PI [mm] | "
+        "LADRC-SC [mm] | LADRC vs equal PID |",
+        "|---|---|---|---|---|---|",
+    ]
+    for scen, rows in tab.items():
+        if "pid_equal" not in rows:
+            continue
+        vs_equal = reductions(rows, "pid_equal")
+        for j, (k, lab) in enumerate(zip(INDEXES, INDEX_LABELS, strict=True)):
+            lines.append(
+                f"| {scen} | {lab} | {rows['pid'][k] * 1e3:.3f} | "
+                f"{rows['pid_equal'][k] * 1e3:.3f} | {rows['ladrc'][k] * 1e3:.3f} | "
+                f"{vs_equal[j]:+.1f} % |"
+            )
+        rev = {s: sum(runs[f"{scen}_{s}"]["valve_reversals"].values())
+               for s in ("pid", "pid_equal", "ladrc")}
+        lines.append(f"| {scen} | valve reversals (both axes) | {rev['pid']} | "
+                     f"{rev['pid_equal']} | {rev['ladrc']} | |")
+    return "\n".join(lines)
+
+
 def print_tables(result: dict[str, Any]) -> None:
     for ps, tab in result["figure15"].items():
         print(
@@ -43,6 +69,10 @@ def print_tables(result: dict[str, Any]) -> None:
             "reduction = how much lower LADRC-SC is):"
         )
         print(figure15_markdown(tab))
+        if any("pid_equal" in rows for rows in tab.values()):
+            print(f"\nEqual strength, {ps} parameters: PID-SC with LADRC-SC's equivalent PI "
+                  "gains (controller.ladrc.equivalent_pi):")
+            print(equal_strength_markdown(tab, result["runs"][ps]))
 
 
 def write_report(out: Path, result: dict[str, Any]) -> None:
@@ -108,6 +138,19 @@ def _parameter_set_md(ps: str, tab: dict[str, Any], runs: dict[str, Any]) -> lis
         figure15_markdown(tab),
         "",
     ]
+    if any("pid_equal" in rows for rows in tab.values()):
+        md += [
+            "### Equal strength",
+            "",
+            "The tuned PID-SC above has its own bandwidth rule; here PID-SC gets "
+            "LADRC-SC's equivalent PI gains instead (below its lag LADRC-SC is a PI: "
+            "`controller.ladrc.equivalent_pi`), so the two are equally strong at low "
+            "frequency. The price is the valve reversals (sign changes of the command "
+            "beyond 0.5 V).",
+            "",
+            equal_strength_markdown(tab, runs),
+            "",
+        ]
     if "pid_paper" in tab.get("step", {}):
         md.append(
             "Here PID-SC is tuned by the same bandwidth method as LADRC-SC "
