@@ -90,6 +90,15 @@ def arx_fit_percent(trace: StepTrace, axis: int) -> float:
     return nrmse_fit_percent(y_arx, trace.pos_m)
 
 
+def end_stop_s(t_s: np.ndarray, pos_m: np.ndarray, stroke_m: float,
+               margin_m: float = 0.002) -> float | None:
+    """When the rod first reached an end stop (within ``margin_m`` of 0 or of
+    the stroke), or None if it stayed in stroke for the whole record."""
+    at_stop = (pos_m <= margin_m) | (pos_m >= stroke_m - margin_m)
+    hits = np.nonzero(at_stop)[0]
+    return None if len(hits) == 0 else float(t_s[int(hits[0])])
+
+
 def mean_velocity_m_s(
     trace: StepTrace, stroke_m: float, window_s: float = 1.0, margin_m: float = 0.002
 ) -> float:

@@ -19,10 +19,11 @@ import numpy as np
 from controller.deadzone_inverse import deadzone_delta
 from controller.ffrls import identify, identify_with_deadzone, prbs
 from emulator.daq import dac_code, dac_volts, position_from_counts
+from emulator.openloop import end_stop_s
 from emulator.params import RigParams
 from emulator.station import Station
 from emulator.valve import deadzone
-from paper.arx import nrmse_fit_percent, simulate_arx
+from paper.arx import PAPER_PERIOD_S, nrmse_fit_percent, simulate_arx
 
 TICKS_PER_PERIOD = 5
 EXCITATIONS = ("step", "prbs")
@@ -36,6 +37,10 @@ class Identified:
     theta: tuple[float, ...]
     fit_percent: float
     delta: tuple[float, float, float, float] | None = None
+    #: When the rod reached an end stop during the record (None: it stayed in stroke).
+    end_stop_s: float | None = None
+    #: FFRLS forgetting factor of the fit (1: plain recursive least squares).
+    forgetting_factor: float = 1.0
 
     def as_json(self) -> dict[str, object]:
         out: dict[str, object] = {
@@ -47,6 +52,8 @@ class Identified:
         }
         if self.delta is not None:
             out["deadzone_estimate"] = list(self.delta)
+        out["forgetting_factor"] = self.forgetting_factor
+        out["end_stop_s"] = self.end_stop_s
         return out
 
 
@@ -76,16 +83,23 @@ def identify_axis(
         raise ValueError(f"axis must be 1 or 2, got {axis!r}")
     if excitation not in EXCITATIONS:
         raise ValueError(f"excitation must be one of {EXCITATIONS}, got {excitation!r}")
+    stroke = RigParams().axis(axis).stroke_m
     if excitation == "step":
         u, y = record(axis, plant, np.full(300, 7.0), seed=seed, start_pos_m=0.01)
         res = identify(u, y, lam=1.0)
-        return Identified(axis, plant, excitation, res.theta, res.fit_percent)
+        return Identified(axis, plant, excitation, res.theta, res.fit_percent,
+                          end_stop_s=end_stop_s(_times(y), y, stroke))
     v = prbs(1600, seed, level_min_v=4.0, level_max_v=8.0, min_hold=8, max_hold=30)
     u, y = record(axis, plant, v, seed=seed, start_pos_m=0.1)
     dres = identify_with_deadzone(u, y, lam=1.0)
     u_eff = np.array([deadzone_delta(float(x), dres.delta) for x in u])
     fit = nrmse_fit_percent(y, simulate_arx(dres.theta, u_eff, float(y[0])))
-    return Identified(axis, plant, excitation, dres.theta, fit, dres.delta)
+    return Identified(axis, plant, excitation, dres.theta, fit, dres.delta,
+                      end_stop_s=end_stop_s(_times(y), y, stroke))
+
+
+def _times(y: np.ndarray) -> np.ndarray:
+    return np.arange(len(y)) * PAPER_PERIOD_S
 
 
 def identify_both(plant: str, seed: int) -> dict[int, Identified]:

@@ -34,11 +34,17 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:  # ill-conditioned record (e.g. a PRBS that drifted to a stop)
         sys.stderr.write(f"twinrig: identification failed: {exc}; try another --seed\n")
         return 1
+    if res.end_stop_s is not None:
+        sys.stderr.write(
+            f"twinrig identify: warning: axis {res.axis} reached an end stop at "
+            f"{res.end_stop_s:.3f} s of the record: the fit includes samples against the "
+            "stop, which no ARX model describes\n")
     if args.json:
         print(json.dumps(res.as_json()))
     else:
         names = ("a1", "a2", "a3", "a4", "b1", "b2", "b3", "b4")
-        print(f"axis {res.axis} ({res.plant}, {res.excitation}): fit {res.fit_percent:.2f} %")
+        print(f"axis {res.axis} ({res.plant}, {res.excitation}): fit {res.fit_percent:.2f} % "
+              f"(FFRLS, forgetting factor {res.forgetting_factor:g})")
         for n, v in zip(names, res.theta, strict=True):
             print(f"  {n} = {v:+.5g}")
         if res.delta is not None:

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+
+import numpy as np
 
 from emulator.arx import TABLE1
 from emulator.params import RigParams
@@ -13,6 +16,8 @@ from runtime.output import prepare_dir, write_csv, write_json
 from twinrig.argtypes import axis, duration, start_mm, volts
 
 HELP = "open-loop step of one axis on the emulated rig"
+#: Samples in stroke (5 ms each) below which no fit is reported.
+MIN_FIT_SAMPLES = 20
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -27,7 +32,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     # imported here: the physics loads numba, the plot matplotlib (start-up cost)
-    from emulator.openloop import arx_fit_percent, mean_velocity_m_s, run_step
+    from emulator.openloop import end_stop_s, mean_velocity_m_s, run_step
+    from paper.arx import nrmse_fit_percent
     from runtime.plots import plot_step
 
     out = prepare_dir(args.out or "out/plant")
@@ -41,20 +47,32 @@ def run(args: argparse.Namespace) -> int:
         params=params,
     )
     y_arx = simulate_arx(TABLE1[args.axis], trace.volts, y0=float(trace.pos_m[0]))
+    stroke = params.axis(args.axis).stroke_m
+    stop = end_stop_s(trace.t_s, trace.pos_m, stroke)
+    # what the rod did in stroke: the model knows no end stop, so nothing after one counts
+    n_free = len(trace.t_s) if stop is None else int(np.searchsorted(trace.t_s, stop))
+    fit: float | None = None
+    if n_free >= MIN_FIT_SAMPLES:
+        try:
+            fit = nrmse_fit_percent(y_arx[:n_free], trace.pos_m[:n_free])
+        except ValueError:  # the rod did not move (inside the dead-zone): fit undefined
+            fit = None
     try:
-        fit: float | None = arx_fit_percent(trace, args.axis)
-    except ValueError:  # the rod did not move (inside the dead-zone): fit undefined
-        fit = None
-    try:
-        vel: float | None = mean_velocity_m_s(trace, params.axis(args.axis).stroke_m)
+        vel: float | None = mean_velocity_m_s(trace, stroke)
     except ValueError:
         vel = None
+    if stop is not None:
+        sys.stderr.write(
+            f"twinrig plant: warning: axis {args.axis} reached its end stop at {stop:.3f} s "
+            f"of {trace.t_s[-1]:.3f} s: velocity and fit are over the {stop:.3f} s before it"
+            f"{'' if fit is not None else ' (too short for a fit)'}\n")
     result = {
         "axis": args.axis,
         "plant": args.plant,
         "volts": args.volts,
         "velocity_m_s": vel,
         "arx_fit_percent": fit,
+        "end_stop_s": stop,
     }
     stem = f"plant_axis{args.axis}_{args.plant}"
     cols = trace.columns()

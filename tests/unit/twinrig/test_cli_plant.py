@@ -30,7 +30,9 @@ def test_plant_json_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     )
     assert rc == 0
     result = json.loads(capsys.readouterr().out)
-    assert set(result) == {"axis", "plant", "volts", "velocity_m_s", "arx_fit_percent"}
+    assert set(result) == {"axis", "plant", "volts", "velocity_m_s", "arx_fit_percent",
+                           "end_stop_s"}
+    assert result["end_stop_s"] is None  # 10 mm + 1.5 s at ~0.1 m/s stays in stroke
     assert result["axis"] == 2 and result["plant"] == "physics" and result["volts"] == 7.0
     assert result["velocity_m_s"] == pytest.approx(0.1025, rel=0.01)
     assert result["arx_fit_percent"] >= 90.0
@@ -39,6 +41,35 @@ def test_plant_json_and_files(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     assert len(trace["t_s"]) == 301
     assert trace["pos_m"][0] == pytest.approx(0.010)  # SI units: metres
     assert (tmp_path / "plant_axis2_physics.png").stat().st_size > 10_000
+
+
+def test_plant_into_the_end_stop_says_so(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """-7 V from 10 mm reaches the 0 mm stop in ~0.1 s: a warning with the time,
+    and the fit only over the samples before it (the whole run would fit the
+    model's free run through the stop: a large negative number)."""
+    assert main(["plant", "--volts", "-7", "--json", "--out", str(tmp_path)]) == 0
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)
+    assert 0.05 < result["end_stop_s"] < 0.2
+    assert captured.err.count("\n") == 1 and "reached its end stop at" in captured.err
+    assert f"{result['end_stop_s']:.3f} s" in captured.err
+    assert result["arx_fit_percent"] is not None and result["arx_fit_percent"] > 0.0
+    assert result["velocity_m_s"] < -0.05
+
+
+def test_identify_says_when_the_record_hit_a_stop(capsys: pytest.CaptureFixture[str]) -> None:
+    """The PRBS on the arx plant drives axis 2 into its 0 mm stop (the PRBS
+    balances the command, not the dead-zone's output): a warning, and the time
+    in the JSON; the 7 V step stays in stroke."""
+    assert main(["identify", "--axis", "2", "--plant", "arx", "--excitation", "prbs",
+                 "--json"]) == 0
+    captured = capsys.readouterr()
+    result = json.loads(captured.out)
+    assert result["end_stop_s"] is not None and result["forgetting_factor"] == 1.0
+    assert "reached an end stop at" in captured.err
+    assert main(["identify", "--axis", "2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["end_stop_s"] is None
 
 
 @pytest.mark.parametrize(
