@@ -66,7 +66,9 @@ def law_params(
     )
 
 
-def _reversals(v: np.ndarray, band_v: float = 0.5) -> int:
+def reversals(v: np.ndarray, band_v: float = 0.5) -> int:
+    """Sign changes of a valve command beyond +-band_v (what the price of a controller is
+    counted in: each one reverses the spool)."""
     s = np.sign(np.where(np.abs(v) > band_v, v, 0.0))
     s = s[s != 0.0]
     return int(np.count_nonzero(np.diff(s)))
@@ -94,7 +96,7 @@ def summarise(spec: ControlSpec, cols: dict[str, np.ndarray], duration_s: float)
     }
     # valve reversals: sign changes of the command beyond +-0.5 V (what the stepped
     # update mode of the adaptive law is meant to reduce, Section 5.2)
-    out["valve_reversals"] = {f"axis{a}": _reversals(cols[f"v{a}_v"]) for a in (1, 2)}
+    out["valve_reversals"] = {f"axis{a}": reversals(cols[f"v{a}_v"]) for a in (1, 2)}
     if spec.scenario == "sine":  # the paper's criterion: error within +-2.5 mm after 15 s
         late = cols["t_s"] >= 15.0
         out["tracking_error_after_15s_max_abs_m"] = {

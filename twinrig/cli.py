@@ -25,6 +25,7 @@ from twinrig.commands import (
     paper,
     plant,
     simulate,
+    study,
     supervisor,
 )
 
@@ -39,6 +40,7 @@ COMMANDS: dict[str, ModuleType] = {
     "experiment": experiment,
     "supervisor": supervisor,
     "faults": faults,
+    "study": study,
 }
 
 

@@ -20,7 +20,8 @@ reference model and filter are built from them, as in the paper.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import io
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import cache
 from typing import Any
@@ -31,10 +32,13 @@ from bus.messages import NO_TICK, AdcPressures, AdcSample, DacCommand, Tick
 from controller.process.core import TRACE_COLUMNS, ControllerCore
 from controller.run import ControlSpec
 from emulator.daq import dac_code, position_from_counts, pressure_from_counts
+from emulator.fault_schedule import PlantFaultSchedule
+from emulator.plant_faults import PlantFault
 from emulator.process.core import TRUTH_COLUMNS, EmulatorCore
 from emulator.station import Station, StationParams
 from paper.arx import PAPER_PERIOD_S
 from runtime.config import Config, load_config
+from runtime.faults import ProcessFaults, RunClock
 
 PERIOD_S = PAPER_PERIOD_S  # the control period: the paper's (its models are discrete at it)
 #: The columns of a run's trace, first those every run has (the controller's
@@ -121,12 +125,21 @@ def run(
     theta1: tuple[float, ...],
     theta2: tuple[float, ...],
     progress: Callable[[float], None] | None = None,
+    plant_faults: Sequence[PlantFault] = (),
 ) -> RunResult:
+    """One run; ``plant_faults`` (disturbances, wear, faults of the plant) are
+    applied on the run's time by the emulator core, as the emulator process
+    applies a fault scenario's."""
     core = ControllerCore(spec, theta1, theta2, PERIOD_S)
     r0 = core.traj(0.0)
     station = Station(spec.station, plant=spec.plant, seed=spec.seed, start_pos_m=(r0, r0),
                       pressurised=True)
-    emulator = EmulatorCore(_emulator_config(), station=station, want_truth=True)
+    faults = None
+    if plant_faults:
+        faults = ProcessFaults("emulator", RunClock(lambda: station.t_s),
+                               plant=PlantFaultSchedule(list(plant_faults), seed=spec.seed))
+    emulator = EmulatorCore(_emulator_config(), log=io.StringIO(), faults=faults, station=station,
+                            want_truth=True)
     link = InProcessLink(emulator)
     n = core.n
     every = max(1, n // 20)

@@ -1,0 +1,36 @@
+"""`twinrig study`: disturbance rejection of each synchronisation controller
+(the paper's claim for LADRC-SC), against an equally strong PID-SC too."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from paper.names import PLANTS
+from runtime.output import prepare_dir
+from twinrig.argtypes import integer
+
+HELP = "disturbance rejection of each sync controller (load step, supply dip, valve wear)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seeds", type=integer("seeds", 1, 50), default=5,
+                   help="seeds 0..N-1 (default 5)")
+    p.add_argument("--plant", choices=PLANTS, default="physics")
+    p.add_argument("--out", default="out/study", help="output folder (default out/study)")
+
+
+def run(args: argparse.Namespace) -> int:
+    # imported here: the closed loop loads numba (start-up cost)
+    from twinrig.experiments import stderr_progress
+    from twinrig.study import markdown, study
+
+    out = prepare_dir(Path(args.out))
+    result = study(range(args.seeds), plant=args.plant, progress=stderr_progress)
+    text = markdown(result)
+    (out / "disturbances.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "disturbances.md").write_text(text + "\n")
+    print(text)
+    print(f"\nwrote {out}/disturbances.md and .json")
+    return 0
