@@ -20,7 +20,7 @@ equivalent PI gains (equal strength, ``controller.ladrc.equivalent_pi``).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -126,4 +126,101 @@ def markdown(result: dict[str, Any]) -> str:
             lines.append(f"| {name} | {label} | {r['max_abs_m'] * 1e3:.3f} | "
                          f"{r['mean_abs_m'] * 1e3:.4f} | {r['recovery_s']:.2f} | "
                          f"{r['added_reversals']:.1f} |")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- the price
+
+#: LADRC-SC's controller bandwidth l_e (rad/s) swept, with w_o = W_O_FACTOR l_e;
+#: PID-SC by the tuned set's rule at the same l_e (kps = l_e / b0, kis = kps l_e / 4).
+SWEEP_L_E = (4.0, 6.0, 8.0, 10.0, 13.0, 16.0, 20.0)
+W_O_FACTOR = 4.0
+INDEXES = ("max_abs_m", "mean_abs_m", "std_abs_m")
+
+
+def _swept_law(label: str, l_e: float, th1: tuple[float, ...], th2: tuple[float, ...]) -> Any:
+    base = law_variant("tuned", th1, th2)
+    b0 = base.ladrc.b0
+    if label == "LADRC-SC":
+        return replace(base, ladrc=replace(base.ladrc, l_e=l_e, w_o=W_O_FACTOR * l_e))
+    kps = l_e / b0
+    return replace(base, pid=replace(base.pid, kps_v_m=kps, kis_v_ms=kps * l_e / 4.0))
+
+
+def sweep(l_es: Sequence[float] = SWEEP_L_E, seeds: Sequence[int] = range(5),
+          scenarios: Sequence[str] = ("step", "slope"), plant: str = "physics",
+          progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Each index against the price (valve reversals per second of both axes,
+    and the sync command's RMS in V) for LADRC-SC and PID-SC along their
+    bandwidth knob; the seeds' means. The two curves are the trade-off fronts."""
+    rows: dict[str, dict[str, list[dict[str, float]]]] = {
+        s: {"LADRC-SC": [], "PID-SC": []} for s in scenarios}
+    idents = {seed: identify_both(plant, seed) for seed in seeds}
+    for scen in scenarios:
+        for label, sync in (("LADRC-SC", "ladrc"), ("PID-SC", "pid")):
+            for l_e in l_es:
+                acc: list[dict[str, float]] = []
+                for seed in seeds:
+                    th1, th2 = idents[seed][1].theta, idents[seed][2].theta
+                    spec = RunSpec(scen, sync=sync, plant=plant, seed=seed,
+                                   law=_swept_law(label, l_e, th1, th2))
+                    r = run(spec, th1, th2)
+                    t = r.trace["t_s"]
+                    span = float(t[-1] - t[0]) or 1.0
+                    acc.append({
+                        **{k: r.metrics["sync_error"][k] for k in INDEXES},
+                        "reversals_per_s": sum(r.metrics["valve_reversals"].values()) / span,
+                        "u_e_rms_v": float(np.sqrt(np.mean(r.trace["u_e_v"] ** 2))),
+                    })
+                rows[scen][label].append(
+                    {"l_e": l_e, **{k: float(np.mean([a[k] for a in acc])) for k in acc[0]}})
+            if progress is not None:
+                progress(f"[study] sweep {scen}: {label} done")
+    return {"plant": plant, "seeds": list(seeds), "w_o_factor": W_O_FACTOR, "fronts": rows,
+            "matched": {s: matched_price(rows[s]) for s in scenarios}}
+
+
+def matched_price(fronts: dict[str, list[dict[str, float]]]) -> dict[str, float | None]:
+    """Per index, LADRC-SC against PID-SC at the same valve reversals per second:
+    the mean over the overlapping price range of (LADRC - PID) / PID, in %
+    (negative: LADRC-SC lower at the same price). None without overlap."""
+    lad = sorted(fronts["LADRC-SC"], key=lambda r: r["reversals_per_s"])
+    pid = sorted(fronts["PID-SC"], key=lambda r: r["reversals_per_s"])
+    lo = max(lad[0]["reversals_per_s"], pid[0]["reversals_per_s"])
+    hi = min(lad[-1]["reversals_per_s"], pid[-1]["reversals_per_s"])
+    out: dict[str, float | None] = {}
+    for k in INDEXES:
+        if hi <= lo:
+            out[k] = None
+            continue
+        grid = np.linspace(lo, hi, 20)
+        a = np.interp(grid, [r["reversals_per_s"] for r in lad], [r[k] for r in lad])
+        b = np.interp(grid, [r["reversals_per_s"] for r in pid], [r[k] for r in pid])
+        out[k] = float(np.mean((a - b) / b) * 100.0)
+    return out
+
+
+def sweep_markdown(result: dict[str, Any]) -> str:
+    lines = [
+        f"Trade-off along the bandwidth knob (l_e, w_o = {result['w_o_factor']:g} l_e; "
+        f"PID-SC: kps = l_e / b0, kis = kps l_e / 4), seeds "
+        f"{', '.join(map(str, result['seeds']))}:",
+        "",
+        "| signal | controller | l_e [1/s] | M_e [mm] | mu_e [mm] | sigma_e [mm] | "
+        "valve reversals [1/s] | u_e RMS [V] |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for scen, fronts in result["fronts"].items():
+        for label, rows in fronts.items():
+            for r in rows:
+                lines.append(
+                    f"| {scen} | {label} | {r['l_e']:g} | {r['max_abs_m'] * 1e3:.3f} | "
+                    f"{r['mean_abs_m'] * 1e3:.4f} | {r['std_abs_m'] * 1e3:.4f} | "
+                    f"{r['reversals_per_s']:.2f} | {r['u_e_rms_v']:.3f} |")
+    lines += ["", "At matched price (the same valve reversals per second), LADRC-SC "
+              "against PID-SC, mean over the overlapping range (negative: LADRC-SC lower):", ""]
+    for scen, m in result["matched"].items():
+        parts = [f"{lab} {'n/a (no overlap)' if m[k] is None else f'{m[k]:+.1f} %'}"
+                 for k, lab in zip(INDEXES, ("M_e", "mu_e", "sigma_e"), strict=True)]
+        lines.append(f"- {scen}: " + ", ".join(parts))
     return "\n".join(lines)

@@ -11,7 +11,8 @@ from paper.names import PLANTS
 from runtime.output import prepare_dir
 from twinrig.argtypes import integer
 
-HELP = "disturbance rejection of each sync controller (load step, supply dip, valve wear)"
+HELP = ("the price of each sync controller along its bandwidth knob, and its rejection of "
+        "disturbances (load step, supply dip, valve wear)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -22,15 +23,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    # imported here: the closed loop loads numba (start-up cost)
+    # imported here: the closed loop loads numba, the plot matplotlib (start-up cost)
+    from runtime.plots import plot_fronts
     from twinrig.experiments import stderr_progress
-    from twinrig.study import markdown, study
+    from twinrig.study import markdown, study, sweep, sweep_markdown
 
     out = prepare_dir(Path(args.out))
-    result = study(range(args.seeds), plant=args.plant, progress=stderr_progress)
+    seeds = range(args.seeds)
+    fronts = sweep(seeds=seeds, plant=args.plant, progress=stderr_progress)
+    text = sweep_markdown(fronts)
+    (out / "sweep.json").write_text(json.dumps(fronts, indent=2) + "\n")
+    (out / "sweep.md").write_text(text + "\n")
+    plot_fronts(fronts["fronts"], "sync error against the price, along each controller's "
+                "bandwidth knob (labels: l_e)", out / "fronts.png")
+    print(text)
+    result = study(seeds, plant=args.plant, progress=stderr_progress)
     text = markdown(result)
     (out / "disturbances.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "disturbances.md").write_text(text + "\n")
-    print(text)
-    print(f"\nwrote {out}/disturbances.md and .json")
+    print("\n" + text)
+    print(f"\nwrote {out}/sweep.md, fronts.png, disturbances.md (and .json)")
     return 0

@@ -4,6 +4,7 @@ response is the disturbed run less the clean one."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from controller.paramsets import law_variant
 from twinrig.closedloop import RunSpec, run
@@ -33,3 +34,30 @@ def test_study_table_has_every_controller_and_disturbance() -> None:
     assert set(res["table"]["load_step"]) == {"W-SC", "LADRC-SC"}
     text = markdown(res)
     assert text.count("| load_step |") == 2
+
+
+def test_matched_price_compares_at_the_same_reversals() -> None:
+    from twinrig.study import matched_price
+
+    def row(rev: float, e: float) -> dict[str, float]:
+        return {"reversals_per_s": rev, "max_abs_m": e, "mean_abs_m": e, "std_abs_m": e}
+
+    # LADRC 20 % lower than PID at every price in the overlap (4..8 reversals/s)
+    lad = [row(4.0, 0.8), row(8.0, 0.4), row(12.0, 0.3)]
+    pid = [row(2.0, 1.5), row(4.0, 1.0), row(8.0, 0.5)]
+    m = matched_price({"LADRC-SC": lad, "PID-SC": pid})
+    assert m["mean_abs_m"] == pytest.approx(-20.0, abs=1e-9)
+    assert matched_price({"LADRC-SC": [row(9.0, 1.0), row(10.0, 1.0)],
+                          "PID-SC": [row(1.0, 1.0), row(2.0, 1.0)]})["max_abs_m"] is None
+
+
+def test_sweep_fronts_run_along_the_knob() -> None:
+    from twinrig.study import sweep
+
+    res = sweep(l_es=(6.0, 16.0), seeds=[0], scenarios=("step",))
+    for label in ("LADRC-SC", "PID-SC"):
+        rows = res["fronts"]["step"][label]
+        assert [r["l_e"] for r in rows] == [6.0, 16.0]
+        # a higher bandwidth costs more valve reversals and buys a lower mean error
+        assert rows[1]["reversals_per_s"] > rows[0]["reversals_per_s"]
+        assert rows[1]["mean_abs_m"] < rows[0]["mean_abs_m"]
