@@ -1089,7 +1089,8 @@ GUEST_SYNC_LIMIT_M = 0.05  # SYNC_ERROR interlock (default 0.01 m)
 GUEST_COMMAND_TIMEOUT_S = 0.2  # amplifier watchdog (default 0.015 s)
 
 
-def supervised_rig_config(folder: Path, port: int, events: Path) -> Path:
+def supervised_rig_config(folder: Path, port: int, events: Path,
+                          start_mm: str = START_MM) -> Path:
     """One deployment file for the three processes: an unpressurised
     emulator, a controller waiting for the supervisor, a supervisor with OPC
     UA on 127.0.0.1 and an operator account."""
@@ -1100,7 +1101,7 @@ def supervised_rig_config(folder: Path, port: int, events: Path) -> Path:
 transport = "{URL}"
 clock = "realtime"
 pressurised = false
-start_mm = {START_MM}
+start_mm = {start_mm}
 command_timeout_s = {GUEST_COMMAND_TIMEOUT_S}
 
 [controller]
@@ -1222,23 +1223,6 @@ def supervisor_states(events: Path) -> list[tuple[float, str, list[str]]]:
     return out
 
 
-def _rods_above(trace: Path, level_m: float) -> bool:
-    """Whether the last complete row of a live ``trace.csv`` has both rods above ``level_m``."""
-    try:
-        lines = trace.read_text().splitlines()
-    except FileNotFoundError:
-        return False
-    if len(lines) < 3:
-        return False
-    names = lines[0].split(",")
-    row = lines[-2].split(",")  # the last line may be half written
-    try:
-        y1, y2 = (float(row[names.index(c)] or "nan") for c in ("y1_m", "y2_m"))
-    except (ValueError, IndexError):
-        return False
-    return y1 > level_m and y2 > level_m
-
-
 @pytest.mark.timeout(300)
 def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_path: Path) -> None:
     """`twinrig emulator` (unpressurised), `twinrig supervisor` (OPC UA on
@@ -1250,12 +1234,11 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
        RESET is refused until a controller is back, then OFF.
     2. START x3 -> RUNNING: the controller runs the sine profile (the rods
        move: the supervisor pressurised the rig); the profile ends -> READY;
-       STOP -> OFF. Part 1 kills the controller once its step has lifted both
-       rods above 30 mm, and part 2's sine stays within 50..150 mm: the rods
-       stay where the kill leaves them, and a profile that starts near the
-       min end switches can drive a rod into one (the synchronisation loop
-       pulls the higher rod down), which the supervisor rightly trips on
-       (LIMIT_MIN_AXn, seen under a loaded `make test`).
+       STOP -> OFF. The rods start at 20 mm and both parts run the sine
+       (50..150 mm), so no run goes near the min end switches (1 mm): from
+       near them the synchronisation loop can pull a rod into one, which the
+       supervisor rightly trips on (LIMIT_MIN_AXn, seen under a loaded
+       `make test`; the supervisor has no homing move).
     """
     import asyncio
 
@@ -1265,7 +1248,9 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
 
     events = tmp_path / "events.jsonl"
     port = free_port()
-    cfg = supervised_rig_config(tmp_path, port, events)
+    # rods at 20 mm, clear of the min end switches (1 mm): the kill leaves them
+    # in stroke, and no profile here drives them back towards the switch
+    cfg = supervised_rig_config(tmp_path, port, events, start_mm="20.0")
     ident = table1_ident(tmp_path)
 
     def controller(name: str, scenario: str) -> Child:
@@ -1281,7 +1266,7 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
         # all three at once: their start-ups (seconds each here) overlap
         emu = Child("emulator", tmp_path, f"emulator --config {cfg}".split())
         sup = Child("supervisor", tmp_path, f"supervisor --config {cfg}".split())
-        ctl1 = controller("controller1", "step")
+        ctl1 = controller("controller1", "sine")
         children += [emu, sup, ctl1]
         for child in children:
             child.wait_for("READY", lambda c=child: bool(c.lines("READY")), 90)
@@ -1302,25 +1287,16 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
                 op = Operator(client, await client.get_namespace_index("urn:twinrig:supervisor"))
                 assert await op.state() == "OFF"
                 await op.heartbeats(30)
-                assert await op.call("SelectProfile", "step") == "profile step"
+                assert await op.call("SelectProfile", "sine") == "profile sine"
 
                 # 1. heartbeat loss
-                await op.up_to_running()
+                await op.up_to_running("sine")
                 # (blocking waits in a thread: the client's loop must keep its session alive)
                 await asyncio.to_thread(
                     ctl1.wait_for,
-                    "the step's start",
+                    "the sine's start",
                     lambda: bool(ctl1.lines("controller: supervisor RUNNING", "err")),
                     10,
-                )
-                # kill once the step has lifted both rods clear of the min end switches
-                # (1 mm): the rods stay where the kill leaves them, and part 2's profile
-                # starts from there (the supervisor has no homing move)
-                await asyncio.to_thread(
-                    ctl1.wait_for,
-                    "both rods above 30 mm",
-                    lambda: _rods_above(tmp_path / "controller1" / "trace.csv", 0.03),
-                    30,
                 )
                 result["kill"] = time.time()
                 await asyncio.to_thread(ctl1.kill)
