@@ -19,7 +19,7 @@ equivalent PI gains (equal strength, ``controller.ladrc.equivalent_pi``).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -29,7 +29,7 @@ from controller.paramsets import law_variant
 from controller.run import reversals
 from emulator.plant_faults import LoadStep, PlantFault, SupplyDrop, ValveSlow
 from twinrig.closedloop import RunResult, RunSpec, run
-from twinrig.identification import identify_both
+from twinrig.identification import Identified, identify_both
 
 SCENARIO = "slope"
 #: When each disturbance starts (s): on the slope's second extending ramp.
@@ -83,17 +83,27 @@ def response(clean: RunResult, disturbed: RunResult) -> Response:
                     valve_reversals(disturbed) - valve_reversals(clean))
 
 
+Identifications = Mapping[int, dict[int, Identified]]
+
+
+def identified(seeds: Sequence[int], plant: str) -> dict[int, dict[int, Identified]]:
+    """Both axes identified (the paper's 7 V step) for each seed, once for a study."""
+    return {seed: identify_both(plant, seed) for seed in seeds}
+
+
 def study(seeds: Sequence[int] = range(5), plant: str = "physics",
           disturbances: Sequence[str] = tuple(DISTURBANCES),
           controllers: Sequence[str] = tuple(CONTROLLERS),
-          progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+          progress: Callable[[str], None] | None = None,
+          idents: Identifications | None = None) -> dict[str, Any]:
     """Every controller against every disturbance on every seed; per
-    disturbance and controller the seeds' mean of each ``Response`` field."""
+    disturbance and controller the seeds' mean of each ``Response`` field.
+    ``idents``: the seeds' identified models, if already at hand."""
+    idents = idents or identified(seeds, plant)
     per: dict[str, dict[str, list[Response]]] = {d: {c: [] for c in controllers}
                                                  for d in disturbances}
     for seed in seeds:
-        ident = identify_both(plant, seed)
-        th1, th2 = ident[1].theta, ident[2].theta
+        th1, th2 = idents[seed][1].theta, idents[seed][2].theta
         for label in controllers:
             sync, gains = CONTROLLERS[label]
             spec = RunSpec(SCENARIO, sync=sync, plant=plant, seed=seed,
@@ -149,13 +159,14 @@ def _swept_law(label: str, l_e: float, th1: tuple[float, ...], th2: tuple[float,
 
 def sweep(l_es: Sequence[float] = SWEEP_L_E, seeds: Sequence[int] = range(5),
           scenarios: Sequence[str] = ("step", "slope"), plant: str = "physics",
-          progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+          progress: Callable[[str], None] | None = None,
+          idents: Identifications | None = None) -> dict[str, Any]:
     """Each index against the price (valve reversals per second of both axes,
     and the sync command's RMS in V) for LADRC-SC and PID-SC along their
     bandwidth knob; the seeds' means. The two curves are the trade-off fronts."""
     rows: dict[str, dict[str, list[dict[str, float]]]] = {
         s: {"LADRC-SC": [], "PID-SC": []} for s in scenarios}
-    idents = {seed: identify_both(plant, seed) for seed in seeds}
+    idents = idents or identified(seeds, plant)
     for scen in scenarios:
         for label, sync in (("LADRC-SC", "ladrc"), ("PID-SC", "pid")):
             for l_e in l_es:

@@ -26,18 +26,19 @@ def run(args: argparse.Namespace) -> int:
     # imported here: the closed loop loads numba, the plot matplotlib (start-up cost)
     from runtime.plots import plot_fronts
     from twinrig.experiments import stderr_progress
-    from twinrig.study import markdown, study, sweep, sweep_markdown
+    from twinrig.study import identified, markdown, study, sweep, sweep_markdown
 
     out = prepare_dir(Path(args.out))
     seeds = range(args.seeds)
-    fronts = sweep(seeds=seeds, plant=args.plant, progress=stderr_progress)
+    idents = identified(seeds, args.plant)  # once for both parts
+    fronts = sweep(seeds=seeds, plant=args.plant, progress=stderr_progress, idents=idents)
     text = sweep_markdown(fronts)
     (out / "sweep.json").write_text(json.dumps(fronts, indent=2) + "\n")
     (out / "sweep.md").write_text(text + "\n")
     plot_fronts(fronts["fronts"], "sync error against the price, along each controller's "
                 "bandwidth knob (labels: l_e)", out / "fronts.png")
     print(text)
-    result = study(seeds, plant=args.plant, progress=stderr_progress)
+    result = study(seeds, plant=args.plant, progress=stderr_progress, idents=idents)
     text = markdown(result)
     (out / "disturbances.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "disturbances.md").write_text(text + "\n")
