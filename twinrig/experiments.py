@@ -26,7 +26,12 @@ from runtime import plots
 from runtime.config import load_config
 from runtime.output import prepare_dir, read_csv, write_csv, write_json
 from twinrig.closedloop import RunResult, RunSpec, run
-from twinrig.identification import Identified, identify_both, true_delta_relative
+from twinrig.identification import (
+    Identified,
+    identify_both,
+    identify_both_closed,
+    true_delta_relative,
+)
 from twinrig.orchestration.children import transports
 from twinrig.orchestration.experiment import run_experiment
 from twinrig.report import write_report
@@ -99,6 +104,12 @@ def paper_runs(param_sets: tuple[str, ...] = PARAM_SETS) -> list[PaperRun]:
             PaperRun("tuned", "slope", "ladrc", mradic_update="continuous"),
         ]
     return runs
+
+
+def _closed_json(plant: str, seed: int, progress: Progress) -> dict[str, Any]:
+    """The identification that holds, reported beside the paper's step (the runs use the step's)."""
+    progress(f"[paper] identifying both axes again (closed-loop excitation, {plant} plant)")
+    return {f"axis{a}": r.as_json() for a, r in identify_both_closed(plant, seed).items()}
 
 
 def stderr_progress(msg: str) -> None:
@@ -175,6 +186,7 @@ def run_paper(
         "plant": plant,
         "seed": seed,
         "identified": {f"axis{a}": ident[a].as_json() for a in (1, 2)},
+        "identified_closed": _closed_json(plant, seed, progress),
         "sets": {},
     }
     sim_s = 0.0
@@ -237,6 +249,7 @@ def _finish_paper(out: Path, plant: str, seed: int, summary: dict[str, Any], sim
         "plant": plant,
         "seed": seed,
         "identified": summary["identified"],
+        "identified_closed": summary["identified_closed"],
         "figure15": tables,
         "runs": {ps: {n: r["metrics"] for n, r in d.items()} for ps, d in summary["sets"].items()},
         "simulated_s": sim_s,
@@ -286,7 +299,9 @@ def run_paper_bus(
     ident_json = {f"axis{a}": ident[a].as_json() for a in (1, 2)}
     write_json(out / "identify.json", ident_json)
     th1, th2 = ident[1].theta, ident[2].theta
-    summary: dict[str, Any] = {"plant": plant, "seed": seed, "identified": ident_json, "sets": {}}
+    summary: dict[str, Any] = {"plant": plant, "seed": seed, "identified": ident_json,
+                               "identified_closed": _closed_json(plant, seed, progress),
+                               "sets": {}}
     runs = paper_runs(param_sets)
     cfgs = [_bus_config(pr, plant, seed, transport, clock, th1, th2, duration_s) for pr in runs]
     transports(cfgs[0])  # a bad transport is one error before anything starts

@@ -104,6 +104,28 @@ def _header_md(result: dict[str, Any]) -> list[str]:
         md.append(
             f"- axis {a}: fit {ident['fit_percent']:.2f} % (paper: 98.9 / 98.84 %), theta = [{th}]"
         )
+    closed = result.get("identified_closed")
+    if closed:
+        md += [
+            "",
+            "The step identifies one branch of the dead-zone and, through the 12-bit ADC, "
+            "biased fast poles. The closed-loop identification (`twinrig identify "
+            "--excitation closed`: random levels kept in stroke by the measured position, an "
+            "output-error fit after the FFRLS, a held-out record from another seed, "
+            "break-points from a staircase) on the same rig; the runs below use the step's "
+            "model, as the paper does:",
+            "",
+        ]
+        for a in (1, 2):
+            v = closed[f"axis{a}"]["validation"]
+            bp, st = v["breakpoints_v"], v["staircase_breakpoints_v"]
+            md.append(
+                f"- axis {a}: held-out free-run fit {v['held_out_fit_percent']:.2f} % (FFRLS "
+                f"alone {v['ffrls_held_out_fit_percent']:.2f} %), "
+                f"{v['k_step_horizon_s'] * 1e3:.0f} ms-ahead fit "
+                f"{v['held_out_k_step_fit_percent']:.2f} %, velocity gain "
+                f"{v['velocity_gain_m_s_v']:.5g} (m/s)/V, break-points {st[0]:.3f} / "
+                f"{st[1]:.3f} V (staircase), {bp[0]:.3f} / {bp[1]:.3f} V (output error)")
     return md
 
 

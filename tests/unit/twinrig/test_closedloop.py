@@ -165,6 +165,10 @@ def test_paper_command_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]
         assert (tmp_path / img).stat().st_size > 10_000
     assert "<table" in (tmp_path / "report.html").read_text()
     assert (tmp_path / "tuned" / "slope_ladrc" / "metrics.json").exists()
+    # the identification that holds, beside the step's, from its own run
+    closed = summary["identified_closed"]["axis2"]["validation"]
+    assert f"held-out free-run fit {closed['held_out_fit_percent']:.2f} %" in report
+    assert closed["held_out_fit_percent"] >= 95.0
 
 
 @pytest.mark.slow
