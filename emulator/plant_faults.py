@@ -1,4 +1,4 @@
-"""Timed plant faults: sensor, valve, dead-zone, supply, pump, load and coupling faults.
+"""Timed plant faults: sensor, valve, friction, dead-zone, supply, pump, load and coupling faults.
 
 A fault is a frozen dataclass with the axis it hits (1, 2 or "both"), a start
 time and an optional end time (None = until the end of the run), in the run's
@@ -48,6 +48,7 @@ Keys of each kind (TOML / `from_mapping`; all take axis, start_s, end_s):
     sensor_spike     spike_m            (no end_s: one sample)
     valve_stuck      -
     valve_slow       factor             (>= 1)
+    friction_increase factor            (>= 1: viscous, Coulomb and static friction; wear)
     deadzone_drift   b_r_rate_v_s, b_l_rate_v_s  or  b_r_target_v, b_l_target_v, ramp_s
     supply_drop      fraction  or  p_supply_pa
     pump_trip        -
@@ -316,6 +317,27 @@ class ValveSlow(PlantFault):
 
 
 @dataclass(frozen=True, kw_only=True)
+class FrictionIncrease(PlantFault):
+    """Seal and guide wear: the viscous, Coulomb and static friction of Eq. (12)
+    multiplied by factor (>= 1); the LuGre bristles stay as they are. The arx
+    plant has no friction (Table 1 is linear): there it changes nothing."""
+
+    kind: ClassVar[str] = "friction_increase"
+    factor: float
+
+    def _check(self) -> None:
+        _finite(self, "factor", lo=1.0, hi=100.0)
+
+    def modify(self, p: RigParams, healthy: RigParams, t_s: float) -> RigParams:
+        for i in self.axes:
+            h = healthy.axis(i)
+            p = p.with_axis(i, replace(p.axis(i), viscous_n_s_m=h.viscous_n_s_m * self.factor,
+                                       coulomb_n=h.coulomb_n * self.factor,
+                                       stribeck_n=h.stribeck_n * self.factor))
+        return p
+
+
+@dataclass(frozen=True, kw_only=True)
 class DeadzoneDrift(PlantFault):
     """Dead-zone wear: break-points move at given V/s, or ramp to given values over ramp_s."""
 
@@ -449,6 +471,7 @@ KINDS: dict[str, type[PlantFault]] = {
         SensorSpike,
         ValveStuck,
         ValveSlow,
+        FrictionIncrease,
         DeadzoneDrift,
         SupplyDrop,
         PumpTrip,
@@ -456,8 +479,9 @@ KINDS: dict[str, type[PlantFault]] = {
         CouplingChange,
     )
 }
-PARAM_KINDS = (ValveSlow, DeadzoneDrift, SupplyDrop, CouplingChange)  # via Rig.set_params
-ParamFault = ValveSlow | DeadzoneDrift | SupplyDrop | CouplingChange
+PARAM_KINDS = (  # via Rig.set_params
+    ValveSlow, FrictionIncrease, DeadzoneDrift, SupplyDrop, CouplingChange)
+ParamFault = ValveSlow | FrictionIncrease | DeadzoneDrift | SupplyDrop | CouplingChange
 NO_OVERLAP = PARAM_KINDS  # state-setting: two at once on one axis would be ambiguous
 
 

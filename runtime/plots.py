@@ -175,9 +175,11 @@ def plot_indexes(table: dict[str, dict[str, dict[str, float]]], title: str, path
 
 
 def plot_fronts(fronts: dict[str, dict[str, list[dict[str, float]]]], title: str,
-                path: Path) -> Path:
-    """Each sync-error index against the valve reversals per second, one curve
-    per controller along its bandwidth knob, one row per scenario."""
+                path: Path, price: str = "reversals_per_s",
+                price_label: str = "valve reversals [1/s] (the price)") -> Path:
+    """Each sync-error index against the price (the row key ``price``: valve
+    reversals per second by default), one curve per controller along its
+    bandwidth knob, one row per scenario."""
     scenarios = list(fronts)
     idx = (("max_abs_m", "M_e"), ("mean_abs_m", "mu_e"), ("std_abs_m", "sigma_e"))
     fig, axs = plt.subplots(len(scenarios), 3, figsize=(13, 3.6 * len(scenarios)),
@@ -186,12 +188,12 @@ def plot_fronts(fronts: dict[str, dict[str, list[dict[str, float]]]], title: str
         for j, (key, lab) in enumerate(idx):
             ax = axs[i][j]
             for label, rows in fronts[scen].items():
-                ax.plot([r["reversals_per_s"] for r in rows], [r[key] * 1e3 for r in rows],
+                ax.plot([r[price] for r in rows], [r[key] * 1e3 for r in rows],
                         "o-", label=label)
                 for r in rows:
-                    ax.annotate(f"{r['l_e']:g}", (r["reversals_per_s"], r[key] * 1e3),
+                    ax.annotate(f"{r['l_e']:g}", (r[price], r[key] * 1e3),
                                 fontsize=7, textcoords="offset points", xytext=(3, 3))
-            ax.set_xlabel("valve reversals [1/s] (the price)")
+            ax.set_xlabel(price_label)
             ax.set_ylabel(f"{lab} [mm]")
             ax.set_title(f"{scen}: {lab}")
             ax.grid(True, alpha=0.3)

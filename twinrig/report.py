@@ -62,6 +62,52 @@ def equal_strength_markdown(tab: dict[str, dict[str, dict[str, float]]],
     return "\n".join(lines)
 
 
+#: The paper's absolute statements (Sections 5.2-5.3 and the conclusion).
+PAPER_SINE_TRACKING_M = 2.5e-3  # within +-2.5 mm after about 15 s
+PAPER_SLOPE_TRACKING_M = 2.5e-3  # "it can remain within +-2.5 mm"
+PAPER_SLOPE_SYNC_M = 3.0e-3  # "within +-3 mm during the entire motion"
+PAPER_CONCLUSION_PERCENT = {"step": 34.4, "slope": 35.7}  # "improved by", baseline not said
+
+
+def absolute_markdown(tab: dict[str, dict[str, dict[str, float]]], runs: dict[str, Any]) -> str:
+    """This rig's numbers beside the paper's absolute statements."""
+    def worst(m: dict[str, Any], key: str) -> float:
+        return max(float(m[key]["axis1"]["max_abs_m"]), float(m[key]["axis2"]["max_abs_m"]))
+
+    lines = ["| the paper says | here | holds |", "|---|---|---|"]
+    sine = runs.get("sine_ladrc", {}).get("tracking_error_after_15s_max_abs_m")
+    if sine:
+        here = max(sine.values())
+        lines.append(f"| sine: tracking error within +-2.5 mm after ~15 s | max {here * 1e3:.2f} "
+                     f"mm (both axes, MRADIC) | {_holds(here <= PAPER_SINE_TRACKING_M)} |")
+    if "slope_ladrc" in runs:
+        track = worst(runs["slope_ladrc"], "tracking_error")
+        lines.append(f"| slope: tracking error within +-2.5 mm | max {track * 1e3:.2f} mm "
+                     f"(LADRC-SC run) | {_holds(track <= PAPER_SLOPE_TRACKING_M)} |")
+        for sync, label in (("none", "W-SC"), ("pid", "PID-SC"), ("ladrc", "LADRC-SC")):
+            m = runs.get(f"slope_{sync}")
+            if m:
+                e = float(m["sync_error"]["max_abs_m"])
+                lines.append(f"| slope: sync error within +-3 mm ({label}) | max {e * 1e3:.2f} mm "
+                             f"| {_holds(e <= PAPER_SLOPE_SYNC_M)} |")
+    for scen, paper in PAPER_CONCLUSION_PERCENT.items():
+        if scen not in tab:
+            continue
+        vs_none = reductions(tab[scen], "none")
+        vs_pid = reductions(tab[scen], "pid")
+        lines.append(
+            f"| conclusion: {scen} sync accuracy improved by {paper:g} % (baseline not said; "
+            f"Figure 15's reductions against PID-SC average "
+            f"{sum(PAPER_REDUCTION_VS_PID[scen]) / 3:.1f} %) | reduction against W-SC: M_e "
+            f"{vs_none[0]:.1f} %, mean of the three {sum(vs_none) / 3:.1f} %; against "
+            f"PID-SC: mean {sum(vs_pid) / 3:.1f} % | - |")
+    return "\n".join(lines)
+
+
+def _holds(ok: bool) -> str:
+    return "yes" if ok else "no"
+
+
 def print_tables(result: dict[str, Any]) -> None:
     for ps, tab in result["figure15"].items():
         print(
@@ -158,6 +204,15 @@ def _parameter_set_md(ps: str, tab: dict[str, Any], runs: dict[str, Any]) -> lis
         "### Synchronisation (Section 5.3, Figure 15)",
         "",
         figure15_markdown(tab),
+        "",
+    ]
+    md += [
+        "### Against the paper's absolute values",
+        "",
+        "The paper's own statements, each against this rig's run (a reduction: how much "
+        "lower LADRC-SC is, as in Figure 15):",
+        "",
+        absolute_markdown(tab, runs),
         "",
     ]
     if any("pid_equal" in rows for rows in tab.values()):

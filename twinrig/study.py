@@ -13,21 +13,27 @@ the peak, or two ADC counts, whichever is larger; later the runs can drift
 apart again, as the adaptive inverse learned differently) and the price, the
 valve reversals the disturbance added.
 
-The controllers are the paper's three and PID-SC with LADRC-SC's own
-equivalent PI gains (equal strength, ``controller.ladrc.equivalent_pi``).
+The controllers are the paper's three, PID-SC with LADRC-SC's own
+equivalent PI gains (equal strength, ``controller.ladrc.equivalent_pi``)
+and, given the sweep's fronts, PID-SC at matched price: on its bandwidth
+knob where it reverses the valves as often as the tuned LADRC-SC on the
+slope (``matched_pid_l_e``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
-from controller.paramsets import law_variant
+from controller.paramsets import TUNED_L_E, law_variant
 from controller.run import reversals
-from emulator.plant_faults import LoadStep, PlantFault, SupplyDrop, ValveSlow
+from emulator.plant_faults import FrictionIncrease, LoadStep, PlantFault, SupplyDrop, ValveSlow
 from twinrig.closedloop import RunResult, RunSpec, run
 from twinrig.identification import Identified, identify_both
 
@@ -45,6 +51,7 @@ DISTURBANCES: dict[str, tuple[PlantFault, ...]] = {
     "load_step": (LoadStep(axis=1, start_s=T0_S, end_s=T0_S + 3.0, force_n=3000.0),),
     "supply_dip": (SupplyDrop(axis=1, start_s=T0_S, end_s=T0_S + 3.0, fraction=0.4),),
     "valve_wear": (ValveSlow(axis=2, start_s=T0_S, factor=5.0),),
+    "friction_wear": (FrictionIncrease(axis=1, start_s=T0_S, factor=5.0),),
 }
 #: label -> (sync, pid_gains) of ``controller.paramsets.law_variant`` (tuned set).
 CONTROLLERS: dict[str, tuple[str, str]] = {
@@ -63,6 +70,7 @@ class Response:
     mean_abs_m: float
     recovery_s: float
     added_reversals: int
+    seed: int = 0
 
 
 def response(clean: RunResult, disturbed: RunResult) -> Response:
@@ -80,7 +88,30 @@ def response(clean: RunResult, disturbed: RunResult) -> Response:
         return sum(reversals(r.trace[f"v{a}_v"][after]) for a in (1, 2))
 
     return Response(peak, float(np.mean(np.abs(de[window]))), recovery,
-                    valve_reversals(disturbed) - valve_reversals(clean))
+                    valve_reversals(disturbed) - valve_reversals(clean), clean.spec.seed)
+
+
+def _disturbed_job(spec: RunSpec, th1: tuple[float, ...], th2: tuple[float, ...],
+                   disturbances: tuple[str, ...]) -> list[Response]:
+    """One controller on one seed: the clean run and each disturbed one (a worker's job)."""
+    clean = run(spec, th1, th2)
+    return [response(clean, run(spec, th1, th2, plant_faults=DISTURBANCES[name]))
+            for name in disturbances]
+
+
+def _in_pool(fn: Callable[..., Any], work: Sequence[tuple[Any, tuple[Any, ...]]],
+             jobs: int | None) -> Iterator[tuple[Any, Any]]:
+    """(key, fn(*args)) for each (key, args) of ``work``, in completion order,
+    from ``jobs`` forked worker processes (one: in this process)."""
+    workers = max(1, min(jobs or os.cpu_count() or 1, len(work)))
+    if workers == 1:
+        for key, args in work:
+            yield key, fn(*args)
+        return
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
+        futures = {pool.submit(fn, *args): key for key, args in work}
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
 
 
 Identifications = Mapping[int, dict[int, Identified]]
@@ -91,34 +122,52 @@ def identified(seeds: Sequence[int], plant: str) -> dict[int, dict[int, Identifi
     return {seed: identify_both(plant, seed) for seed in seeds}
 
 
+#: The study's label of PID-SC at matched price (needs ``matched_l_e``).
+MATCHED = "PID-SC matched"
+
+
 def study(seeds: Sequence[int] = range(5), plant: str = "physics",
           disturbances: Sequence[str] = tuple(DISTURBANCES),
           controllers: Sequence[str] = tuple(CONTROLLERS),
           progress: Callable[[str], None] | None = None,
-          idents: Identifications | None = None) -> dict[str, Any]:
+          idents: Identifications | None = None,
+          matched_l_e: float | None = None, jobs: int | None = None) -> dict[str, Any]:
     """Every controller against every disturbance on every seed; per
     disturbance and controller the seeds' mean of each ``Response`` field.
-    ``idents``: the seeds' identified models, if already at hand."""
+    ``idents``: the seeds' identified models, if already at hand.
+    ``matched_l_e``: PID-SC's bandwidth at matched price (``matched_pid_l_e``):
+    adds the controller ``MATCHED``. ``jobs``: worker processes (default one
+    per CPU); the runs are seeded, so the result does not depend on it."""
     idents = idents or identified(seeds, plant)
-    per: dict[str, dict[str, list[Response]]] = {d: {c: [] for c in controllers}
+    labels = [*controllers, *([MATCHED] if matched_l_e is not None else [])]
+    per: dict[str, dict[str, list[Response]]] = {d: {c: [] for c in labels}
                                                  for d in disturbances}
+    work = []
     for seed in seeds:
         th1, th2 = idents[seed][1].theta, idents[seed][2].theta
-        for label in controllers:
-            sync, gains = CONTROLLERS[label]
-            spec = RunSpec(SCENARIO, sync=sync, plant=plant, seed=seed,
-                           law=law_variant("tuned", th1, th2, pid_gains=gains))
-            clean = run(spec, th1, th2)
-            for name in disturbances:
-                per[name][label].append(
-                    response(clean, run(spec, th1, th2, plant_faults=DISTURBANCES[name])))
-            if progress is not None:
-                progress(f"[study] seed {seed}: {label} done")
+        for label in labels:
+            if label == MATCHED:
+                assert matched_l_e is not None  # MATCHED is listed only with it
+                sync, law = "pid", _swept_law("PID-SC", matched_l_e, th1, th2)
+            else:
+                sync, gains = CONTROLLERS[label]
+                law = law_variant("tuned", th1, th2, pid_gains=gains)
+            spec = RunSpec(SCENARIO, sync=sync, plant=plant, seed=seed, law=law)
+            work.append(((seed, label), (spec, th1, th2, tuple(disturbances))))
+    for (seed, label), responses in _in_pool(_disturbed_job, work, jobs):
+        for name, r in zip(disturbances, responses, strict=True):
+            per[name][label].append(r)
+        if progress is not None:
+            progress(f"[study] seed {seed}: {label} done")
+    # the pool returns in completion order; the table's means want the seeds' order
+    for by_c in per.values():
+        for rs in by_c.values():
+            rs.sort(key=lambda r: r.seed)
     table = {d: {c: {f: float(np.mean([getattr(r, f) for r in rs]))
-                     for f in Response.__dataclass_fields__}
+                     for f in Response.__dataclass_fields__ if f != "seed"}
                  for c, rs in by_c.items()} for d, by_c in per.items()}
     return {"scenario": SCENARIO, "plant": plant, "seeds": list(seeds), "t0_s": T0_S,
-            "window_s": WINDOW_S, "table": table}
+            "window_s": WINDOW_S, "matched_l_e": matched_l_e, "table": table}
 
 
 def markdown(result: dict[str, Any]) -> str:
@@ -131,6 +180,10 @@ def markdown(result: dict[str, Any]) -> str:
         "added valve reversals |",
         "|---|---|---|---|---|---|",
     ]
+    if result.get("matched_l_e") is not None:
+        lines[1:1] = ["", f"{MATCHED}: PID-SC on its bandwidth knob at l_e = "
+                      f"{result['matched_l_e']:.2f} 1/s, where it reverses the valves as often "
+                      "as the tuned LADRC-SC on the clean slope (matched price)."]
     for name, by_c in result["table"].items():
         for label, r in by_c.items():
             lines.append(f"| {name} | {label} | {r['max_abs_m'] * 1e3:.3f} | "
@@ -160,53 +213,87 @@ def _swept_law(label: str, l_e: float, th1: tuple[float, ...], th2: tuple[float,
 def sweep(l_es: Sequence[float] = SWEEP_L_E, seeds: Sequence[int] = range(5),
           scenarios: Sequence[str] = ("step", "slope"), plant: str = "physics",
           progress: Callable[[str], None] | None = None,
-          idents: Identifications | None = None) -> dict[str, Any]:
+          idents: Identifications | None = None, jobs: int | None = None) -> dict[str, Any]:
     """Each index against the price (valve reversals per second of both axes,
     and the sync command's RMS in V) for LADRC-SC and PID-SC along their
     bandwidth knob; the seeds' means. The two curves are the trade-off fronts."""
     rows: dict[str, dict[str, list[dict[str, float]]]] = {
         s: {"LADRC-SC": [], "PID-SC": []} for s in scenarios}
     idents = idents or identified(seeds, plant)
+    work = []
     for scen in scenarios:
         for label, sync in (("LADRC-SC", "ladrc"), ("PID-SC", "pid")):
             for l_e in l_es:
-                acc: list[dict[str, float]] = []
                 for seed in seeds:
                     th1, th2 = idents[seed][1].theta, idents[seed][2].theta
                     spec = RunSpec(scen, sync=sync, plant=plant, seed=seed,
                                    law=_swept_law(label, l_e, th1, th2))
-                    r = run(spec, th1, th2)
-                    t = r.trace["t_s"]
-                    span = float(t[-1] - t[0]) or 1.0
-                    acc.append({
-                        **{k: r.metrics["sync_error"][k] for k in INDEXES},
-                        "reversals_per_s": sum(r.metrics["valve_reversals"].values()) / span,
-                        "u_e_rms_v": float(np.sqrt(np.mean(r.trace["u_e_v"] ** 2))),
-                    })
+                    work.append(((scen, label, l_e, seed), (spec, th1, th2)))
+    got: dict[tuple[str, str, float, int], dict[str, float]] = {}
+    for i, (key, point) in enumerate(_in_pool(_sweep_job, work, jobs), 1):
+        got[key] = point
+        if progress is not None and (i % 10 == 0 or i == len(work)):
+            progress(f"[study] sweep: {i}/{len(work)} runs")
+    for scen in scenarios:
+        for label in ("LADRC-SC", "PID-SC"):
+            for l_e in l_es:
+                acc = [got[(scen, label, l_e, seed)] for seed in seeds]
                 rows[scen][label].append(
                     {"l_e": l_e, **{k: float(np.mean([a[k] for a in acc])) for k in acc[0]}})
-            if progress is not None:
-                progress(f"[study] sweep {scen}: {label} done")
     return {"plant": plant, "seeds": list(seeds), "w_o_factor": W_O_FACTOR, "fronts": rows,
-            "matched": {s: matched_price(rows[s]) for s in scenarios}}
+            "matched": {s: matched_price(rows[s]) for s in scenarios},
+            "matched_u_e_rms": {s: matched_price(rows[s], "u_e_rms_v") for s in scenarios}}
 
 
-def matched_price(fronts: dict[str, list[dict[str, float]]]) -> dict[str, float | None]:
-    """Per index, LADRC-SC against PID-SC at the same valve reversals per second:
-    the mean over the overlapping price range of (LADRC - PID) / PID, in %
-    (negative: LADRC-SC lower at the same price). None without overlap."""
-    lad = sorted(fronts["LADRC-SC"], key=lambda r: r["reversals_per_s"])
+#: The prices a front is read against: valve reversals per second of both
+#: axes, and the RMS of the sync command u_e (the noise the controller passes on).
+PRICES = ("reversals_per_s", "u_e_rms_v")
+
+
+def _sweep_job(spec: RunSpec, th1: tuple[float, ...], th2: tuple[float, ...]) -> dict[str, float]:
+    """One point of a front on one seed (a worker's job)."""
+    r = run(spec, th1, th2)
+    t = r.trace["t_s"]
+    span = float(t[-1] - t[0]) or 1.0
+    return {
+        **{k: r.metrics["sync_error"][k] for k in INDEXES},
+        "reversals_per_s": sum(r.metrics["valve_reversals"].values()) / span,
+        "u_e_rms_v": float(np.sqrt(np.mean(r.trace["u_e_v"] ** 2))),
+    }
+
+
+def matched_pid_l_e(fronts: dict[str, list[dict[str, float]]],
+                    l_e: float = TUNED_L_E) -> float | None:
+    """PID-SC's l_e at which it reverses the valves as often as LADRC-SC at
+    ``l_e`` (linear interpolation along PID-SC's front; None outside it)."""
+    lad = [r for r in fronts["LADRC-SC"] if r["l_e"] == l_e]
+    if not lad:
+        raise ValueError(f"l_e = {l_e:g} is not on LADRC-SC's front")
+    target = lad[0]["reversals_per_s"]
     pid = sorted(fronts["PID-SC"], key=lambda r: r["reversals_per_s"])
-    lo = max(lad[0]["reversals_per_s"], pid[0]["reversals_per_s"])
-    hi = min(lad[-1]["reversals_per_s"], pid[-1]["reversals_per_s"])
+    prices = [r["reversals_per_s"] for r in pid]
+    if not prices[0] <= target <= prices[-1]:
+        return None
+    return float(np.interp(target, prices, [r["l_e"] for r in pid]))
+
+
+def matched_price(fronts: dict[str, list[dict[str, float]]],
+                  price: str = "reversals_per_s") -> dict[str, float | None]:
+    """Per index, LADRC-SC against PID-SC at the same price (``price``, a key of
+    ``PRICES``): the mean over the overlapping price range of (LADRC - PID) / PID,
+    in % (negative: LADRC-SC lower at the same price). None without overlap."""
+    lad = sorted(fronts["LADRC-SC"], key=lambda r: r[price])
+    pid = sorted(fronts["PID-SC"], key=lambda r: r[price])
+    lo = max(lad[0][price], pid[0][price])
+    hi = min(lad[-1][price], pid[-1][price])
     out: dict[str, float | None] = {}
     for k in INDEXES:
         if hi <= lo:
             out[k] = None
             continue
         grid = np.linspace(lo, hi, 20)
-        a = np.interp(grid, [r["reversals_per_s"] for r in lad], [r[k] for r in lad])
-        b = np.interp(grid, [r["reversals_per_s"] for r in pid], [r[k] for r in pid])
+        a = np.interp(grid, [r[price] for r in lad], [r[k] for r in lad])
+        b = np.interp(grid, [r[price] for r in pid], [r[k] for r in pid])
         out[k] = float(np.mean((a - b) / b) * 100.0)
     return out
 
@@ -228,10 +315,12 @@ def sweep_markdown(result: dict[str, Any]) -> str:
                     f"| {scen} | {label} | {r['l_e']:g} | {r['max_abs_m'] * 1e3:.3f} | "
                     f"{r['mean_abs_m'] * 1e3:.4f} | {r['std_abs_m'] * 1e3:.4f} | "
                     f"{r['reversals_per_s']:.2f} | {r['u_e_rms_v']:.3f} |")
-    lines += ["", "At matched price (the same valve reversals per second), LADRC-SC "
-              "against PID-SC, mean over the overlapping range (negative: LADRC-SC lower):", ""]
-    for scen, m in result["matched"].items():
-        parts = [f"{lab} {'n/a (no overlap)' if m[k] is None else f'{m[k]:+.1f} %'}"
-                 for k, lab in zip(INDEXES, ("M_e", "mu_e", "sigma_e"), strict=True)]
-        lines.append(f"- {scen}: " + ", ".join(parts))
+    for key, what in (("matched", "the same valve reversals per second"),
+                      ("matched_u_e_rms", "the same RMS of the sync command u_e")):
+        lines += ["", f"At matched price ({what}), LADRC-SC against PID-SC, mean over the "
+                  "overlapping range (negative: LADRC-SC lower):", ""]
+        for scen, m in result.get(key, {}).items():
+            parts = [f"{lab} {'n/a (no overlap)' if m[k] is None else f'{m[k]:+.1f} %'}"
+                     for k, lab in zip(INDEXES, ("M_e", "mu_e", "sigma_e"), strict=True)]
+            lines.append(f"- {scen}: " + ", ".join(parts))
     return "\n".join(lines)

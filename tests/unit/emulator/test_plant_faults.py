@@ -18,6 +18,7 @@ from emulator.plant_faults import (
     KINDS,
     CouplingChange,
     DeadzoneDrift,
+    FrictionIncrease,
     LoadStep,
     PlantFault,
     PlantFaultError,
@@ -364,6 +365,23 @@ def test_load_step_slows_extension() -> None:
     assert v_loaded < 0.8 * v_before
     sched.apply(st, 0.7)
     assert _rig(st).load_force_n(1) == 100.0 and _rig(st).load_force_n(2) == 0.0
+
+
+def test_friction_increase_slows_the_rod_and_is_undone() -> None:
+    st = _station()
+    sched = PlantFaultSchedule([FrictionIncrease(axis=1, start_s=0.3, end_s=0.7, factor=10.0)])
+    v_before = _vel(st, sched, 1, 0.1, 0.3, 6.0)
+    v2_before = st.truth(2).vel_m_s
+    _drive(st, sched, 0.3, 0.4, 6.0, 6.0)
+    ax = st.rig.params.axis1
+    healthy = st.params.rig.axis1
+    assert (ax.viscous_n_s_m, ax.coulomb_n, ax.stribeck_n) == (
+        10 * healthy.viscous_n_s_m, 10 * healthy.coulomb_n, 10 * healthy.stribeck_n)
+    v_worn = _vel(st, sched, 1, 0.4, 0.7, 6.0)
+    assert v_worn < 0.9 * v_before
+    assert st.truth(2).vel_m_s == pytest.approx(v2_before, rel=0.02)  # axis 2 untouched
+    sched.apply(st, 0.7)
+    assert st.rig.params == st.params.rig
 
 
 def test_coupling_change_makes_y1_minus_y2_respond() -> None:

@@ -165,6 +165,11 @@ def test_paper_command_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]
         assert (tmp_path / img).stat().st_size > 10_000
     assert "<table" in (tmp_path / "report.html").read_text()
     assert (tmp_path / "tuned" / "slope_ladrc" / "metrics.json").exists()
+    # the paper's absolute statements, each against the run's own number
+    sine = json.loads((tmp_path / "tuned" / "sine_ladrc" / "metrics.json").read_text())
+    late = max(sine["tracking_error_after_15s_max_abs_m"].values())
+    assert "### Against the paper's absolute values" in report
+    assert f"| sine: tracking error within +-2.5 mm after ~15 s | max {late * 1e3:.2f} mm" in report
     # the identification that holds, beside the step's, from its own run
     closed = summary["identified_closed"]["axis2"]["validation"]
     assert f"held-out free-run fit {closed['held_out_fit_percent']:.2f} %" in report

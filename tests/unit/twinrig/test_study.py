@@ -61,3 +61,43 @@ def test_sweep_fronts_run_along_the_knob() -> None:
         # a higher bandwidth costs more valve reversals and buys a lower mean error
         assert rows[1]["reversals_per_s"] > rows[0]["reversals_per_s"]
         assert rows[1]["mean_abs_m"] < rows[0]["mean_abs_m"]
+
+
+def test_matched_pid_l_e_is_where_pid_reverses_as_often_as_the_tuned_ladrc() -> None:
+    from twinrig.study import matched_pid_l_e
+
+    def row(l_e: float, rev: float) -> dict[str, float]:
+        return {"l_e": l_e, "reversals_per_s": rev}
+
+    fronts = {"LADRC-SC": [row(8.0, 3.0), row(10.0, 5.0)],
+              "PID-SC": [row(10.0, 2.0), row(20.0, 6.0)]}
+    assert matched_pid_l_e(fronts) == pytest.approx(17.5)  # 2 + (17.5 - 10) * 0.4 = 5
+    fronts["PID-SC"] = [row(10.0, 6.0), row(20.0, 9.0)]
+    assert matched_pid_l_e(fronts) is None  # PID-SC's front does not reach that price
+    with pytest.raises(ValueError, match="not on LADRC-SC's front"):
+        matched_pid_l_e(fronts, l_e=13.0)
+
+
+def test_matched_price_on_the_sync_command_rms() -> None:
+    from twinrig.study import matched_price
+
+    def row(rms: float, e: float) -> dict[str, float]:
+        return {"u_e_rms_v": rms, "reversals_per_s": 0.0, "max_abs_m": e, "mean_abs_m": e,
+                "std_abs_m": e}
+
+    m = matched_price({"LADRC-SC": [row(1.0, 0.9), row(3.0, 0.3)],
+                       "PID-SC": [row(1.0, 1.0), row(3.0, 1.0)]}, price="u_e_rms_v")
+    assert m["std_abs_m"] is not None and m["std_abs_m"] < 0.0
+
+
+def test_the_matched_pid_runs_its_own_gains_and_friction_wear_acts() -> None:
+    from twinrig.study import MATCHED
+
+    res = study(seeds=[0], disturbances=["friction_wear"], controllers=["PID-SC"],
+                matched_l_e=16.0)
+    table = res["table"]["friction_wear"]
+    assert set(table) == {"PID-SC", MATCHED} and res["matched_l_e"] == 16.0
+    # a higher-bandwidth PID-SC is another controller: another response
+    assert table[MATCHED]["max_abs_m"] != table["PID-SC"]["max_abs_m"]
+    assert table["PID-SC"]["max_abs_m"] > 4.9e-5  # friction x5 on axis 1 moved the sync error
+    assert "l_e = 16.00" in markdown(res)
