@@ -121,13 +121,19 @@ def print_tables(result: dict[str, Any]) -> None:
             print(equal_strength_markdown(tab, result["runs"][ps]))
 
 
-def write_report(out: Path, result: dict[str, Any]) -> None:
+def write_report(out: Path, result: dict[str, Any], extra: list[str] | None = None) -> None:
+    """report.md and report.html; ``extra``: more markdown lines at the end (the study's)."""
     md = _header_md(result)
     for ps, tab in result["figure15"].items():
         md += _parameter_set_md(ps, tab, result["runs"][ps])
+    write_markdown_page(out, [*md, *(extra or [])])
+
+
+def write_markdown_page(out: Path, md: list[str], name: str = "report") -> None:
+    """``name``.md and its HTML (this module's markdown subset) in ``out``."""
     text = "\n".join(md) + "\n"
-    (out / "report.md").write_text(text)
-    (out / "report.html").write_text(_html(text))
+    (out / f"{name}.md").write_text(text)
+    (out / f"{name}.html").write_text(_html(text))
 
 
 def _header_md(result: dict[str, Any]) -> list[str]:

@@ -22,11 +22,13 @@ slope (``matched_pid_l_e``).
 
 from __future__ import annotations
 
+import json
 import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,6 +38,7 @@ from controller.run import reversals
 from emulator.plant_faults import FrictionIncrease, LoadStep, PlantFault, SupplyDrop, ValveSlow
 from twinrig.closedloop import RunResult, RunSpec, run
 from twinrig.identification import Identified, identify_both
+from twinrig.report import write_markdown_page
 
 SCENARIO = "slope"
 #: When each disturbance starts (s): on the slope's second extending ramp.
@@ -324,3 +327,64 @@ def sweep_markdown(result: dict[str, Any]) -> str:
                      for k, lab in zip(INDEXES, ("M_e", "mu_e", "sigma_e"), strict=True)]
             lines.append(f"- {scen}: " + ", ".join(parts))
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- the command
+
+
+def run_study(out: Path, seeds: Sequence[int] = range(5), plant: str = "physics",
+              progress: Callable[[str], None] | None = None,
+              jobs: int | None = None, l_es: Sequence[float] = SWEEP_L_E,
+              disturbances: Sequence[str] = tuple(DISTURBANCES)) -> dict[str, Any]:
+    """The sweep, then the disturbance set (with PID-SC at matched price), into
+    ``out``: sweep.md/.json, fronts.png, fronts_u_e_rms.png, disturbances.md/.json
+    and report.md/.html. Returns {"sweep", "disturbances", "sections"}, the
+    sections being the report's markdown lines (images relative to ``out``)."""
+    # imported here: matplotlib (start-up cost) only for the command, not the study's API
+    from runtime.plots import plot_fronts
+
+    idents = identified(seeds, plant)  # once for both parts
+    fronts = sweep(l_es=l_es, seeds=seeds, plant=plant, progress=progress, idents=idents,
+                   jobs=jobs)
+    sweep_text = sweep_markdown(fronts)
+    (out / "sweep.json").write_text(json.dumps(fronts, indent=2) + "\n")
+    (out / "sweep.md").write_text(sweep_text + "\n")
+    plot_fronts(fronts["fronts"], "sync error against the price, along each controller's "
+                "bandwidth knob (labels: l_e)", out / "fronts.png")
+    plot_fronts(fronts["fronts"], "sync error against the RMS of the sync command, along each "
+                "controller's bandwidth knob (labels: l_e)", out / "fronts_u_e_rms.png",
+                price="u_e_rms_v", price_label="RMS of the sync command u_e [V] (the price)")
+    matched = matched_pid_l_e(fronts["fronts"][SCENARIO])
+    if matched is None and progress is not None:
+        progress(f"[study] PID-SC's front does not reach LADRC-SC's price on the {SCENARIO}: "
+                 "no matched-price PID-SC in the disturbance set")
+    result = study(seeds, plant=plant, disturbances=disturbances, progress=progress,
+                   idents=idents, matched_l_e=matched, jobs=jobs)
+    dist_text = markdown(result)
+    (out / "disturbances.json").write_text(json.dumps(result, indent=2) + "\n")
+    (out / "disturbances.md").write_text(dist_text + "\n")
+    sections = [
+        "",
+        f"## The fair comparison ({plant} plant, seeds {', '.join(map(str, seeds))})",
+        "",
+        "### The price along each controller's bandwidth knob",
+        "",
+        sweep_text,
+        "",
+        "![fronts](fronts.png)",
+        "",
+        "![fronts against the sync command's RMS](fronts_u_e_rms.png)",
+        "",
+        "### Disturbance rejection",
+        "",
+        dist_text,
+        "",
+    ]
+    write_markdown_page(out, [f"# twinrig study ({plant} plant)", *sections])
+    return {"sweep": fronts, "disturbances": result, "sections": sections}
+
+
+def with_prefix(sections: list[str], prefix: str) -> list[str]:
+    """The sections with their images under ``prefix`` (for another folder's report)."""
+    return [line.replace("](", f"]({prefix}") if line.startswith("![") else line
+            for line in sections]

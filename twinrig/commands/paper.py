@@ -34,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "seconds (the table is then not the paper's experiment)")
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--out", default="out/paper")
+    p.add_argument("--study", action="store_true",
+                   help="then the fair comparison (`twinrig study`, seeds 0-4, in-process) "
+                   "into <out>/study, its tables and plots in the report (~10 min on 2 CPUs)")
     p.add_argument("--launcher", choices=LAUNCHERS, default="fork",
                    help="with a bus transport: each run's processes are forked from a warm "
                    "fork server (default; no start-up cost per run) or fresh interpreters")
@@ -61,6 +64,17 @@ def run(args: argparse.Namespace) -> int:
             sys.stderr.write(f"twinrig paper: error: {exc}\n")
             return 1
     print_tables(result)
+    if args.study:
+        # imported here with the experiments above (numba, matplotlib)
+        from runtime.output import prepare_dir
+        from twinrig.experiments import stderr_progress
+        from twinrig.report import write_report
+        from twinrig.study import run_study, sweep_markdown, with_prefix
+
+        folder = prepare_dir(Path(args.out) / "study")
+        res = run_study(folder, range(5), args.plant, progress=stderr_progress, jobs=args.jobs)
+        write_report(Path(args.out), result, extra=with_prefix(res["sections"], "study/"))
+        print("\n" + sweep_markdown(res["sweep"]))
     print(
         f"\nreport: {args.out}/report.html (and report.md); per-run metrics.json, trace.csv, "
         f"plots under {args.out}/<set>/"

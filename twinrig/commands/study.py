@@ -4,8 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from pathlib import Path
 
 from paper.names import PLANTS
@@ -27,41 +25,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     # imported here: the closed loop loads numba, the plot matplotlib (start-up cost)
-    from runtime.plots import plot_fronts
     from twinrig.experiments import stderr_progress
-    from twinrig.study import (
-        SCENARIO,
-        identified,
-        markdown,
-        matched_pid_l_e,
-        study,
-        sweep,
-        sweep_markdown,
-    )
+    from twinrig.study import markdown, run_study, sweep_markdown
 
     out = prepare_dir(Path(args.out))
-    seeds = range(args.seeds)
-    idents = identified(seeds, args.plant)  # once for both parts
-    fronts = sweep(seeds=seeds, plant=args.plant, progress=stderr_progress, idents=idents,
-                   jobs=args.jobs)
-    text = sweep_markdown(fronts)
-    (out / "sweep.json").write_text(json.dumps(fronts, indent=2) + "\n")
-    (out / "sweep.md").write_text(text + "\n")
-    plot_fronts(fronts["fronts"], "sync error against the price, along each controller's "
-                "bandwidth knob (labels: l_e)", out / "fronts.png")
-    plot_fronts(fronts["fronts"], "sync error against the RMS of the sync command, along each "
-                "controller's bandwidth knob (labels: l_e)", out / "fronts_u_e_rms.png",
-                price="u_e_rms_v", price_label="RMS of the sync command u_e [V] (the price)")
-    print(text)
-    matched = matched_pid_l_e(fronts["fronts"][SCENARIO])
-    if matched is None:
-        sys.stderr.write("twinrig study: PID-SC's front does not reach LADRC-SC's price on the "
-                         f"{SCENARIO}: no matched-price PID-SC in the disturbance set\n")
-    result = study(seeds, plant=args.plant, progress=stderr_progress, idents=idents,
-                   matched_l_e=matched, jobs=args.jobs)
-    text = markdown(result)
-    (out / "disturbances.json").write_text(json.dumps(result, indent=2) + "\n")
-    (out / "disturbances.md").write_text(text + "\n")
-    print("\n" + text)
-    print(f"\nwrote {out}/sweep.md, fronts.png, fronts_u_e_rms.png, disturbances.md (and .json)")
+    res = run_study(out, range(args.seeds), args.plant, progress=stderr_progress, jobs=args.jobs)
+    print(sweep_markdown(res["sweep"]))
+    print("\n" + markdown(res["disturbances"]))
+    print(f"\nwrote {out}/report.html (and report.md), sweep.md, fronts.png, fronts_u_e_rms.png, "
+          "disturbances.md (and the .json)")
     return 0

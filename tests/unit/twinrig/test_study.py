@@ -3,6 +3,9 @@ response is the disturbed run less the clean one."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -101,3 +104,24 @@ def test_the_matched_pid_runs_its_own_gains_and_friction_wear_acts() -> None:
     assert table[MATCHED]["max_abs_m"] != table["PID-SC"]["max_abs_m"]
     assert table["PID-SC"]["max_abs_m"] > 4.9e-5  # friction x5 on axis 1 moved the sync error
     assert "l_e = 16.00" in markdown(res)
+
+
+def test_run_study_writes_its_report_from_its_runs(tmp_path: Path) -> None:
+    from twinrig.study import MATCHED, run_study, with_prefix
+
+    res = run_study(tmp_path, seeds=[0], l_es=(8.0, 10.0, 20.0), disturbances=["load_step"],
+                    jobs=2)
+    for name in ("sweep.md", "sweep.json", "disturbances.md", "disturbances.json",
+                 "report.md", "report.html"):
+        assert (tmp_path / name).stat().st_size > 200, name
+    for png in ("fronts.png", "fronts_u_e_rms.png"):
+        assert (tmp_path / png).stat().st_size > 10_000
+    report = (tmp_path / "report.md").read_text()
+    fronts = json.loads((tmp_path / "sweep.json").read_text())
+    row = fronts["fronts"]["slope"]["LADRC-SC"][1]  # l_e = 10, the tuned LADRC-SC
+    assert f"| slope | LADRC-SC | 10 | {row['max_abs_m'] * 1e3:.3f} |" in report
+    dist = json.loads((tmp_path / "disturbances.json").read_text())
+    if dist["matched_l_e"] is not None:  # PID-SC's front reached LADRC-SC's price
+        got = dist["table"]["load_step"][MATCHED]["max_abs_m"]
+        assert f"| load_step | {MATCHED} | {got * 1e3:.3f} |" in report
+    assert "![fronts](study/fronts.png)" in with_prefix(res["sections"], "study/")
