@@ -28,6 +28,7 @@ from emulator.plant_faults import (
     SensorNoise,
     SensorSpike,
     SensorStuck,
+    SensorWireBreak,
     SupplyDrop,
     ValveStuck,
     parse_fault,
@@ -53,6 +54,9 @@ class _SensorPath:
         t = t_s - self.offset_s  # the scan's run time
         sched = self._sched
         y = pos_m
+        for _, f in self._faults:
+            if isinstance(f, SensorWireBreak) and f.active_at(t):
+                return f.reads_m  # nothing of the rod reaches the ADC
         for i, f in self._faults:
             if isinstance(f, SensorStuck) and f.active_at(t):
                 # frozen at the first scan in its window (the sensor's value at start)

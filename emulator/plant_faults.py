@@ -46,6 +46,7 @@ Keys of each kind (TOML / `from_mapping`; all take axis, start_s, end_s):
     sensor_drift     rate_m_s
     sensor_noise     std_m
     sensor_spike     spike_m            (no end_s: one sample)
+    sensor_wire_break reads_m           (0: 0 V; 0.2: full scale)
     valve_stuck      -
     valve_slow       factor             (>= 1)
     friction_increase factor            (>= 1: viscous, Coulomb and static friction; wear)
@@ -286,7 +287,20 @@ class SensorSpike(PlantFault):
         return super().active_at(t_s)
 
 
-SENSOR_KINDS = (SensorStuck, SensorBias, SensorDrift, SensorNoise, SensorSpike)
+@dataclass(frozen=True, kw_only=True)
+class SensorWireBreak(PlantFault):
+    """Broken sensor wire: the reading goes to reads_m at once (0: the 0 V of a broken
+    signal wire; the stroke, 0.2 m: full scale, a broken ground or supply)."""
+
+    kind: ClassVar[str] = "sensor_wire_break"
+    plants: ClassVar[tuple[str, ...]] = PLANTS
+    reads_m: float = 0.0
+
+    def _check(self) -> None:
+        _finite(self, "reads_m", lo=0.0, hi=0.2)
+
+
+SENSOR_KINDS = (SensorStuck, SensorBias, SensorDrift, SensorNoise, SensorSpike, SensorWireBreak)
 
 
 # ---------------------------------------------------------------- valve faults
@@ -469,6 +483,7 @@ KINDS: dict[str, type[PlantFault]] = {
         SensorDrift,
         SensorNoise,
         SensorSpike,
+        SensorWireBreak,
         ValveStuck,
         ValveSlow,
         FrictionIncrease,

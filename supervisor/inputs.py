@@ -15,6 +15,10 @@ latches its process image (emulator.plc does the same on the other side):
 * ``controller_fault``: HB_CONTROLLER reported STATE = FAULT or a non-zero
   FAULT_CODE.
 * ``sync_error_m``: y1 - y2 from CTRL_STATUS, ``None`` = not reported.
+* ``position_m``: each axis's position from its ADC frame, the supervisor's
+  own reading (not the controller's report), ``None`` while none has arrived.
+* ``sensor_finding``: per axis, what ``supervisor.plausibility`` found wrong
+  with that reading ("jump", "frozen") or ``None``.
 
 No clock here: the host computes ages from its own clock and passes them in.
 """
@@ -35,8 +39,13 @@ class SupervisorInputs:
     hb_age_controller_s: float = math.inf
     controller_fault: bool = False
     sync_error_m: float | None = None
+    position_m: tuple[float | None, float | None] = (None, None)
+    sensor_finding: tuple[str | None, str | None] = (None, None)
 
     def __post_init__(self) -> None:
+        if len(self.position_m) != 2 or len(self.sensor_finding) != 2:
+            raise ValueError("SupervisorInputs.position_m and sensor_finding must have two "
+                             "entries each")
         if len(self.supply_pa) != 2:
             raise ValueError(
                 f"SupervisorInputs.supply_pa must have two entries, got {self.supply_pa!r}")

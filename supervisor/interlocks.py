@@ -36,6 +36,19 @@ READY, RUNNING, STOPPING)::
     AMP_FEEDBACK_AXN         amplifier-enabled DI lost                 READY, RUNNING       FAULT
     LIMIT_MIN_AXN, LIMIT_MAX end-limit DI, rising edge                 RUNNING              FAULT
     SYNC_ERROR               |y1 - y2| > sync_error_limit_m (or NaN)   READY, RUNNING       FAULT
+    SYNC_POSITION            the same from the supervisor's own ADC    READY, RUNNING       FAULT
+                             readings (not the controller's report)
+    STROKE_AXN               position > stroke_limit_m (own reading)   READY, RUNNING       FAULT
+    SENSOR_AXN            x  position reading implausible: jumps       READY, RUNNING       FAULT
+                             faster than a rod moves, or frozen under
+                             a large valve command (supervisor.plausibility)
+
+Why the supervisor reads the positions itself: the controller's
+CTRL_STATUS rests on the controller's own measurement, so a sensor fault
+that misleads the controller also hides the sync error from SYNC_ERROR; a
+stuck reading drives its axis at full command towards a stop. SENSOR_AXN
+catches the stuck reading itself; SYNC_POSITION and STROKE_AXN the faults
+that move one rod away while its reading stays plausible.
 
 Why heartbeats are not armed in OFF: the controller and the emulator may
 start after the supervisor; in OFF the outputs are already safe, and a
@@ -74,10 +87,11 @@ class InterlockParams:
     sync_error_limit_m: float = 0.010  # 10 mm; the rig's runs stay below ~2 mm
     supply_low_pa: float = 3.0e6  # analog back-up below the pressure switch (3.5 MPa off)
     supply_high_pa: float = 6.0e6  # above the relief valve at full flow (5.5 MPa)
+    stroke_limit_m: float = 0.195  # 5 mm before the max stop; the profiles stay below 0.15 m
 
     def __post_init__(self) -> None:
         for name in ("heartbeat_timeout_s", "sync_error_limit_m", "supply_low_pa",
-                     "supply_high_pa"):
+                     "supply_high_pa", "stroke_limit_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
                 raise ValueError(f"InterlockParams.{name} must be a finite number > 0, got {v!r}")
@@ -146,6 +160,23 @@ def _sync_error(i: SupervisorInputs, p: InterlockParams) -> bool:
     return e is not None and not abs(e) <= p.sync_error_limit_m
 
 
+def _sync_position(i: SupervisorInputs, p: InterlockParams) -> bool:
+    y1, y2 = i.position_m
+    return y1 is not None and y2 is not None and not abs(y1 - y2) <= p.sync_error_limit_m
+
+
+def _stroke(axis: int) -> Cause:
+    def cause(i: SupervisorInputs, p: InterlockParams) -> bool:
+        y = i.position_m[axis - 1]
+        return y is not None and not y <= p.stroke_limit_m
+
+    return cause
+
+
+def _sensor(axis: int) -> Cause:
+    return lambda i, p: i.sensor_finding[axis - 1] is not None
+
+
 INTERLOCKS: tuple[Interlock, ...] = (
     Interlock("ESTOP_PRESSED", Reaction.ESTOP, ALL_STATES,
               lambda i, p: i.di.estop_pressed, "e-stop pressed", external=True),
@@ -183,6 +214,16 @@ INTERLOCKS: tuple[Interlock, ...] = (
               lambda i, p: i.di.limit_max_ax2, "axis 2 ran into its max end limit", edge=True),
     Interlock("SYNC_ERROR", Reaction.FAULT, ENABLED_STATES, _sync_error,
               "synchronisation error above limit"),
+    Interlock("SYNC_POSITION", Reaction.FAULT, ENABLED_STATES, _sync_position,
+              "synchronisation error above limit (the supervisor's own readings)"),
+    Interlock("STROKE_AX1", Reaction.FAULT, ENABLED_STATES, _stroke(1),
+              "axis 1 beyond its stroke limit"),
+    Interlock("STROKE_AX2", Reaction.FAULT, ENABLED_STATES, _stroke(2),
+              "axis 2 beyond its stroke limit"),
+    Interlock("SENSOR_AX1", Reaction.FAULT, ENABLED_STATES, _sensor(1),
+              "axis 1 position reading implausible (jump or frozen)", external=True),
+    Interlock("SENSOR_AX2", Reaction.FAULT, ENABLED_STATES, _sensor(2),
+              "axis 2 position reading implausible (jump or frozen)", external=True),
 )
 
 EVENT_ALARMS: tuple[EventAlarm, ...] = (

@@ -71,6 +71,7 @@ from supervisor.interlocks import (
     start_blockers,
     trips,
 )
+from supervisor.plausibility import PlausibilityParams
 
 
 @dataclass(frozen=True)
@@ -103,6 +104,7 @@ class SupervisorParams:
     amp_enable_timeout_s: float = 0.1  # DO -> PLC scan -> DI: two or three scans
     stop_timeout_s: float = 2.0  # motor run-down below 90 % takes ~20 ms
     interlocks: InterlockParams = field(default_factory=InterlockParams)
+    plausibility: PlausibilityParams = field(default_factory=PlausibilityParams)
     profiles: tuple[Profile, ...] = DEFAULT_PROFILES
 
     def __post_init__(self) -> None:

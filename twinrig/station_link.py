@@ -26,6 +26,7 @@ from emulator.daq import position_from_counts, pressure_from_counts
 from emulator.process.core import plc_inputs, plc_outputs
 from emulator.station import Station
 from supervisor.inputs import SupervisorInputs
+from supervisor.plausibility import SensorWatch
 from supervisor.state_machine import Command, SupervisorOutputs, SupervisorStateMachine
 from supervisor.telemetry import AxisTelemetry, Telemetry, TimingTelemetry
 
@@ -61,6 +62,8 @@ class StationLink:
         self.last = self.machine.last
         self.inputs = SupervisorInputs()
         self._measured: tuple[AxisMeasurement, AxisMeasurement] | None = None
+        # the position sensors' plausibility, from the readings and the valve inputs
+        self.watch = {a: SensorWatch(self.machine.params.plausibility) for a in (1, 2)}
 
     # ---- the processes behind the heartbeats ----
     def kill(self, process: str) -> float:
@@ -89,6 +92,9 @@ class StationLink:
         t = self.station.t_s
         self._heartbeats(t)
         m1, m2 = self._measured = self.measure(1), self.measure(2)
+        for a, m in ((1, m1), (2, m2)):
+            self.watch[a].command(t, self.station.valve_input_v(a))
+            self.watch[a].reading(t, m.pos_m)
         return SupervisorInputs(
             di=plc_inputs(self.station.read_inputs(), self.machine.scan_cnt),
             supply_pa=(m1.supply_pa, m2.supply_pa),
@@ -96,6 +102,8 @@ class StationLink:
             hb_age_controller_s=max(0.0, t - self._last_hb["controller"]),
             controller_fault=self.controller_fault,
             sync_error_m=self.sync_error_m,
+            position_m=(m1.pos_m, m2.pos_m),
+            sensor_finding=(self.watch[1].finding(t), self.watch[2].finding(t)),
         )
 
     def scan(self, commands: Sequence[Command] = ()) -> SupervisorOutputs:

@@ -35,7 +35,14 @@ import numpy as np
 
 from controller.paramsets import TUNED_L_E, law_variant
 from controller.run import reversals
-from emulator.plant_faults import FrictionIncrease, LoadStep, PlantFault, SupplyDrop, ValveSlow
+from emulator.plant_faults import (
+    CouplingChange,
+    FrictionIncrease,
+    LoadStep,
+    PlantFault,
+    SupplyDrop,
+    ValveSlow,
+)
 from twinrig.closedloop import RunResult, RunSpec, run
 from twinrig.identification import Identified, identify_both
 from twinrig.report import write_markdown_page
@@ -55,6 +62,10 @@ DISTURBANCES: dict[str, tuple[PlantFault, ...]] = {
     "supply_dip": (SupplyDrop(axis=1, start_s=T0_S, end_s=T0_S + 3.0, fraction=0.4),),
     "valve_wear": (ValveSlow(axis=2, start_s=T0_S, factor=5.0),),
     "friction_wear": (FrictionIncrease(axis=1, start_s=T0_S, factor=5.0),),
+    # a shared load clamped onto both rods: it pulls them together, and its
+    # damping loads them while they move
+    "coupling": (CouplingChange(start_s=T0_S, end_s=T0_S + 3.0, stiffness_n_m=2.0e6,
+                                damping_n_s_m=2.0e4),),
 }
 #: label -> (sync, pid_gains) of ``controller.paramsets.law_variant`` (tuned set).
 CONTROLLERS: dict[str, tuple[str, str]] = {

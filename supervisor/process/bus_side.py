@@ -21,6 +21,7 @@ from bus.messages import (
     AdcPressures,
     AdcSample,
     CtrlStatus,
+    DacCommand,
     DeadZoneEstimate,
     Heartbeat,
     PlcInputs,
@@ -32,6 +33,7 @@ from bus.messages import (
 )
 from supervisor.inputs import SupervisorInputs
 from supervisor.interlocks import ALARM_NAMES
+from supervisor.plausibility import SensorWatch
 from supervisor.process.config import SupervisorProcessConfig
 from supervisor.state_machine import (
     Command,
@@ -52,9 +54,9 @@ class _Seen:
 
 #: Messages whose handling only sets a latest value: read once a scan, the newest.
 _LATEST = ("PLC_DI", "ADC_AX1", "ADC_AX2", "ADC_P_AX1", "ADC_P_AX2", "CTRL_STATUS",
-           "CTRL_DZ_AX1", "CTRL_DZ_AX2")
-#: Messages the supervisor does not read (the controller's commands and ticks, its own).
-_IGNORED = ("TICK", "DAC_CMD_AX1", "DAC_CMD_AX2", "PLC_DO", "HB_SUPERVISOR")
+           "CTRL_DZ_AX1", "CTRL_DZ_AX2", "DAC_CMD_AX1", "DAC_CMD_AX2")
+#: Messages the supervisor does not read (the controller's ticks, its own frames).
+_IGNORED = ("TICK", "PLC_DO", "HB_SUPERVISOR")
 
 
 class BusSupervisor:
@@ -75,6 +77,10 @@ class BusSupervisor:
         self.controller_fault_code = 0
         self._fault_in_scan = False
         self.sync_error_m: float | None = None
+        # the supervisor's own reading of the positions, and their plausibility
+        self.position_m: dict[int, float | None] = {1: None, 2: None}
+        self._sample_cnt: dict[int, int | None] = {1: None, 2: None}
+        self.watch = {a: SensorWatch(cfg.sequence.plausibility) for a in (1, 2)}
         self._axis = {1: AxisTelemetry(), 2: AxisTelemetry()}
         self.frames_in = 0
         self.rejected = 0  # unknown or malformed (the codec's stats say which)
@@ -155,6 +161,7 @@ class BusSupervisor:
         elif isinstance(rec, CtrlStatus):
             self.sync_error_m = rec.sync_err_m
         elif isinstance(rec, AdcSample):
+            self._reading(rec.axis, float(d.values["POS_COUNTS"]), rec.sample_cnt, t_s)
             ax = self._axis[rec.axis]
             self._axis[rec.axis] = dataclasses.replace(
                 ax, pos_m=float(d.values["POS_COUNTS"]), supply_pa=float(d.values["PS_COUNTS"]))
@@ -162,8 +169,20 @@ class BusSupervisor:
             ax = self._axis[rec.axis]
             self._axis[rec.axis] = dataclasses.replace(
                 ax, p1_pa=float(d.values["P1_COUNTS"]), p2_pa=float(d.values["P2_COUNTS"]))
+        elif isinstance(rec, DacCommand):
+            self.watch[rec.axis].command(t_s, float(d.values["DAC_CODE"]))
         elif isinstance(rec, DeadZoneEstimate):
             self._axis[rec.axis] = dataclasses.replace(self._axis[rec.axis], deadzone=rec.theta)
+
+    def _reading(self, axis: int, pos_m: float, sample_cnt: int, t_s: float) -> None:
+        """A position sample: the sample counter gives the time since the last one (the
+        supervisor sees only the newest sample of each scan, and its scans jitter)."""
+        last = self._sample_cnt[axis]
+        self._sample_cnt[axis] = sample_cnt
+        steps = None if last is None else (sample_cnt - last) % 256  # 0: the same sample
+        period = self.cfg.sequence.plausibility.sample_s
+        self.watch[axis].reading(t_s, pos_m, None if steps is None else steps * period)
+        self.position_m[axis] = pos_m
 
     def controller_done(self) -> bool:
         """The controller said it is stopping or stopped (its run is over)."""
@@ -180,6 +199,8 @@ class BusSupervisor:
             controller_fault=(self.controller_state is ProcessState.FAULT
                               or self.controller_fault_code != 0 or self._fault_in_scan),
             sync_error_m=self.sync_error_m,
+            position_m=(self.position_m[1], self.position_m[2]),
+            sensor_finding=(self.watch[1].finding(t_s), self.watch[2].finding(t_s)),
         )
 
     # ---- one scan ----

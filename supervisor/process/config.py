@@ -14,6 +14,7 @@ from bus import DBC_PATH
 from runtime.output import UserError, read_toml
 from supervisor.interlocks import InterlockParams
 from supervisor.opcua_server import OpcUaConfig
+from supervisor.plausibility import PlausibilityParams
 from supervisor.state_machine import (
     Profile,
     SupervisorParams,
@@ -49,8 +50,9 @@ class SupervisorProcessConfig:
 
 
 _TOP_KEYS = {"transport", "dbc", "heartbeat_s", "do_every_scans", "opcua_enabled", "opcua",
-             "interlocks", "auto", "events", "rt_priority"}
-_SEQ_KEYS = {f.name for f in dataclasses.fields(SupervisorParams)} - {"interlocks", "profiles"}
+             "interlocks", "plausibility", "auto", "events", "rt_priority"}
+_SEQ_KEYS = ({f.name for f in dataclasses.fields(SupervisorParams)}
+             - {"interlocks", "plausibility", "profiles"})
 
 
 def load_process_config(path: str | Path | None = None,
@@ -84,7 +86,8 @@ def load_process_config(path: str | Path | None = None,
         if not isinstance(opcua_enabled, bool):
             raise ValueError(f"opcua_enabled must be true or false, got {opcua_enabled!r}")
         interlocks = InterlockParams(**table.get("interlocks", {}))
-        seq = SupervisorParams(interlocks=interlocks,
+        plausibility = PlausibilityParams(**table.get("plausibility", {}))
+        seq = SupervisorParams(interlocks=interlocks, plausibility=plausibility,
                                **{k: table[k] for k in _SEQ_KEYS if k in table})
         auto = str(ov.get("auto", table.get("auto", "")))
         if auto:

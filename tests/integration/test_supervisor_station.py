@@ -13,9 +13,17 @@ import pytest
 
 from bus.messages import SupervisorState as S
 from emulator.daq import dac_code
+from emulator.fault_schedule import PlantFaultSchedule
+from emulator.plant_faults import PlantFault, SensorStuck, SensorWireBreak
 from emulator.plc import PlcOutputs as StationOutputs
 from emulator.station import Station
-from supervisor.state_machine import Command, SupervisorOutputs
+from supervisor.interlocks import InterlockParams
+from supervisor.state_machine import (
+    Command,
+    SupervisorOutputs,
+    SupervisorParams,
+    SupervisorStateMachine,
+)
 from twinrig.station_link import StationLink
 
 pytestmark = pytest.mark.timeout(60)
@@ -144,7 +152,11 @@ def test_running_into_an_end_limit_faults_and_stops_the_axis() -> None:
         if out.state is S.RUNNING:  # an open-loop 7 V command, refreshed every scan
             station.write_dac(1, dac_code(7.0))
 
-    link = StationLink(st, before_run=drive_axis1_out)
+    # the stroke limit (5 mm before the stop) and the sync limit on the readings (the
+    # rods start 120 mm apart) off: the end-limit switch is the last line
+    params = SupervisorParams(interlocks=InterlockParams(stroke_limit_m=0.25,
+                                                         sync_error_limit_m=1.0))
+    link = StationLink(st, SupervisorStateMachine(params), before_run=drive_axis1_out)
     to_running(link)
     out = link.run_until(lambda o: o.state is not S.RUNNING, 2.0)
     assert out.state is S.FAULT and out.tripped == ("LIMIT_MAX_AX1",)
@@ -154,3 +166,102 @@ def test_running_into_an_end_limit_faults_and_stops_the_axis() -> None:
     assert abs(st.truth(1).vel_m_s) < 1e-3 and not st.amps[0].enabled
     out = link.scan([Command.reset()])  # still on the switch, but resettable
     assert out.state is S.OFF
+
+
+def test_the_stroke_limit_stops_a_runaway_rod_before_the_end_switch() -> None:
+    st = Station(pressurised=False, start_pos_m=(0.17, 0.05))
+
+    def drive_axis1_out(station: Station, out: SupervisorOutputs) -> None:
+        if out.state is S.RUNNING:
+            station.write_dac(1, dac_code(7.0))
+
+    # the sync limit on the readings off: the rods start 120 mm apart
+    params = SupervisorParams(interlocks=InterlockParams(sync_error_limit_m=1.0))
+    link = StationLink(st, SupervisorStateMachine(params), before_run=drive_axis1_out)
+    to_running(link)
+    out = link.run_until(lambda o: o.state is not S.RUNNING, 2.0)
+    # a healthy, fast-moving rod is not taken for a faulty sensor
+    assert out.state is S.FAULT and out.tripped == ("STROKE_AX1",)
+    t_fault = out.t_s
+    link.run_until(lambda o: o.t_s - t_fault > 0.2, 1.0)
+    assert st.truth(1).pos_m < 0.2 - st.params.plc.limit_margin_m  # never reached the switch
+    assert not st.read_inputs().limit_max_1
+
+
+def _pi_loop(faults: list[PlantFault], t_fault: float,  # type: ignore[no-untyped-def]
+             params: SupervisorParams | None = None):
+    """Both axes on a PI position loop (what the controller does) on the measured
+    positions, the setpoint ramping up from mid-stroke; plant faults from t_fault
+    after the start of the run."""
+    from emulator.daq import position_from_counts
+
+    st = Station(pressurised=False, start_pos_m=(0.08, 0.08))
+    schedule = PlantFaultSchedule(faults)
+    integral = {1: 0.0, 2: 0.0}
+    t0: list[float] = []
+
+    def control(station: Station, out: SupervisorOutputs) -> None:
+        if out.state is not S.RUNNING:
+            return
+        if not t0:
+            t0.append(station.t_s)
+        t_run = station.t_s - t0[0]
+        schedule.apply(station, t_run - t_fault + faults[0].start_s)
+        r = 0.08 + 0.04 * t_run
+        for a in (1, 2):
+            e = r - position_from_counts(station.read_adc(a).pos_counts)
+            integral[a] += e * SCAN_S
+            v = max(-10.0, min(10.0, 400.0 * e + 4000.0 * integral[a]))
+            station.write_dac(a, dac_code(v))
+
+    link = StationLink(st, SupervisorStateMachine(params or SupervisorParams()),
+                       before_run=control)
+    to_running(link)
+    return st, link
+
+
+@pytest.mark.parametrize("sync_limit_m", [0.010, 1.0])
+def test_a_stuck_sensor_faults_the_rig_before_its_rod_reaches_the_stop(
+        sync_limit_m: float) -> None:
+    """The loop drives the stuck axis at full command; the controller cannot tell.
+    Here axis 1 keeps following the setpoint, so the readings part and SYNC_POSITION
+    may trip first; with a synchronising controller pulling axis 1 towards the stuck
+    reading (limit off here) the supervisor still sees a reading that does not move
+    under a large command."""
+    params = SupervisorParams(interlocks=InterlockParams(sync_error_limit_m=sync_limit_m))
+    st, link = _pi_loop([SensorStuck(axis=2, start_s=1.0)], t_fault=0.5, params=params)
+    out = link.run_until(lambda o: o.state is not S.RUNNING, 3.0)
+    expected = {"SENSOR_AX2", "SYNC_POSITION"} if sync_limit_m < 0.1 else {"SENSOR_AX2"}
+    assert out.state is S.FAULT and len(out.tripped) == 1 and out.tripped[0] in expected
+    at_trip = st.truth(2).pos_m
+    t_fault = out.t_s
+    link.run_until(lambda o: o.t_s - t_fault > 0.3, 1.0)
+    assert st.truth(2).pos_m < 0.195 and at_trip < 0.195
+    assert abs(st.truth(2).vel_m_s) < 1e-3  # valves centred, pumps off
+
+
+@pytest.mark.parametrize("reads_m", [0.0, 0.2])
+def test_a_broken_sensor_wire_faults_the_rig_in_one_scan(reads_m: float) -> None:
+    _, link = _pi_loop([SensorWireBreak(axis=1, start_s=1.0, reads_m=reads_m)], t_fault=0.3)
+    out = link.run_until(lambda o: o.state is not S.RUNNING, 2.0)
+    assert out.state is S.FAULT and "SENSOR_AX1" in out.tripped
+    assert link.watch[1].jumps == 1 and link.watch[2].jumps == 0
+
+
+def test_the_sync_limit_on_the_supervisors_own_readings() -> None:
+    """One rod driven away, no controller reporting a sync error: SYNC_POSITION trips
+    when the readings are 10 mm apart."""
+    st = Station(pressurised=False, start_pos_m=(0.1, 0.1))
+
+    def drive_axis1_out(station: Station, out: SupervisorOutputs) -> None:
+        if out.state is S.RUNNING:
+            station.write_dac(1, dac_code(6.0))
+
+    link = StationLink(st, before_run=drive_axis1_out)
+    to_running(link)
+    out = link.run_until(lambda o: o.state is not S.RUNNING, 2.0)
+    assert out.state is S.FAULT and out.tripped == ("SYNC_POSITION",)
+    y1, y2 = link.inputs.position_m
+    assert y1 is not None and y2 is not None
+    # within one scan of the rod's travel past 10 mm (at most ~0.1 m/s x 10 ms)
+    assert 0.010 < y1 - y2 < 0.010 + 0.0015

@@ -63,7 +63,7 @@ def _node(frames: list[can.Message]) -> BusSupervisor:
 def _state(node: BusSupervisor) -> tuple[object, ...]:
     hb = tuple(s.t_s for s in node._hb.values())
     return (node.di, node._axis[1], node._axis[2], node.sync_error_m, node.controller_state,
-            node.controller_fault_code, node._fault_in_scan, hb)
+            node.controller_fault_code, node._fault_in_scan, hb, node.position_m)
 
 
 @settings(max_examples=300, deadline=None)
@@ -78,7 +78,7 @@ def test_drain_latches_what_handling_every_frame_does(items) -> None:
     drained.drain()
     assert _state(drained) == _state(every)
     # every frame is counted once, and only the ones read are decoded
-    ignored = sum(isinstance(r, (DacCommand, Tick)) for r, _ in items)
+    ignored = sum(isinstance(r, Tick) for r, _ in items)
     assert drained.ignored == ignored
     assert drained.frames_in + drained.rejected + drained.superseded + drained.ignored \
         == len(frames)

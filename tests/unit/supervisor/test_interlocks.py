@@ -48,6 +48,13 @@ CAUSES: list[tuple[str, S, dict[str, object]]] = [
     ("SYNC_ERROR", S.RUNNING, {"sync_error_m": 0.0101}),
     ("SYNC_ERROR", S.READY, {"sync_error_m": -0.0101}),
     ("SYNC_ERROR", S.RUNNING, {"sync_error_m": math.nan}),
+    # the supervisor's own readings, whatever the controller reports
+    ("SYNC_POSITION", S.RUNNING, {"position_m": (0.1, 0.0899), "sync_error_m": 0.0}),
+    ("SYNC_POSITION", S.READY, {"position_m": (0.05, 0.0601)}),
+    ("STROKE_AX1", S.RUNNING, {"position_m": (0.1951, 0.19)}),
+    ("STROKE_AX2", S.READY, {"position_m": (0.19, 0.1951)}),
+    ("SENSOR_AX1", S.RUNNING, {"sensor_finding": ("jump", None)}),
+    ("SENSOR_AX2", S.RUNNING, {"sensor_finding": (None, "frozen")}),
 ]
 
 
@@ -99,6 +106,10 @@ NOT_ARMED = [
     ("LIMIT_MIN_AX1", S.READY, {"di": replace(DI_ENABLED, limit_min_ax1=True)}),
     ("SYNC_ERROR", S.PRESSURISED, {"sync_error_m": 0.05}),
     ("SYNC_ERROR", S.RUNNING, {"sync_error_m": None}),
+    ("SYNC_POSITION", S.RUNNING, {"position_m": (0.1, None)}),
+    ("SYNC_POSITION", S.PRESSURISED, {"position_m": (0.1, 0.0)}),
+    ("STROKE_AX1", S.PRESSURISED, {"position_m": (0.199, 0.199)}),
+    ("SENSOR_AX2", S.PRESSURISED, {"sensor_finding": (None, "frozen")}),
 ]
 
 

@@ -1,0 +1,109 @@
+"""Plausibility of a position sensor, judged by the supervisor from its own readings.
+
+The controller cannot tell a stuck or broken position sensor from a rod at
+rest: its loop acts on the reading, and a stuck reading makes it drive the
+rod away at full command. The supervisor sees the same ADC frames and the
+controller's valve commands (DAC_CMD_AXn) and checks what no healthy axis
+does:
+
+* ``jump``: the reading moved faster than the rod can,
+  |dy| > max_speed_m_s dt + jump_margin_m between two readings dt apart
+  (a broken wire reads 0 V = 0 mm or full scale at once; a loose connector
+  spikes).
+* ``frozen``: the valve has been commanded beyond ``frozen_command_v`` (well
+  past any valve's dead-zone, here 2.4-3.9 V) for at least ``frozen_s`` and
+  the readings of the last ``frozen_s`` lie within ``frozen_band_m``: a healthy axis
+  would have moved several millimetres (at 5 V the rods run 38-68 mm/s, so
+  4-7 mm in 0.1 s; ``frozen_band_m`` is 0.4 mm).
+  A rod held by an end stop does not move either; reaching a stop under a
+  large command is a fault of its own.
+
+A finding stays present for ``hold_s`` after it was made, so that a
+supervisor scan (every 10 ms) sees it; the interlock that reads it latches
+the alarm. Pure: the caller passes the times.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+#: One count of the 12-bit position ADC over the 200 mm stroke.
+COUNT_M = 0.2 / 4095
+
+
+@dataclass(frozen=True)
+class PlausibilityParams:
+    max_speed_m_s: float = 0.3  # twice the fastest rod: 10 V gives ~0.15 m/s (Table 1)
+    jump_margin_m: float = 4 * COUNT_M  # ADC noise and a sample's timing jitter
+    frozen_command_v: float = 5.0
+    frozen_s: float = 0.1
+    frozen_band_m: float = 8 * COUNT_M  # ADC noise spreads a still reading over ~3 counts
+    hold_s: float = 0.5
+    sample_s: float = 0.005  # the ADC's sample period (SAMPLE_CNT counts these)
+
+    def __post_init__(self) -> None:
+        for name in ("max_speed_m_s", "jump_margin_m", "frozen_command_v", "frozen_s",
+                     "frozen_band_m", "hold_s", "sample_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
+                raise ValueError(f"PlausibilityParams.{name} must be a finite number > 0, "
+                                 f"got {v!r}")
+
+
+class SensorWatch:
+    """One axis: feed it each new reading and each valve command; ask ``finding``."""
+
+    def __init__(self, params: PlausibilityParams | None = None) -> None:
+        self.params = params or PlausibilityParams()
+        self._last: tuple[float, float] | None = None  # (t, y) of the last reading
+        self._high_since: float | None = None  # command beyond frozen_command_v since
+        self._recent: deque[tuple[float, float]] = deque()  # readings of the last frozen_s
+        self._found: tuple[str, float] | None = None  # (what, when)
+        self.jumps = 0
+        self.freezes = 0
+
+    def reading(self, t_s: float, pos_m: float, dt_s: float | None = None) -> None:
+        """A new reading at ``t_s``; ``dt_s``: the time since the previous reading
+        by the sensor's own clock (e.g. its sample counter), else ``t_s`` differences."""
+        p = self.params
+        if not math.isfinite(pos_m):
+            self._flag("jump", t_s)
+            return
+        if self._last is not None:
+            t0, y0 = self._last
+            dt = max(0.0, t_s - t0) if dt_s is None else dt_s
+            if abs(pos_m - y0) > p.max_speed_m_s * dt + p.jump_margin_m:
+                self._flag("jump", t_s)
+                self.jumps += 1
+        self._last = (t_s, pos_m)
+        if self._high_since is None:
+            return
+        recent = self._recent
+        recent.append((t_s, pos_m))
+        while recent and recent[0][0] < t_s - p.frozen_s - 1e-9:
+            recent.popleft()
+        if t_s - self._high_since >= p.frozen_s - 1e-9:
+            ys = [y for _, y in recent]
+            if max(ys) - min(ys) <= p.frozen_band_m:
+                if self._found is None or self._found[0] != "frozen":
+                    self.freezes += 1
+                self._flag("frozen", t_s)
+
+    def command(self, t_s: float, volts: float) -> None:
+        if abs(volts) >= self.params.frozen_command_v:
+            if self._high_since is None:
+                self._high_since = t_s
+                self._recent.clear()
+        else:
+            self._high_since = None
+
+    def finding(self, t_s: float) -> str | None:
+        """"jump" or "frozen" if found within the last ``hold_s``, else None."""
+        if self._found is None or t_s - self._found[1] > self.params.hold_s:
+            return None
+        return self._found[0]
+
+    def _flag(self, what: str, t_s: float) -> None:
+        self._found = (what, t_s)
