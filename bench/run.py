@@ -391,6 +391,23 @@ def _preemption() -> str:
     return "none reported"
 
 
+def bench_fault_matrix() -> dict[str, Any]:
+    """Every shipped fault scenario and every mutant (`twinrig faults --matrix
+    --mutants`, realtime ones included): how many pass, how many mutants are caught."""
+    out = Path("bench/results/faults")
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-m", "twinrig.cli", "faults", "--matrix",
+                           "--mutants", "--out", str(out)], capture_output=True, text=True,
+                          check=False)
+    wall = time.perf_counter() - t0
+    m = json.loads((out / "matrix.json").read_text())
+    weak = [s["scenario"] for s in m["scenarios"] if s["mutant_verdict"] not in ("-", "caught")]
+    return {"scenarios": m["total"], "passed": m["passed"], "invalid": m["invalid"],
+            "mutants_run": m["mutants_run"], "mutants_caught": m["mutants_caught"],
+            "mutants_not_caught": ", ".join(weak) or "none", "exit_code": proc.returncode,
+            "wall_s": wall, "matrix": str(out / "matrix.md")}
+
+
 BENCHES: dict[str, Callable[[], dict[str, Any]]] = {
     "platform": bench_platform,
     "bus": bench_bus,
@@ -399,6 +416,7 @@ BENCHES: dict[str, Callable[[], dict[str, Any]]] = {
     "physics": bench_physics,
     "controller": bench_controller,
     "paper_suite": bench_paper_suite,
+    "fault_matrix": bench_fault_matrix,
 }
 
 

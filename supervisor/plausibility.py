@@ -12,11 +12,14 @@ does:
   spikes).
 * ``frozen``: the valve has been commanded beyond ``frozen_command_v`` (well
   past any valve's dead-zone, here 2.4-3.9 V) for at least ``frozen_s`` and
-  the readings of the last ``frozen_s`` lie within ``frozen_band_m``: a healthy axis
+  the readings of the last ``frozen_s`` lie within ``frozen_band_m``, both
+  counted in the sensor's own time (its sample counter: a DAQ that stalls
+  sends no new samples, and its plant time stands still too): a healthy axis
   would have moved several millimetres (at 5 V the rods run 38-68 mm/s, so
   4-7 mm in 0.1 s; ``frozen_band_m`` is 0.4 mm).
   A rod held by an end stop does not move either; reaching a stop under a
-  large command is a fault of its own.
+  large command is a fault of its own. Only fresh commands count: when they
+  stop (the controller died) the amplifiers centre the valves.
 
 A finding stays present for ``hold_s`` after it was made, so that a
 supervisor scan (every 10 ms) sees it; the interlock that reads it latches
@@ -41,11 +44,14 @@ class PlausibilityParams:
     frozen_s: float = 0.1
     frozen_band_m: float = 8 * COUNT_M  # ADC noise spreads a still reading over ~3 counts
     hold_s: float = 0.5
-    sample_s: float = 0.005  # the ADC's sample period (SAMPLE_CNT counts these)
+    sample_s: float = 0.001  # the DAQ scans at 1 kHz; SAMPLE_CNT counts its scans
+    #: A command older than this is no command: the controller stopped sending (it
+    #: died or was stopped), the amplifiers' watchdog centred the valves (15 ms).
+    command_fresh_s: float = 0.03
 
     def __post_init__(self) -> None:
         for name in ("max_speed_m_s", "jump_margin_m", "frozen_command_v", "frozen_s",
-                     "frozen_band_m", "hold_s", "sample_s"):
+                     "frozen_band_m", "hold_s", "sample_s", "command_fresh_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
                 raise ValueError(f"PlausibilityParams.{name} must be a finite number > 0, "
@@ -58,8 +64,14 @@ class SensorWatch:
     def __init__(self, params: PlausibilityParams | None = None) -> None:
         self.params = params or PlausibilityParams()
         self._last: tuple[float, float] | None = None  # (t, y) of the last reading
-        self._high_since: float | None = None  # command beyond frozen_command_v since
-        self._recent: deque[tuple[float, float]] = deque()  # readings of the last frozen_s
+        #: The sensor's own clock: the sum of the readings' dt (sample counter), so a
+        #: stalled DAQ (no new samples, plant time standing) never looks frozen.
+        self._sensor_t = 0.0
+        self._high_since: float | None = None  # sensor time the command went high
+        self._recent: deque[tuple[float, float]] = deque()  # (sensor t, y) of the window
+        self._cmd_t_s = -math.inf  # when the last command came (the caller's clock)
+        self._cmd_v = 0.0
+        self.detail = ""  # what the last finding saw, for the log
         self._found: tuple[str, float] | None = None  # (what, when)
         self.jumps = 0
         self.freezes = 0
@@ -74,27 +86,40 @@ class SensorWatch:
         if self._last is not None:
             t0, y0 = self._last
             dt = max(0.0, t_s - t0) if dt_s is None else dt_s
+            self._sensor_t += dt
             if abs(pos_m - y0) > p.max_speed_m_s * dt + p.jump_margin_m:
                 self._flag("jump", t_s)
                 self.jumps += 1
+                self.detail = (f"jump {1e3 * y0:.2f} -> {1e3 * pos_m:.2f} mm in "
+                               f"{1e3 * dt:.1f} ms")
         self._last = (t_s, pos_m)
+        if self._high_since is not None and t_s - self._cmd_t_s > p.command_fresh_s:
+            self._high_since = None  # no command lately: the valves are centred
         if self._high_since is None:
             return
+        now = self._sensor_t
         recent = self._recent
-        recent.append((t_s, pos_m))
-        while recent and recent[0][0] < t_s - p.frozen_s - 1e-9:
+        recent.append((now, pos_m))
+        while recent and recent[0][0] < now - p.frozen_s - 1e-9:
             recent.popleft()
-        if t_s - self._high_since >= p.frozen_s - 1e-9:
+        if now - self._high_since >= p.frozen_s - 1e-9:
             ys = [y for _, y in recent]
             if max(ys) - min(ys) <= p.frozen_band_m:
                 if self._found is None or self._found[0] != "frozen":
                     self.freezes += 1
+                    self.detail = (f"frozen at {1e3 * pos_m:.2f} mm for "
+                                   f"{1e3 * (now - recent[0][0]):.0f} ms of samples under a "
+                                   f"command of {self._cmd_v:+.2f} V (beyond "
+                                   f"{p.frozen_command_v:g} V for "
+                                   f"{1e3 * (now - self._high_since):.0f} ms)")
                 self._flag("frozen", t_s)
 
     def command(self, t_s: float, volts: float) -> None:
+        self._cmd_t_s = t_s
+        self._cmd_v = volts
         if abs(volts) >= self.params.frozen_command_v:
             if self._high_since is None:
-                self._high_since = t_s
+                self._high_since = self._sensor_t
                 self._recent.clear()
         else:
             self._high_since = None

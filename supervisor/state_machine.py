@@ -64,6 +64,7 @@ from bus.messages import PlcOutputs
 from bus.messages import SupervisorState as S
 from supervisor.inputs import SupervisorInputs, amps_enabled, pressures_ok, pumps_running
 from supervisor.interlocks import (
+    BY_NAME,
     Alarm,
     AlarmLatch,
     InterlockParams,
@@ -106,8 +107,15 @@ class SupervisorParams:
     interlocks: InterlockParams = field(default_factory=InterlockParams)
     plausibility: PlausibilityParams = field(default_factory=PlausibilityParams)
     profiles: tuple[Profile, ...] = DEFAULT_PROFILES
+    #: Interlocks switched off (never on a rig with people near it): for the fault
+    #: matrix's mutants, which show that a scenario fails without its protection.
+    bypass: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
+        unknown = [n for n in self.bypass if n not in BY_NAME]
+        if unknown:
+            raise ValueError(f"bypass: unknown interlocks {unknown} (valid: "
+                             f"{', '.join(BY_NAME)})")
         for name in ("scan_s", "pump_start_timeout_s", "pressurise_timeout_s",
                      "amp_enable_timeout_s", "stop_timeout_s"):
             v = getattr(self, name)
@@ -228,7 +236,8 @@ class SupervisorStateMachine:
         return self.last
 
     def _check(self, t_s: float, inputs: SupervisorInputs, tripped: list[str]) -> None:
-        hits = trips(self.state, inputs, self._prev, self.params.interlocks)
+        hits = tuple(il for il in trips(self.state, inputs, self._prev, self.params.interlocks)
+                     if il.name not in self.params.bypass)
         for il in hits:
             if il.name not in self.alarms:
                 tripped.append(il.name)
@@ -291,7 +300,8 @@ class SupervisorStateMachine:
             return True, f"profile {cmd.profile}"
         # START: the next stage of the sequence
         if st is S.OFF:
-            blocking = start_blockers(self._inputs, self.params.interlocks)
+            blocking = tuple(n for n in start_blockers(self._inputs, self.params.interlocks)
+                             if n not in self.params.bypass)
             if blocking:
                 return False, "start blocked: " + ", ".join(blocking)
             self._enter(S.PUMP_STARTING, t_s)

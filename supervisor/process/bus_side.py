@@ -80,6 +80,7 @@ class BusSupervisor:
         # the supervisor's own reading of the positions, and their plausibility
         self.position_m: dict[int, float | None] = {1: None, 2: None}
         self._sample_cnt: dict[int, int | None] = {1: None, 2: None}
+        self._reading_t = {1: -math.inf, 2: -math.inf}
         self.watch = {a: SensorWatch(cfg.sequence.plausibility) for a in (1, 2)}
         self._axis = {1: AxisTelemetry(), 2: AxisTelemetry()}
         self.frames_in = 0
@@ -181,7 +182,16 @@ class BusSupervisor:
         self._sample_cnt[axis] = sample_cnt
         steps = None if last is None else (sample_cnt - last) % 256  # 0: the same sample
         period = self.cfg.sequence.plausibility.sample_s
-        self.watch[axis].reading(t_s, pos_m, None if steps is None else steps * period)
+        dt = None if steps is None else steps * period
+        t_last = self._reading_t[axis]
+        if dt is not None and t_s - t_last > 128 * period:  # the counter may have wrapped
+            dt = t_s - t_last
+        self._reading_t[axis] = t_s
+        watch = self.watch[axis]
+        before = (watch.jumps, watch.freezes)
+        watch.reading(t_s, pos_m, dt)
+        if (watch.jumps, watch.freezes) != before:
+            log.warning("supervisor: axis %d position reading implausible: %s", axis, watch.detail)
         self.position_m[axis] = pos_m
 
     def controller_done(self) -> bool:

@@ -87,8 +87,13 @@ def load_process_config(path: str | Path | None = None,
             raise ValueError(f"opcua_enabled must be true or false, got {opcua_enabled!r}")
         interlocks = InterlockParams(**table.get("interlocks", {}))
         plausibility = PlausibilityParams(**table.get("plausibility", {}))
-        seq = SupervisorParams(interlocks=interlocks, plausibility=plausibility,
-                               **{k: table[k] for k in _SEQ_KEYS if k in table})
+        seq_kw = {k: table[k] for k in _SEQ_KEYS if k in table}
+        if "bypass" in seq_kw:
+            bypass = seq_kw["bypass"]
+            if not (isinstance(bypass, list) and all(isinstance(n, str) for n in bypass)):
+                raise ValueError(f"bypass must be a list of interlock names, got {bypass!r}")
+            seq_kw["bypass"] = tuple(bypass)
+        seq = SupervisorParams(interlocks=interlocks, plausibility=plausibility, **seq_kw)
         auto = str(ov.get("auto", table.get("auto", "")))
         if auto:
             seq = _with_auto_profile(seq, auto)

@@ -237,6 +237,9 @@ def main(cfg: SupervisorProcessConfig, *,
             aloop.add_signal_handler(sig, stop.set)
 
         def ready(node: object, loop: ScanLoop, server: SupervisorOpcServer | None) -> None:
+            if cfg.sequence.bypass:
+                log.warning("supervisor: INTERLOCKS BYPASSED: %s (a test's mutant: never on a "
+                            "rig with people near it)", ", ".join(cfg.sequence.bypass))
             where = f"OPC UA on {server.endpoint}" if server is not None else "no OPC UA"
             on = "an in-process station" if bus is None else cfg.transport
             print(f"READY supervisor scan={cfg.sequence.scan_s * 1e3:.0f}ms on={on} {where}",

@@ -37,3 +37,29 @@ def test_scenario_meets_its_expectations(name: str, tmp_path: Path) -> None:
     report = json.loads((tmp_path / name / "fault_report.json").read_text())
     assert report["passed"] is True
     assert len(report["expectations"]) == len(sc.expect)
+
+
+LOCKSTEP_MUTANTS = [n for n in SHIPPED.names()
+                    if (s := load_scenario(SHIPPED.find(n))).mutant is not None
+                    and s.run.clock == "lockstep"]
+
+
+def test_most_scenarios_declare_a_mutant() -> None:
+    scenarios = [load_scenario(p) for p in SHIPPED.paths()]
+    assert sum(s.mutant is not None for s in scenarios) >= 20
+    assert len(LOCKSTEP_MUTANTS) >= 6
+
+
+@pytest.mark.timeout(180)
+@pytest.mark.parametrize("name", LOCKSTEP_MUTANTS)
+def test_the_lockstep_mutant_fails(name: str, tmp_path: Path) -> None:
+    """The scenario with its protecting link off must fail its expectations (the
+    realtime mutants: `twinrig faults --matrix --mutants`, in `make bench`)."""
+    from twinrig.faults.runner import ScenarioResult, run_mutant
+
+    sc = load_scenario(SHIPPED.find(name))
+    with (tmp_path / "faults.log").open("w") as log:
+        res = run_mutant(ScenarioResult(sc, tmp_path / name), log=log)
+    assert res.mutant is not None
+    table = "\n".join("  ".join(r) for r in rows(res.mutant))
+    assert res.mutant_verdict == "caught", f"{name}: the mutant passes:\n{table}"

@@ -1320,7 +1320,11 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
                 assert await op.call("Stop") == "stopping"
                 result["off"] = await op.wait("OFF", 10)
 
-        asyncio.run(operate())
+        try:
+            asyncio.run(operate())
+        except TimeoutError as exc:  # say what the supervisor saw
+            said = [ln for ln in sup.err.read_text().splitlines() if "supervisor:" in ln]
+            raise TimeoutError(f"{exc}; supervisor's log: {said[-6:]}") from None
         ctl2 = children[-1]
         assert ctl2.proc.wait(timeout=30) == 0, ctl2.err.read_text()[-3000:]
         for child in (sup, emu):

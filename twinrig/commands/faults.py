@@ -28,13 +28,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ident", default=None,
                    help="identified models JSON (default: the paper's Table 1 models)")
     p.add_argument("--out", default="out/faults", help="output folder (one per scenario)")
+    p.add_argument("--mutants", action="store_true",
+                   help="also run each scenario's [mutant] (its protecting link off): it must "
+                        "fail; one that passes marks the scenario weak (exit 1)")
 
 
 def run(args: argparse.Namespace) -> int:
     # imported here: the runner loads the experiments (numba, matplotlib; start-up cost)
     from controller.process.driver import load_thetas
-    from twinrig.faults.matrix import print_row, print_summary, table_header, write_matrix
-    from twinrig.faults.runner import run_scenario
+    from twinrig.faults.matrix import (
+        mutant_row,
+        mutants_ok,
+        print_row,
+        print_summary,
+        table_header,
+        write_matrix,
+    )
+    from twinrig.faults.runner import run_mutant, run_scenario
     from twinrig.faults.spec import ScenarioSet, load_scenario
 
     shipped = ScenarioSet()
@@ -75,9 +85,14 @@ def run(args: argparse.Namespace) -> int:
                                config=args.config, thetas=thetas, log=log)
         results.append(res)
         print_row(res)
+        if args.mutants and sc.mutant is not None:
+            with (out / sc.name / "mutant.log").open("w") as log:
+                run_mutant(res, transport=args.transport, config=args.config, thetas=thetas,
+                           log=log)
+            print(mutant_row(res), flush=True)
         if len(scenarios) > 1:
             write_matrix(out, results)  # after each: a cut-short matrix keeps what ran
     if len(scenarios) > 1 or args.matrix:
         write_matrix(out, results)
     print_summary(results, time.monotonic() - t0, out)
-    return 0 if all(r.passed for r in results) else 1
+    return 0 if all(r.passed for r in results) and mutants_ok(results) else 1

@@ -26,6 +26,9 @@ class Expectation:
     window_s: tuple[float, float] | None = None
     alarm: str | None = None
     axis: int | None = None
+    #: the scenario ran as intended (the fault was applied), not a pass criterion: unmet,
+    #: the scenario is INVALID rather than failed
+    precondition: bool = False
 
     def text(self) -> str:
         """What is expected, for the matrix (e.g. ``alarm_ms(HEARTBEAT_CONTROLLER) <= 500``)."""

@@ -8,7 +8,24 @@ runner's own actions (kills, restarts) with their wall-clock times.
 
 Times: ``t_run`` is run time (0 = the controller's period 0); ``*_ms``
 measures count from the first fault event of the scenario (its ``start_s`` or
-``at_s``) on the wall clock, which all processes on this machine share.
+``at_s``) on the wall clock, which all processes on this machine share. What
+happened before the fault is measured as it was (a negative time), and every
+``*_ms`` measure below ``-EARLY_SLACK_MS`` (5 ms: the slack of the wall-clock
+estimate of a bus or plant fault's time) fails, whatever ``min`` says.
+
+Missing data is missing (None: the expectation fails), not "nothing
+happened": a measure whose source was not read (a process's event log that is
+absent, no ``metrics.json`` and no emulator counters, a counter the emulator
+did not report) is None; a log that is there but holds no such event is 0 or
+false. A measure over a window of samples (``sync_error_*``,
+``measured_sync_error_max_mm``) is None when more than ``NAN_LIMIT`` (1 %) of
+the window's samples are NaN (a truth row without a position; a period the
+controller held at 0 V, stale, and so did not measure), else it is taken over
+the finite ones.
+
+Preconditions (``precondition = true``: the fault was applied, the run was
+cut short) say whether the scenario ran as intended; a scenario with an unmet
+one is INVALID (:mod:`twinrig.faults.matrix`), neither a pass nor a fail.
 
 ``MEASURES`` (name: what, unit):
 """
@@ -52,6 +69,24 @@ class RunRecord:
 
 Measure = Callable[[RunRecord, Expectation], Any]
 
+EARLY_SLACK_MS = 5.0  # a *_ms measure below -this: before the fault, fails
+NAN_LIMIT = 0.01  # more than this share of a window's samples NaN: the measure is missing
+
+
+def _log(r: RunRecord, process: str) -> list[dict[str, Any]] | None:
+    """``process``'s event log; None when it was not read (no file)."""
+    return r.events.get(process)
+
+
+def _finite(values: np.ndarray) -> np.ndarray | None:
+    """The finite samples of a window; None when it is empty or more than
+    ``NAN_LIMIT`` of it is NaN."""
+    ok = np.isfinite(values)
+    if not len(values) or (~ok).sum() > NAN_LIMIT * len(values):
+        return None
+    finite: np.ndarray = values[ok]
+    return finite
+
 
 def _window(t: np.ndarray, e: Expectation) -> np.ndarray:
     if e.window_s is None:
@@ -69,12 +104,11 @@ def _truth_rows(r: RunRecord) -> tuple[np.ndarray, np.ndarray, np.ndarray] | Non
 
 def sync_error(stat: str) -> Measure:
     def measure(r: RunRecord, e: Expectation) -> float | None:
-        rows = _truth_rows(r)
-        if rows is None:
+        if r.truth is None or not len(r.truth.get("tick", ())):
             return None
-        t, y1, y2 = rows
-        err = np.abs(y1 - y2)[_window(t, e)]
-        if not len(err):
+        t = r.truth["tick"] * r.period_s
+        err = _finite(np.abs(r.truth["y1_true_m"] - r.truth["y2_true_m"])[_window(t, e)])
+        if err is None:
             return None
         return float(1e3 * (err.max() if stat == "max" else err.mean()))
     return measure
@@ -95,9 +129,8 @@ def tracking_error_max_mm(r: RunRecord, e: Expectation) -> float | None:
 def measured_sync_error_max_mm(r: RunRecord, e: Expectation) -> float | None:
     if r.trace is None or not len(r.trace.get("t_s", ())):
         return None
-    err = np.abs(r.trace["sync_error_m"][_window(r.trace["t_s"], e)])
-    err = err[~np.isnan(err)]
-    return float(1e3 * err.max()) if len(err) else None
+    err = _finite(np.abs(r.trace["sync_error_m"][_window(r.trace["t_s"], e)]))
+    return None if err is None else float(1e3 * err.max())
 
 
 def _metric(*path: str) -> Measure:
@@ -112,33 +145,43 @@ def _metric(*path: str) -> Measure:
 
 
 def _emulator(key: str) -> Measure:
-    return lambda r, e: int(r.emulator.get(key, 0)) if r.emulator else None
+    return lambda r, e: int(r.emulator[key]) if key in r.emulator else None
 
 
 def _events(r: RunRecord, process: str, name: str) -> list[dict[str, Any]]:
     return [ev for ev in r.events.get(process, []) if ev.get("event") == name]
 
 
+def _count(process: str, name: str) -> Measure:
+    """How many ``name`` events ``process`` logged (None: its log was not read)."""
+    def measure(r: RunRecord, e: Expectation) -> int | None:
+        return None if _log(r, process) is None else len(_events(r, process, name))
+    return measure
+
+
+def _since_fault_ms(walls: list[float], t0: float) -> float:
+    """The latest of ``walls`` after ``t0``, ms; the earliest when it is before the fault."""
+    ms = [1e3 * (w - t0) for w in walls]
+    return min(ms) if min(ms) < -EARLY_SLACK_MS else max(ms)
+
+
 def valves_centred_ms(r: RunRecord, e: Expectation) -> float | None:
-    """First fault -> both axes' amplifier watchdog centred the spool (0 V)."""
+    """First fault -> both axes' amplifier watchdog centred the spool (0 V); an axis
+    centred before the fault (beyond the slack of its time): that, negative."""
     t0 = r.fault_wall_s
     if t0 is None:
         return None
-    trips: dict[int, float] = {}
-    # a runner's action (kill) has an exact time; a bus or plant fault's wall time is
-    # period 0 + start_s as the controller saw it: a few ms of slack for that estimate
-    slack = 0.0 if r.actions else 0.005
+    trips: dict[int, float] = {}  # each axis's first trip, before the fault too
     for ev in _events(r, "emulator", "command_timeout"):
-        if ev["wall_s"] >= t0 - slack and int(ev["axis"]) not in trips:
-            trips[int(ev["axis"])] = ev["wall_s"]
+        trips.setdefault(int(ev["axis"]), float(ev["wall_s"]))
     axes = (e.axis,) if e.axis else (1, 2)
     if any(a not in trips for a in axes):
         return None
-    return 1e3 * (max(trips[a] for a in axes) - t0)
+    return _since_fault_ms([trips[a] for a in axes], t0)
 
 
 def alarm_ms(r: RunRecord, e: Expectation) -> float | None:
-    """First fault -> the supervisor latched alarm ``alarm``."""
+    """First fault -> the supervisor first latched alarm ``alarm`` (negative: before it)."""
     t0 = r.fault_wall_s
     for ev in r.events.get("supervisor", []):
         if e.alarm in ev.get("tripped", ()):
@@ -151,16 +194,19 @@ def supervisor_state(r: RunRecord, e: Expectation) -> str | None:
     return states[-1] if states else None
 
 
-def supervisor_alarms(r: RunRecord, e: Expectation) -> int:
-    return sum(len(ev.get("tripped", ())) for ev in r.events.get("supervisor", []))
+def supervisor_alarms(r: RunRecord, e: Expectation) -> int | None:
+    log = _log(r, "supervisor")
+    return None if log is None else sum(len(ev.get("tripped", ())) for ev in log)
 
 
-def controller_fault(r: RunRecord, e: Expectation) -> bool:
-    return bool(_events(r, "controller", "fault"))
+def controller_fault(r: RunRecord, e: Expectation) -> bool | None:
+    return None if _log(r, "controller") is None else bool(_events(r, "controller", "fault"))
 
 
-def controller_fault_bits(r: RunRecord, e: Expectation) -> int:
+def controller_fault_bits(r: RunRecord, e: Expectation) -> int | None:
     """All fault bits the controller reported (1 stale, 2 decode errors, 4 position)."""
+    if _log(r, "controller") is None:
+        return None
     bits = 0
     for ev in _events(r, "controller", "fault"):
         bits |= int(ev.get("bits", 0))
@@ -168,6 +214,7 @@ def controller_fault_bits(r: RunRecord, e: Expectation) -> int:
 
 
 def controller_fault_ms(r: RunRecord, e: Expectation) -> float | None:
+    """First fault -> the controller's first fault report (negative: before it)."""
     t0 = r.fault_wall_s
     faults = _events(r, "controller", "fault")
     if t0 is None or not faults:
@@ -202,8 +249,11 @@ def truth_kept_ms(r: RunRecord, e: Expectation) -> float | None:
     return max(0.0, 1e3 * (t_kill - (float(before.max()) + r.period_s)))
 
 
-def bus_faults(r: RunRecord, e: Expectation) -> int:
-    """Frames the bus injectors acted on, all processes."""
+def bus_faults(r: RunRecord, e: Expectation) -> int | None:
+    """Frames the bus injectors acted on, all processes (None: no metrics.json and no
+    emulator counters)."""
+    if r.metrics is None and r.restarted_metrics is None and not r.emulator:
+        return None
     n = 0
     for src in (r.metrics, r.restarted_metrics):
         if src:
@@ -212,20 +262,12 @@ def bus_faults(r: RunRecord, e: Expectation) -> int:
     return n
 
 
-def commands_resumed(r: RunRecord, e: Expectation) -> int:
-    return len(_events(r, "emulator", "commands_resumed"))
-
-
 def restarted_completed(r: RunRecord, e: Expectation) -> bool | None:
     return None if r.restarted_metrics is None else bool(r.restarted_metrics.get("completed"))
 
 
 def cut_short(r: RunRecord, e: Expectation) -> bool:
     return r.cut_short
-
-
-def plant_faults_applied(r: RunRecord, e: Expectation) -> int:
-    return len(_events(r, "emulator", "plant_fault_on"))
 
 
 MEASURES: Mapping[str, tuple[Measure, str]] = {
@@ -251,10 +293,12 @@ MEASURES: Mapping[str, tuple[Measure, str]] = {
     "trace_kept_ms": (trace_kept_ms, "run before a kill missing from trace.csv, ms"),
     "truth_kept_ms": (truth_kept_ms, "run before an emulator kill missing from its trace, ms"),
     "bus_faults": (bus_faults, "frames the bus injectors acted on"),
-    "commands_resumed": (commands_resumed, "emulator: valid commands again after a timeout"),
+    "commands_resumed": (_count("emulator", "commands_resumed"),
+                         "emulator: valid commands again after a timeout"),
     "restarted_completed": (restarted_completed, "the restarted controller ran its periods"),
     "cut_short": (cut_short, "the report says the run was cut short"),
-    "plant_faults_applied": (plant_faults_applied, "plant faults the emulator switched on"),
+    "plant_faults_applied": (_count("emulator", "plant_fault_on"),
+                             "plant faults the emulator switched on"),
 }
 
 __doc__ = (__doc__ or "") + "\n".join(f"- ``{k}``: {v[1]}" for k, v in MEASURES.items()) + "\n"
@@ -294,9 +338,12 @@ def evaluate(r: RunRecord, e: Expectation) -> Outcome:
     if ok and e.equals is not None:
         # True == 1 in Python: a count must not satisfy equals = true, nor a flag equals = 1
         ok = isinstance(value, bool) == isinstance(e.equals, bool) and value == e.equals
-    if ok and (e.min is not None or e.max is not None):
+    lo = e.min
+    if e.measure.endswith("_ms"):  # before the fault: never a pass
+        lo = -EARLY_SLACK_MS if lo is None else max(lo, -EARLY_SLACK_MS)
+    if ok and (lo is not None or e.max is not None):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
             ok = False
         else:
-            ok = (e.min is None or value >= e.min) and (e.max is None or value <= e.max)
+            ok = (lo is None or value >= lo) and (e.max is None or value <= e.max)
     return Outcome(e, value, ok)

@@ -12,7 +12,8 @@
    left; ``metrics.json`` completed by the orchestrator's ``collect`` or, when
    the controller was killed, written here from its trace as far as it got,
    with ``cut_short`` and the reason.
-4. Each expectation measured, ``fault_report.json`` written, a result returned.
+4. Each expectation measured, ``fault_report.json`` written, a result returned:
+   pass, FAIL, or INVALID when a precondition (the fault applied) is unmet.
 """
 
 from __future__ import annotations
@@ -52,19 +53,49 @@ class ScenarioResult:
     outcomes: list[Outcome] = field(default_factory=list)
     wall_s: float = 0.0
     error: str = ""
+    #: The mutant's result (``run_mutant``), if it ran.
+    mutant: ScenarioResult | None = None
+
+    @property
+    def mutant_verdict(self) -> str:
+        """``caught``: the mutant FAILS, as it must; ``WEAK``: it passes, so the
+        expectations do not depend on the link; ``INVALID``: it did not run as
+        intended; ``-``: no mutant ran."""
+        m = self.mutant
+        if m is None:
+            return "-"
+        if m.error or m.invalid:
+            return "INVALID"
+        return "WEAK" if m.passed else "caught"
 
     @property
     def passed(self) -> bool:
         return not self.error and all(o.passed for o in self.outcomes)
+
+    @property
+    def invalid(self) -> bool:
+        """A precondition unmet: the scenario did not run as intended (not a pass)."""
+        return not self.error and any(o.expectation.precondition and not o.passed
+                                      for o in self.outcomes)
+
+    @property
+    def verdict(self) -> str:
+        return "INVALID" if self.invalid else "pass" if self.passed else "FAIL"
 
     def as_json(self) -> dict[str, Any]:
         sc = self.scenario
         return {
             "scenario": sc.name, "description": sc.description, "category": sc.category,
             "source": sc.source, "faults": sc.fault_text(), "passed": self.passed,
+            "invalid": self.invalid, "verdict": self.verdict,
             "error": self.error, "wall_s": round(self.wall_s, 2),
             "expectations": [{"expected": o.expectation.text(), "measured": o.measured,
+                              "precondition": o.expectation.precondition,
                               "passed": o.passed} for o in self.outcomes],
+            "mutant_verdict": self.mutant_verdict,
+            **({"mutant": {**self.mutant.as_json(),
+                           "link": sc.mutant.link if sc.mutant else ""}}
+               if self.mutant is not None else {}),
         }
 
 
@@ -106,9 +137,11 @@ def run_scenario(sc: Scenario, out_dir: Path, *, transport: str = "zenoh",
     write_json(spec_path, sc.to_process_spec())
     ident_path = out_dir / "identify.json"
     write_json(ident_path, {"theta1": list(thetas[0]), "theta2": list(thetas[1])})
-    tables = {"faults": {"spec": str(spec_path.resolve()),
-                         "events_dir": str(out_dir.resolve())}}
+    tables: dict[str, dict[str, Any]] = {
+        "faults": {"spec": str(spec_path.resolve()), "events_dir": str(out_dir.resolve())}}
     if sc.run.supervisor:
+        if sc.bypass:  # a mutant: these interlocks off
+            tables["supervisor"] = {"bypass": list(sc.bypass)}
         cfg = supervised_config(cfg, out_dir, tables)
     else:
         cfg = write_run_config(cfg, out_dir / "run.toml", tables)
@@ -158,12 +191,18 @@ def run_scenario(sc: Scenario, out_dir: Path, *, transport: str = "zenoh",
         record.trace = read_csv(out_dir / "trace.csv")
     with contextlib.suppress(OSError, ValueError):
         record.truth = read_csv(out_dir / "emulator_trace.csv")
-    record.events = {p: read_events(out_dir / f"events_{p}.jsonl")
-                     for p in ("emulator", "controller", "supervisor")}
+    record.events = read_logs(out_dir)
     result.outcomes = [evaluate(record, e) for e in sc.expect]
     result.wall_s = time.monotonic() - t0
     write_json(out_dir / "fault_report.json", result.as_json())
     return result
+
+
+def read_logs(out_dir: Path) -> dict[str, list[dict[str, Any]]]:
+    """Each process's event log, by process; a log that is not there has no key (its
+    measures are missing), an empty one is an empty list (nothing happened)."""
+    return {p: read_events(path) for p in ("emulator", "controller", "supervisor")
+            if (path := out_dir / f"events_{p}.jsonl").exists()}
 
 
 def _reason(killed: list[dict[str, Any]]) -> str:
@@ -197,3 +236,15 @@ def cut_short_metrics(cfg: Config, out_dir: Path, emulator_stats: dict[str, int]
             m["sync_error"] = error_metrics(err)
     write_json(out_dir / "metrics.json", m)
     return m
+
+
+def run_mutant(res: ScenarioResult, *, transport: str = "zenoh", config: str | None = None,
+               thetas: tuple[tuple[float, ...], tuple[float, ...]] | None = None,
+               log: TextIO = sys.stderr) -> ScenarioResult:
+    """Run ``res``'s scenario once more with its protecting link off (its
+    ``[mutant]``) into ``<out>/mutant``; the mutant's result is ``res.mutant``."""
+    sc = res.scenario
+    res.mutant = run_scenario(sc.mutated(), res.out_dir / "mutant", transport=transport,
+                              config=config, thetas=thetas, log=log)
+    write_json(res.out_dir / "fault_report.json", res.as_json())
+    return res

@@ -44,6 +44,20 @@ commercial HIL tools::
     measure = "alarm_ms"
     alarm = "HEARTBEAT_CONTROLLER"
     max = 500.0
+    [[expect]]
+    measure = "plant_faults_applied"
+    equals = 1
+    precondition = true                      # the run as intended, not a pass criterion:
+                                             # unmet, the scenario is INVALID
+
+    [mutant]                                 # the same run with its protection off
+    link = "the amplifiers' watchdog"        # what is switched off (for the matrix)
+    command_timeout_s = 10.0                 # any [run] key: sync, command_timeout_s, ...
+    bypass = ["HEARTBEAT_CONTROLLER"]        # supervisor interlocks switched off
+
+A mutant shows that the expectations can fail: ``twinrig faults --mutants``
+runs it after the scenario, and it must FAIL (it is "caught"); a mutant that
+passes marks the scenario weak: its expectations do not depend on the link.
 
 Bus kinds and their keys (all with process, direction, ids, start_s, end_s):
 ``drop`` (p), ``burst`` (Gilbert-Elliott: p_good_to_bad, p_bad_to_good,
@@ -66,7 +80,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +88,7 @@ from bus.codec import Codec
 from emulator.plant_faults import PlantFaultError, parse_fault
 from paper.names import PLANTS
 from runtime.output import read_toml
+from supervisor.interlocks import BY_NAME
 from twinrig.faults.expectation import Expectation, ScenarioError
 from twinrig.faults.measure import check_expectation
 
@@ -93,6 +108,7 @@ PROCESS_KINDS: Mapping[str, tuple[str, ...]] = {
     "stall": ("at_s", "ms"),
     "restart": ("at_s", "down_s"),
 }
+INTERLOCK_NAMES = tuple(BY_NAME)
 BUS_COMMON = ("kind", "process", "direction", "ids", "start_s", "end_s")
 PROCESSES = ("controller", "emulator", "supervisor")
 DIRECTIONS = ("recv", "send", "both")
@@ -100,6 +116,8 @@ CATEGORIES = ("bus", "plant", "process")
 SCENARIOS = ("sine", "step", "slope")
 SYNCS = ("none", "pid", "ladrc")
 CLOCKS = ("lockstep", "realtime")
+#: Measures of the supervisor's event log (absent, so missing, without the supervisor).
+SUPERVISOR_MEASURES = ("alarm_ms", "supervisor_state", "supervisor_alarms")
 #: Kinds that only make sense on the wall clock.
 REALTIME_ONLY = ("delay", "kill", "stall", "restart")
 
@@ -138,6 +156,15 @@ class ProcessFault:
 
 
 @dataclass(frozen=True)
+class Mutant:
+    """The scenario's run with its protecting link switched off."""
+
+    link: str
+    run: RunSpec
+    bypass: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     description: str
@@ -148,6 +175,16 @@ class Scenario:
     plant: tuple[Mapping[str, Any], ...] = ()
     process: tuple[ProcessFault, ...] = ()
     expect: tuple[Expectation, ...] = ()
+    mutant: Mutant | None = None
+    #: Supervisor interlocks switched off in this run (a mutant's).
+    bypass: tuple[str, ...] = ()
+
+    def mutated(self) -> Scenario:
+        """This scenario as its mutant runs it (ValueError without a [mutant])."""
+        if self.mutant is None:
+            raise ValueError(f"{self.name} has no [mutant]")
+        return replace(self, name=f"{self.name} (mutant)", run=self.mutant.run,
+                       bypass=self.mutant.bypass, mutant=None)
 
     @property
     def first_fault_s(self) -> float:
@@ -194,8 +231,11 @@ def load_scenario(path: str | Path) -> Scenario:
 
 def parse_scenario(raw: Mapping[str, Any], src: str = "<scenario>",
                    default_name: str = "scenario") -> Scenario:
-    _keys(src, "the file", raw, ("name", "description", "category", "run", "fault", "expect"))
-    run = _run(src, _table(src, raw, "run"))
+    _keys(src, "the file", raw, ("name", "description", "category", "run", "fault", "expect",
+                                 "mutant"))
+    run_table = _table(src, raw, "run")
+    run = _run(src, run_table)
+    mutant = _mutant(src, raw["mutant"], run_table, run) if "mutant" in raw else None
     faults = raw.get("fault", [])
     if not isinstance(faults, list):
         raise ScenarioError(f"{src}: 'fault' must be an array of tables ([[fault]])")
@@ -239,6 +279,9 @@ def parse_scenario(raw: Mapping[str, Any], src: str = "<scenario>",
     for i, e in enumerate(expects, 1):
         exp = _expect(f"{src}: expect {i}", e)
         check_expectation(f"{src}: expect {i}", exp)
+        if exp.measure in SUPERVISOR_MEASURES and not run.supervisor:
+            raise ScenarioError(f"{src}: expect {i}: {exp.measure} is measured from the "
+                                f"supervisor's log: it needs [run] supervisor = true")
         parsed.append(exp)
     category = raw.get("category", "process" if process else "plant" if plant else "bus")
     if category not in CATEGORIES:
@@ -247,7 +290,33 @@ def parse_scenario(raw: Mapping[str, Any], src: str = "<scenario>",
     return Scenario(name=str(raw.get("name", default_name)),
                     description=str(raw.get("description", "")), category=category, source=src,
                     run=run, bus=tuple(bus), plant=tuple(plant), process=tuple(process),
-                    expect=tuple(parsed))
+                    expect=tuple(parsed), mutant=mutant)
+
+
+def _mutant(src: str, m: Any, run_table: Mapping[str, Any], run: RunSpec) -> Mutant:
+    where = f"{src}: [mutant]"
+    if not isinstance(m, dict):
+        raise ScenarioError(f"{where} must be a table")
+    link = m.get("link")
+    if not isinstance(link, str) or not link:
+        raise ScenarioError(f"{where}: link = \"<what is switched off>\" is required")
+    bypass = m.get("bypass", [])
+    if not (isinstance(bypass, list) and all(isinstance(n, str) for n in bypass)):
+        raise ScenarioError(f"{where}: bypass must be a list of interlock names")
+    bad = [n for n in bypass if n not in INTERLOCK_NAMES]
+    if bad:
+        raise ScenarioError(f"{where}: unknown interlocks {bad} (valid: "
+                            f"{', '.join(INTERLOCK_NAMES)})")
+    if bypass and not run.supervisor:
+        raise ScenarioError(f"{where}: bypass needs [run] supervisor = true")
+    changes = {k: v for k, v in m.items() if k not in ("link", "bypass")}
+    for key in ("clock", "supervisor", "scenario", "duration_s", "seed", "plant"):
+        if key in changes:  # the same run, one link less: not another experiment
+            raise ScenarioError(f"{where}: {key} cannot change in a mutant")
+    mutated = _run(where.replace(": [mutant]", ""), {**run_table, **changes})
+    if mutated == run and not bypass:
+        raise ScenarioError(f"{where}: it changes nothing")
+    return Mutant(link=link, run=mutated, bypass=tuple(bypass))
 
 
 def _keys(src: str, where: str, table: Mapping[str, Any], allowed: tuple[str, ...]) -> None:
@@ -383,7 +452,7 @@ def _expect(where: str, e: Any) -> Expectation:
     if not isinstance(e, dict) or "measure" not in e:
         raise ScenarioError(f"{where}: each [[expect]] needs a measure")
     _keys(where.split(": ")[0], where.split(": ", 1)[1], e,
-          ("measure", "max", "min", "equals", "window_s", "alarm", "axis"))
+          ("measure", "max", "min", "equals", "window_s", "alarm", "axis", "precondition"))
     window = e.get("window_s")
     if window is not None:
         if (not isinstance(window, list) or len(window) != 2
@@ -402,8 +471,11 @@ def _expect(where: str, e: Any) -> Expectation:
     alarm = e.get("alarm")
     if alarm is not None and not isinstance(alarm, str):
         raise ScenarioError(f"{where}: alarm must be an alarm name")
+    pre = e.get("precondition", False)
+    if not isinstance(pre, bool):
+        raise ScenarioError(f"{where}: precondition must be true or false, got {pre!r}")
     return Expectation(measure=str(e["measure"]), max=hi, min=lo, equals=e.get("equals"),
-                       window_s=window, alarm=alarm, axis=axis)
+                       window_s=window, alarm=alarm, axis=axis, precondition=pre)
 
 
 @dataclass

@@ -200,3 +200,14 @@ def test_inputs_validated() -> None:
         SupervisorInputs(hb_age_controller_s=-1.0)
     with pytest.raises(ValueError, match="two entries"):
         SupervisorInputs(supply_pa=(1.0,))  # type: ignore[arg-type]
+
+
+def test_a_bypassed_interlock_does_not_trip_and_the_others_still_do() -> None:
+    d = Driver(SupervisorStateMachine(SupervisorParams(bypass=("SYNC_POSITION",))))
+    d.to(S.RUNNING)
+    out = d.scan(healthy(DI_ENABLED, position_m=(0.1, 0.05)))
+    assert out.state is S.RUNNING and out.alarms == ()
+    out = d.scan(healthy(DI_ENABLED, position_m=(0.1, 0.05), sync_error_m=0.05))
+    assert out.state is S.FAULT and out.tripped == ("SYNC_ERROR",)
+    with pytest.raises(ValueError, match="bypass: unknown interlocks"):
+        SupervisorParams(bypass=("NO_SUCH",))

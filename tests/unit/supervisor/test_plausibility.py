@@ -84,3 +84,29 @@ def test_a_command_dropping_below_the_threshold_restarts_the_window() -> None:
 def test_params_are_checked() -> None:
     with pytest.raises(ValueError, match="frozen_s must be a finite number > 0"):
         PlausibilityParams(frozen_s=0.0)
+
+
+def test_a_command_that_stopped_coming_is_no_command() -> None:
+    """The controller died after a large command: the valves are centred, the rod
+    stops, and its still reading is no fault (the heartbeat interlock handles it)."""
+    w = SensorWatch()
+    t = _run(w, [0.1] * 5, 8.0)
+    for k in range(1, 60):  # readings go on, commands do not
+        w.reading(t + k * DT, 0.1)
+    assert w.finding(t + 59 * DT) is None
+
+
+def test_a_stalled_daq_is_not_a_frozen_sensor() -> None:
+    """Commands keep coming, the samples repeat their counter (no new sample): the
+    frozen window counts the sensor's own time, which stands still."""
+    w = SensorWatch()
+    t = _run(w, [0.1 + 0.01 * DT * k for k in range(5)], 7.0)
+    y = 0.1 + 0.01 * DT * 4
+    for k in range(1, 60):
+        w.command(t + k * DT, 7.0)
+        w.reading(t + k * DT, y, dt_s=0.0)
+    assert w.finding(t + 59 * DT) is None
+    for k in range(60, 85):  # samples again, but the reading stays: a stuck sensor
+        w.command(t + k * DT, 7.0)
+        w.reading(t + k * DT, y, dt_s=DT)
+    assert w.finding(t + 84 * DT) == "frozen"

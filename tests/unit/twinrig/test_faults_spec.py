@@ -813,10 +813,10 @@ def sync_record() -> RunRecord:
 @pytest.mark.parametrize(
     ("measure", "window", "value"),
     [
-        ("sync_error_max_mm", None, 9.0),
-        ("sync_error_mean_mm", None, (1 + 2 + 3 + 4 + 6 + 0.5 + 9) / 7),
-        ("sync_error_max_mm", (0.2, 0.6), 6.0),  # t in [0.2, 0.6): ticks 2, 3, (4 nan), 5
-        ("sync_error_mean_mm", (0.2, 0.6), (3 + 4 + 6) / 3),
+        ("sync_error_max_mm", (0.5, 0.8), 9.0),  # t in [0.5, 0.8): ticks 5, 6, 7
+        ("sync_error_mean_mm", (0.5, 0.8), (6 + 0.5 + 9) / 3),
+        ("sync_error_max_mm", (0.0, 0.4), 4.0),
+        ("sync_error_mean_mm", (0.0, 0.4), (1 + 2 + 3 + 4) / 4),
         ("sync_error_max_mm", (0.0, 0.2), 2.0),  # the window's end is excluded
     ],
 )
@@ -827,6 +827,16 @@ def test_sync_error(
     assert out.measured == pytest.approx(value)
     assert out.passed
     assert not evaluate(sync_record, Expectation(measure, max=value * 0.99, window_s=window)).passed
+
+
+@pytest.mark.parametrize("measure", ["sync_error_max_mm", "sync_error_mean_mm"])
+@pytest.mark.parametrize("window", [None, (0.2, 0.6)])
+def test_sync_error_window_with_the_nan_row_is_missing(
+    sync_record: RunRecord, measure: str, window: tuple[float, float] | None
+) -> None:
+    # tick 4 (NaN) is 1 of 8 or of 4 samples: over 1 %, not measured (not dropped)
+    out = evaluate(sync_record, Expectation(measure, max=1e9, window_s=window))
+    assert out.measured is None and not out.passed
 
 
 def test_sync_error_empty_window_or_no_truth_fails(sync_record: RunRecord) -> None:
@@ -860,8 +870,6 @@ def timeout(axis: int, wall_s: float) -> dict[str, Any]:
 def test_valves_centred_ms_both_axes() -> None:
     r = kill_record(
         [
-            timeout(1, T0 - 0.5),
-            timeout(2, T0 - 0.5),  # before the fault: ignored
             {"event": "commands_resumed", "wall_s": T0 - 0.4},
             timeout(1, T0 + 0.012),
             timeout(2, T0 + 0.016),
@@ -879,11 +887,23 @@ def test_valves_centred_ms_both_axes() -> None:
 
 
 def test_valves_centred_ms_one_axis_missing_fails() -> None:
-    r = kill_record([timeout(2, T0 - 0.5), timeout(1, T0 + 0.012)])
+    r = kill_record([timeout(1, T0 + 0.012)])
     out = evaluate(r, Expectation("valves_centred_ms", max=1e9))
     assert out.measured is None
     assert not out.passed
     assert out.measured_text() == "not seen"
+
+
+def test_valves_centred_ms_before_the_fault_is_measured_and_fails() -> None:
+    # axis 2 centred half a second before the kill: not the fault's doing
+    r = kill_record([timeout(2, T0 - 0.5), timeout(1, T0 + 0.012), timeout(2, T0 + 0.014)])
+    out = evaluate(r, Expectation("valves_centred_ms", max=1e9))
+    assert out.measured == pytest.approx(-500.0)
+    assert not out.passed
+    # within the wall-clock estimate's slack (a bus fault's time): the later axis counts
+    r = kill_record([timeout(2, T0 - 0.003), timeout(1, T0 + 0.012)])
+    out = evaluate(r, Expectation("valves_centred_ms", max=30.0))
+    assert out.measured == pytest.approx(12.0) and out.passed
 
 
 def test_valves_centred_ms_origin_without_actions() -> None:
@@ -961,7 +981,10 @@ def test_bus_faults_sums_every_injector() -> None:
     out = evaluate(r, Expectation("bus_faults", min=15))
     assert out.measured == 15 and out.passed
     assert not evaluate(r, Expectation("bus_faults", min=16)).passed
-    assert evaluate(RunRecord(), Expectation("bus_faults", equals=0)).passed
+    # metrics without injector counts: nothing injected; no metrics and no counters: missing
+    bare = RunRecord(metrics={"completed": True})
+    assert evaluate(bare, Expectation("bus_faults", equals=0)).passed
+    assert evaluate(RunRecord(), Expectation("bus_faults", equals=0)).measured is None
 
 
 M = {"completed": True, "timing": {"missed_periods": 5, "stale_periods": math.nan}}
@@ -1151,3 +1174,75 @@ def test_cli_list_names_every_shipped_scenario(
     for line, path in zip(lines, SHIPPED, strict=True):
         sc = load_scenario(path)
         assert sc.category in line.split() and sc.run.clock in line.split()
+
+
+SUPERVISED = {"clock": "realtime", "supervisor": True}
+
+
+@pytest.mark.parametrize(("run", "mutant", "words"), [
+    ({}, {"sync": "none"}, ("[mutant]", "link")),
+    ({}, {"link": "x", "sync": "ladrc"}, ("[mutant]", "changes nothing")),
+    ({}, {"link": "x", "clock": "realtime"}, ("[mutant]", "clock cannot change")),
+    ({}, {"link": "x", "sync": "fast"}, ("[run]", "sync")),
+    ({}, {"link": "x", "bypass": ["SENSOR_AX1"]}, ("bypass needs [run] supervisor = true",)),
+    (SUPERVISED, {"link": "x", "bypass": ["NO_SUCH"]}, ("unknown interlocks", "NO_SUCH")),
+    (SUPERVISED, {"link": "x", "bypass": "SENSOR_AX1"}, ("bypass must be a list",)),
+    ({}, {"link": "x", "speed": 1}, ("unknown key", "speed")),
+])
+def test_mutant_errors_are_one_line(run: dict[str, Any], mutant: dict[str, Any],
+                                    words: tuple[str, ...]) -> None:
+    expect = [{"measure": "completed", "equals": True}]
+    msg = parse_error(scenario(run=run, expect=expect, mutant=mutant))
+    for w in words:
+        assert w in msg, f"{w!r} missing from {msg!r}"
+
+
+def test_a_mutant_is_the_same_run_with_one_link_less() -> None:
+    expect = [{"measure": "alarm_ms", "alarm": "SENSOR_AX2", "max": 400.0}]
+    sc = parse_scenario(scenario(run={**SUPERVISED, "scenario": "sine"}, expect=expect,
+                                 mutant={"link": "the plausibility check",
+                                         "bypass": ["SENSOR_AX2"], "command_timeout_s": 5.0}))
+    assert sc.mutant is not None and sc.bypass == ()
+    m = sc.mutated()
+    assert m.bypass == ("SENSOR_AX2",) and m.mutant is None and m.name.endswith("(mutant)")
+    assert m.run.command_timeout_s == 5.0 and m.run.scenario == "sine" and m.expect == sc.expect
+    with pytest.raises(ValueError, match="no \\[mutant\\]"):
+        m.mutated()
+
+
+def test_mutant_verdicts_and_the_matrix_exit_rule(tmp_path: Path) -> None:
+    from twinrig.faults.matrix import mutants_ok, write_matrix
+    from twinrig.faults.measure import Outcome
+    from twinrig.faults.runner import ScenarioResult
+
+    expect = [{"measure": "completed", "equals": True}]
+    sc = parse_scenario(scenario(expect=expect, mutant={"link": "LADRC-SC", "sync": "none"}))
+    e = sc.expect[0]
+
+    def result(passed: bool) -> ScenarioResult:
+        return ScenarioResult(sc, tmp_path, outcomes=[Outcome(e, passed, passed)])
+
+    res = result(True)
+    assert res.mutant_verdict == "-" and mutants_ok([res])
+    res.mutant = result(False)
+    assert res.mutant_verdict == "caught" and mutants_ok([res])
+    res.mutant = result(True)  # passes without its protection: the scenario is weak
+    assert res.mutant_verdict == "WEAK" and not mutants_ok([res])
+    res.mutant = ScenarioResult(sc, tmp_path, error="the emulator did not start")
+    assert res.mutant_verdict == "INVALID" and not mutants_ok([res])
+    write_matrix(tmp_path, [res])
+    assert "LADRC-SC off: INVALID" in (tmp_path / "matrix.md").read_text()
+
+
+def test_supervisor_bypass_from_the_config(tmp_path: Path) -> None:
+    from supervisor.process.config import SupervisorConfigError, load_process_config
+
+    good = tmp_path / "good.toml"
+    good.write_text('[supervisor]\nbypass = ["SENSOR_AX1"]\n')
+    assert load_process_config(good).sequence.bypass == ("SENSOR_AX1",)
+    for text, words in (('bypass = "SENSOR_AX1"', "list of interlock names"),
+                        ('bypass = ["NOPE"]', "unknown interlocks")):
+        bad = tmp_path / "bad.toml"
+        bad.write_text(f"[supervisor]\n{text}\n")
+        with pytest.raises(SupervisorConfigError, match=words):
+            load_process_config(bad)

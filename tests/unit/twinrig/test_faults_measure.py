@@ -1,0 +1,261 @@
+"""twinrig.faults.measure: missing data is missing, times before the fault fail, NaN
+windows are not measured, an unmet precondition makes a scenario INVALID.
+
+Fast and pure: hand-built :class:`RunRecord` objects, no process started.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from twinrig.commands import faults as faults_command
+from twinrig.faults import runner
+from twinrig.faults.expectation import Expectation, ScenarioError
+from twinrig.faults.matrix import rows, write_matrix
+from twinrig.faults.measure import EARLY_SLACK_MS, NAN_LIMIT, RunRecord, evaluate
+from twinrig.faults.runner import ScenarioResult
+from twinrig.faults.spec import ScenarioSet, load_scenario, parse_scenario
+
+# --------------------------------------------------------------------------- absent vs empty
+
+# (measure, record with the source absent, record with it present but empty, value then)
+ABSENT_EMPTY: list[tuple[str, RunRecord, RunRecord, Any]] = [
+    ("controller_fault", RunRecord(events={"emulator": []}),
+     RunRecord(events={"controller": []}), False),
+    ("controller_fault_bits", RunRecord(events={"emulator": []}),
+     RunRecord(events={"controller": []}), 0),
+    ("supervisor_alarms", RunRecord(events={"controller": [], "emulator": []}),
+     RunRecord(events={"supervisor": []}), 0),
+    ("commands_resumed", RunRecord(events={"controller": []}),
+     RunRecord(events={"emulator": []}), 0),
+    ("plant_faults_applied", RunRecord(events={"controller": []}),
+     RunRecord(events={"emulator": []}), 0),
+    ("bus_faults", RunRecord(), RunRecord(metrics={"completed": True}), 0),
+    ("bus_faults", RunRecord(), RunRecord(emulator={"periods": 800}), 0),
+    ("emulator_rejected", RunRecord(emulator={"periods": 800}),
+     RunRecord(emulator={"rejected": 0}), 0),
+    ("watchdog_trips", RunRecord(emulator={"periods": 800}),
+     RunRecord(emulator={"watchdog_trips": 0}), 0),
+]
+
+
+@pytest.mark.parametrize(("measure", "absent", "empty", "value"), ABSENT_EMPTY,
+                         ids=[f"{m}-{i}" for i, (m, *_) in enumerate(ABSENT_EMPTY)])
+def test_absent_source_is_missing_empty_source_is_nothing(
+    measure: str, absent: RunRecord, empty: RunRecord, value: Any
+) -> None:
+    missing = evaluate(absent, Expectation(measure, equals=value))
+    assert missing.measured is None and not missing.passed
+    assert missing.measured_text() == "not seen"
+    seen = evaluate(empty, Expectation(measure, equals=value))
+    assert seen.measured == value and type(seen.measured) is type(value)
+    assert seen.passed
+
+
+def test_events_are_counted_when_the_log_is_there() -> None:
+    r = RunRecord(events={
+        "controller": [{"event": "start"}, {"event": "fault", "bits": 1, "wall_s": 1.0},
+                       {"event": "fault", "bits": 2, "wall_s": 2.0}],
+        "emulator": [{"event": "plant_fault_on", "fault": "x"},
+                     {"event": "commands_resumed", "axis": 1},
+                     {"event": "commands_resumed", "axis": 2}],
+        "supervisor": [{"tripped": ["SYNC_ERROR", "END_LIMIT_AX1"]}, {"state": "FAULT"}],
+    })
+    assert evaluate(r, Expectation("controller_fault", equals=True)).passed
+    assert evaluate(r, Expectation("controller_fault_bits", equals=3)).passed
+    assert evaluate(r, Expectation("plant_faults_applied", equals=1)).passed
+    assert evaluate(r, Expectation("commands_resumed", equals=2)).passed
+    assert evaluate(r, Expectation("supervisor_alarms", equals=2)).passed
+
+
+def test_runner_reads_only_the_logs_that_exist(tmp_path: Path) -> None:
+    (tmp_path / "events_controller.jsonl").write_text("")
+    (tmp_path / "events_emulator.jsonl").write_text('{"event": "start", "wall_s": 1.0}\n')
+    assert runner.read_logs(tmp_path) == {"emulator": [{"event": "start", "wall_s": 1.0}],
+                                          "controller": []}
+
+
+# --------------------------------------------------------------------------- before the fault
+
+T0 = 1_000.0  # wall time of the first fault (a kill: the runner's action)
+
+
+def _record(**events: list[dict[str, Any]]) -> RunRecord:
+    return RunRecord(events=dict(events), run0_wall_s=T0 - 2.0, first_fault_s=2.0,
+                     actions=[{"action": "kill", "process": "controller", "wall_s": T0}])
+
+
+def _sup(dt_s: float) -> RunRecord:
+    return _record(supervisor=[{"wall_s": T0 + dt_s, "tripped": ["HEARTBEAT_CONTROLLER"]}])
+
+
+def _ctrl(dt_s: float) -> RunRecord:
+    return _record(controller=[{"event": "fault", "bits": 1, "wall_s": T0 + dt_s}])
+
+
+def _valves(dt_s: float) -> RunRecord:
+    return _record(emulator=[{"event": "command_timeout", "axis": a, "wall_s": T0 + dt_s}
+                             for a in (1, 2)])
+
+
+@pytest.mark.parametrize(("measure", "make", "alarm"), [
+    ("alarm_ms", _sup, "HEARTBEAT_CONTROLLER"),
+    ("controller_fault_ms", _ctrl, None),
+    ("valves_centred_ms", _valves, None),
+])
+def test_a_time_before_the_fault_is_measured_and_fails(measure: str, make: Any,
+                                                       alarm: str | None) -> None:
+    early = evaluate(make(-0.200), Expectation(measure, max=500.0, alarm=alarm))
+    assert early.measured == pytest.approx(-200.0)
+    assert not early.passed
+    # a scenario's own min does not open the floor
+    assert not evaluate(make(-0.200), Expectation(measure, min=-1e6, max=500.0,
+                                                  alarm=alarm)).passed
+    slack = evaluate(make(-0.003), Expectation(measure, max=500.0, alarm=alarm))
+    assert slack.measured == pytest.approx(-3.0) and slack.passed
+    edge = evaluate(make(-(EARLY_SLACK_MS + 0.5) / 1e3), Expectation(measure, max=500.0,
+                                                                      alarm=alarm))
+    assert not edge.passed
+    late = evaluate(make(0.120), Expectation(measure, max=500.0, alarm=alarm))
+    assert late.measured == pytest.approx(120.0) and late.passed
+
+
+def test_the_floor_is_only_for_times() -> None:
+    r = RunRecord(metrics={"timing": {"missed_periods": -10}})
+    assert evaluate(r, Expectation("missed_periods", max=0)).passed
+
+
+# --------------------------------------------------------------------------- NaN windows
+
+
+def _truth(n: int, nan_at: list[int]) -> RunRecord:
+    y1 = np.zeros(n)
+    y2 = np.full(n, 0.001)  # 1 mm apart
+    y2[n - 1] = 0.002  # 2 mm at the end
+    y1[nan_at] = math.nan
+    return RunRecord(period_s=0.01, truth={"tick": np.arange(n, dtype=float),
+                                           "y1_true_m": y1, "y2_true_m": y2})
+
+
+def _trace(n: int, nan_at: list[int]) -> RunRecord:
+    err = np.full(n, 0.001)
+    err[n - 1] = -0.002
+    err[nan_at] = math.nan
+    return RunRecord(period_s=0.01, trace={"t_s": np.arange(n) * 0.01, "sync_error_m": err})
+
+
+@pytest.mark.parametrize(("measure", "make"), [
+    ("sync_error_max_mm", _truth), ("sync_error_mean_mm", _truth),
+    ("measured_sync_error_max_mm", _trace)])
+def test_a_window_over_one_percent_nan_is_missing(measure: str, make: Any) -> None:
+    n = 200
+    limit = int(NAN_LIMIT * n)  # 2 of 200: at the limit, still measured over the rest
+    at = evaluate(make(n, list(range(10, 10 + limit))), Expectation(measure, max=1e9))
+    assert at.measured is not None and at.passed
+    if measure.endswith("max_mm"):
+        assert at.measured == pytest.approx(2.0)
+    over = evaluate(make(n, list(range(10, 11 + limit))), Expectation(measure, max=1e9))
+    assert over.measured is None and not over.passed
+    # the NaN outside the window do not count
+    inside = evaluate(make(n, list(range(10, 11 + limit))),
+                      Expectation(measure, max=1e9, window_s=(1.0, 2.0)))
+    assert inside.measured is not None and inside.passed
+
+
+# --------------------------------------------------------------------------- preconditions
+
+
+def _scenario(tmp_path: Path | None = None) -> Any:
+    raw = {"run": {"clock": "lockstep", "duration_s": 4.0},
+           "fault": [{"kind": "sensor_bias", "axis": 1, "start_s": 1.0, "bias_m": 0.002}],
+           "expect": [{"measure": "plant_faults_applied", "equals": 1, "precondition": True},
+                      {"measure": "completed", "equals": True}]}
+    return parse_scenario(raw, "sc.toml", default_name="sc")
+
+
+def _result(applied: int, completed: bool) -> ScenarioResult:
+    sc = _scenario()
+    r = RunRecord(metrics={"completed": completed},
+                  events={"emulator": [{"event": "plant_fault_on"}] * applied})
+    return ScenarioResult(sc, Path("."), [evaluate(r, e) for e in sc.expect])
+
+
+def test_precondition_parsed_and_checked() -> None:
+    sc = _scenario()
+    assert [e.precondition for e in sc.expect] == [True, False]
+    with pytest.raises(ScenarioError, match="precondition must be true or false"):
+        parse_scenario({"run": {}, "expect": [{"measure": "completed", "equals": True,
+                                               "precondition": 1}]}, "sc.toml")
+
+
+@pytest.mark.parametrize(("applied", "completed", "verdict"), [
+    (1, True, "pass"), (1, False, "FAIL"), (0, True, "INVALID"), (0, False, "INVALID")])
+def test_an_unmet_precondition_is_invalid_not_a_pass(applied: int, completed: bool,
+                                                     verdict: str, tmp_path: Path) -> None:
+    res = _result(applied, completed)
+    assert res.verdict == verdict
+    assert res.passed is (verdict == "pass")
+    assert res.invalid is (verdict == "INVALID")
+    table = rows(res)
+    assert table[0][5] == verdict and table[0][2].startswith("[pre] ")
+    assert table[0][4] == ("ok" if applied else "UNMET")
+    write_matrix(tmp_path, [res])
+    md = (tmp_path / "matrix.md").read_text()
+    assert "| verdict |" in md and f"| {verdict} |" in md
+    data = json.loads((tmp_path / "matrix.json").read_text())
+    assert data["invalid"] == (verdict == "INVALID")
+    assert data["passed"] == (verdict == "pass")
+    assert data["scenarios"][0]["verdict"] == verdict
+    assert data["scenarios"][0]["expectations"][0]["precondition"] is True
+
+
+@pytest.mark.parametrize(("applied", "code"), [(1, 0), (0, 1)])
+def test_cli_exit_code_non_zero_for_an_invalid_scenario(
+        applied: int, code: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "sc.toml"
+    path.write_text('[run]\nclock = "lockstep"\n[[fault]]\nkind = "sensor_bias"\naxis = 1\n'
+                    'start_s = 1.0\nbias_m = 0.002\n[[expect]]\nmeasure = "plant_faults_applied"'
+                    '\nequals = 1\nprecondition = true\n[[expect]]\nmeasure = "completed"\n'
+                    'equals = true\n')
+
+    def fake_run(sc: Any, out_dir: Path, **kw: Any) -> ScenarioResult:
+        r = RunRecord(metrics={"completed": True},
+                      events={"emulator": [{"event": "plant_fault_on"}] * applied})
+        return ScenarioResult(sc, out_dir, [evaluate(r, e) for e in sc.expect])
+
+    monkeypatch.setattr(runner, "run_scenario", fake_run)
+    args = argparse.Namespace(scenario=[str(path)], matrix=False, category=None, list=False,
+                              transport="zenoh", config=None, ident=None,
+                              out=str(tmp_path / "out"))
+    assert faults_command.run(args) == code
+    out = capsys.readouterr().out
+    assert ("INVALID" in out) is (code == 1)
+
+
+#: owned by another change (supervisor plausibility): converted there
+PENDING = {"plant_supply_drop"}
+
+
+@pytest.mark.parametrize("path", ScenarioSet().paths(), ids=ScenarioSet().names())
+def test_shipped_fault_applied_checks_are_preconditions(path: Path) -> None:
+    if path.stem in PENDING:
+        pytest.skip("converted by the change that owns the file")
+    for e in load_scenario(path).expect:
+        if e.measure in ("plant_faults_applied", "bus_faults", "cut_short"):
+            assert e.precondition, f"{path.stem}: {e.text()} is a precondition"
+
+
+def test_supervisor_measures_need_the_supervisor() -> None:
+    for measure, extra in (("supervisor_alarms", {"min": 1}),
+                           ("supervisor_state", {"equals": "FAULT"}),
+                           ("alarm_ms", {"alarm": "HEARTBEAT_CONTROLLER", "max": 500.0})):
+        with pytest.raises(ScenarioError, match="supervisor = true"):
+            parse_scenario({"run": {}, "expect": [{"measure": measure, **extra}]}, "sc.toml")
