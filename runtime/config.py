@@ -111,6 +111,10 @@ class EmulatorConfig:
     command that just missed one waits a whole tick)."""
     trace: str = ""
     """Truth trace CSV (one row per applied command period); empty: none."""
+    plant_log: str = ""
+    """Plant log CSV: the plant's state after every advance (each 1 ms tick in
+    realtime, each period in lockstep), whatever the bus does: through outages,
+    stalls and the safe state (``PLANT_COLUMNS``); empty: none."""
     replay: str = ""
     """A lockstep recording (.log/.blf) to answer from instead of the physics
     (emulator.process.replay: the recorded plant, for controller regression runs)."""

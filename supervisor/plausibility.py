@@ -34,6 +34,8 @@ from dataclasses import dataclass
 
 #: One count of the 12-bit position ADC over the 200 mm stroke.
 COUNT_M = 0.2 / 4095
+#: A frozen window needs this many readings (the supervisor sees one every scan, 10 ms).
+FROZEN_MIN_READINGS = 5
 
 
 @dataclass(frozen=True)
@@ -100,9 +102,12 @@ class SensorWatch:
         now = self._sensor_t
         recent = self._recent
         recent.append((now, pos_m))
-        while recent and recent[0][0] < now - p.frozen_s - 1e-9:
+        # keep one reading at or before the window's start: the window spans frozen_s
+        while len(recent) > 1 and recent[1][0] <= now - p.frozen_s + 1e-9:
             recent.popleft()
-        if now - self._high_since >= p.frozen_s - 1e-9:
+        spans = now - recent[0][0] >= p.frozen_s - 1e-9
+        if (now - self._high_since >= p.frozen_s - 1e-9 and spans
+                and len(recent) >= FROZEN_MIN_READINGS):
             ys = [y for _, y in recent]
             if max(ys) - min(ys) <= p.frozen_band_m:
                 if self._found is None or self._found[0] != "frozen":

@@ -10,6 +10,7 @@ Each emits the frames the period or tick sends (see the process docstring in
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
@@ -51,6 +52,9 @@ MAX_CATCH_UP_TICKS = 5
 PHASED_TICKS = (0, 2, 3)
 TRUTH_COLUMNS = ("tick", "t_s", "y1_true_m", "y2_true_m", "p1_ax1_pa", "p2_ax1_pa",
                  "p1_ax2_pa", "p2_ax2_pa", "valve1_v", "valve2_v")
+#: The plant log (``[emulator] plant_log``): the station's state after every advance.
+PLANT_COLUMNS = ("t_s", "t_run_s", "y1_m", "y2_m", "v1_m_s", "v2_m_s", "valve1_v", "valve2_v",
+                 "spool1", "spool2", "ps1_pa", "ps2_pa")
 
 
 @dataclass
@@ -93,6 +97,7 @@ class EmulatorCore:
         self._plant_active: tuple[str, ...] = ()
         self.log = log
         self.want_truth = want_truth
+        self.want_plant = bool(cfg.emulator.plant_log)
         self.outbox: list[Frame] = []
         self.truth_rows: list[tuple[float, ...]] = []
         if station is None:
@@ -132,6 +137,19 @@ class EmulatorCore:
     def record_truth(self, row: tuple[float, ...]) -> None:
         """One row of the truth trace (``TRUTH_COLUMNS``)."""
         self.truth_rows.append(row)
+
+    def record_plant(self, row: tuple[float, ...]) -> None:
+        """One row of the plant log (``PLANT_COLUMNS``); the driver writes it (here: none)."""
+
+    def _plant_row(self) -> None:
+        st = self.station
+        a, b = st.truth(1), st.truth(2)
+        # the run's time (0: its first command) where a fault clock runs, else NaN
+        clock = self.faults.clock if self.faults is not None else None
+        t_run = clock() if clock is not None and clock.anchored else math.nan
+        self.record_plant((st.t_s, t_run, a.pos_m, b.pos_m, a.vel_m_s, b.vel_m_s,
+                           st.valve_input_v(1), st.valve_input_v(2), a.spool, b.spool,
+                           a.ps_pa, b.ps_pa))
 
     # ------------------------------------------------------------------ frames in
 
@@ -195,6 +213,8 @@ class EmulatorCore:
             self.apply_plant_faults()
         truth = self._truth_values(k)  # the state the period starts from
         st.advance_ticks(TICKS_PER_PERIOD)  # = 5 x tick(), the quiet ticks in one integration
+        if self.want_plant:
+            self._plant_row()
         self.stats.ticks += TICKS_PER_PERIOD
         self.stats.periods += 1
         self.served_tick = k
@@ -238,6 +258,8 @@ class EmulatorCore:
         if self.faults is not None:
             self.apply_plant_faults()
         st.advance_ticks(n_ticks)
+        if self.want_plant:
+            self._plant_row()
         self.stats.ticks += n_ticks
         self._watchdog()
         burst: list[Frame] = [*self._positions()] if self._positions_due(st.ticks) else []

@@ -40,7 +40,9 @@ of its heartbeat ``FAULT_CODE`` while it lasts.
 
 The truth trace (``--trace``) has one row per command period: the state at
 the instant the period's commands were applied (the columns the in-process
-loop records next to its measurements).
+loop records next to its measurements). The plant log (``[emulator]
+plant_log``) has one row after every advance, commands or not: what the
+plant did through outages and after the safe state.
 
 Fault injection (a ``[faults]`` table in the config, written by `twinrig
 faults`; :mod:`runtime.faults`): the bus is wrapped in
@@ -73,6 +75,7 @@ from emulator.fault_schedule import PlantFaultSchedule
 from emulator.process.bus_side import decode, encode
 from emulator.process.core import (
     MAX_CATCH_UP_TICKS,
+    PLANT_COLUMNS,
     TRUTH_COLUMNS,
     EmulatorCore,
     EmulatorStats,
@@ -103,6 +106,9 @@ class EmulatorNode(EmulatorCore):
         self.codec = codec
         self.trace = CsvStream(Path(trace), TRUTH_COLUMNS, cfg.timing.trace_flush_s) \
             if trace else None
+        plant = cfg.emulator.plant_log
+        self.plant_log = CsvStream(Path(plant), PLANT_COLUMNS, cfg.timing.trace_flush_s) \
+            if plant else None
 
     def handle(self, msg: can.Message) -> None:
         rec = decode(self.codec, msg)
@@ -134,9 +140,15 @@ class EmulatorNode(EmulatorCore):
         if self.trace is not None:
             self.trace.write(row)
 
+    def record_plant(self, row: tuple[float, ...]) -> None:
+        if self.plant_log is not None:
+            self.plant_log.write(row)
+
     def close(self) -> None:
         if self.trace is not None:
             self.trace.close()
+        if self.plant_log is not None:
+            self.plant_log.close()
 
 
 def run_lockstep(node: EmulatorNode, stop: threading.Event) -> None:

@@ -178,6 +178,7 @@ class BusSupervisor:
     def _reading(self, axis: int, pos_m: float, sample_cnt: int, t_s: float) -> None:
         """A position sample: the sample counter gives the time since the last one (the
         supervisor sees only the newest sample of each scan, and its scans jitter)."""
+        self.position_m[axis] = pos_m  # the newest to arrive, as the telemetry's
         last = self._sample_cnt[axis]
         self._sample_cnt[axis] = sample_cnt
         steps = None if last is None else (sample_cnt - last) % 256  # 0: the same sample
@@ -186,13 +187,15 @@ class BusSupervisor:
         t_last = self._reading_t[axis]
         if dt is not None and t_s - t_last > 128 * period:  # the counter may have wrapped
             dt = t_s - t_last
+        elif steps is not None and steps > 128:  # an older sample than the last one:
+            self._sample_cnt[axis] = last  # not a reading to judge; the newer one stays
+            return
         self._reading_t[axis] = t_s
         watch = self.watch[axis]
         before = (watch.jumps, watch.freezes)
         watch.reading(t_s, pos_m, dt)
         if (watch.jumps, watch.freezes) != before:
             log.warning("supervisor: axis %d position reading implausible: %s", axis, watch.detail)
-        self.position_m[axis] = pos_m
 
     def controller_done(self) -> bool:
         """The controller said it is stopping or stopped (its run is over)."""

@@ -48,6 +48,8 @@ class RunRecord:
     period_s: float = 0.005
     trace: Mapping[str, np.ndarray] | None = None  # controller rows + truth columns
     truth: Mapping[str, np.ndarray] | None = None  # emulator rows (tick, y*_true_m, ...)
+    #: the emulator's plant log: every advance, through outages (PLANT_COLUMNS)
+    plant: Mapping[str, np.ndarray] | None = None
     metrics: Mapping[str, Any] | None = None
     restarted_metrics: Mapping[str, Any] | None = None
     emulator: Mapping[str, int] = field(default_factory=dict)
@@ -270,6 +272,59 @@ def cut_short(r: RunRecord, e: Expectation) -> bool:
     return r.cut_short
 
 
+STROKE_M = 0.2  # the rods' stroke (emulator.params.STROKE_M, Table 2)
+#: A spool counts as centred below this fraction of its stroke.
+SPOOL_CENTRED = 0.01
+
+
+def _plant(r: RunRecord) -> Mapping[str, np.ndarray] | None:
+    return r.plant if r.plant is not None and len(r.plant.get("t_s", ())) else None
+
+
+def stroke_margin_mm(r: RunRecord, e: Expectation) -> float | None:
+    """The closest either rod (or ``axis``) came to an end stop, from the plant log, mm."""
+    p = _plant(r)
+    if p is None:
+        return None
+    axes = (e.axis,) if e.axis else (1, 2)
+    ys = [_finite(p[f"y{a}_m"]) for a in axes]
+    if any(y is None for y in ys):
+        return None
+    return float(1e3 * min(float(np.min(np.minimum(y, STROKE_M - y))) for y in ys if y is not None))
+
+
+def plant_sync_error_max_mm(r: RunRecord, e: Expectation) -> float | None:
+    """max |y1 - y2| over the whole plant log (every advance: outages and the
+    safe state included, where the truth trace has no rows), mm."""
+    p = _plant(r)
+    if p is None:
+        return None
+    err = _finite(np.abs(p["y1_m"] - p["y2_m"]))
+    return None if err is None else float(1e3 * err.max())
+
+
+def spools_centred_ms(r: RunRecord, e: Expectation) -> float | None:
+    """First fault -> both spools (or ``axis``'s) centred and their valve inputs at
+    0 V, to the end of the log, from the plant itself (not the watchdog's own
+    log line), ms; the plant log's run time (``t_run_s``) against the fault's."""
+    p = _plant(r)
+    t0 = r.fault_wall_s
+    if p is None or t0 is None or r.run0_wall_s is None:
+        return None
+    t = p["t_run_s"]
+    axes = (e.axis,) if e.axis else (1, 2)
+    rest = np.ones(len(t), dtype=bool)
+    for a in axes:
+        rest &= (np.abs(p[f"spool{a}"]) < SPOOL_CENTRED) & (p[f"valve{a}_v"] == 0.0)
+    if not rest[-1]:
+        return None  # not at rest at the end
+    moving = np.nonzero(~rest)[0]
+    k = 0 if not len(moving) else int(moving[-1]) + 1
+    if math.isnan(float(t[k])):
+        return None
+    return 1e3 * (float(t[k]) - (t0 - r.run0_wall_s))
+
+
 MEASURES: Mapping[str, tuple[Measure, str]] = {
     "sync_error_max_mm": (sync_error("max"), "max |y1 - y2| of the truth, mm"),
     "sync_error_mean_mm": (sync_error("mean"), "mean |y1 - y2| of the truth, mm"),
@@ -297,6 +352,12 @@ MEASURES: Mapping[str, tuple[Measure, str]] = {
                          "emulator: valid commands again after a timeout"),
     "restarted_completed": (restarted_completed, "the restarted controller ran its periods"),
     "cut_short": (cut_short, "the report says the run was cut short"),
+    "stroke_margin_mm": (stroke_margin_mm,
+                         "closest approach of a rod (or axis) to an end stop, plant log, mm"),
+    "plant_sync_error_max_mm": (plant_sync_error_max_mm,
+                                "max |y1 - y2| over the plant log (outages included), mm"),
+    "spools_centred_ms": (spools_centred_ms,
+                          "first fault -> spools centred at 0 V for good, plant log, ms"),
     "plant_faults_applied": (_count("emulator", "plant_fault_on"),
                              "plant faults the emulator switched on"),
 }

@@ -19,6 +19,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import sys
 import time
@@ -41,7 +42,8 @@ from twinrig.orchestration.experiment import Action, run_processes, supervised_c
 from twinrig.orchestration.results import collect, join_truth
 from twinrig.orchestration.runconfig import write_run_config
 
-STALE = ("metrics.json", "trace.csv", "emulator_trace.csv", "run.png", "deadzone.png",
+STALE = ("metrics.json", "trace.csv", "emulator_trace.csv", "plant_log.csv", "run.png",
+         "deadzone.png",
          "fault_report.json", "events_emulator.jsonl", "events_controller.jsonl",
          "events_supervisor.jsonl")
 
@@ -132,6 +134,9 @@ def run_scenario(sc: Scenario, out_dir: Path, *, transport: str = "zenoh",
             (out_dir / name).unlink()
     thetas = thetas or default_thetas()
     cfg = base_config(sc, transport, config, thetas)
+    # the plant's own log, every advance, whatever the bus and the processes do
+    cfg = dataclasses.replace(cfg, emulator=dataclasses.replace(
+        cfg.emulator, plant_log=str((out_dir / "plant_log.csv").resolve())))
     transports(cfg)  # a bad transport: one line, before anything starts
     spec_path = out_dir / "faults.json"
     write_json(spec_path, sc.to_process_spec())
@@ -191,6 +196,8 @@ def run_scenario(sc: Scenario, out_dir: Path, *, transport: str = "zenoh",
         record.trace = read_csv(out_dir / "trace.csv")
     with contextlib.suppress(OSError, ValueError):
         record.truth = read_csv(out_dir / "emulator_trace.csv")
+    with contextlib.suppress(OSError, ValueError):
+        record.plant = read_csv(out_dir / "plant_log.csv")
     record.events = read_logs(out_dir)
     result.outcomes = [evaluate(record, e) for e in sc.expect]
     result.wall_s = time.monotonic() - t0

@@ -110,3 +110,13 @@ def test_a_stalled_daq_is_not_a_frozen_sensor() -> None:
         w.command(t + k * DT, 7.0)
         w.reading(t + k * DT, y, dt_s=DT)
     assert w.finding(t + 84 * DT) == "frozen"
+
+
+def test_a_frozen_window_needs_readings_across_it() -> None:
+    """One reading after a long gap of the sensor's clock is no frozen window."""
+    w = SensorWatch()
+    w.command(0.0, 7.0)
+    w.reading(0.0, 0.1)
+    w.command(0.01, 7.0)
+    w.reading(0.01, 0.1, dt_s=0.2)  # 200 ms of samples in one step: the window has 2
+    assert w.finding(0.01) is None

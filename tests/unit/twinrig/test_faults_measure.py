@@ -234,7 +234,7 @@ def test_cli_exit_code_non_zero_for_an_invalid_scenario(
     monkeypatch.setattr(runner, "run_scenario", fake_run)
     args = argparse.Namespace(scenario=[str(path)], matrix=False, category=None, list=False,
                               transport="zenoh", config=None, ident=None,
-                              out=str(tmp_path / "out"))
+                              out=str(tmp_path / "out"), mutants=False)
     assert faults_command.run(args) == code
     out = capsys.readouterr().out
     assert ("INVALID" in out) is (code == 1)
@@ -259,3 +259,43 @@ def test_supervisor_measures_need_the_supervisor() -> None:
                            ("alarm_ms", {"alarm": "HEARTBEAT_CONTROLLER", "max": 500.0})):
         with pytest.raises(ScenarioError, match="supervisor = true"):
             parse_scenario({"run": {}, "expect": [{"measure": measure, **extra}]}, "sc.toml")
+
+
+# --------------------------------------------------------------------------- the plant log
+
+
+def _plant(n: int = 200, **cols: np.ndarray) -> dict[str, np.ndarray]:
+    t = np.arange(n) * 0.001
+    base = {"t_s": t + 5.0, "t_run_s": t - 0.05, "y1_m": np.full(n, 0.10),
+            "y2_m": np.full(n, 0.10), "valve1_v": np.full(n, 3.0), "valve2_v": np.full(n, 3.0),
+            "spool1": np.full(n, 0.2), "spool2": np.full(n, 0.2)}
+    return {**base, **cols}
+
+
+def test_stroke_margin_and_plant_sync_error_come_from_the_plant_log() -> None:
+    y2 = np.linspace(0.10, 0.192, 200)  # axis 2 runs to 8 mm before the max stop
+    r = RunRecord(plant=_plant(y2_m=y2))
+    assert evaluate(r, Expectation("stroke_margin_mm", min=7.9)).measured == pytest.approx(8.0)
+    assert not evaluate(r, Expectation("stroke_margin_mm", min=40.0)).passed
+    assert evaluate(r, Expectation("stroke_margin_mm", axis=1, min=40.0)).passed
+    assert evaluate(r, Expectation("plant_sync_error_max_mm", max=100.0)).measured == \
+        pytest.approx(92.0)
+    assert evaluate(RunRecord(), Expectation("stroke_margin_mm", min=0.0)).measured is None
+
+
+def test_spools_centred_from_the_plant_not_the_watchdog_log() -> None:
+    n = 200
+    rest = np.arange(n) >= 120  # at rest from run time 0.07 s on, to the end
+    valve = np.where(rest, 0.0, 3.0)
+    spool = np.where(rest, 0.005, 0.2)
+    r = RunRecord(plant=_plant(valve1_v=valve, valve2_v=valve, spool1=spool, spool2=spool),
+                  run0_wall_s=100.0, first_fault_s=0.04)
+    assert evaluate(r, Expectation("spools_centred_ms", max=31.0)).measured == \
+        pytest.approx(30.0)
+    # moving again at the end: not centred for good
+    valve2 = valve.copy()
+    valve2[-1] = 2.0
+    r2 = RunRecord(plant=_plant(valve1_v=valve, valve2_v=valve2, spool1=spool, spool2=spool),
+                   run0_wall_s=100.0, first_fault_s=0.04)
+    assert evaluate(r2, Expectation("spools_centred_ms", max=1e9)).measured is None
+    assert evaluate(r2, Expectation("spools_centred_ms", axis=1, max=31.0)).passed
