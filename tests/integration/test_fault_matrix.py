@@ -23,8 +23,12 @@ def test_the_matrix_has_at_least_twenty_scenarios_of_every_kind() -> None:
     assert {s.run.clock for s in scenarios} == {"lockstep", "realtime"}
 
 
+#: Longer runs (the tick wrap's 340 s) are left to `make bench` (fault_matrix).
+SUITE = [n for n in SHIPPED.names() if load_scenario(SHIPPED.find(n)).run.duration_s <= 60.0]
+
+
 @pytest.mark.timeout(180)
-@pytest.mark.parametrize("name", SHIPPED.names())
+@pytest.mark.parametrize("name", SUITE)
 def test_scenario_meets_its_expectations(name: str, tmp_path: Path) -> None:
     sc = load_scenario(SHIPPED.find(name))
     with (tmp_path / "faults.log").open("w") as log:
@@ -39,9 +43,15 @@ def test_scenario_meets_its_expectations(name: str, tmp_path: Path) -> None:
     assert len(report["expectations"]) == len(sc.expect)
 
 
-LOCKSTEP_MUTANTS = [n for n in SHIPPED.names()
+LOCKSTEP_MUTANTS = [n for n in SUITE
                     if (s := load_scenario(SHIPPED.find(n))).mutant is not None
                     and s.run.clock == "lockstep"]
+
+
+def test_one_scenario_runs_past_the_tick_wrap() -> None:
+    """65536 periods of 5 ms: the 16-bit TICK_LO of the commands wraps."""
+    long = [load_scenario(p) for p in SHIPPED.paths()]
+    assert any(s.run.duration_s > 65536 * 0.005 for s in long)
 
 
 def test_most_scenarios_declare_a_mutant() -> None:
