@@ -36,7 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="out/paper")
     p.add_argument("--study", action="store_true",
                    help="then the fair comparison (`twinrig study`, seeds 0-4, in-process) "
-                   "into <out>/study, its tables and plots in the report (~10 min on 2 CPUs)")
+                   "into <out>/study, its tables and plots in the report (~1.5 min on 2 CPUs)")
     p.add_argument("--launcher", choices=LAUNCHERS, default="fork",
                    help="with a bus transport: each run's processes are forked from a warm "
                    "fork server (default; no start-up cost per run) or fresh interpreters")
