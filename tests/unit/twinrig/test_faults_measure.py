@@ -240,14 +240,8 @@ def test_cli_exit_code_non_zero_for_an_invalid_scenario(
     assert ("INVALID" in out) is (code == 1)
 
 
-#: owned by another change (supervisor plausibility): converted there
-PENDING = {"plant_supply_drop"}
-
-
 @pytest.mark.parametrize("path", ScenarioSet().paths(), ids=ScenarioSet().names())
 def test_shipped_fault_applied_checks_are_preconditions(path: Path) -> None:
-    if path.stem in PENDING:
-        pytest.skip("converted by the change that owns the file")
     for e in load_scenario(path).expect:
         if e.measure in ("plant_faults_applied", "bus_faults", "cut_short"):
             assert e.precondition, f"{path.stem}: {e.text()} is a precondition"
