@@ -135,25 +135,6 @@ class Validation:
         }
 
 
-def record(
-    axis: int, plant: str, volts: np.ndarray, seed: int = 0, start_pos_m: float = 0.01
-) -> tuple[np.ndarray, np.ndarray]:
-    """Apply `volts` (one value per 5 ms) to `axis`; return (applied u [V], measured y [m])."""
-    st = Station(plant=plant, seed=seed, start_pos_m=(start_pos_m, start_pos_m), pressurised=True)
-    other = 2 if axis == 1 else 1
-    u = np.empty(len(volts))
-    y = np.empty(len(volts))
-    for k, v in enumerate(volts):
-        y[k] = position_from_counts(st.read_adc(axis).pos_counts)
-        code = dac_code(float(v))
-        u[k] = dac_volts(code)
-        st.write_dac(axis, code)
-        st.write_dac(other, dac_code(0.0))
-        for _ in range(TICKS_PER_PERIOD):
-            st.tick()
-    return u, y
-
-
 class _Probe:
     """One axis of an emulated station, driven and read through the DAQ every 5 ms."""
 
@@ -174,6 +155,19 @@ class _Probe:
         for _ in range(TICKS_PER_PERIOD):
             self.st.tick()
         return dac_volts(code)
+
+
+def record(
+    axis: int, plant: str, volts: np.ndarray, seed: int = 0, start_pos_m: float = 0.01
+) -> tuple[np.ndarray, np.ndarray]:
+    """Apply `volts` (one value per 5 ms) to `axis`; return (applied u [V], measured y [m])."""
+    probe = _Probe(axis, plant, seed, start_pos_m)
+    u = np.empty(len(volts))
+    y = np.empty(len(volts))
+    for k, v in enumerate(volts):
+        y[k] = probe.position_m()
+        u[k] = probe.apply(float(v))
+    return u, y
 
 
 def record_closed(

@@ -45,7 +45,7 @@ from emulator.plant_faults import (
 )
 from twinrig.closedloop import RunResult, RunSpec, run
 from twinrig.identification import Identified, identify_both
-from twinrig.report import write_markdown_page
+from twinrig.report import INDEX_LABELS, INDEXES, write_markdown_page
 
 SCENARIO = "slope"
 #: When each disturbance starts (s): on the slope's second extending ramp.
@@ -212,7 +212,6 @@ def markdown(result: dict[str, Any]) -> str:
 #: PID-SC by the tuned set's rule at the same l_e (kps = l_e / b0, kis = kps l_e / 4).
 SWEEP_L_E = (4.0, 6.0, 8.0, 10.0, 13.0, 16.0, 20.0)
 W_O_FACTOR = 4.0
-INDEXES = ("max_abs_m", "mean_abs_m", "std_abs_m")
 
 
 def _swept_law(label: str, l_e: float, th1: tuple[float, ...], th2: tuple[float, ...]) -> Any:
@@ -335,7 +334,7 @@ def sweep_markdown(result: dict[str, Any]) -> str:
                   "overlapping range (negative: LADRC-SC lower):", ""]
         for scen, m in result.get(key, {}).items():
             parts = [f"{lab} {'n/a (no overlap)' if m[k] is None else f'{m[k]:+.1f} %'}"
-                     for k, lab in zip(INDEXES, ("M_e", "mu_e", "sigma_e"), strict=True)]
+                     for k, lab in zip(INDEXES, INDEX_LABELS, strict=True)]
             lines.append(f"- {scen}: " + ", ".join(parts))
     return "\n".join(lines)
 
