@@ -112,3 +112,15 @@ def test_hinge_breakpoint_through_creep_and_curvature() -> None:
         hinge_breakpoint(levels[:3], vel[:3])
     with pytest.raises(ValueError, match="magnitudes"):
         hinge_breakpoint(-levels, vel)
+
+
+def test_simulate_agrees_with_scipys_state_space_simulation() -> None:
+    """scipy.signal.dlsim (the transfer function as a state-space model): a path
+    through none of the project's code."""
+    from scipy.signal import dlsim
+
+    v = prbs(600, 9, level_min_v=0.0, level_max_v=8.0)
+    u = deadzone_array(v, TRUE_DELTA)
+    _, y = dlsim((list(THETA[4:]), [1.0, *THETA[:4]], 0.005), u)  # b1 z^-1 + ... + b4 z^-4
+    np.testing.assert_allclose(simulate(THETA, TRUE_DELTA, v, 0.03), y[:, 0] + 0.03,
+                               rtol=0, atol=1e-9)
