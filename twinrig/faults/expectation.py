@@ -26,6 +26,8 @@ class Expectation:
     window_s: tuple[float, float] | None = None
     alarm: str | None = None
     axis: int | None = None
+    #: a pressure threshold, bar (``supply_vented_ms``)
+    bar: float | None = None
     #: the scenario ran as intended (the fault was applied), not a pass criterion: unmet,
     #: the scenario is INVALID rather than failed
     precondition: bool = False
@@ -33,7 +35,8 @@ class Expectation:
     def text(self) -> str:
         """What is expected, for the matrix (e.g. ``alarm_ms(HEARTBEAT_CONTROLLER) <= 500``)."""
         what = self.measure
-        args = [a for a in (self.alarm, None if self.axis is None else f"axis {self.axis}") if a]
+        args = [a for a in (self.alarm, None if self.axis is None else f"axis {self.axis}",
+                            None if self.bar is None else f"{self.bar:g} bar") if a]
         if self.window_s is not None:
             args.append(f"{self.window_s[0]:g}-{self.window_s[1]:g} s")
         if args:

@@ -325,6 +325,59 @@ def spools_centred_ms(r: RunRecord, e: Expectation) -> float | None:
     return 1e3 * (float(t[k]) - (t0 - r.run0_wall_s))
 
 
+def _first_alarm_wall_s(r: RunRecord, alarm: str | None) -> float | None:
+    """Wall time of the supervisor's first latched alarm (``alarm``'s, when given)."""
+    for ev in r.events.get("supervisor", []):
+        tripped = ev.get("tripped", ())
+        if (alarm in tripped) if alarm else tripped:
+            return float(ev["wall_s"])
+    return None
+
+
+def plant_sync_error_at_trip_mm(r: RunRecord, e: Expectation) -> float | None:
+    """|y1 - y2| of the truth when the supervisor latched its first alarm (``alarm``'s,
+    when given), mm: the plant log's last row at or before the alarm, the alarm's
+    wall time on the plant log's run time (``t_run_s``) as in ``spools_centred_ms``."""
+    p = _plant(r)
+    t_alarm = _first_alarm_wall_s(r, e.alarm)
+    if p is None or t_alarm is None or r.run0_wall_s is None:
+        return None
+    t = p["t_run_s"]
+    before = np.nonzero(t <= t_alarm - r.run0_wall_s)[0]  # NaN rows (not anchored) never are
+    if not len(before):
+        return None
+    k = int(before[-1])
+    err = abs(float(p["y1_m"][k]) - float(p["y2_m"][k]))
+    return None if math.isnan(err) else 1e3 * err
+
+
+#: ``supply_vented_ms``: "vented" below this many bar unless the expectation's ``bar``.
+VENTED_BAR = 10.0
+
+
+def supply_vented_ms(r: RunRecord, e: Expectation) -> float | None:
+    """First fault -> both truth supplies (or ``axis``'s) below ``bar`` (default
+    ``VENTED_BAR``) for good, to the end of the plant log, ms; on the plant log's run
+    time as ``spools_centred_ms``. Not vented at the end of the log: missing."""
+    p = _plant(r)
+    t0 = r.fault_wall_s
+    if p is None or t0 is None or r.run0_wall_s is None:
+        return None
+    limit_pa = 1e5 * (VENTED_BAR if e.bar is None else e.bar)
+    t = p["t_run_s"]
+    axes = (e.axis,) if e.axis else (1, 2)
+    low = np.ones(len(t), dtype=bool)
+    for a in axes:
+        low &= p[f"ps{a}_pa"] < limit_pa  # NaN is not low
+    if not low[-1]:
+        return None
+    high = np.nonzero(~low)[0]
+    k = 0 if not len(high) else int(high[-1]) + 1
+    if math.isnan(float(t[k])):
+        return None
+    return 1e3 * (float(t[k]) - (t0 - r.run0_wall_s))
+
+
 MEASURES: Mapping[str, tuple[Measure, str]] = {
     "sync_error_max_mm": (sync_error("max"), "max |y1 - y2| of the truth, mm"),
     "sync_error_mean_mm": (sync_error("mean"), "mean |y1 - y2| of the truth, mm"),
@@ -360,6 +413,12 @@ MEASURES: Mapping[str, tuple[Measure, str]] = {
                           "first fault -> spools centred at 0 V for good, plant log, ms"),
     "plant_faults_applied": (_count("emulator", "plant_fault_on"),
                              "plant faults the emulator switched on"),
+    "plant_sync_error_at_trip_mm": (plant_sync_error_at_trip_mm,
+                                    "|y1 - y2| of the truth at the supervisor's first alarm "
+                                    "(or alarm's), plant log, mm"),
+    "supply_vented_ms": (supply_vented_ms,
+                         "first fault -> both supplies (or axis's) below bar (default 10) "
+                         "for good, plant log, ms"),
 }
 
 __doc__ = (__doc__ or "") + "\n".join(f"- ``{k}``: {v[1]}" for k, v in MEASURES.items()) + "\n"
@@ -371,6 +430,8 @@ def check_expectation(where: str, e: Expectation) -> None:
                             f"{', '.join(MEASURES)})")
     if e.measure == "alarm_ms" and not e.alarm:
         raise ScenarioError(f"{where}: alarm_ms needs alarm = \"<ALARM NAME>\"")
+    if e.bar is not None and e.measure != "supply_vented_ms":
+        raise ScenarioError(f"{where}: bar is a key of supply_vented_ms only")
     if e.alarm is not None and e.alarm not in ALARM_NAMES:
         raise ScenarioError(f"{where}: unknown alarm {e.alarm!r} (valid: "
                             f"{', '.join(ALARM_NAMES)})")

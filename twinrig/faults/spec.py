@@ -45,6 +45,10 @@ commercial HIL tools::
     alarm = "HEARTBEAT_CONTROLLER"
     max = 500.0
     [[expect]]
+    measure = "supply_vented_ms"             # keys: axis (default both), bar (default 10)
+    bar = 10.0
+    max = 300.0
+    [[expect]]
     measure = "plant_faults_applied"
     equals = 1
     precondition = true                      # the run as intended, not a pass criterion:
@@ -452,7 +456,8 @@ def _expect(where: str, e: Any) -> Expectation:
     if not isinstance(e, dict) or "measure" not in e:
         raise ScenarioError(f"{where}: each [[expect]] needs a measure")
     _keys(where.split(": ")[0], where.split(": ", 1)[1], e,
-          ("measure", "max", "min", "equals", "window_s", "alarm", "axis", "precondition"))
+          ("measure", "max", "min", "equals", "window_s", "alarm", "axis", "bar",
+           "precondition"))
     window = e.get("window_s")
     if window is not None:
         if (not isinstance(window, list) or len(window) != 2
@@ -471,11 +476,14 @@ def _expect(where: str, e: Any) -> Expectation:
     alarm = e.get("alarm")
     if alarm is not None and not isinstance(alarm, str):
         raise ScenarioError(f"{where}: alarm must be an alarm name")
+    bar = _number(where, "bar", e["bar"], 0.0, 1000.0) if "bar" in e else None
+    if bar is not None and bar <= 0.0:
+        raise ScenarioError(f"{where}: bar must be > 0, got {bar!r}")
     pre = e.get("precondition", False)
     if not isinstance(pre, bool):
         raise ScenarioError(f"{where}: precondition must be true or false, got {pre!r}")
     return Expectation(measure=str(e["measure"]), max=hi, min=lo, equals=e.get("equals"),
-                       window_s=window, alarm=alarm, axis=axis, precondition=pre)
+                       window_s=window, alarm=alarm, axis=axis, bar=bar, precondition=pre)
 
 
 @dataclass

@@ -293,3 +293,71 @@ def test_spools_centred_from_the_plant_not_the_watchdog_log() -> None:
                    run0_wall_s=100.0, first_fault_s=0.04)
     assert evaluate(r2, Expectation("spools_centred_ms", max=1e9)).measured is None
     assert evaluate(r2, Expectation("spools_centred_ms", axis=1, max=31.0)).passed
+
+
+def _tripped(*at: tuple[float, list[str]]) -> dict[str, list[dict[str, Any]]]:
+    """A supervisor log: a scan without trips, then (run time, tripped) scans; run 0 at 100 s."""
+    return {"supervisor": [{"wall_s": 100.0, "tripped": []}]
+            + [{"wall_s": 100.0 + t, "tripped": names} for t, names in at]}
+
+
+def test_sync_error_at_trip_is_the_truth_at_the_first_alarm() -> None:
+    n = 200
+    y1 = 0.10 + 1e-4 * np.arange(n)  # 0.1 mm more per 1 ms row; row k at run time k ms - 50 ms
+    plant = _plant(y1_m=y1)
+    events = _tripped((0.1003, ["SYNC_ERROR", "SYNC_POSITION"]), (0.1205, ["LIMIT_MAX_AX1"]))
+    r = RunRecord(plant=plant, events=events, run0_wall_s=100.0, first_fault_s=0.04)
+    first = evaluate(r, Expectation("plant_sync_error_at_trip_mm", min=9.5, max=16.0))
+    assert first.measured == pytest.approx(15.0) and first.passed  # row 150: 0.100 s
+    named = evaluate(r, Expectation("plant_sync_error_at_trip_mm", alarm="LIMIT_MAX_AX1",
+                                    max=16.0))
+    assert named.measured == pytest.approx(17.0) and not named.passed
+    # missing: no plant log, no supervisor log, no such alarm, an alarm before the log
+    for rec, alarm in [(RunRecord(events=events, run0_wall_s=100.0), None),
+                       (RunRecord(plant=plant, run0_wall_s=100.0), None),
+                       (r, "STROKE_AX1"),
+                       (RunRecord(plant=plant, events=_tripped((-0.2, ["SYNC_POSITION"])),
+                                  run0_wall_s=100.0), None)]:
+        assert evaluate(rec, Expectation("plant_sync_error_at_trip_mm", alarm=alarm,
+                                         max=1e9)).measured is None
+
+
+def test_supply_vented_from_the_plant_log() -> None:
+    n = 200
+    k = np.arange(n)
+    ps1 = np.where(k >= 120, 0.5e5, 50e5)  # below 10 bar from run time 0.07 s
+    ps2 = np.where(k >= 140, 0.5e5, 50e5)  # from 0.09 s
+    r = RunRecord(plant=_plant(ps1_pa=ps1, ps2_pa=ps2), run0_wall_s=100.0, first_fault_s=0.04)
+    both = evaluate(r, Expectation("supply_vented_ms", max=60.0))
+    assert both.measured == pytest.approx(50.0) and both.passed
+    assert evaluate(r, Expectation("supply_vented_ms", axis=1, max=60.0)).measured == \
+        pytest.approx(30.0)
+    # a lower threshold is not reached: not vented
+    assert evaluate(r, Expectation("supply_vented_ms", bar=0.4, max=1e9)).measured is None
+    # pressure back at the end: not vented for good; no plant log: missing
+    ps2_again = ps2.copy()
+    ps2_again[-1] = 20e5
+    again = RunRecord(plant=_plant(ps1_pa=ps1, ps2_pa=ps2_again), run0_wall_s=100.0,
+                      first_fault_s=0.04)
+    assert evaluate(again, Expectation("supply_vented_ms", max=1e9)).measured is None
+    assert evaluate(RunRecord(run0_wall_s=100.0),
+                    Expectation("supply_vented_ms", max=1e9)).measured is None
+    # vented before the fault (the fault at 0.1 s): negative, and a fail
+    early = RunRecord(plant=_plant(ps1_pa=ps1, ps2_pa=ps2), run0_wall_s=100.0,
+                      first_fault_s=0.10)
+    assert not evaluate(early, Expectation("supply_vented_ms", max=1e9)).passed
+
+
+def test_bar_is_a_key_of_supply_vented_only() -> None:
+    base = {"run": {"clock": "lockstep", "duration_s": 4.0},
+            "fault": [{"kind": "pump_trip", "axis": 1, "start_s": 1.0}]}
+    ok = parse_scenario({**base, "expect": [{"measure": "supply_vented_ms", "bar": 5,
+                                             "max": 300}]})
+    assert ok.expect[0].bar == 5.0
+    assert "5 bar" in ok.expect[0].text()
+    with pytest.raises(ScenarioError, match="bar is a key of supply_vented_ms only"):
+        parse_scenario({**base, "expect": [{"measure": "stroke_margin_mm", "bar": 5,
+                                            "min": 1}]})
+    with pytest.raises(ScenarioError, match="bar must be > 0"):
+        parse_scenario({**base, "expect": [{"measure": "supply_vented_ms", "bar": 0,
+                                            "max": 300}]})
