@@ -124,6 +124,8 @@ class AxisDaq:
         # Position-sensor fault (emulator.plant_faults): (scan time, true position) ->
         # position the sensor reports, applied before the sensor's volts and the ADC.
         self.pos_fault: Callable[[float, float], float] | None = None
+        # Supply-transducer fault: (scan time, true supply pressure) -> what it reports.
+        self.ps_fault: Callable[[float, float], float] | None = None
 
     def _channel(self, volts: float, ch: ChannelParams, t_s: float) -> int:
         if not self._noise:  # standard normal draws in blocks: one numpy call per 4096 samples
@@ -157,6 +159,8 @@ class AxisDaq:
         """Quantise one scan's inputs (taken at t_s) into the held sample."""
         if self.pos_fault is not None:
             pos_m = self.pos_fault(t_s, pos_m)
+        if self.ps_fault is not None:
+            ps_pa = self.ps_fault(t_s, ps_pa)
         pp = self.params.pressure
         k = PRESSURE_SENSOR_V_PER_PA
         ch = self._channel

@@ -16,8 +16,11 @@ from emulator.plant_faults import (
     EPS_S,
     NO_OVERLAP,
     PARAM_KINDS,
+    SAME_SETTING,
     SENSOR_KINDS,
+    AmpFault,
     DeadzoneDrift,
+    EstopPressed,
     LoadStep,
     ParamFault,
     PlantFault,
@@ -30,6 +33,9 @@ from emulator.plant_faults import (
     SensorStuck,
     SensorWireBreak,
     SupplyDrop,
+    SupplyOverPressure,
+    SupplySensorFail,
+    ValveHardOver,
     ValveStuck,
     parse_fault,
 )
@@ -82,6 +88,21 @@ class _SensorPath:
         return y
 
 
+class _SupplySensorPath:
+    """The failed supply transducer of one axis: (scan time, true supply) -> output."""
+
+    def __init__(self, schedule: PlantFaultSchedule, faults: list[SupplySensorFail]) -> None:
+        self._faults = faults
+        self.offset_s = schedule._offset_s
+
+    def __call__(self, t_s: float, ps_pa: float) -> float:
+        t = t_s - self.offset_s  # the scan's run time
+        for f in self._faults:
+            if f.active_at(t):
+                return f.reads_pa
+        return ps_pa
+
+
 # ---------------------------------------------------------------- schedule
 
 
@@ -104,7 +125,7 @@ class PlantFaultSchedule:
         self._station: Station | None = None
         self._active: frozenset[int] = frozenset()
         self._offset_s = 0.0
-        self._paths: list[_SensorPath] = []
+        self._paths: list[_SensorPath | _SupplySensorPath] = []
         self._stuck_pos: dict[tuple[int, int], float] = {}
         self._spike_done: set[tuple[int, int]] = set()
         self._rngs: dict[tuple[int, int], np.random.Generator] = {
@@ -117,6 +138,9 @@ class PlantFaultSchedule:
         self._healthy_load: dict[int, float] = {}
         self._frozen = {1: False, 2: False}
         self._tripped = {1: False, 2: False}
+        self._amp_tripped = {1: False, 2: False}
+        self._hard_over: dict[int, float | None] = {1: None, 2: None}
+        self._estop = False
 
     @classmethod
     def from_mapping(
@@ -163,6 +187,14 @@ class PlantFaultSchedule:
                     f"{self.name}[{i}] {f.kind}: not modelled by the {station.plant!r} plant "
                     f"(needs {' or '.join(f.plants)})"
                 )
+            if isinstance(f, SupplyOverPressure):
+                for a in f.axes:
+                    healthy = getattr(station.rig.params, f"supply{a}").p_max_pa
+                    if f.target_pa(station.rig.params, a) <= healthy:
+                        raise PlantFaultError(
+                            f"{self.name}[{i}] supply_over_pressure: p_supply_pa must be above "
+                            f"the healthy supply ({healthy:g} Pa) on axis {a}"
+                        )
             if isinstance(f, SupplyDrop):
                 for a in f.axes:
                     if f.relief_crack_pa(station.rig.params, a) <= 0.0:
@@ -183,6 +215,11 @@ class PlantFaultSchedule:
                 path = _SensorPath(self, a, idx)
                 self._paths.append(path)
                 station.set_position_fault(a, path)
+            ps_faults = [f for f in self.faults if isinstance(f, SupplySensorFail) and a in f.axes]
+            if ps_faults:
+                ps_path = _SupplySensorPath(self, ps_faults)
+                self._paths.append(ps_path)
+                station.set_supply_sensor_fault(a, ps_path)
 
     def _valves_and_pumps(self, station: Station, now: frozenset[int]) -> None:
         for a in (1, 2):
@@ -195,6 +232,19 @@ class PlantFaultSchedule:
             if tripped != self._tripped[a]:
                 self._tripped[a] = tripped
                 station.set_pump_trip(a, tripped)
+            amp = any(a in f.axes for f in self._of(now, AmpFault))
+            if amp != self._amp_tripped[a]:
+                self._amp_tripped[a] = amp
+                station.set_amp_trip(a, amp)
+            hard = [f.volts for f in self._of(now, ValveHardOver) if a in f.axes]
+            volts = hard[0] if hard else None  # no overlap on an axis (_check_overlaps)
+            if volts != self._hard_over[a]:
+                self._hard_over[a] = volts
+                station.set_amp_hard_over(a, volts)
+        estop = bool(self._of(now, EstopPressed))
+        if estop != self._estop:
+            self._estop = estop
+            station.press_estop(estop)
 
     def _loads(self, station: Station, now: frozenset[int]) -> None:
         rig = station.rig
@@ -236,7 +286,9 @@ class PlantFaultSchedule:
         for i, f in enumerate(self.faults):
             for j in range(i + 1, len(self.faults)):
                 g = self.faults[j]
-                if type(f) is not type(g) or not isinstance(f, NO_OVERLAP):
+                same = type(f) is type(g) and isinstance(f, NO_OVERLAP)
+                if not same and not any(isinstance(f, grp) and isinstance(g, grp)
+                                        for grp in SAME_SETTING):
                     continue
                 if not set(f.axes) & set(g.axes):
                     continue
@@ -244,7 +296,8 @@ class PlantFaultSchedule:
                 g_end = math.inf if g.end_s is None else g.end_s
                 if f.start_s < g_end and g.start_s < f_end:
                     raise PlantFaultError(
-                        f"{self.name}[{i}] and {self.name}[{j}] ({f.kind}) overlap in time "
+                        f"{self.name}[{i}] and {self.name}[{j}] "
+                        f"({f.kind}{'' if f.kind == g.kind else ', ' + g.kind}) overlap in time "
                         "on the same axis"
                     )
 

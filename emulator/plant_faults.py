@@ -1,4 +1,5 @@
-"""Timed plant faults: sensor, valve, friction, dead-zone, supply, pump, load and coupling faults.
+"""Timed plant faults: sensor, valve, amplifier, friction, dead-zone, supply, pump, e-stop,
+load and coupling faults.
 
 A fault is a frozen dataclass with the axis it hits (1, 2 or "both"), a start
 time and an optional end time (None = until the end of the run), in the run's
@@ -52,7 +53,12 @@ Keys of each kind (TOML / `from_mapping`; all take axis, start_s, end_s):
     friction_increase factor            (>= 1: viscous, Coulomb and static friction; wear)
     deadzone_drift   b_r_rate_v_s, b_l_rate_v_s  or  b_r_target_v, b_l_target_v, ramp_s
     supply_drop      fraction  or  p_supply_pa
+    supply_over_pressure fraction (> 1)  or  p_supply_pa (above the healthy supply)
+    supply_sensor_fail reads_pa          (0: broken wire; 10e6: full scale, shorted)
     pump_trip        -
+    valve_hard_over  volts              (default +10; 0 < |volts| <= 10)
+    amp_fault        -
+    estop_pressed    -                  (axis "both", the default; end_s = released)
     load_step        force_n
     coupling_change  stiffness_n_m, damping_n_s_m   (axis "both", the default)
 
@@ -97,6 +103,32 @@ What each fault does physically:
 * `SupplyDrop`: the relief valve setting drops so the supply's pressure at
   no flow (crack + override) is `fraction` of the healthy one or `p_supply_pa`;
   pressures above it are cut at once, the accumulator then works lower.
+* `SupplyOverPressure`: the relief valve sticks or is set high: the supply's
+  pressure at no flow is `fraction` (> 1) of the healthy one or `p_supply_pa`;
+  the pump's flow fills the accumulator up to it (5.5 -> 6.0 MPa in ~0.11 s
+  with the valve shut). The supervisor's SUPPLY_HIGH is what catches it.
+* `SupplySensorFail`: the supply pressure transducer fails: the ADC's supply
+  channel (PS_COUNTS of ADC_AXn, what the supervisor's analog supply checks
+  read) reads `reads_pa` (plus the ADC input's own noise), by scan time like
+  the sensor faults; the true supply and the PLC's pressure switch (a device
+  of its own) stay healthy. 0 (a broken wire) fails safe: SUPPLY_LOW; full
+  scale (a short) reads high: SUPPLY_HIGH.
+* `ValveHardOver`: the amplifier's output stage fails to full scale: the
+  valve input is `volts` whatever the command. It persists through the
+  amplifier's disable and its command watchdog (both act before the failed
+  stage: the worst case), so only the supply dump of the supervisor's FAULT
+  or ESTOP (unloading valve open, pump off) stops the rod, once the
+  accumulator has emptied through the open valve.
+* `AmpFault`: the valve amplifier trips internally: its output goes to 0 V
+  (the spool centres on its springs; the rod stops) and its "amplifier
+  enabled" contact opens, so the PLC's DI drops at its next scan
+  (AMP_FEEDBACK). At end_s it follows its enable again.
+* `EstopPressed`: the e-stop button pressed at start_s, released at end_s:
+  the PLC's hard-wired relay (`Station.press_estop`) opens both motor
+  contactors and unloading valves and disables both amplifiers at once,
+  whatever the PLC program's outputs; the e-stop DI is set at the next PLC
+  scan. Released, the PLC's outputs are the program's again (the
+  supervisor's, all off in ESTOP).
 * `PumpTrip`: the pump motor's overload trips: the motor runs down whatever
   its contactor, so the PLC's pump-running input falls within a scan or two;
   the check valve holds the line, the supply pressure decays as the valves
@@ -109,11 +141,14 @@ What each fault does physically:
   the rods (on y1 - y2, `CouplingParams`), axis "both".
 
 Overlapping faults combine where that is clear (sensor offsets and load
-forces add, stuck/trip are on while any is on); two `ValveSlow`, `DeadzoneDrift`
-or `SupplyDrop` on the same axis, or two `CouplingChange`, may not overlap.
+forces add, stuck/trip/e-stop are on while any is on, a hard-over wins over
+an amplifier trip); two `ValveSlow`, `DeadzoneDrift`, `ValveHardOver` or
+relief settings (`SupplyDrop`, `SupplyOverPressure`) on the same axis, or two
+`CouplingChange`, may not overlap.
 
-Plants: sensor faults, `PumpTrip` and `DeadzoneDrift` work on both the
-physics and the arx plant; the others need the physics plant (the Table 1
+Plants: sensor faults (the supply transducer's too), `PumpTrip`,
+`DeadzoneDrift`, `ValveHardOver`, `AmpFault` and `EstopPressed` work on both
+the physics and the arx plant; the others need the physics plant (the Table 1
 models have no spool, supply pressure, load or coupling): applying them to
 an arx station raises `PlantFaultError`.
 
@@ -124,7 +159,13 @@ returns the position unchanged, so the counts are bit-identical); valve, supply 
 coupling faults swap the rig's parameters (`Rig.set_params`, the numba kernel
 is untouched); the stuck spool holds the spool command at the spool position
 (`Rig.freeze_spool`); the pump trip masks the motor contactor
-(`Station.set_pump_trip`); the load step writes the rig's load force input.
+(`Station.set_pump_trip`); the load step writes the rig's load force input;
+the supply transducer's fault is a transform on the DAQ's supply channel
+(`AxisDaq.ps_fault`, like `pos_fault`); the amplifier faults set two fields
+of the `Amplifier` (`hard_over_v`, `tripped`, read where it computes its
+output anyway) and the PLC's DI mask (`Plc.amp_tripped`); the e-stop is the
+station's own relay (`Station.press_estop`). All are switched only when the
+active set changes.
 """
 
 from __future__ import annotations
@@ -143,6 +184,9 @@ _BR_MAX_V = 9.99
 _BL_MIN_V = -9.99
 MAX_COUPLING_STIFFNESS_N_M = 1.0e8  # the coupling mode stays far inside RK4's stable step
 MAX_COUPLING_DAMPING_N_S_M = 1.0e5
+MAX_OVER_FRACTION = 4.0  # supply_over_pressure: at most 4 x the healthy supply (22 MPa)
+MAX_OVER_PRESSURE_PA = 4.0e7  # 40 MPa: what the rig's hoses and cylinders are not rated for
+PRESSURE_FULL_SCALE_PA = 10.0e6  # the supply transducer's range (0..10 V over 0..10 MPa)
 
 
 class PlantFaultError(ValueError):
@@ -440,6 +484,88 @@ class PumpTrip(PlantFault):
     plants: ClassVar[tuple[str, ...]] = PLANTS
 
 
+@dataclass(frozen=True, kw_only=True)
+class SupplyOverPressure(PlantFault):
+    """Relief valve stuck or set high: supply pressure at no flow = fraction x healthy
+    (fraction > 1), or p_supply_pa (above the healthy one)."""
+
+    kind: ClassVar[str] = "supply_over_pressure"
+    fraction: float | None = None
+    p_supply_pa: float | None = None
+
+    def _check(self) -> None:
+        _finite(self, "fraction", lo=1.0, lo_open=True, hi=MAX_OVER_FRACTION, optional=True)
+        _finite(self, "p_supply_pa", lo=0.0, lo_open=True, hi=MAX_OVER_PRESSURE_PA,
+                optional=True)
+        if (self.fraction is None) == (self.p_supply_pa is None):
+            raise _bad(self, "fraction", "or p_supply_pa: give exactly one")
+
+    def target_pa(self, healthy: RigParams, axis: int) -> float:
+        sup = getattr(healthy, f"supply{axis}")
+        target = sup.p_max_pa * self.fraction if self.fraction is not None else self.p_supply_pa
+        assert target is not None
+        return float(target)
+
+    def modify(self, p: RigParams, healthy: RigParams, t_s: float) -> RigParams:
+        for i in self.axes:
+            name = f"supply{i}"
+            sup = getattr(healthy, name)
+            crack = self.target_pa(healthy, i) - sup.relief_override_pa
+            p = replace(p, **{name: replace(getattr(p, name), relief_crack_pa=crack)})
+        return p
+
+
+@dataclass(frozen=True, kw_only=True)
+class SupplySensorFail(PlantFault):
+    """Supply pressure transducer failed: the ADC's supply channel reads reads_pa
+    (0: a broken wire; 10 MPa: full scale, a short) whatever the supply does."""
+
+    kind: ClassVar[str] = "supply_sensor_fail"
+    plants: ClassVar[tuple[str, ...]] = PLANTS
+    reads_pa: float = 0.0
+
+    def _check(self) -> None:
+        _finite(self, "reads_pa", lo=0.0, hi=PRESSURE_FULL_SCALE_PA)
+
+
+# ---------------------------------------------------------------- amplifier and PLC faults
+
+
+@dataclass(frozen=True, kw_only=True)
+class ValveHardOver(PlantFault):
+    """Amplifier output stage failed to full scale: the valve input is `volts` whatever
+    the command, the amplifier's enable and its watchdog."""
+
+    kind: ClassVar[str] = "valve_hard_over"
+    plants: ClassVar[tuple[str, ...]] = PLANTS
+    volts: float = 10.0
+
+    def _check(self) -> None:
+        _finite(self, "volts", lo=-10.0, hi=10.0, nonzero=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AmpFault(PlantFault):
+    """Valve amplifier tripped internally: output 0 V (spool on its springs) and its
+    "amplifier enabled" contact (the PLC's DI) open, whatever its enable input."""
+
+    kind: ClassVar[str] = "amp_fault"
+    plants: ClassVar[tuple[str, ...]] = PLANTS
+
+
+@dataclass(frozen=True, kw_only=True)
+class EstopPressed(PlantFault):
+    """The e-stop button pressed at start_s, released at end_s (None: held to the end)."""
+
+    kind: ClassVar[str] = "estop_pressed"
+    plants: ClassVar[tuple[str, ...]] = PLANTS
+    axis: int | str = "both"
+
+    def _check(self) -> None:
+        if self.axis != "both":
+            raise _bad(self, "axis", f'must be "both" (one e-stop for the rig), got {self.axis!r}')
+
+
 # ---------------------------------------------------------------- mechanical faults
 
 
@@ -489,15 +615,24 @@ KINDS: dict[str, type[PlantFault]] = {
         FrictionIncrease,
         DeadzoneDrift,
         SupplyDrop,
+        SupplyOverPressure,
+        SupplySensorFail,
         PumpTrip,
+        ValveHardOver,
+        AmpFault,
+        EstopPressed,
         LoadStep,
         CouplingChange,
     )
 }
 PARAM_KINDS = (  # via Rig.set_params
-    ValveSlow, FrictionIncrease, DeadzoneDrift, SupplyDrop, CouplingChange)
-ParamFault = ValveSlow | FrictionIncrease | DeadzoneDrift | SupplyDrop | CouplingChange
-NO_OVERLAP = PARAM_KINDS  # state-setting: two at once on one axis would be ambiguous
+    ValveSlow, FrictionIncrease, DeadzoneDrift, SupplyDrop, SupplyOverPressure, CouplingChange)
+ParamFault = (ValveSlow | FrictionIncrease | DeadzoneDrift | SupplyDrop | SupplyOverPressure
+              | CouplingChange)
+#: state-setting: two at once on one axis would be ambiguous
+NO_OVERLAP = (*PARAM_KINDS, ValveHardOver)
+#: kinds that set the same thing (the relief valve): they may not overlap either
+SAME_SETTING = ((SupplyDrop, SupplyOverPressure),)
 
 
 def parse_fault(entry: Mapping[str, Any], where: str = "fault") -> PlantFault:

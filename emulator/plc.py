@@ -78,6 +78,8 @@ class Plc:
         self.applied = PlcOutputs()  # DO image currently driving the hardware
         self.inputs = PlcInputs()
         self.estop_pressed = False
+        # an amplifier's internal trip (a fault): its "enabled" contact to the DI opens
+        self.amp_tripped = [False, False]
         self._next_scan_t = 0.0
 
     def write_outputs(self, outputs: PlcOutputs) -> None:
@@ -110,8 +112,8 @@ class Plc:
             limit_min_2=ax2.pos_m <= p.limit_margin_m,
             limit_max_2=ax2.pos_m >= ax2.stroke_m - p.limit_margin_m,
             estop=self.estop_pressed,
-            amp_enabled_1=self.applied.amp_enable_1,
-            amp_enabled_2=self.applied.amp_enable_2,
+            amp_enabled_1=self.applied.amp_enable_1 and not self.amp_tripped[0],
+            amp_enabled_2=self.applied.amp_enable_2 and not self.amp_tripped[1],
         )
         return self.applied
 

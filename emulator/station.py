@@ -116,6 +116,22 @@ class Station:
         """Position-sensor fault: (scan time, true position) -> sensed position, or None."""
         self.daq[axis - 1].pos_fault = fault
 
+    def set_supply_sensor_fault(self, axis: int,
+                                fault: Callable[[float, float], float] | None) -> None:
+        """Supply-transducer fault: (scan time, true supply) -> sensed supply, or None."""
+        self.daq[axis - 1].ps_fault = fault
+
+    def set_amp_trip(self, axis: int, tripped: bool) -> None:
+        """Amplifier internal trip (a fault): 0 V out from the next tick, its "enabled"
+        contact open at the next PLC scan; cleared, it follows its enable again."""
+        self.amps[axis - 1].tripped = tripped
+        self.plc.amp_tripped[axis - 1] = tripped
+
+    def set_amp_hard_over(self, axis: int, volts: float | None) -> None:
+        """Amplifier output stage failed (a fault): `volts` at the valve from the next
+        tick whatever the command, the enable and the watchdog; None: healthy."""
+        self.amps[axis - 1].hard_over_v = volts
+
     def press_estop(self, pressed: bool = True) -> None:
         self.plc.estop_pressed = pressed
         if pressed:  # the e-stop relay acts at once, not at the next scan

@@ -41,6 +41,10 @@ class Amplifier:
     Safety (DESIGN "Safety in the emulated amplifiers"): when no valid command
     has arrived for `timeout_s`, or the amplifier is disabled, the valve sees
     0 V (spool centred by its springs).
+
+    Faults (emulator.plant_faults): `tripped` (an internal trip) gives 0 V too;
+    `hard_over_v` (a failed output stage) gives that voltage whatever the
+    command, the enable and the watchdog: the failure is past them.
     """
 
     timeout_s: float | None = 0.015  # three 5 ms control periods; None = no watchdog
@@ -48,6 +52,8 @@ class Amplifier:
     command_v: float = 0.0
     last_command_t_s: float | None = None
     timed_out: bool = False
+    tripped: bool = False
+    hard_over_v: float | None = None
 
     def command(self, volts: float, t_s: float) -> None:
         self.command_v = volts
@@ -61,6 +67,8 @@ class Amplifier:
             self.timed_out = True
         else:
             self.timed_out = (t_s - self.last_command_t_s) > self.timeout_s
-        if not self.enabled or self.timed_out:
+        if self.hard_over_v is not None:
+            return self.hard_over_v
+        if not self.enabled or self.timed_out or self.tripped:
             return 0.0
         return self.command_v

@@ -12,12 +12,22 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as hst
 
-from emulator.daq import POS_LSB_M, ChannelParams, dac_code, position_from_counts
+from bus.messages import SupervisorState
+from emulator.daq import (
+    ADC_MAX_COUNT,
+    POS_LSB_M,
+    ChannelParams,
+    dac_code,
+    position_from_counts,
+    pressure_from_counts,
+)
 from emulator.fault_schedule import PlantFaultSchedule
 from emulator.plant_faults import (
     KINDS,
+    AmpFault,
     CouplingChange,
     DeadzoneDrift,
+    EstopPressed,
     FrictionIncrease,
     LoadStep,
     PlantFault,
@@ -29,11 +39,18 @@ from emulator.plant_faults import (
     SensorSpike,
     SensorStuck,
     SupplyDrop,
+    SupplyOverPressure,
+    SupplySensorFail,
+    ValveHardOver,
     ValveSlow,
     ValveStuck,
 )
+from emulator.plc import PlcOutputs, all_on
+from emulator.process.core import plc_inputs
 from emulator.rig import Rig
 from emulator.station import Station, StationParams
+from supervisor.inputs import SupervisorInputs
+from supervisor.interlocks import InterlockParams, trips
 
 PERIOD_S = 0.005
 TICKS = 5
@@ -108,6 +125,7 @@ def test_empty_schedule_and_future_faults_are_bit_identical() -> None:
                 sched.apply(st, k * PERIOD_S)
             y = [position_from_counts(st.read_adc(a).pos_counts) for a in (1, 2)]
             counts += [st.read_adc(a).pos_counts for a in (1, 2)]
+            counts += [st.read_adc(a).ps_counts for a in (1, 2)]
             r = 0.05 + 0.03 * math.sin(2 * math.pi * k * PERIOD_S)
             for a in (1, 2):
                 st.write_dac(a, dac_code(max(-10.0, min(10.0, 900.0 * (r - y[a - 1])))))
@@ -124,6 +142,11 @@ def test_empty_schedule_and_future_faults_are_bit_identical() -> None:
         CouplingChange(start_s=50.0, stiffness_n_m=1e5),
         SupplyDrop(axis=1, start_s=50.0, fraction=0.7),
         ValveSlow(axis=1, start_s=50.0, factor=3.0),
+        ValveHardOver(axis=1, start_s=50.0),
+        AmpFault(axis=2, start_s=50.0),
+        EstopPressed(start_s=50.0),
+        SupplyOverPressure(axis=2, start_s=50.0, fraction=1.3),
+        SupplySensorFail(axis=1, start_s=50.0),
     ]
     runs = []
     for sched in (None, PlantFaultSchedule([], seed=0), PlantFaultSchedule(future, seed=0)):
@@ -355,6 +378,122 @@ def test_pump_trip_on_the_arx_plant() -> None:
 # ---------------------------------------------------------------- mechanical faults
 
 
+# ---------------------------------------------------------------- amplifier, e-stop, supply
+
+
+def _amps_off() -> PlcOutputs:
+    """Pumps on, supply held, both amplifiers disabled."""
+    return replace(all_on(), amp_enable_1=False, amp_enable_2=False)
+
+
+def test_hard_over_drives_the_rod_whatever_the_command_the_enable_and_the_watchdog() -> None:
+    st = _station()
+    sched = PlantFaultSchedule([ValveHardOver(axis=1, start_s=0.05, end_s=0.6),
+                                ValveHardOver(axis=2, start_s=0.05, end_s=0.6, volts=-8.0)])
+    _drive(st, sched, 0.0, 0.05)
+    y1 = st.truth(1).pos_m
+    assert st.valve_input_v(1) == 0.0 and abs(st.truth(1).vel_m_s) < 0.005
+    _drive(st, sched, 0.05, 0.15, v1=-5.0, v2=5.0)  # commanded the other way
+    assert st.valve_input_v(1) == 10.0 and st.valve_input_v(2) == -8.0
+    assert st.truth(1).vel_m_s > 0.1 and st.truth(2).vel_m_s < -0.05
+    st.write_outputs(_amps_off())  # disabled: the failed output stage is past the enable
+    _drive(st, sched, 0.15, 0.2)
+    assert st.valve_input_v(1) == 10.0 and not st.read_inputs().amp_enabled_1
+    st.advance_ticks(50)  # no commands for 50 ms: past the watchdog too
+    assert st.amps[0].timed_out and st.valve_input_v(1) == 10.0
+    assert st.truth(1).pos_m > y1 + 0.02
+    # the supervisor's FAULT dumps the supply: pumps off, unloading valves open; the rod stops
+    st.write_outputs(PlcOutputs())
+    st.advance_ticks(300)
+    assert st.valve_input_v(1) == 10.0
+    assert st.truth(1).ps_pa < 1.0e6 and abs(st.truth(1).vel_m_s) < 1e-3
+    stopped = st.truth(1).pos_m
+    st.write_outputs(all_on())
+    _drive(st, sched, 0.6, 0.65)  # ended: the amplifier passes its command again
+    assert st.valve_input_v(1) == 0.0 and st.valve_input_v(2) == 0.0
+    assert st.truth(1).pos_m == pytest.approx(stopped, abs=1e-3)
+
+
+def test_amp_fault_centres_the_spool_and_drops_the_enabled_input() -> None:
+    st = _station()
+    sched = PlantFaultSchedule([AmpFault(axis=1, start_s=0.05, end_s=0.3)])
+    _drive(st, sched, 0.0, 0.05, 5.0, 5.0)
+    assert st.read_inputs().amp_enabled_1 and st.valve_input_v(1) == pytest.approx(5.0, abs=1e-3)
+    _drive(st, sched, 0.05, 0.1, 5.0, 5.0)
+    di = st.read_inputs()
+    assert not di.amp_enabled_1 and di.amp_enabled_2  # at the next PLC scan
+    assert st.valve_input_v(1) == 0.0 and abs(st.truth(1).spool) < 0.01  # on its springs
+    assert abs(st.truth(1).vel_m_s) < 0.005 < st.truth(2).vel_m_s  # axis 2 moves on
+    _drive(st, sched, 0.3, 0.33, 5.0, 5.0)  # cleared: enabled again, its command through
+    assert st.read_inputs().amp_enabled_1 and st.valve_input_v(1) == pytest.approx(5.0, abs=1e-3)
+
+
+def test_estop_opens_the_relay_at_once_and_the_supply_vents() -> None:
+    st = _station()
+    sched = PlantFaultSchedule([EstopPressed(start_s=0.05, end_s=0.5)])
+    _drive(st, sched, 0.0, 0.05, 5.0, -5.0)
+    assert not st.read_inputs().estop
+    _drive(st, sched, 0.05, 0.055, 5.0, -5.0)  # one period: the relay acted at its start
+    assert st.valve_input_v(1) == 0.0 and st.valve_input_v(2) == 0.0
+    _drive(st, sched, 0.055, 0.3, 5.0, -5.0)
+    di = st.read_inputs()
+    assert di.estop and not di.amp_enabled_1 and not di.amp_enabled_2
+    assert not di.pump_running_1 and not di.pump_running_2
+    # the unloading valves open: below 10 bar within the vent time of the supply (~0.18 s)
+    assert max(st.truth(1).ps_pa, st.truth(2).ps_pa) < 1.0e6
+    assert all(abs(st.truth(a).spool) < 0.01 for a in (1, 2))
+    _drive(st, sched, 0.5, 0.52)  # released: the PLC reports it; the outputs are the program's
+    assert not st.read_inputs().estop and not st.plc.estop_pressed
+
+
+def test_supply_over_pressure_raises_the_supply_to_its_new_setting() -> None:
+    st = _station()
+    sched = PlantFaultSchedule([SupplyOverPressure(axis=1, start_s=0.0, end_s=1.5,
+                                                   fraction=1.4)])
+    healthy = st.params.rig.supply1.p_max_pa
+    _drive(st, sched, 0.0, 1.5)
+    assert st.truth(1).ps_pa == pytest.approx(1.4 * healthy, rel=0.02)
+    assert st.truth(2).ps_pa == pytest.approx(healthy, rel=0.01)
+    assert pressure_from_counts(st.read_adc(1).ps_counts) == pytest.approx(1.4 * healthy,
+                                                                           rel=0.02)
+    _drive(st, sched, 1.5, 1.7)  # the relief works again: back down at once
+    assert st.truth(1).ps_pa == pytest.approx(healthy, rel=0.01)
+    low = PlantFaultSchedule([SupplyOverPressure(axis=1, start_s=0.0, p_supply_pa=5.0e6)])
+    with pytest.raises(PlantFaultError, match=r"faults\[0\] supply_over_pressure: .*above"):
+        low.apply(_station(), 0.0)
+    with pytest.raises(PlantFaultError, match=r"\(supply_drop, supply_over_pressure\) overlap"):
+        PlantFaultSchedule([SupplyDrop(axis=1, start_s=0.0, fraction=0.5),
+                            SupplyOverPressure(axis="both", start_s=1.0, fraction=1.2)])
+
+
+def test_supply_sensor_fail_reads_its_value_while_the_supply_stays() -> None:
+    st = _station()
+    sched = PlantFaultSchedule([SupplySensorFail(axis=1, start_s=0.05, end_s=0.1),
+                                SupplySensorFail(axis=2, start_s=0.05, end_s=0.1,
+                                                 reads_pa=10.0e6)])
+    healthy = st.params.rig.supply1.p_max_pa
+    _drive(st, sched, 0.0, 0.045)  # the last scan at 0.045 s: before the fault
+    assert pressure_from_counts(st.read_adc(1).ps_counts) == pytest.approx(healthy, rel=0.01)
+    _drive(st, sched, 0.045, 0.06)
+    s1, s2 = st.read_adc(1), st.read_adc(2)
+    # broken wire: 0 V, shorted: full scale, with the ADC input's own noise (3 mV: ~1 count)
+    assert s1.ps_counts <= 5 and s2.ps_counts >= ADC_MAX_COUNT - 5
+    assert s1.pos_counts > 0  # the other channels are untouched
+    assert st.truth(1).ps_pa == pytest.approx(healthy, rel=0.01)
+    di = st.read_inputs()
+    assert di.pressure_ok_1 and di.pressure_ok_2  # the pressure switches are their own devices
+    # what the supervisor makes of those readings: 0 fails safe (low), full scale is high
+    inputs = SupervisorInputs(di=plc_inputs(di, 0),
+                              supply_pa=(pressure_from_counts(s1.ps_counts),
+                                         pressure_from_counts(s2.ps_counts)))
+    names = {il.name for il in trips(SupervisorState.RUNNING, inputs, None, InterlockParams())}
+    assert {"SUPPLY_LOW_AX1", "SUPPLY_HIGH_AX2"} <= names
+    assert not names & {"SUPPLY_LOW_AX2", "SUPPLY_HIGH_AX1"}
+    _drive(st, sched, 0.1, 0.11)
+    assert pressure_from_counts(st.read_adc(1).ps_counts) == pytest.approx(healthy, rel=0.01)
+    assert pressure_from_counts(st.read_adc(2).ps_counts) == pytest.approx(healthy, rel=0.01)
+
+
 def test_load_step_slows_extension() -> None:
     st = _station(load_force_n=(100.0, 0.0))
     sched = PlantFaultSchedule([LoadStep(axis=1, start_s=0.3, end_s=0.7, force_n=4000.0)])
@@ -567,6 +706,42 @@ def test_from_mapping_builds_and_round_trips() -> None:
             r"spike_m must not be 0",
         ),
         ("sensor_bias", r"faults\[1\]: must be a table, got str"),
+        (
+            {"kind": "valve_hard_over", "axis": 1, "start_s": 0.0, "volts": 12.0},
+            r"faults\[1\] valve_hard_over: volts must be <= 10, got 12.0",
+        ),
+        (
+            {"kind": "valve_hard_over", "axis": 1, "start_s": 0.0, "volts": -10.5},
+            r"valve_hard_over: volts must be >= -10",
+        ),
+        (
+            {"kind": "valve_hard_over", "axis": 1, "start_s": 0.0, "volts": 0},
+            r"valve_hard_over: volts must not be 0",
+        ),
+        (
+            {"kind": "amp_fault", "axis": 1, "start_s": 0.0, "volts": 0.0},
+            r"faults\[1\] amp_fault: unknown key 'volts'",
+        ),
+        (
+            {"kind": "estop_pressed", "axis": 1, "start_s": 0.0},
+            r"faults\[1\] estop_pressed: axis must be \"both\" \(one e-stop",
+        ),
+        (
+            {"kind": "supply_over_pressure", "axis": 1, "start_s": 0.0, "fraction": 0.9},
+            r"supply_over_pressure: fraction must be > 1, got 0.9",
+        ),
+        (
+            {"kind": "supply_over_pressure", "axis": 1, "start_s": 0.0},
+            r"supply_over_pressure: fraction or p_supply_pa: give exactly one",
+        ),
+        (
+            {"kind": "supply_sensor_fail", "axis": 1, "start_s": 0.0, "reads_pa": 2e7},
+            r"supply_sensor_fail: reads_pa must be <= 1e\+07",
+        ),
+        (
+            {"kind": "supply_sensor_fail", "axis": 1, "start_s": 0.0, "reads_m": 0.0},
+            r"supply_sensor_fail: unknown key 'reads_m'",
+        ),
     ],
 )
 def test_parser_errors_name_the_entry_and_the_key(entry: Any, message: str) -> None:
