@@ -1,0 +1,270 @@
+"""Drop-in deployment: `twinrig controller --config rig.toml`, unchanged, against a
+fake vendor rig with its own DBC (tests/integration/vendor_rig.py: python-can,
+cantools, numpy and scipy only; nothing of twinrig).
+
+Each test writes a deployment config the way a user would (config/real-rig.toml
+with the vendor's DBC and signal names), starts the rig and the controller as
+two processes on Zenoh (loopback, explicit endpoints), and judges the run by
+what the rig itself recorded: its true rod positions and every command frame
+with its arrival time, never by the controller's own metrics.
+
+What the product does not do yet is marked ``xfail(strict=True)``: the marker
+has to go the moment the feature lands. Two kinds of expectation:
+
+- signals the controller does not map (extra messages, extended ids,
+  multiplexed or float signals) must not matter: the loop closes;
+- a signal the controller has to fill but cannot (an enable bit, an operating
+  mode, a counter of another range, a setpoint in %) must either be filled
+  right (the loop closes) or refused at load: exit 2, one line on stderr that
+  names the signal, no traceback. Never a run that silently does the wrong thing.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tests.integration.runtime_helpers import ROOT, free_port, read_until, reaped, twinrig
+from tests.integration.vendor_rig import VARIANTS, Recorded, dbc_text, read_record
+
+pytestmark = pytest.mark.timeout(90)
+
+HERE = Path(__file__).resolve().parent
+RIG = HERE / "vendor_rig.py"
+DBC_DIR = HERE / "vendor_dbc"
+
+# Table 1 of the paper (as config/real-rig.toml); the fake rig's axes are close to it
+THETA1 = [-1.118, 0.1751, -0.1332, 0.0761, 4.437e-05, 1.81e-05, 1.099e-06, -6.873e-07]
+THETA2 = [-1.003, 0.03041, -0.01021, -0.0172, 5.795e-05, 1.504e-06, -1.342e-05, 3.025e-05]
+
+STEP_M = 0.1  # the step scenario's first level (0 -> 0.1 m at 1 s)
+SETTLED_FROM_S = 4.3  # the tracking differentiator brings r to 0.1 m at about 3.8 s
+TRACKING_TOL_M = 1e-3
+SYNC_TOL_M = 2e-3
+PERIOD_S = 0.005
+GAP_TOL_S = PERIOD_S + 0.002  # one period and scheduling jitter
+
+
+def signals(variant: str, **extra: str) -> dict[str, str]:
+    """The [signals] table a user writes for the vendor DBC: the four roles, the
+    alive counter as the command sequence, every twinrig-only role blank."""
+    table = {
+        "position_ax1": "POS_AX1.POSITION", "position_ax2": "POS_AX2.POSITION",
+        "command_ax1": "VALVE_CMD_AX1.SETPOINT", "command_ax2": "VALVE_CMD_AX2.SETPOINT",
+        "command_seq": "ALIVE", "command_tick": "",
+        "position_tick_ax1": "", "position_tick_ax2": "",
+        "p1_ax1": "", "p2_ax1": "", "p1_ax2": "", "p2_ax2": "",
+        "pressure_tick_ax1": "", "pressure_tick_ax2": "",
+        "tick": "", "tick_period_us": "",
+        "emulator_heartbeat": "", "supervisor_heartbeat": "", "controller_heartbeat": "",
+        "status": "", "deadzone_ax1": "", "deadzone_ax2": "",
+    }
+    table.update(extra)
+    return table
+
+
+def _toml(value: Any) -> str:
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return repr(value)
+
+
+def write_config(path: Path, dbc: Path, port: int, out: Path, *, scenario: str = "step",
+                 duration_s: float = 5.0, sig: dict[str, str] | None = None) -> Path:
+    tables: dict[str, dict[str, Any]] = {
+        "bus": {"dbc": str(dbc)},
+        "controller": {"transport": f"zenoh:vendor?connect=tcp/127.0.0.1:{port}",
+                       "clock": "realtime", "scenario": scenario, "sync": "ladrc",
+                       "params": "tuned", "out": str(out), "plant_label": "vendor rig",
+                       "duration_s": duration_s, "plots": False,
+                       "theta1": THETA1, "theta2": THETA2},
+        "timing": {"max_sample_age_s": 0.02, "ready_timeout_s": 10.0},
+        "signals": sig if sig is not None else signals("base"),
+    }
+    lines = []
+    for name, table in tables.items():
+        lines.append(f"[{name}]")
+        lines += [f"{k} = {_toml(v)}" for k, v in table.items()]
+        lines.append("")
+    path.write_text("\n".join(lines))
+    return path
+
+
+@dataclass
+class Run:
+    rc: int
+    stderr: str
+    record: Recorded
+    metrics: dict[str, Any] | None
+
+    def refused(self) -> str | None:
+        """The one-line load error, if the controller refused the config (checked clean)."""
+        if self.rc != 2:
+            return None
+        lines = self.stderr.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in self.stderr, self.stderr
+        return lines[0]
+
+    def ran(self) -> None:
+        assert self.rc == 0, f"controller exit {self.rc}: {self.stderr[-2000:]}"
+
+
+def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s: float = 5.0,
+             sig: dict[str, str] | None = None, rig_args: tuple[str, ...] = (),
+             sigint_after_s: float | None = None, transport: str = "zenoh") -> Run:
+    """The rig and `twinrig controller --config` against it, both reaped by pid."""
+    dbc = tmp_path / f"vendor_{variant}.dbc"
+    dbc.write_text(dbc_text(variant))
+    port = free_port()
+    if transport == "zenoh":
+        kwargs = {"interface": "zenoh", "channel": "vendor",
+                  "listen": [f"tcp/127.0.0.1:{port}"]}
+    else:
+        kwargs = {"interface": "socketcan", "channel": transport.split(":", 1)[1]}
+    rig_out, ctl_out = tmp_path / "rig", tmp_path / "ctl"
+    cfg = write_config(tmp_path / "rig.toml", dbc, port, ctl_out, scenario=scenario,
+                       duration_s=duration_s, sig=sig)
+    if transport != "zenoh":
+        text = cfg.read_text().replace(f"zenoh:vendor?connect=tcp/127.0.0.1:{port}", transport)
+        cfg.write_text(text)
+    with (tmp_path / "rig.err").open("w") as rig_err:
+        rig = subprocess.Popen(
+            [sys.executable, str(RIG), "--dbc", str(dbc), "--bus-kwargs", json.dumps(kwargs),
+             "--out", str(rig_out), "--max-s", str(duration_s + 40), *rig_args],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=rig_err, text=True, start_new_session=True)
+    ctl: subprocess.Popen[str] | None = None
+    with reaped(rig):
+        read_until(rig, "READY vendor_rig", 30)
+        ctl = twinrig("controller", "--config", str(cfg))
+        with reaped(ctl):
+            if sigint_after_s is not None:
+                read_until(ctl, "RUN controller", 30)
+                time.sleep(sigint_after_s)
+                ctl.send_signal(signal.SIGINT)
+            rc = ctl.wait(duration_s + 40)
+            assert ctl.stderr is not None
+            err = ctl.stderr.read()
+        time.sleep(0.1)  # the rig records the silence after the last command
+        rig.send_signal(signal.SIGTERM)
+        assert rig.wait(20) == 0, (tmp_path / "rig.err").read_text()
+    metrics_path = ctl_out / "metrics.json"
+    metrics = json.loads(metrics_path.read_text()) if metrics_path.exists() else None
+    return Run(rc, err, read_record(rig_out), metrics)
+
+
+# --------------------------------------------------------------------------- judging by the rig
+
+
+def tracking_error_m(run: Run, from_s: float = SETTLED_FROM_S, level_m: float = STEP_M) -> float:
+    rec = run.record
+    t = rec.since_first_command(rec.ticks["t_s"])
+    last = float(rec.since_first_command(rec.commands["t_s"])[-1])
+    window = (t >= from_s) & (t <= last)
+    assert np.sum(window) > 100, f"the run ended before {from_s} s (last command {last:.2f} s)"
+    return float(max(np.max(np.abs(rec.ticks["y1_m"][window] - level_m)),
+                     np.max(np.abs(rec.ticks["y2_m"][window] - level_m))))
+
+
+def assert_loop_closes(run: Run) -> None:
+    run.ran()
+    err = tracking_error_m(run)
+    assert err <= TRACKING_TOL_M, (
+        f"tracking error {err * 1e3:.2f} mm after {SETTLED_FROM_S} s (rig's truth); "
+        f"rig: {run.record.summary}")
+
+
+def assert_closes_or_refused(run: Run, names: tuple[str, ...]) -> None:
+    """Filled right (the loop closes) or refused at load, naming the signal."""
+    line = run.refused()
+    if line is not None:
+        assert any(n in line for n in names), f"refused without naming {names}: {line}"
+        return
+    assert_loop_closes(run)
+
+
+def command_gaps_at_stop(run: Run, last_s: float = 0.2) -> float:
+    """The longest gap between command frames of an axis in the stream's last ``last_s``."""
+    worst = 0.0
+    for axis in (1, 2):
+        t = run.record.command_times(axis)
+        tail = t[t >= t[-1] - last_s]
+        if tail.size > 1:
+            worst = max(worst, float(np.max(np.diff(tail))))
+    return worst
+
+
+def last_setpoints(run: Run) -> list[float]:
+    c = run.record.commands
+    return [float(c["setpoint_v"][c["axis"] == a][-1]) for a in (1, 2)]
+
+
+# --------------------------------------------------------------------------- the harness
+
+
+def test_the_rig_imports_nothing_of_twinrig() -> None:
+    tree = ast.parse(RIG.read_text())
+    allowed = {"can", "cantools", "numpy", "scipy"} | set(sys.stdlib_module_names)
+    roots = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            roots |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0, "no relative imports"
+            roots.add((node.module or "").split(".")[0])
+    assert roots <= allowed, f"vendor_rig.py imports {sorted(roots - allowed)}"
+    assert "__import__" not in RIG.read_text() and "importlib" not in roots
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_the_dbc_files_are_the_generators(variant: str) -> None:
+    assert (DBC_DIR / f"vendor_{variant}.dbc").read_text() == dbc_text(variant), (
+        "regenerate: python tests/integration/vendor_rig.py "
+        "--write-dbc tests/integration/vendor_dbc")
+
+
+def test_a_wrong_signal_name_is_refused_in_one_line(tmp_path: Path) -> None:
+    run = run_pair(tmp_path, "base", duration_s=1.0,
+                   sig=signals("base", position_ax1="POS_AX1.POS_MM"))
+    line = run.refused()
+    assert line is not None and "POS_MM" in line, run.stderr
+    assert run.record.commands["t_s"].size == 0, "nothing was commanded"
+
+
+# --------------------------------------------------------------------------- what works today
+
+
+@pytest.mark.parametrize("transport", ["zenoh", "socketcan:vcan0"])
+def test_base_metres_and_volts_close_the_loop(tmp_path: Path, transport: str) -> None:
+    if transport.startswith("socketcan") and not Path("/sys/class/net/vcan0").exists():
+        pytest.skip("no vcan0 here (modprobe vcan; ip link add vcan0 type vcan)")
+    run = run_pair(tmp_path, "base", transport=transport)
+    assert_loop_closes(run)
+    s = run.record.summary
+    assert s["error_code"] & 1 == 0 and not s["fault_events"], s  # the alive counter counted
+    assert run.metrics is not None and run.metrics["completed"]
+
+
+def test_base_at_a_1ms_position_cycle(tmp_path: Path) -> None:
+    assert_loop_closes(run_pair(tmp_path, "base", rig_args=("--cycle-ms", "1")))
+
+
+def test_the_rig_runs_stand_alone() -> None:
+    # a user's program: runs from its own folder, without the repository on the path
+    out = subprocess.run([sys.executable, str(RIG), "--help"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=60, env={**os.environ, "PYTHONPATH": ""})
+    assert out.returncode == 0 and "--bus-kwargs" in out.stdout, out.stderr
