@@ -122,6 +122,7 @@ class Run:
 
     def ran(self) -> None:
         assert self.rc == 0, f"controller exit {self.rc}: {self.stderr[-2000:]}"
+        assert "Traceback" not in self.stderr, self.stderr[-2000:]
 
 
 def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s: float = 5.0,
@@ -133,7 +134,7 @@ def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s
     port = free_port()
     if transport == "zenoh":
         kwargs = {"interface": "zenoh", "channel": "vendor",
-                  "listen": [f"tcp/127.0.0.1:{port}"]}
+                  "listen": [f"tcp/127.0.0.1:{port}"], "preserve_timestamps": True}
     else:
         kwargs = {"interface": "socketcan", "channel": transport.split(":", 1)[1]}
     rig_out, ctl_out = tmp_path / "rig", tmp_path / "ctl"
@@ -156,7 +157,7 @@ def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s
                 read_until(ctl, "RUN controller", 30)
                 time.sleep(sigint_after_s)
                 ctl.send_signal(signal.SIGINT)
-            rc = ctl.wait(duration_s + 40)
+            rc = ctl.wait(duration_s + 10)
             assert ctl.stderr is not None
             err = ctl.stderr.read()
         time.sleep(0.1)  # the rig records the silence after the last command
@@ -197,11 +198,13 @@ def assert_closes_or_refused(run: Run, names: tuple[str, ...]) -> None:
     assert_loop_closes(run)
 
 
-def command_gaps_at_stop(run: Run, last_s: float = 0.2) -> float:
-    """The longest gap between command frames of an axis in the stream's last ``last_s``."""
+def command_gaps_at_stop(run: Run, last_s: float = 0.2, column: str = "stamp_s") -> float:
+    """The longest gap between command frames of an axis in the stream's last
+    ``last_s``, by the frames' send stamps (``column="t_s"``: by their arrival at
+    the rig, which adds the rig's own scheduling on a loaded host)."""
     worst = 0.0
     for axis in (1, 2):
-        t = run.record.command_times(axis)
+        t = run.record.command_times(axis, column)
         tail = t[t >= t[-1] - last_s]
         if tail.size > 1:
             worst = max(worst, float(np.max(np.diff(tail))))
@@ -261,6 +264,128 @@ def test_base_metres_and_volts_close_the_loop(tmp_path: Path, transport: str) ->
 
 def test_base_at_a_1ms_position_cycle(tmp_path: Path) -> None:
     assert_loop_closes(run_pair(tmp_path, "base", rig_args=("--cycle-ms", "1")))
+
+
+# --------------------------------------------------------------------------- DBC variants
+
+
+@pytest.mark.xfail(strict=True, reason="positions are taken as DBC physical values whatever "
+                   "their unit: 100 mm reads as 100 m (position out of range, latched 0 V)")
+def test_positions_in_mm(tmp_path: Path) -> None:
+    assert_loop_closes(run_pair(tmp_path, "mm", sig=signals("mm")))
+
+
+@pytest.mark.xfail(strict=True, reason="the command is written as volts into a % signal "
+                   "(7 V -> 7 % = 0.7 V at the valve), neither converted nor refused")
+def test_command_in_percent(tmp_path: Path) -> None:
+    assert_closes_or_refused(run_pair(tmp_path, "percent"), ("SETPOINT", "%"))
+
+
+def test_big_endian_signals(tmp_path: Path) -> None:
+    assert_loop_closes(run_pair(tmp_path, "big_endian"))
+
+
+@pytest.mark.xfail(strict=True, reason="other command signals are sent as raw 0: ENABLE "
+                   "is never set, the rig never moves, the controller runs on regardless")
+def test_enable_bit(tmp_path: Path) -> None:
+    run = run_pair(tmp_path, "enable")
+    assert_closes_or_refused(run, ("ENABLE",))
+
+
+@pytest.mark.xfail(strict=True, reason="the sequence counter wraps at the signal's bit "
+                   "width: raw 15 is outside [0|14], EncodeError in every 16th period (no "
+                   "command that period, a traceback on stderr)")
+def test_four_bit_alive_counter(tmp_path: Path) -> None:
+    run = run_pair(tmp_path, "counter4")
+    assert_closes_or_refused(run, ("ALIVE",))
+    if run.rc == 0:
+        assert not run.record.summary["fault_events"], run.record.summary
+
+
+@pytest.mark.xfail(strict=True, reason="OPMODE [1|4] is sent as raw 0: EncodeError in every "
+                   "period, no command ever sent, the run never ends (no way to declare a "
+                   "constant command signal)")
+def test_opmode_must_be_set(tmp_path: Path) -> None:
+    assert_closes_or_refused(run_pair(tmp_path, "opmode"), ("OPMODE",))
+
+
+@pytest.mark.xfail(strict=True, reason="the codec refuses the whole DBC for one extended-id, "
+                   "multiplexed or float message, even unmapped")
+def test_unmapped_extended_multiplexed_and_float_messages_do_not_matter(tmp_path: Path) -> None:
+    run = run_pair(tmp_path, "extras")
+    line = run.refused()
+    assert line is None, f"refused at load: {line}"
+    assert_loop_closes(run)
+
+
+@pytest.mark.xfail(strict=True, reason="a mapped rig heartbeat is only waited for: its "
+                   "state and error code are read as twinrig's STATE/FAULT_CODE and ignored")
+def test_rig_heartbeat_fault_stops_the_controller(tmp_path: Path) -> None:
+    trip_s = 1.5
+    run = run_pair(tmp_path, "base", duration_s=3.0,
+                   sig=signals("base", emulator_heartbeat="VENDOR_HB"),
+                   rig_args=("--hpu-trip-at-s", str(trip_s)))
+    run.ran()
+    assert run.metrics is not None and run.metrics["fault_bits"] != 0, (
+        "the rig reported a fault in its heartbeat; the controller did not")
+    c = run.record.commands
+    after = run.record.since_first_command(c["t_s"]) > trip_s + 0.25
+    assert np.all(np.abs(c["setpoint_v"][after]) < 1e-3), "it kept driving a faulted rig"
+
+
+# ------------------------------------------------------------------------ safety on a foreign rig
+
+
+@pytest.mark.xfail(strict=True, reason="no approach move: the sine starts at 100 mm with the "
+                   "rods at 10 mm and both axes run saturated, apart")
+def test_approach_keeps_the_axes_together(tmp_path: Path) -> None:
+    run = run_pair(tmp_path, "base", scenario="sine", duration_s=3.0,
+                   rig_args=("--start-mm", "10", "10"))
+    run.ran()
+    rec = run.record
+    t = rec.since_first_command(rec.ticks["t_s"])
+    during = (t >= 0.0) & (t <= rec.since_first_command(rec.commands["t_s"])[-1])
+    sync = np.abs(rec.ticks["y1_m"][during] - rec.ticks["y2_m"][during])
+    assert float(np.max(sync)) <= SYNC_TOL_M, f"sync error up to {np.max(sync) * 1e3:.1f} mm"
+
+
+@pytest.mark.xfail(strict=True, reason="the stale fault clears by itself when samples "
+                   "resume: the valves are driven again without a reset")
+def test_stale_samples_latch_a_fault(tmp_path: Path) -> None:
+    at, span = 1.5, 0.3
+    run = run_pair(tmp_path, "base", duration_s=3.0,
+                   rig_args=("--silence-at-s", str(at), "--silence-for-s", str(span)))
+    run.ran()
+    assert "FAULT" in run.stderr, run.stderr
+    c = run.record.commands
+    after = run.record.since_first_command(c["t_s"]) > at + span + 0.02
+    assert np.any(after), "the controller stopped commanding"
+    worst = float(np.max(np.abs(c["setpoint_v"][after])))
+    assert worst < 1e-3, f"after the silence the valves were driven again ({worst:.2f} V)"
+
+
+@pytest.mark.xfail(strict=True, reason="the command stream pauses 25-29 ms before the final "
+                   "0 V frames (the end drain)")
+def test_no_command_gap_at_the_normal_end(tmp_path: Path) -> None:
+    run = run_pair(tmp_path, "base", duration_s=2.0)
+    run.ran()
+    assert last_setpoints(run) == [0.0, 0.0]
+    gap = command_gaps_at_stop(run)
+    assert gap <= GAP_TOL_S, (f"{gap * 1e3:.1f} ms between commands at the stop (sent; "
+                              f"{command_gaps_at_stop(run, column='t_s') * 1e3:.1f} ms "
+                              f"as they arrived)")
+
+
+@pytest.mark.xfail(strict=True, reason="the command stream pauses 25-29 ms before the final "
+                   "0 V frames (the end drain)")
+def test_no_command_gap_at_sigint(tmp_path: Path) -> None:
+    run = run_pair(tmp_path, "base", duration_s=10.0, sigint_after_s=1.5)
+    run.ran()
+    assert last_setpoints(run) == [0.0, 0.0]
+    gap = command_gaps_at_stop(run)
+    assert gap <= GAP_TOL_S, (f"{gap * 1e3:.1f} ms between commands at the stop (sent; "
+                              f"{command_gaps_at_stop(run, column='t_s') * 1e3:.1f} ms "
+                              f"as they arrived)")
 
 
 def test_the_rig_runs_stand_alone() -> None:

@@ -268,7 +268,9 @@ class Record:
     ticks: list[tuple[float, ...]] = field(default_factory=list)
     """(t_s, y1_m, y2_m, v1_applied, v2_applied, error_code, supply_bar, enabled1, enabled2)"""
     commands: list[tuple[float, ...]] = field(default_factory=list)
-    """(t_s, axis, setpoint_v, alive, enable, opmode, accepted)"""
+    """(t_s, axis, setpoint_v, alive, enable, opmode, accepted, stamp_s): ``t_s`` when
+    the rig got the frame, ``stamp_s`` the frame's timestamp (the sender's wall
+    clock where the transport keeps it, e.g. Zenoh with ``preserve_timestamps``)"""
     rejected: list[tuple[float, int, str]] = field(default_factory=list)
     first_command_s: float = math.nan
     fault_events: list[tuple[float, str]] = field(default_factory=list)
@@ -276,7 +278,8 @@ class Record:
 
 TICK_COLUMNS = ("t_s", "y1_m", "y2_m", "v1_v", "v2_v", "error_code", "supply_bar",
                 "enabled1", "enabled2")
-COMMAND_COLUMNS = ("t_s", "axis", "setpoint_v", "alive", "enable", "opmode", "accepted")
+COMMAND_COLUMNS = ("t_s", "axis", "setpoint_v", "alive", "enable", "opmode", "accepted",
+                   "stamp_s")
 
 
 class VendorRig:
@@ -347,7 +350,8 @@ class VendorRig:
         self._enabled[i] = bool(enable) and opmode == OPMODE_SETPOINT
         if math.isnan(self.rec.first_command_s):
             self.rec.first_command_s = t
-        self.rec.commands.append((t, axis, volts, alive, enable, opmode, int(ok)))
+        self.rec.commands.append((t, axis, volts, alive, enable, opmode, int(ok),
+                                  msg.timestamp))
         if ok:
             self._valve[i] = volts if self._enabled[i] else 0.0
             self._last_valid[i] = t
@@ -472,17 +476,17 @@ class Recorded:
     commands: dict[str, np.ndarray]
     summary: dict[str, Any]
 
-    def command_times(self, axis: int) -> np.ndarray:
-        return self.commands["t_s"][self.commands["axis"] == axis]
+    def command_times(self, axis: int, column: str = "t_s") -> np.ndarray:
+        return self.commands[column][self.commands["axis"] == axis]
 
     def since_first_command(self, t: np.ndarray) -> np.ndarray:
         return t - float(self.summary["first_command_s"])
 
 
 def _columns(path: Path, cols: tuple[str, ...]) -> dict[str, np.ndarray]:
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-    if data.size == 0:
+    if path.read_text().count("\n") <= 1:  # the header only: nothing happened
         return {c: np.empty(0) for c in cols}
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
     return {c: data[:, i] for i, c in enumerate(cols)}
 
 
