@@ -18,6 +18,10 @@ controller``, ``twinrig supervisor``) calls :func:`load_for` with its name:
   emulator passes (:meth:`emulator.fault_schedule.PlantFaultSchedule.from_mapping`:
   this package knows no plant);
 - ``stalls``: the controller's blocked-loop events;
+- ``commands``: faults inside the controller's loop (:class:`CommandFault`:
+  a command stuck at its value, the law's output NaN);
+- ``checks_off``: the controller's checks a mutant switches off
+  (``CONTROLLER_CHECKS``; only a fault run can, never a deployment's config);
 - ``events``: an :class:`EventLog`.
 
 Without a ``[faults]`` table nothing changes: no wrapper, no log.
@@ -121,6 +125,55 @@ class Stall:
     done: bool = False
 
 
+#: The controller's checks a fault scenario's mutant may switch off (``checks_off``):
+#: the finite check of the law's output, the check for another node sending the
+#: controller's ids, the latch of the stale-samples fault.
+CONTROLLER_CHECKS = ("finite", "own_ids", "stale_latch")
+COMMAND_KINDS = ("command_stuck", "law_nan")
+
+
+@dataclass
+class CommandFault:
+    """A fault inside the controller's loop on ``axis`` from run time ``at_s`` on:
+
+    - ``command_stuck``: the axis' command frozen at its value of the first period
+      at or after ``at_s`` (a stale output variable, a stuck DAC code); the frames
+      stay valid (sequence counter, CRC), so the amplifier's watchdog stays fed;
+    - ``law_nan``: the law's output for the axis NaN (a numeric blow-up).
+
+    Pure: :meth:`apply` maps one period's (v1, v2) at run time ``t_s``."""
+
+    kind: str
+    axis: int
+    at_s: float
+    held_v: float | None = None
+    _on: bool = False
+
+    def __post_init__(self) -> None:
+        if self.kind not in COMMAND_KINDS:
+            raise ValueError(f"CommandFault.kind must be one of {', '.join(COMMAND_KINDS)}, "
+                             f"got {self.kind!r}")
+        if self.axis not in (1, 2):
+            raise ValueError(f"CommandFault.axis must be 1 or 2, got {self.axis!r}")
+
+    @property
+    def on(self) -> bool:
+        return self._on
+
+    def apply(self, t_s: float, v1: float, v2: float) -> tuple[float, float]:
+        if t_s < self.at_s:
+            return v1, v2
+        self._on = True
+        v = [v1, v2]
+        if self.kind == "law_nan":
+            v[self.axis - 1] = math.nan
+        else:
+            if self.held_v is None:
+                self.held_v = v[self.axis - 1]
+            v[self.axis - 1] = self.held_v
+        return v[0], v[1]
+
+
 @dataclass
 class ProcessFaults:
     process: str
@@ -128,6 +181,8 @@ class ProcessFaults:
     bus_config: FaultConfig | None = None
     plant: Any = None  # emulator.fault_schedule.PlantFaultSchedule
     stalls: list[Stall] = field(default_factory=list)
+    commands: list[CommandFault] = field(default_factory=list)
+    checks_off: frozenset[str] = frozenset()
     events: EventLog | None = None
 
     def event(self, name: str, **fields: Any) -> None:
@@ -142,6 +197,24 @@ class ProcessFaults:
                 s.done = True
                 return s
         return None
+
+    def law_output(self, t_s: float, v1: float, v2: float) -> tuple[float, float]:
+        """The law's output through the ``law_nan`` faults."""
+        return self._through("law_nan", t_s, v1, v2)
+
+    def command_output(self, t_s: float, v1: float, v2: float) -> tuple[float, float]:
+        """The period's command through the ``command_stuck`` faults."""
+        return self._through("command_stuck", t_s, v1, v2)
+
+    def _through(self, kind: str, t_s: float, v1: float, v2: float) -> tuple[float, float]:
+        for f in self.commands:
+            if f.kind == kind:
+                was_on = f.on
+                v1, v2 = f.apply(t_s, v1, v2)
+                if f.on and not was_on:  # the fault applied: the run as intended
+                    self.event("command_fault_on", kind=kind, axis=f.axis,
+                               v=[v1, v2] if kind == "command_stuck" else None)
+        return v1, v2
 
     def close(self) -> None:
         if self.events is not None:
@@ -180,6 +253,9 @@ def load_for(process: str, source: str, dbc: str | None = None,
         pf.plant = plant(spec["plant"], seed)
     if process == "controller":
         pf.stalls = [Stall(float(s["at_s"]), float(s["ms"])) for s in spec.get("stall", [])]
+        pf.commands = [CommandFault(str(c["kind"]), int(c["axis"]), float(c["at_s"]))
+                       for c in spec.get("command", [])]
+        pf.checks_off = frozenset(str(c) for c in spec.get("checks_off", []))
     events_dir = base / str(table.get("events_dir", "."))
     pf.events = EventLog(events_dir / f"events_{process}.jsonl", process, clock)
     pf.event("start", pid=os.getpid(), rules=len(rules))

@@ -80,9 +80,27 @@ class ControllerIO:
         for hb in (sm.emulator_heartbeat, sm.supervisor_heartbeat):
             if hb:
                 self.wanted_ids.add(codec.frame_id(hb))
+        # the ids this controller sends: any of them received is another node's
+        own = [sm.split(r) for r in ("command_ax1", "command_ax2", "tick")]
+        self.own_ids = {codec.frame_id(p[0]) for p in own if p is not None} | {
+            codec.frame_id(n) for n in (sm.controller_heartbeat, sm.status, sm.deadzone_ax1,
+                                        sm.deadzone_ax2) if n}
+        self.own_id_frames = 0  # valid frames of those ids received (check_own)
         self._plans()
 
     # ------------------------------------------------------------------ in
+
+    def check_own(self, msg: can.Message) -> bool:
+        """True (and counted in ``own_id_frames``) if ``msg`` is a valid frame of an
+        id this controller sends: a bus never delivers a node's own frames
+        (receive_own_messages is off), so another node sends it (a second
+        controller left on the bus). Never decoded into the cache."""
+        if msg.is_extended_id or msg.arbitration_id not in self.own_ids:
+            return False
+        if self.codec.try_decode(msg) is None:
+            return False
+        self.own_id_frames += 1
+        return True
 
     def receive(self, msg: can.Message) -> bool:
         """A frame off the bus, for both clocks: one of an id the controller does
@@ -91,6 +109,7 @@ class ControllerIO:
         go to :meth:`handle`. True if it was decoded into the cache."""
         if msg.is_extended_id or msg.arbitration_id not in self.wanted_ids:
             self.ignored += 1
+            self.check_own(msg)
             return False
         return self.handle(msg)
 

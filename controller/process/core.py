@@ -31,6 +31,17 @@ TRACE_COLUMNS = LAW_COLUMNS + TIMING_COLUMNS
 _N_LAW = len(LAW_COLUMNS)
 
 
+def checked_command(v1: float, v2: float) -> tuple[float, float, bool]:
+    """The law's output as the command to send: ``(v1, v2, False)`` when both are
+    finite; else ``(0.0, 0.0, True)``: a NaN or an infinity (a numeric blow-up
+    of the law) is never encoded (the DAC code of NaN would silently be 0 V on
+    that axis while the other one drives on), it is the controller's
+    ``FAULT_LAW``: 0 V on both axes from that period on."""
+    if math.isfinite(v1) and math.isfinite(v2):
+        return v1, v2, False
+    return 0.0, 0.0, True
+
+
 def trace_table(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The per-period record: one row per period (a trace row is one slice) and
     the columns by name (views into it)."""

@@ -37,9 +37,13 @@ scenario (:class:`IdentifyCore`: 7 V step for 1.5 s on axis N, FFRLS) over
 the bus and writes ``identify.json``: on a real rig, do it once and put the
 models in the deployment's config.
 
-Safety chain (each period, both clocks; ``fault_bits``): a stale period
+Safety chain (each period, both clocks; ``fault_bits``: 1 ``FAULT_STALE``,
+2 ``FAULT_DECODE``, 4 ``FAULT_POSITION``, 8 ``FAULT_LAW``, 16
+``FAULT_OWN_IDS``, in HB_CONTROLLER's FAULT_CODE): a stale period
 always commands 0 V (above); stale for ``STALE_FAULT_PERIODS`` in a row
-(100 ms: not a scheduling hiccup of a loaded host) is ``FAULT_STALE``; more than
+(100 ms: not a scheduling hiccup of a loaded host) is ``FAULT_STALE``, latched
+for the rest of the run (samples that come back, e.g. from a restarted
+emulator, do not make it drive again without a reset); more than
 ``MAX_BAD_FRAMES_PER_S`` rejected frames of the ids it reads in the last
 second (``FAULT_DECODE``: corrupted ADC frames, not foreign traffic on other
 ids), a position outside ``POSITION_RANGE_M`` (``FAULT_POSITION``, latched
@@ -47,13 +51,21 @@ for the rest of the run: a sensor at its rail or a broken wire must not drive
 a rod into its end stop): the period commands 0 V, the heartbeat goes out at
 once with STATE = FAULT and FAULT_CODE = the bits (the supervisor's
 CONTROLLER_FAULT interlock), and again every 100 ms while it lasts; the
-event log (fault injection runs) says when. The law's output is clamped to
-+-10 V (and the DAC code to its range) whatever happens.
+event log (fault injection runs) says when. A law output that is not finite
+(NaN, inf: a numeric blow-up; ``core.checked_command``) is never encoded: it
+is ``FAULT_LAW``, latched, 0 V on both axes from that period. Valid frames of
+ids this controller sends, received from the bus (``OWN_ID_FRAMES_FAULT``:
+no transport here delivers a node's own frames, so another node sends them: a
+second controller left on the bus), are ``FAULT_OWN_IDS``, latched. The law's
+output is clamped to +-10 V (and the DAC code to its range) whatever happens.
 
 Fault injection (a ``[faults]`` table, :mod:`runtime.faults`): the bus
 is wrapped in :class:`bus.faults.FaultyBus` on the run clock (period 0 =
 0 s: virtual in lockstep, monotonic in realtime); a stall blocks the loop for
-its milliseconds at its time (realtime); ``RUN controller wall_s=...`` on
+its milliseconds at its time (realtime); a ``command_stuck`` freezes one
+axis' command, a ``law_nan`` makes the law's output NaN (the finite check
+above catches it); a mutant's ``checks_off`` switches the finite, own-ids or
+stale-latch check off; ``RUN controller wall_s=...`` on
 stdout marks period 0 for the orchestrator.
 
 On SIGINT/SIGTERM (or at the end) the last command is 0 V on both axes, the

@@ -19,7 +19,7 @@ from bus.messages import HOLD_TICK, NO_TICK
 from bus.send import send_all
 from bus.zenoh_bus import ZenohBus
 from controller.process.bus_side import SUPERVISOR_RUNNING, ControllerIO, Reading
-from controller.process.core import TRACE_COLUMNS, ControllerCore, IdentifyCore
+from controller.process.core import TRACE_COLUMNS, ControllerCore, IdentifyCore, checked_command
 from runtime.common import CsvStream, RuntimeFailure
 from runtime.config import Config
 from runtime.output import write_json
@@ -32,9 +32,16 @@ if TYPE_CHECKING:
 
 RESEND_AFTER_S = 0.5
 HEARTBEAT_PERIODS = 20  # 100 ms (timing.heartbeat_s at 5 ms)
-FAULT_STALE, FAULT_DECODE, FAULT_POSITION = 1, 2, 4
+FAULT_STALE, FAULT_DECODE, FAULT_POSITION, FAULT_LAW, FAULT_OWN_IDS = 1, 2, 4, 8, 16
 FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
-               FAULT_POSITION: "position out of range"}
+               FAULT_POSITION: "position out of range", FAULT_LAW: "law output not finite",
+               FAULT_OWN_IDS: "another node sends my ids"}
+#: Valid frames of ids this controller sends, received from the bus, that make
+#: ``FAULT_OWN_IDS``: a bus delivers none of a node's own frames (python-can's
+#: receive_own_messages is off on every transport here), so each one is
+#: another node's; three, not one, so that a stray frame (a random id that
+#: happens to decode) is not a second controller.
+OWN_ID_FRAMES_FAULT = 3
 #: Rejected frames of the controller's own input ids per second above which it holds 0 V.
 MAX_BAD_FRAMES_PER_S = 200
 #: Consecutive stale periods that make a fault (each one commands 0 V anyway).
@@ -105,6 +112,7 @@ class Session:
         self._sent_at: dict[int, float] = {}
         self.last_tick = -1
         self.completed = False
+        self._sent_any = False
 
     def send(self, msg: can.Message | None) -> None:
         if msg is None:
@@ -113,6 +121,7 @@ class Session:
             self.bus.send(msg)
         except can.CanError as exc:
             self.log.write(f"controller: send 0x{msg.arbitration_id:03X}: {exc}\n")
+        self._first_send()
 
     def send_all(self, msgs: list[can.Message]) -> None:
         """The period's frames as one burst (:func:`bus.send.send_all`)."""
@@ -120,6 +129,15 @@ class Session:
             send_all(self.bus, msgs)
         except can.CanError as exc:
             self.log.write(f"controller: send {len(msgs)} frames: {exc}\n")
+        self._first_send()
+
+    def _first_send(self) -> None:
+        """The event log says when this node first sent (a duplicate node's fault
+        starts there, not at its process's start)."""
+        if not self._sent_any:
+            self._sent_any = True
+            if self.faults is not None:
+                self.faults.event("first_send")
 
     def drain(self) -> None:
         """Everything received since the last period into the cache.
@@ -156,6 +174,7 @@ class Session:
             fid = msg.arbitration_id
             if msg.is_extended_id or fid not in io.wanted_ids:
                 io.ignored += 1
+                io.check_own(msg)
             elif fid in done:
                 io.superseded += 1
             elif io.handle(msg):
@@ -185,9 +204,19 @@ class Session:
         """This period's fault bits (see the module docstring); reports changes."""
         now = time.monotonic()
         self._stale_run = self._stale_run + 1 if stale else 0
+        off = self.faults.checks_off if self.faults is not None else frozenset()
         bits = self._latched_bits
         if self._stale_run >= STALE_FAULT_PERIODS:
             bits |= FAULT_STALE
+            if "stale_latch" not in off:  # fresh samples later do not make it drive again
+                self._latched_bits |= FAULT_STALE
+        if "own_ids" not in off and self.io.own_id_frames >= OWN_ID_FRAMES_FAULT:
+            if not self._latched_bits & FAULT_OWN_IDS:
+                self.log.write(f"controller: {self.io.own_id_frames} frames of my own ids from "
+                               f"the bus: another node sends them: 0 V for the rest of the "
+                               f"run\n")
+            bits |= FAULT_OWN_IDS
+            self._latched_bits |= FAULT_OWN_IDS
         new_bad = self.io.rejected - self._rejected_seen
         self._rejected_seen = self.io.rejected
         if new_bad:
@@ -205,6 +234,11 @@ class Session:
                                    f"of range: 0 V for the rest of the run\n")
                 bits |= FAULT_POSITION
                 self._latched_bits |= FAULT_POSITION
+        self._report(k, bits)
+        return bits
+
+    def _report(self, k: int, bits: int) -> None:
+        """A change of the fault bits: logged, an event, the heartbeat at once."""
         if bits != self.fault_bits:
             raised = bits & ~self.fault_bits
             names = [FAULT_NAMES[b] for b in FAULT_NAMES if bits & b]
@@ -220,7 +254,6 @@ class Session:
             self.fault_bits = bits
             self.heartbeat("FAULT" if bits else "RUNNING")  # at once, not at the next 100 ms
             self.log.flush()
-        return bits
 
     def wait_ready(self, lockstep: bool, stop: Callable[[], bool]) -> None:
         """Until the emulator's heartbeat and first samples of both axes are in."""
@@ -298,6 +331,19 @@ class Session:
         else:
             assert p1 is not None and p2 is not None
             v1, v2 = core.step(k, p1.value, p2.value, self.pressures())
+            if self.faults is not None and self.faults.commands:  # injected (law_nan)
+                v1, v2 = self.faults.law_output(self.virtual_t, v1, v2)
+            if self.faults is None or "finite" not in self.faults.checks_off:
+                v1, v2, blown = checked_command(v1, v2)
+                if blown and not isinstance(core, IdentifyCore):
+                    self.log.write(f"controller: law output not finite at period {k}: 0 V "
+                                   f"for the rest of the run\n")
+                    self._latched_bits |= FAULT_LAW
+                    v1, v2 = core.hold(k, self.pressures())
+                    self._report(k, self.fault_bits | FAULT_LAW)
+        if self.faults is not None and self.faults.commands:  # injected (command_stuck)
+            v1, v2 = self.faults.command_output(self.virtual_t, v1, v2)
+            core.cols["v1_v"][k], core.cols["v2_v"][k] = v1, v2  # the trace: what was sent
         frames = [io.tick_message(k), *io.command_messages(v1, v2, k)]
         sent = time.time()
         if k % 2 == 0:  # the status rides along (one burst)
