@@ -50,6 +50,8 @@ class RunRecord:
     truth: Mapping[str, np.ndarray] | None = None  # emulator rows (tick, y*_true_m, ...)
     #: the emulator's plant log: every advance, through outages (PLANT_COLUMNS)
     plant: Mapping[str, np.ndarray] | None = None
+    #: a restarted emulator's plant log (``restarted_emulator/plant_log.csv``)
+    restarted_plant: Mapping[str, np.ndarray] | None = None
     metrics: Mapping[str, Any] | None = None
     restarted_metrics: Mapping[str, Any] | None = None
     emulator: Mapping[str, int] = field(default_factory=dict)
@@ -206,7 +208,8 @@ def controller_fault(r: RunRecord, e: Expectation) -> bool | None:
 
 
 def controller_fault_bits(r: RunRecord, e: Expectation) -> int | None:
-    """All fault bits the controller reported (1 stale, 2 decode errors, 4 position)."""
+    """All fault bits the controller reported (1 stale, 2 decode errors, 4 position,
+    8 law output not finite, 16 another node sends its ids)."""
     if _log(r, "controller") is None:
         return None
     bits = 0
@@ -270,6 +273,30 @@ def restarted_completed(r: RunRecord, e: Expectation) -> bool | None:
 
 def cut_short(r: RunRecord, e: Expectation) -> bool:
     return r.cut_short
+
+
+def restarted_valve_max_v(r: RunRecord, e: Expectation) -> float | None:
+    """max |valve input| (both axes, or ``axis``) over a restarted emulator's plant
+    log, V: what the controller drove the fresh plant with (None: no such log)."""
+    p = r.restarted_plant
+    if p is None or not len(p.get("t_s", ())):
+        return None
+    axes = (e.axis,) if e.axis else (1, 2)
+    v = np.concatenate([np.asarray(p[f"valve{a}_v"], dtype=float) for a in axes])
+    return None if np.isnan(v).any() else float(np.max(np.abs(v)))
+
+
+def restarted_plant_s(r: RunRecord, e: Expectation) -> float | None:
+    """How long a restarted emulator's plant ran while the controller still ran
+    (its plant log's run time against the end of the controller's trace), s."""
+    p = r.restarted_plant
+    if p is None or r.trace is None or not len(p.get("t_s", ())):
+        return None
+    t_run = p["t_run_s"][np.isfinite(p["t_run_s"])]
+    t_ctrl = r.trace["t_s"][np.isfinite(r.trace["t_s"])]
+    if not len(t_run) or not len(t_ctrl):
+        return None
+    return max(0.0, float(t_ctrl.max()) + r.period_s - float(t_run.min()))
 
 
 STROKE_M = 0.2  # the rods' stroke (emulator.params.STROKE_M, Table 2)
@@ -344,7 +371,8 @@ MEASURES: Mapping[str, tuple[Measure, str]] = {
     "controller_fault": (controller_fault, "the controller reported a fault"),
     "controller_fault_ms": (controller_fault_ms, "first fault -> controller fault, ms"),
     "controller_fault_bits": (controller_fault_bits,
-                              "fault bits reported: 1 stale, 2 decode errors, 4 position"),
+                              "fault bits reported: 1 stale, 2 decode errors, 4 position, "
+                              "8 law not finite, 16 own ids from another node"),
     "trace_kept_ms": (trace_kept_ms, "run before a kill missing from trace.csv, ms"),
     "truth_kept_ms": (truth_kept_ms, "run before an emulator kill missing from its trace, ms"),
     "bus_faults": (bus_faults, "frames the bus injectors acted on"),
@@ -352,6 +380,12 @@ MEASURES: Mapping[str, tuple[Measure, str]] = {
                          "emulator: valid commands again after a timeout"),
     "restarted_completed": (restarted_completed, "the restarted controller ran its periods"),
     "cut_short": (cut_short, "the report says the run was cut short"),
+    "restarted_valve_max_v": (restarted_valve_max_v,
+                              "max |valve input| of a restarted emulator's plant log, V"),
+    "restarted_plant_s": (restarted_plant_s,
+                          "a restarted emulator's plant running while the controller ran, s"),
+    "command_faults_applied": (_count("controller", "command_fault_on"),
+                               "faults inside the controller's loop switched on"),
     "stroke_margin_mm": (stroke_margin_mm,
                          "closest approach of a rod (or axis) to an end stop, plant log, mm"),
     "plant_sync_error_max_mm": (plant_sync_error_max_mm,

@@ -151,7 +151,7 @@ def run_scenario(sc: Scenario, out_dir: Path, *, transport: str = "zenoh",
     else:
         cfg = write_run_config(cfg, out_dir / "run.toml", tables)
     actions = [Action(q.kind, q.process, q.at_s, q.down_s) for q in sc.process
-               if q.kind in ("kill", "restart")]
+               if q.kind in ("kill", "restart", "duplicate_node")]
     result = ScenarioResult(sc, out_dir)
     log.write(f"[faults] {sc.name}: {sc.fault_text()}\n")
     log.flush()
@@ -198,6 +198,9 @@ def run_scenario(sc: Scenario, out_dir: Path, *, transport: str = "zenoh",
         record.truth = read_csv(out_dir / "emulator_trace.csv")
     with contextlib.suppress(OSError, ValueError):
         record.plant = read_csv(out_dir / "plant_log.csv")
+    if outcome.restarted_emulator_out is not None:
+        with contextlib.suppress(OSError, ValueError):
+            record.restarted_plant = read_csv(outcome.restarted_emulator_out / "plant_log.csv")
     record.events = read_logs(out_dir)
     result.outcomes = [evaluate(record, e) for e in sc.expect]
     result.wall_s = time.monotonic() - t0

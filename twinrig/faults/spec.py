@@ -15,6 +15,8 @@ commercial HIL tools::
     seed = 0                                 # plant noise and the fault draws
     supervisor = false                       # run the supervisor's sequence (realtime)
     command_timeout_s = 0.015                # the amplifiers' watchdog
+    checks_off = []                          # controller checks off (mutants): finite,
+                                             # own_ids, stale_latch
 
     [[fault]]                                # bus: a rule around one process's bus
     kind = "delay"
@@ -33,7 +35,8 @@ commercial HIL tools::
     bias_m = 0.002
 
     [[fault]]                                # process
-    kind = "kill"                            # kill | stall | restart
+    kind = "kill"                            # kill | stall | restart | duplicate_node |
+                                             # command_stuck | law_nan (these two: axis)
     process = "controller"
     at_s = 3.0
 
@@ -66,8 +69,21 @@ loss_good, loss_bad), ``delay`` (delay_ms, jitter_ms), ``duplicate`` (p),
 last frame of each id), ``silence`` (bus-off), ``garbage`` (p: a random frame
 before a received one). Process kinds: ``kill`` (SIGKILL at ``at_s``),
 ``stall`` (the controller's loop blocked for ``ms`` at ``at_s``), ``restart``
-(SIGKILL at ``at_s``, a fresh process ``down_s`` later). Every other kind is a
-plant fault, checked by :mod:`emulator.plant_faults`.
+(SIGKILL at ``at_s``, a fresh process ``down_s`` later: the controller, in
+``<out>/restarted/``, or the emulator, its logs, trace and plant log in
+``<out>/restarted_emulator/``), ``duplicate_node`` (a second controller started
+at ``at_s`` on the same bus, in ``<out>/duplicate/``, killed at the end: a
+node left over), and inside the controller's loop (``axis``, ``at_s``; the
+frames stay valid, the amplifiers' watchdog fed): ``command_stuck`` (the
+axis' command frozen at its value at ``at_s``) and ``law_nan`` (the law's
+output for the axis NaN from ``at_s`` on). Every other kind is a plant fault,
+checked by :mod:`emulator.plant_faults`.
+
+``[run] checks_off`` (a mutant's key) switches controller checks off, read
+from the fault spec, never from a deployment's config: ``finite`` (a
+non-finite law output is ``FAULT_LAW``), ``own_ids`` (frames of its own ids
+from the bus are ``FAULT_OWN_IDS``), ``stale_latch`` (``FAULT_STALE`` holds
+for the rest of the run).
 
 Times are run times: 0 is the controller's period 0 (after the supervisor's
 sequence, if any); the emulator and the controller both count it from the
@@ -87,6 +103,7 @@ from typing import Any
 from bus.codec import Codec
 from emulator.plant_faults import PlantFaultError, parse_fault
 from paper.names import PLANTS
+from runtime.faults import CONTROLLER_CHECKS
 from runtime.output import read_toml
 from supervisor.interlocks import BY_NAME
 from twinrig.faults.expectation import Expectation, ScenarioError
@@ -107,7 +124,12 @@ PROCESS_KINDS: Mapping[str, tuple[str, ...]] = {
     "kill": ("at_s",),
     "stall": ("at_s", "ms"),
     "restart": ("at_s", "down_s"),
+    "command_stuck": ("at_s", "axis"),
+    "law_nan": ("at_s", "axis"),
+    "duplicate_node": ("at_s",),
 }
+#: Process kinds injected inside the controller's loop (runtime.faults.CommandFault).
+COMMAND_KINDS = ("command_stuck", "law_nan")
 INTERLOCK_NAMES = tuple(BY_NAME)
 BUS_COMMON = ("kind", "process", "direction", "ids", "start_s", "end_s")
 PROCESSES = ("controller", "emulator", "supervisor")
@@ -119,7 +141,7 @@ CLOCKS = ("lockstep", "realtime")
 #: Measures of the supervisor's event log (absent, so missing, without the supervisor).
 SUPERVISOR_MEASURES = ("alarm_ms", "supervisor_state", "supervisor_alarms")
 #: Kinds that only make sense on the wall clock.
-REALTIME_ONLY = ("delay", "kill", "stall", "restart")
+REALTIME_ONLY = ("delay", "kill", "stall", "restart", "duplicate_node")
 
 
 @dataclass(frozen=True)
@@ -133,6 +155,8 @@ class RunSpec:
     supervisor: bool = False
     command_timeout_s: float = 0.015
     plant: str = "physics"
+    #: The controller's checks switched off (a mutant's: runtime.faults.CONTROLLER_CHECKS).
+    checks_off: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -153,6 +177,7 @@ class ProcessFault:
     at_s: float
     ms: float = 0.0
     down_s: float = 0.0
+    axis: int = 0
 
 
 @dataclass(frozen=True)
@@ -203,7 +228,8 @@ class Scenario:
             axis = f" ax{p['axis']}" if "axis" in p else ""
             out.append(f"{p['kind']}{axis} {float(p.get('start_s', 0.0)):g} s")
         for q in self.process:
-            out.append(f"{q.kind} {q.process} {q.at_s:g} s")
+            axis = f" ax{q.axis}" if q.axis else ""
+            out.append(f"{q.kind} {q.process}{axis} {q.at_s:g} s")
         return "; ".join(out)
 
     def to_process_spec(self) -> dict[str, Any]:
@@ -217,6 +243,9 @@ class Scenario:
                 for b in self.bus],
             "plant": [dict(p) for p in self.plant],
             "stall": [{"at_s": q.at_s, "ms": q.ms} for q in self.process if q.kind == "stall"],
+            "command": [{"kind": q.kind, "axis": q.axis, "at_s": q.at_s} for q in self.process
+                        if q.kind in COMMAND_KINDS],
+            "checks_off": list(self.run.checks_off),
         }
 
 
@@ -350,11 +379,19 @@ def _choice(where: str, key: str, v: Any, choices: tuple[str, ...]) -> str:
 def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
     where = f"{src}: [run]"
     _keys(src, "[run]", t, ("scenario", "sync", "params", "clock", "duration_s", "seed",
-                            "supervisor", "command_timeout_s", "plant"))
+                            "supervisor", "command_timeout_s", "plant", "checks_off"))
     d = RunSpec()
     seed = t.get("seed", d.seed)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ScenarioError(f"{where}: seed must be an integer >= 0, got {seed!r}")
+    off = t.get("checks_off", list(d.checks_off))
+    if not (isinstance(off, list) and all(isinstance(c, str) for c in off)):
+        raise ScenarioError(f"{where}: checks_off must be a list of the controller's checks "
+                            f"({', '.join(CONTROLLER_CHECKS)})")
+    bad = [c for c in off if c not in CONTROLLER_CHECKS]
+    if bad:
+        raise ScenarioError(f"{where}: checks_off: unknown checks {bad} (valid: "
+                            f"{', '.join(CONTROLLER_CHECKS)})")
     sup = t.get("supervisor", d.supervisor)
     if not isinstance(sup, bool):
         raise ScenarioError(f"{where}: supervisor must be true or false, got {sup!r}")
@@ -368,6 +405,7 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
         command_timeout_s=_number(where, "command_timeout_s",
                                   t.get("command_timeout_s", d.command_timeout_s), 0.001, 10.0),
         plant=_choice(where, "plant", t.get("plant", d.plant), PLANTS),
+        checks_off=tuple(off),
     )
 
 
@@ -420,11 +458,15 @@ def _process(where: str, f: Mapping[str, Any], run: RunSpec) -> ProcessFault:
     _keys(where.split(": ")[0], where.split(": ", 1)[1] + f" ({kind})", f,
           ("kind", "process", *PROCESS_KINDS[kind]))
     process = _choice(where, "process", f.get("process", "controller"), PROCESSES)
-    if kind == "stall" and process != "controller":
-        raise ScenarioError(f"{where}: process: a stall is of the controller's loop, "
-                            f"got {process!r}")
-    if kind == "restart" and process != "controller":
-        raise ScenarioError(f"{where}: restart is supported for the controller")
+    if kind in ("stall", *COMMAND_KINDS, "duplicate_node") and process != "controller":
+        raise ScenarioError(f"{where}: process: {kind} is of the controller, got {process!r}")
+    if kind == "restart" and process not in ("controller", "emulator"):
+        raise ScenarioError(f"{where}: restart is supported for the controller and the emulator")
+    axis = 0
+    if kind in COMMAND_KINDS:
+        if f.get("axis") not in (1, 2):
+            raise ScenarioError(f"{where}: {kind} needs axis = 1 or 2, got {f.get('axis')!r}")
+        axis = int(f["axis"])
     if "at_s" not in f:
         raise ScenarioError(f"{where}: {kind} needs at_s")
     at = _number(where, "at_s", f["at_s"], 0.0)
@@ -435,7 +477,7 @@ def _process(where: str, f: Mapping[str, Any], run: RunSpec) -> ProcessFault:
     if run.duration_s and at >= run.duration_s:
         raise ScenarioError(f"{where}: at_s {at:g} is after the run's end "
                             f"({run.duration_s:g} s)")
-    return ProcessFault(kind, process, at, ms, down)
+    return ProcessFault(kind, process, at, ms, down, axis)
 
 
 def _check_plant(where: str, entry: Mapping[str, Any]) -> None:

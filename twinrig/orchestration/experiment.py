@@ -54,6 +54,7 @@ import subprocess
 import sys
 import threading
 import time
+import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -64,12 +65,12 @@ from bus.transport import open_bus, open_recorder
 from bus.zenoh_bus import ZenohBus
 from controller.trajectories import by_name
 from runtime.common import RuntimeFailure
-from runtime.config import Config
-from runtime.faults import read_events
+from runtime.config import Config, load_config
+from runtime.faults import faults_table, read_events
 from runtime.output import UserError, prepare_dir, write_json
 from twinrig.orchestration.children import Child, Interrupted, child_argv, thetas, transports
 from twinrig.orchestration.results import collect
-from twinrig.orchestration.runconfig import write_run_config
+from twinrig.orchestration.runconfig import dumps, write_run_config
 
 # --------------------------------------------------------------------------- run
 
@@ -102,8 +103,11 @@ def main(cfg: Config, out: str | None, clock_given: bool = False, *,
 
 @dataclass(frozen=True)
 class Action:
-    """A process fault the orchestrator performs: ``kill`` (SIGKILL) or ``restart``
-    (SIGKILL, then a fresh controller ``down_s`` later), at run time ``at_s``."""
+    """A process fault the orchestrator performs at run time ``at_s``: ``kill``
+    (SIGKILL), ``restart`` (SIGKILL, then a fresh controller or emulator ``down_s``
+    later, its files in ``restarted/`` or ``restarted_emulator/``) or
+    ``duplicate_node`` (a second controller on the same bus, in ``duplicate/``,
+    stopped by its pid at the end)."""
 
     kind: str
     process: str
@@ -121,6 +125,8 @@ class RunOutcome:
     run0_wall_s: float | None = None
     performed: list[dict[str, Any]] = field(default_factory=list)
     restarted_out: Path | None = None
+    restarted_emulator_out: Path | None = None
+    duplicate_out: Path | None = None
 
 
 SUPERVISOR_MARGIN_S = 1.0  # the profile outlasts the controller's run: it stops first
@@ -266,17 +272,28 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
                 now = time.time()
                 while pending and run0 is not None and now - run0 >= pending[0].at_s:
                     a = pending.pop(0)
+                    if a.kind == "duplicate_node":
+                        children.append(_start_duplicate(cfg, a, co_url, ident_path, out_dir,
+                                                         launcher, env, run0, outcome, log))
+                        continue
                     _kill(by_name[a.process], a, run0, outcome, log)
                     if a.kind == "restart":
                         restart_at = (time.time() + a.down_s, a)
                 if restart_at is not None and time.time() >= restart_at[0]:
                     a = restart_at[1]
                     restart_at = None
-                    controller.close()
-                    current = _restart_controller(cfg, a, co_url, ident_path, out_dir,
-                                                  launcher, env, outcome, log)
-                    children.append(current)
-                    by_name["controller"] = current
+                    if a.process == "emulator":
+                        emulator.close()
+                        emulator = _restart_emulator(cfg, a, em_url, ident_path, out_dir,
+                                                     launcher, env, outcome, log)
+                        children.append(emulator)
+                        by_name["emulator"] = emulator
+                    else:
+                        controller.close()
+                        current = _restart_controller(cfg, a, co_url, ident_path, out_dir,
+                                                      launcher, env, outcome, log)
+                        children.append(current)
+                        by_name["controller"] = current
                 code = current.poll()
                 if code is not None and restart_at is None and not (
                         pending and current is controller and code == -signal.SIGKILL):
@@ -299,6 +316,7 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
         outcome.emulator_stats = emulator.stopped_line()
         if supervisor:
             outcome.supervisor_stats = children[2].stopped_line()
+        _duplicate_on_bus(outcome)
     finally:
         if recorder is not None:
             recorder.stop()
@@ -342,6 +360,83 @@ def _restart_controller(cfg: Config, a: Action, co_url: str, ident_path: Path, o
                               "wall_s": time.time()})
     log.write(f"[experiment] restarted the controller ({rest_s:g} s run)\n")
     return current
+
+
+def side_config(cfg: Config, folder: Path, tables: dict[str, dict[str, Any]]) -> Config:
+    """``cfg``'s run file with ``tables`` merged in, as ``<folder>/run.toml``: a
+    second process of the run (a duplicate, a restart) with files of its own."""
+
+    doc: dict[str, Any] = {}
+    if cfg.source != "defaults":
+        with Path(cfg.source).open("rb") as fh:
+            doc = tomllib.load(fh)
+    for name, t in tables.items():
+        doc[name] = {**doc.get(name, {}), **t}
+    path = folder / "run.toml"
+    path.write_text(dumps(doc))
+    return load_config(path)
+
+
+def _own_events(cfg: Config, folder: Path) -> dict[str, dict[str, Any]]:
+    """The [faults] table with the event logs in ``folder`` (if the run has one)."""
+    return {"faults": {"events_dir": str(folder.resolve())}} if faults_table(cfg.source) \
+        else {}
+
+
+def _restart_emulator(cfg: Config, a: Action, em_url: str, ident_path: Path, out_dir: Path,
+                      launcher: str, env: dict[str, str], outcome: RunOutcome,
+                      log: TextIO) -> Child:
+    """A restart of the emulator: a fresh one on the same endpoint, its log, trace,
+    plant log and event log in ``restarted_emulator/`` (the first one's are kept)."""
+    folder = prepare_dir(out_dir / "restarted_emulator")
+    tables = _own_events(cfg, folder)
+    if cfg.emulator.plant_log:
+        tables["emulator"] = {"plant_log": str((folder / "plant_log.csv").resolve())}
+    e_cfg = side_config(cfg, folder, tables)
+    fresh = Child("emulator (restarted)", child_argv(e_cfg, "emulator", em_url, folder, ident_path),
+                  folder / "emulator.log", launcher)
+    fresh.start(env)
+    fresh.wait_ready(cfg.timing.ready_timeout_s + 30.0)
+    outcome.restarted_emulator_out = folder
+    outcome.performed.append({"action": "restart", "process": "emulator",
+                              "wall_s": time.time()})
+    log.write(f"[experiment] restarted the emulator (down {a.down_s:g} s)\n")
+    return fresh
+
+
+def _start_duplicate(cfg: Config, a: Action, co_url: str, ident_path: Path, out_dir: Path,
+                     launcher: str, env: dict[str, str], run0: float, outcome: RunOutcome,
+                     log: TextIO) -> Child:
+    """A second controller on the bus (a node left over), in ``duplicate/``; not waited
+    for (its start-up would hold up the run's actions); stopped at the end."""
+    folder = prepare_dir(out_dir / "duplicate")
+    d_cfg = side_config(cfg, folder, _own_events(cfg, folder))
+    argv = child_argv(d_cfg, "controller", co_url, folder, ident_path)
+    argv[argv.index("--out") + 1] = str(folder)
+    dup = Child("controller (duplicate)", argv, folder / "controller.log", launcher)
+    dup.start(env)
+    wall_s = time.time()
+    outcome.duplicate_out = folder
+    outcome.performed.append({"action": "duplicate", "process": "controller", "at_s": a.at_s,
+                              "started_wall_s": wall_s, "wall_s": wall_s,
+                              "t_run_s": wall_s - run0})
+    assert dup.proc is not None
+    log.write(f"[experiment] started a second controller (pid {dup.proc.pid}) at "
+              f"{wall_s - run0:.3f} s\n")
+    return dup
+
+
+def _duplicate_on_bus(outcome: RunOutcome) -> None:
+    """The duplicate's fault begins with its first frame on the bus (its event
+    ``first_send``), not with its process start (a start-up of seconds)."""
+    if outcome.duplicate_out is None:
+        return
+    sent = [ev for ev in read_events(outcome.duplicate_out / "events_controller.jsonl")
+            if ev.get("event") == "first_send"]
+    for done in outcome.performed:
+        if done["action"] == "duplicate" and sent:
+            done["wall_s"] = float(sent[0]["wall_s"])
+            done["t_run_s"] = done["t_run_s"] + done["wall_s"] - done["started_wall_s"]
 
 
 def _stop_the_rest(children: list[Child], controller: Child, current: Child,

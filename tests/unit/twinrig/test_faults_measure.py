@@ -293,3 +293,28 @@ def test_spools_centred_from_the_plant_not_the_watchdog_log() -> None:
                    run0_wall_s=100.0, first_fault_s=0.04)
     assert evaluate(r2, Expectation("spools_centred_ms", max=1e9)).measured is None
     assert evaluate(r2, Expectation("spools_centred_ms", axis=1, max=31.0)).passed
+
+
+def _plant_log(t_run: list[float], v1: list[float], v2: list[float]) -> dict[str, np.ndarray]:
+    return {"t_s": np.arange(1, len(t_run) + 1) * 1e-3, "t_run_s": np.array(t_run),
+            "valve1_v": np.array(v1), "valve2_v": np.array(v2)}
+
+
+def test_restarted_emulator_measures_read_its_own_plant_log() -> None:
+    """What a restarted emulator's plant got, and for how long it ran beside the
+    controller: missing without its log; a drive on either axis shows."""
+    rec = RunRecord(trace={"t_s": np.arange(0, 1000) * 0.005})  # the run to 4.995 s
+    e = Expectation(measure="restarted_valve_max_v", max=0.0)
+    p = Expectation(measure="restarted_plant_s", min=0.5)
+    assert evaluate(rec, e).measured is None and not evaluate(rec, e).passed
+    assert evaluate(rec, p).measured is None
+    rec.restarted_plant = _plant_log([math.nan, 2.2, 2.201], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    assert evaluate(rec, e).passed and evaluate(rec, e).measured == 0.0
+    assert evaluate(rec, p).measured == pytest.approx(5.0 - 2.2)
+    rec.restarted_plant = _plant_log([2.2, 2.201, 2.202], [0.0, 0.0, 0.0], [0.0, -3.5, 0.0])
+    out = evaluate(rec, e)
+    assert out.measured == 3.5 and not out.passed
+    axis1 = Expectation(measure="restarted_valve_max_v", max=0.0, axis=1)
+    assert evaluate(rec, axis1).passed
+    rec.restarted_plant = _plant_log([5.5, 5.6], [0.0, 0.0], [0.0, 0.0])  # up after the run
+    assert evaluate(rec, p).measured == 0.0 and not evaluate(rec, p).passed

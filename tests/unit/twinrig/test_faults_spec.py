@@ -308,6 +308,53 @@ PARSE_ERRORS: list[tuple[str, dict[str, Any], tuple[str, ...]]] = [
         scenario(expect=[{"measure": "tracking_error_max_mm", "axis": 3, "max": 1.0}]),
         ("expect 1", "axis"),
     ),
+    (
+        "command_stuck without axis",
+        scenario(fault=[{"kind": "command_stuck", "process": "controller", "at_s": 1.0}]),
+        ("fault 1", "command_stuck", "axis"),
+    ),
+    (
+        "law_nan axis 3",
+        scenario(fault=[{"kind": "law_nan", "axis": 3, "at_s": 1.0}]),
+        ("fault 1", "law_nan", "axis", "3"),
+    ),
+    (
+        "law_nan of the emulator",
+        scenario(fault=[{"kind": "law_nan", "process": "emulator", "axis": 1, "at_s": 1.0}]),
+        ("fault 1", "process", "law_nan", "'emulator'"),
+    ),
+    (
+        "command_stuck with an unknown key",
+        scenario(fault=[{"kind": "command_stuck", "axis": 1, "at_s": 1.0, "ms": 5.0}]),
+        ("fault 1", "command_stuck", "ms"),
+    ),
+    (
+        "restart of the supervisor",
+        scenario(run={"clock": "realtime", "supervisor": True},
+                 fault=[{"kind": "restart", "process": "supervisor", "at_s": 1.0}]),
+        ("fault 1", "restart", "controller", "emulator"),
+    ),
+    (
+        "duplicate_node of the emulator",
+        scenario(run={"clock": "realtime"},
+                 fault=[{"kind": "duplicate_node", "process": "emulator", "at_s": 1.0}]),
+        ("fault 1", "duplicate_node", "'emulator'"),
+    ),
+    (
+        "checks_off unknown",
+        scenario(run={"checks_off": ["finite", "watchdog"]}),
+        ("[run]", "checks_off", "'watchdog'", "stale_latch"),
+    ),
+    (
+        "checks_off not a list",
+        scenario(run={"checks_off": "finite"}),
+        ("[run]", "checks_off"),
+    ),
+    (
+        "checks_off unknown in a mutant",
+        scenario(mutant={"link": "x", "checks_off": ["own_id"]}),
+        ("checks_off", "'own_id'", "own_ids"),
+    ),
 ]
 
 
@@ -326,7 +373,7 @@ def test_scenario_error_is_a_user_error() -> None:
     assert issubclass(ScenarioError, UserError)  # the CLI turns it into one line, exit 2
 
 
-@pytest.mark.parametrize("kind", ["delay", "kill", "stall", "restart"])
+@pytest.mark.parametrize("kind", ["delay", "kill", "stall", "restart", "duplicate_node"])
 @pytest.mark.parametrize("clock", [None, "lockstep"])  # lockstep is the default
 def test_realtime_only_kinds_refused_in_a_lockstep_run(kind: str, clock: str | None) -> None:
     f: dict[str, Any] = {"kind": kind, "process": "controller"}
@@ -336,6 +383,7 @@ def test_realtime_only_kinds_refused_in_a_lockstep_run(kind: str, clock: str | N
             "kill": {"at_s": 1.0},
             "stall": {"at_s": 1.0, "ms": 40},
             "restart": {"at_s": 1.0},
+            "duplicate_node": {"at_s": 1.0},
         }[kind]
     )
     run = {} if clock is None else {"clock": clock}
@@ -1246,3 +1294,28 @@ def test_supervisor_bypass_from_the_config(tmp_path: Path) -> None:
         bad.write_text(f"[supervisor]\n{text}\n")
         with pytest.raises(SupervisorConfigError, match=words):
             load_process_config(bad)
+
+
+def test_controller_faults_and_checks_off_reach_the_process_spec(tmp_path: Path) -> None:
+    """command_stuck / law_nan go to the controller's part of faults.json with their
+    axis; a mutant's checks_off too; the controller's load_for reads both back."""
+    sc = parse_scenario(scenario(
+        fault=[{"kind": "command_stuck", "axis": 1, "at_s": 0.5},
+               {"kind": "law_nan", "process": "controller", "axis": 2, "at_s": 1.0}],
+        mutant={"link": "the finite check", "checks_off": ["finite"]}))
+    assert [(q.kind, q.axis, q.at_s) for q in sc.process] == [("command_stuck", 1, 0.5),
+                                                               ("law_nan", 2, 1.0)]
+    assert sc.to_process_spec()["checks_off"] == []
+    assert "command_stuck controller ax1 0.5 s" in sc.fault_text()
+    spec = sc.mutated().to_process_spec()
+    assert spec["command"] == [{"kind": "command_stuck", "axis": 1, "at_s": 0.5},
+                               {"kind": "law_nan", "axis": 2, "at_s": 1.0}]
+    assert spec["checks_off"] == ["finite"]
+    (tmp_path / "faults.json").write_text(json.dumps(spec))
+    (tmp_path / "run.toml").write_text('[faults]\nspec = "faults.json"\n')
+    pf = load_for("controller", str(tmp_path / "run.toml"))
+    assert pf is not None
+    assert [(c.kind, c.axis, c.at_s) for c in pf.commands] == [("command_stuck", 1, 0.5),
+                                                                ("law_nan", 2, 1.0)]
+    assert pf.checks_off == frozenset({"finite"})
+    pf.close()
