@@ -349,8 +349,6 @@ def test_approach_keeps_the_axes_together(tmp_path: Path) -> None:
     assert float(np.max(sync)) <= SYNC_TOL_M, f"sync error up to {np.max(sync) * 1e3:.1f} mm"
 
 
-@pytest.mark.xfail(strict=True, reason="the stale fault clears by itself when samples "
-                   "resume: the valves are driven again without a reset")
 def test_stale_samples_latch_a_fault(tmp_path: Path) -> None:
     at, span = 1.5, 0.3
     run = run_pair(tmp_path, "base", duration_s=3.0,
