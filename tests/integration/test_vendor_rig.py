@@ -36,7 +36,13 @@ import numpy as np
 import pytest
 
 from tests.integration.runtime_helpers import ROOT, free_port, read_until, reaped, twinrig
-from tests.integration.vendor_rig import VARIANTS, Recorded, dbc_text, read_record
+from tests.integration.vendor_rig import (
+    SMALL_DEADZONES_V,
+    VARIANTS,
+    Recorded,
+    dbc_text,
+    read_record,
+)
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -257,6 +263,7 @@ def test_base_metres_and_volts_close_the_loop(tmp_path: Path, transport: str) ->
         pytest.skip("no vcan0 here (modprobe vcan; ip link add vcan0 type vcan)")
     run = run_pair(tmp_path, "base", transport=transport)
     assert_loop_closes(run)
+    assert_valves_settle(run)
     s = run.record.summary
     assert s["error_code"] & 1 == 0 and not s["fault_events"], s  # the alive counter counted
     assert run.metrics is not None and run.metrics["completed"]
@@ -264,6 +271,32 @@ def test_base_metres_and_volts_close_the_loop(tmp_path: Path, transport: str) ->
 
 def test_base_at_a_1ms_position_cycle(tmp_path: Path) -> None:
     assert_loop_closes(run_pair(tmp_path, "base", rig_args=("--cycle-ms", "1")))
+
+
+@pytest.mark.xfail(strict=True, reason="the dead-zone inverse starts from the paper's "
+                   "+-3.3 V estimates and cannot be given the rig's: on a 0.6-0.9 V valve it "
+                   "over-compensates and limit-cycles (24 reversals per axis in the last "
+                   "0.7 s, tracking 0.94 mm)")
+def test_a_valve_with_a_small_dead_zone(tmp_path: Path) -> None:
+    small = tuple(str(b) for b in SMALL_DEADZONES_V)
+    run = run_pair(tmp_path, "base", rig_args=("--deadzones", *small))
+    assert_loop_closes(run)
+    assert_valves_settle(run)
+
+
+def valve_reversals(run: Run, axis: int, from_s: float = SETTLED_FROM_S) -> int:
+    """Sign changes of the commands the rig received for ``axis`` from ``from_s`` (|u| > 50 mV)."""
+    c = run.record.commands
+    t = run.record.since_first_command(c["t_s"])
+    u = c["setpoint_v"][(t >= from_s) & (c["axis"] == axis)]
+    u = u[np.abs(u) > 0.05]
+    return int(np.sum(np.diff(np.sign(u)) != 0))
+
+
+def assert_valves_settle(run: Run) -> None:
+    """At the step's level the valves hold still: at most two reversals per axis."""
+    rev = [valve_reversals(run, ax) for ax in (1, 2)]
+    assert max(rev) <= 2, f"valve reversals after {SETTLED_FROM_S} s: {rev} (a limit cycle)"
 
 
 # --------------------------------------------------------------------------- DBC variants

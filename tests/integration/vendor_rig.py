@@ -50,7 +50,7 @@ import signal
 import sys
 import threading
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -201,8 +201,11 @@ class AxisParams:
     vel_gain_m_s_v: float  # rod velocity per volt of spool opening
 
 
-AXES = (AxisParams(0.8, -0.6, 1.00, 1.05, 0.006, 0.0146),
-        AxisParams(0.7, -0.9, 0.95, 1.00, 0.005, 0.0125))
+AXES = (AxisParams(2.6, -3.1, 1.00, 1.05, 0.006, 0.0146),
+        AxisParams(3.2, -2.7, 0.95, 1.00, 0.005, 0.0125))
+"""Break-points of the paper's size (its valve: +2.8 / -3.0 V), not its values."""
+SMALL_DEADZONES_V = (0.8, -0.6, 0.7, -0.9)
+"""A valve with a small dead-zone (``--deadzones``): far from the paper's."""
 
 
 def deadzone(p: AxisParams, v: float) -> float:
@@ -261,6 +264,8 @@ class Options:
     hpu_trip_at_s: float = -1.0
     """Pump trips (latched) at this time after the first command."""
     seed: int = 0
+    deadzones_v: tuple[float, float, float, float] | None = None
+    """(b_r1, b_l1, b_r2, b_l2) instead of ``AXES``' break-points."""
 
 
 @dataclass
@@ -288,7 +293,12 @@ class VendorRig:
         self.db = cantools.database.load_file(opts.dbc, strict=True)
         self._own_bus = bus is None
         self.bus = bus if bus is not None else can.Bus(**opts.bus_kwargs)
-        self.axes = [Axis(p, s / 1e3) for p, s in zip(AXES, opts.start_mm, strict=True)]
+        axes = AXES
+        if opts.deadzones_v is not None:
+            b = opts.deadzones_v
+            axes = (replace(AXES[0], b_r_v=b[0], b_l_v=b[1]),
+                    replace(AXES[1], b_r_v=b[2], b_l_v=b[3]))
+        self.axes = [Axis(p, s / 1e3) for p, s in zip(axes, opts.start_mm, strict=True)]
         self.rng = np.random.default_rng(opts.seed)
         self.rec = Record()
         self.t0 = time.monotonic()
@@ -513,6 +523,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--silence-for-s", type=float, default=0.0)
     p.add_argument("--hpu-trip-at-s", type=float, default=-1.0)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--deadzones", type=float, nargs=4, metavar=("BR1", "BL1", "BR2", "BL2"))
     a = p.parse_args(argv)
     if a.write_dbc:
         for path in write_dbcs(a.write_dbc):
@@ -523,7 +534,8 @@ def main(argv: list[str] | None = None) -> int:
     opts = Options(dbc=a.dbc, bus_kwargs=json.loads(a.bus_kwargs), out=a.out,
                    cycle_ms=a.cycle_ms, start_mm=tuple(a.start_mm), max_s=a.max_s,
                    silence_at_s=a.silence_at_s, silence_for_s=a.silence_for_s,
-                   hpu_trip_at_s=a.hpu_trip_at_s, seed=a.seed)
+                   hpu_trip_at_s=a.hpu_trip_at_s, seed=a.seed,
+                   deadzones_v=tuple(a.deadzones) if a.deadzones else None)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
