@@ -988,7 +988,7 @@ CANGEN_NOISE = (
     # (ADC_P_AX1: chamber pressures, traced only; HB_SUPERVISOR: no
     # supervisor here, start = at_once)
     (["-I", "40", "-L", "3", "-D", "r", "-g", "20"], "ADC_P_AX1, DLC 3 of 7"),
-    (["-I", "302", "-L", "2", "-D", "r", "-g", "40"], "HB_SUPERVISOR, DLC 2 of 4"),
+    (["-I", "302", "-L", "2", "-D", "r", "-g", "40"], "HB_SUPERVISOR, DLC 2 of 5"),
 )
 
 

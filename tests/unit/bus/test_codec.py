@@ -93,15 +93,38 @@ VECTORS: list[tuple[int, str, str, dict[str, int], dict[str, float]]] = [
     ),
     (
         0x101,
-        "010109",
+        "010109D1",
         "PLC_DI",
         {"PUMP_RUNNING_AX1": 1, "ESTOP_PRESSED": 1, "LIMIT_MAX_AX2": 0, "SCAN_CNT": 9},
         {},
     ),
-    (0x302, "07FF0201", "HB_SUPERVISOR", {"STATE": 7, "ALIVE_CNT": 255, "FAULT_CODE": 0x0102}, {}),
+    (
+        0x100,
+        "3F05CF",
+        "PLC_DO",
+        {
+            "MOTOR_CONTACTOR_AX1": 1,
+            "MOTOR_CONTACTOR_AX2": 1,
+            "UNLOAD_VALVE_AX1": 1,
+            "UNLOAD_VALVE_AX2": 1,
+            "AMP_ENABLE_AX1": 1,
+            "AMP_ENABLE_AX2": 1,
+            "ESTOP_CMD": 0,
+            "SCAN_CNT": 5,
+        },
+        {},
+    ),
+    (0x300, "0203000097", "HB_EMULATOR", {"STATE": 2, "ALIVE_CNT": 3, "FAULT_CODE": 0}, {}),
+    (
+        0x302,
+        "07FF020197",
+        "HB_SUPERVISOR",
+        {"STATE": 7, "ALIVE_CNT": 255, "FAULT_CODE": 0x0102},
+        {},
+    ),
     (
         0x400,
-        "0285FFFF0100",
+        "0285FFFF01001C",
         "CTRL_STATUS",
         {"MODE": 2, "SYNC_ERR": -123, "TICK_LO": 1},
         {"SYNC_ERR": -123e-6},
@@ -269,8 +292,14 @@ def test_unknown_id_counted_and_typed(codec: Codec) -> None:
             DecodeFailure.FD_FRAME,
             False,
         ),
-        (frame(0x300, "06000000"), DecodeFailure.OUT_OF_RANGE, False),  # STATE 6 not in table
-        (frame(0x400, "0300000000 00".replace(" ", "")), DecodeFailure.OUT_OF_RANGE, False),
+        (frame(0x300, "0600000055"), DecodeFailure.OUT_OF_RANGE, False),  # STATE 6 not in table
+        (frame(0x400, "03000000000042"), DecodeFailure.OUT_OF_RANGE, False),
+        # the frames that carry CRC8 since the safety change: one flipped bit is rejected
+        (frame(0x100, "3E05CF"), DecodeFailure.BAD_CHECKSUM, False),  # MOTOR_CONTACTOR_AX1 off
+        (frame(0x101, "010109D0"), DecodeFailure.BAD_CHECKSUM, False),
+        (frame(0x300, "0503000097"), DecodeFailure.BAD_CHECKSUM, False),  # RUNNING -> FAULT
+        (frame(0x302, "07FF0201"), DecodeFailure.WRONG_DLC, True),  # the old 4-byte layout
+        (frame(0x400, "0285FFFF01011C"), DecodeFailure.BAD_CHECKSUM, False),
     ],
 )
 def test_malformed_frames_counted_and_typed(
@@ -345,3 +374,4 @@ def test_typed_records_keep_raw_codes(codec: Codec) -> None:
     decoded = codec.decode(msg)
     assert decoded.raw["POS_COUNTS"] == 4095
     assert decoded.values["POS_COUNTS"] == pytest.approx(0.2 * 4095 / 4096)
+

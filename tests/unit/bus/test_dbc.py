@@ -11,7 +11,7 @@ import pytest
 from cantools.database.can import Database
 
 from bus import DBC_PATH
-from bus.codec import CRC_SIGNAL
+from bus.codec import CRC_SIGNAL, Codec
 from bus.messages import ProcessState, SupervisorState, SyncMode
 
 pytestmark = pytest.mark.timeout(30)
@@ -35,6 +35,10 @@ CONTROL_PATH = [
     "ADC_P_AX1",
     "ADC_P_AX2",
 ]
+#: Frames a supervisor interlock, the PLC I/O or a heartbeat timeout acts on.
+SAFETY = ["PLC_DO", "PLC_DI", "HB_EMULATOR", "HB_CONTROLLER", "HB_SUPERVISOR", "CTRL_STATUS"]
+#: Telemetry only (plots, OPC tags): no CRC, the 8 bytes are full.
+TELEMETRY = ["CTRL_DZ_AX1", "CTRL_DZ_AX2"]
 
 
 @pytest.fixture(scope="module")
@@ -78,10 +82,11 @@ def test_signals_fit_dlc_without_overlap(db: Database) -> None:
             used |= bits
 
 
-def test_control_path_frames_carry_crc_in_last_byte(db: Database) -> None:
+def test_decision_frames_carry_crc_in_last_byte(db: Database) -> None:
+    assert sorted(m.name for m in db.messages) == sorted(CONTROL_PATH + SAFETY + TELEMETRY)
     for m in db.messages:
         names = [s.name for s in m.signals]
-        if m.name in CONTROL_PATH:
+        if m.name in CONTROL_PATH + SAFETY:
             crc = m.get_signal_by_name(CRC_SIGNAL)
             assert (crc.start, crc.length) == (8 * (m.length - 1), 8), m.name
         else:
@@ -139,3 +144,33 @@ def test_cantools_dump_accepts_the_file() -> None:
         check=True,
     )
     assert "DAC_CMD_AX1" in out.stdout and "Cycle time:     5 ms" in out.stdout
+
+
+def _crc8_sae_j1850_reference(data: bytes) -> int:
+    """CRC-8/SAE-J1850 bit by bit (poly 0x1D, init 0xFF, xorout 0xFF), no twinrig code."""
+    crc = 0xFF
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x1D) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ 0xFF
+
+
+@pytest.mark.parametrize("name", SAFETY)
+def test_safety_frames_decode_and_check_with_cantools_alone(db: Database, name: str) -> None:
+    """A frame the codec encodes, read by a party that shares no code with it:
+    cantools decodes the payload from the DBC file, the CRC is recomputed by
+    the bitwise reference over id (2 bytes, big-endian) + the bytes before it."""
+    m = db.get_message_by_name(name)
+    values = {s.name: (s.maximum if s.maximum is not None else 0) for s in m.signals}
+    values.pop(CRC_SIGNAL)
+    values = {k: int(v) for k, v in values.items()}
+    frame = Codec().encode(name, values, scaling=False)
+    data = bytes(frame.data)
+    assert len(data) == m.length and frame.arbitration_id == m.frame_id
+    decoded = m.decode(data, decode_choices=False, scaling=False)
+    assert {k: decoded[k] for k in values} == values
+    expected = _crc8_sae_j1850_reference(m.frame_id.to_bytes(2, "big") + data[:-1])
+    assert decoded[CRC_SIGNAL] == data[-1] == expected
+    # and the reference is the catalogue CRC-8/SAE-J1850
+    assert _crc8_sae_j1850_reference(b"123456789") == 0x4B
