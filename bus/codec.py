@@ -29,13 +29,20 @@ Contract
 
 Checksum
 --------
-Frames of the 5 ms control path (TICK, DAC_CMD_*, ADC_*, ADC_P_*) carry a
-``CRC8`` signal in their last byte: CRC-8/SAE-J1850 (polynomial 0x1D, initial
-value 0xFF, no reflection, final XOR 0xFF; check value 0x4B for the ASCII
-bytes "123456789"), computed over the 11-bit frame id as two big-endian bytes
-followed by every payload byte before the CRC byte. Including the id means a
+Every frame a control or safety decision rests on (TICK, DAC_CMD_*, ADC_*,
+ADC_P_*, PLC_DO, PLC_DI, HB_*, CTRL_STATUS; the DBC says which) carries a
+``CRC8`` signal in its last byte; the codec handles any message with one:
+CRC-8/SAE-J1850 (polynomial 0x1D, initial value 0xFF, no reflection, final
+XOR 0xFF; check value 0x4B for the ASCII bytes "123456789"), computed over
+the 11-bit frame id as two big-endian bytes followed by every payload byte
+before the CRC byte. Including the id means a
 payload replayed under another id (axis 1 command on the axis 2 id) fails the
 check, as in AUTOSAR E2E profile 1's data id.
+
+``Codec(check_crc=False)`` still fills the CRC on encode but does not verify
+it on decode: a fault scenario's mutant (``[run] crc_check = false``) shows
+what the check protects. Never on a rig: every process that builds such a
+codec logs :data:`CRC_OFF_WARNING`.
 """
 
 from __future__ import annotations
@@ -75,6 +82,9 @@ DEFAULT_DBC_PATH = Path(__file__).with_name("twinrig.dbc")
 
 #: Name of the checksum signal; the codec fills and checks it.
 CRC_SIGNAL = "CRC8"
+#: What a process logs when its codec does not verify CRCs (``check_crc=False``).
+CRC_OFF_WARNING = ("WARNING: CRC8 CHECK OFF: frames with a bad CRC are decoded and acted on "
+                   "(a test's mutant: never on a rig)")
 
 
 
@@ -225,7 +235,8 @@ class Codec:
     compare the two on every message).
     """
 
-    def __init__(self, dbc_path: str | Path = DEFAULT_DBC_PATH, *, fast: bool = True) -> None:
+    def __init__(self, dbc_path: str | Path = DEFAULT_DBC_PATH, *, fast: bool = True,
+                 check_crc: bool = True) -> None:
         db = cantools.database.load_file(str(dbc_path), strict=True)
         if not isinstance(db, CanDatabase):
             raise ValueError(f"{dbc_path}: not a CAN database")
@@ -239,6 +250,7 @@ class Codec:
         self._lock = threading.Lock()
         self._counts: dict[str, int] = dict.fromkeys(CodecStats.__dataclass_fields__, 0)
         self._fast = bool(fast)
+        self._check_crc = bool(check_crc)
 
     # ------------------------------------------------------------------ introspection
 
@@ -272,6 +284,11 @@ class Codec:
     def cycle_time_s(self, name: str) -> float | None:
         ms = self._spec(name).message.cycle_time
         return None if ms is None else ms / 1000.0
+
+    @property
+    def check_crc(self) -> bool:
+        """Whether :meth:`decode` verifies the CRC8 (``False``: a mutant's codec)."""
+        return self._check_crc
 
     def has_checksum(self, name: str) -> bool:
         return self._spec(name).crc_byte is not None
@@ -373,7 +390,7 @@ class Codec:
         """The fast path of :meth:`decode` (little-endian message, right length)."""
         arb_id = spec.message.frame_id
         crc_at = spec.crc_byte
-        if crc_at is not None:
+        if crc_at is not None and self._check_crc:
             crc = spec.crc_seed
             for i, byte in enumerate(data):
                 if i != crc_at:
@@ -430,7 +447,7 @@ class Codec:
             self._fail(arb_id, failure, str(exc), spec, cause=exc)
         if not isinstance(decoded, Mapping):  # pragma: no cover - no container messages
             self._fail(arb_id, DecodeFailure.BAD_PAYLOAD, "container frame", spec)
-        if spec.crc_byte is not None:
+        if spec.crc_byte is not None and self._check_crc:
             expected = frame_crc(arb_id, _without(data, spec.crc_byte))
             if data[spec.crc_byte] != expected:
                 self._fail(

@@ -2,9 +2,9 @@
 
 Layout (every table and key optional; see ``config/local.toml``)::
 
-    [bus]        dbc, transport (what `twinrig experiment` uses), channel
+    [bus]        dbc, transport (what `twinrig experiment` uses), channel, crc_check
     [emulator]   transport URL, plant, seed, clock, start_mm, pressurised,
-                 command_timeout_s, adc_schedule, commands_act, trace
+                 command_timeout_s, io_timeout_s, adc_schedule, commands_act, trace
     [controller] transport URL, clock, scenario, sync, params, inverse, out,
                  duration_s, theta1, theta2, start, supervisor_timeout_s,
                  pid_gains, mradic_update, hold_band_v
@@ -82,6 +82,11 @@ class BusConfig:
     transport: str = "zenoh"
     """What `twinrig experiment` starts the processes on: zenoh, socketcan:<if>."""
     channel: str = "twinrig"
+    crc_check: bool = True
+    """Every process's codec verifies the CRC8 of the frames it decodes. ``false``
+    only for a fault scenario's mutant (``[run] crc_check = false``): each
+    process then logs ``bus.codec.CRC_OFF_WARNING``; the supervisor reads this
+    key of the same file."""
 
 
 @dataclass(frozen=True)
@@ -96,6 +101,13 @@ class EmulatorConfig:
     """Start with pumps running and amplifiers enabled (what the supervisor's
     start sequence ends with); PLC_DO frames, if any arrive, still apply."""
     command_timeout_s: float = 0.015
+    io_timeout_s: float = 0.1
+    """The PLC I/O modules' communication watchdog: armed by the first valid
+    PLC_DO, no valid PLC_DO for this long -> all outputs off (contactors and
+    unloading valves open, amplifiers disabled) until PLC_DO frames return.
+    The supervisor sends PLC_DO every ``do_every_scans`` (2) scans of 10 ms,
+    20 ms: 3 cycles (60 ms) and 40 ms for its scan jitter on a loaded host.
+    0: no watchdog (a fault scenario's mutant)."""
     adc_schedule: str = field(default="phased", metadata=_choices("phased", "every_tick"))
     """Realtime: when ADC_AXn goes out. ``phased``: in the tick that applied a
     new command (the answer) and 2 and 3 ticks later (fresh for the
@@ -231,7 +243,7 @@ class Config:
 
     def codec(self) -> Codec:
 
-        return Codec(self.bus.dbc)
+        return Codec(self.bus.dbc, check_crc=self.bus.crc_check)
 
 
 #: Tables of the same deployment file read elsewhere (`twinrig supervisor`; the fault
@@ -365,6 +377,9 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"{src}: [emulator] start_mm must be within 0..200, got {e.start_mm}")
     if not 0 <= e.seed < 2**32:
         raise ConfigError(f"{src}: [emulator] seed must be within 0..2^32-1, got {e.seed}")
+    if not e.io_timeout_s >= 0.0:
+        raise ConfigError(f"{src}: [emulator] io_timeout_s must be >= 0 (0: off), "
+                          f"got {e.io_timeout_s}")
     if not e.command_timeout_s > 0.0:
         raise ConfigError(f"{src}: [emulator] command_timeout_s must be > 0, "
                           f"got {e.command_timeout_s}")

@@ -18,13 +18,17 @@ controller``, ``twinrig supervisor``) calls :func:`load_for` with its name:
   emulator passes (:meth:`emulator.fault_schedule.PlantFaultSchedule.from_mapping`:
   this package knows no plant);
 - ``stalls``: the controller's blocked-loop events;
-- ``events``: an :class:`EventLog`.
+- ``events``: an :class:`EventLog`; every process ends it with a ``stop``
+  event carrying :func:`bus_report` (its codec's counters, what the injectors
+  did to the frames it received), so a scenario can set the rejects beside
+  the corruptions.
 
 Without a ``[faults]`` table nothing changes: no wrapper, no log.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -43,10 +47,12 @@ from bus.faults import (
     Duplicate,
     FaultConfig,
     FaultRule,
+    FaultyBus,
     Freeze,
     Garbage,
     Reorder,
     Silence,
+    counts_dict,
 )
 
 PROCESS_SEED = {"controller": 1, "emulator": 2, "supervisor": 3}
@@ -184,6 +190,16 @@ def load_for(process: str, source: str, dbc: str | None = None,
     pf.events = EventLog(events_dir / f"events_{process}.jsonl", process, clock)
     pf.event("start", pid=os.getpid(), rules=len(rules))
     return pf
+
+
+def bus_report(codec: Codec, bus: object) -> dict[str, Any]:
+    """A ``stop`` event's account of one process's bus: its codec's non-zero
+    counters (``bad_checksum``: frames rejected for their CRC) and what the
+    fault injectors did to the frames it received (``faults_rx``; {} on a bus
+    without injectors)."""
+    stats = {k: v for k, v in dataclasses.asdict(codec.stats).items() if v}
+    rx = counts_dict(bus.counts_rx) if isinstance(bus, FaultyBus) else {}
+    return {"codec": stats, "faults_rx": rx}
 
 
 def rule_for(b: Mapping[str, Any], dbc: str | None = None) -> FaultRule:

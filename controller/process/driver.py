@@ -90,7 +90,7 @@ if TYPE_CHECKING:
 
 from controller.process.session import RESEND_AFTER_S, Session
 from runtime.clock import bus_thread_priority
-from runtime.faults import load_for
+from runtime.faults import bus_report, load_for
 
 
 def run_lockstep(s: Session, stop: threading.Event) -> None:
@@ -295,7 +295,7 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
             gc_watch.stop()
             s.timing.gc = gc_watch.summary()
             if faults is not None:
-                faults.event("stop", completed=s.completed)
+                faults.event("stop", completed=s.completed, **bus_report(s.codec, bus))
                 faults.close()
     m = s.finish()
     if not c.identify_axis and c.plots:

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 import can
 
+from bus.codec import CRC_OFF_WARNING
 from bus.faults import FaultyBus, counts_dict
 from bus.messages import HOLD_TICK, NO_TICK
 from bus.send import send_all
@@ -90,6 +91,9 @@ class Session:
         self._bad_total = 0
         self._rejected_seen = 0
         self.codec = cfg.codec()
+        if not self.codec.check_crc:
+            self.log.write(f"controller: {CRC_OFF_WARNING}\n")
+            self.log.flush()
         self.io = ControllerIO(cfg, self.codec)
         c = cfg.controller
         self.core: ControllerCore

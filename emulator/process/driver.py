@@ -66,7 +66,7 @@ from typing import TYPE_CHECKING, TextIO
 
 import can
 
-from bus.codec import Codec
+from bus.codec import CRC_OFF_WARNING, Codec
 from bus.faults import FaultyBus, counts_dict
 from bus.messages import Frame, Heartbeat, Process, ProcessState
 from bus.send import send_all, send_now
@@ -85,7 +85,7 @@ from emulator.station import Station
 from runtime.clock import GcWatch, PeriodicTimer, Stopwatch, bus_thread_priority
 from runtime.common import CsvStream
 from runtime.config import Config
-from runtime.faults import load_for
+from runtime.faults import bus_report, load_for
 from runtime.output import UserError
 from runtime.stats import Percentiles
 
@@ -227,6 +227,8 @@ def serve_replay(cfg: Config, stop: threading.Event, *, ready: threading.Event |
     """``--replay``: answer each TICK from the recording (:mod:`emulator.process.replay`)."""
 
     codec = cfg.codec()
+    if not codec.check_crc:
+        log.write(f"emulator: {CRC_OFF_WARNING}\n")
     try:
         plant = load_recorded_plant(cfg.emulator.replay, codec)
     except ReplayError as exc:
@@ -297,6 +299,9 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
         return serve_replay(cfg, stop, ready=ready, out=out, log=log)
 
     codec = cfg.codec()
+    if not codec.check_crc:
+        log.write(f"emulator: {CRC_OFF_WARNING}\n")
+        log.flush()
     station_clock: list[Station] = []
     lockstep = cfg.emulator.clock == "lockstep"
     if not lockstep:
@@ -337,7 +342,7 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
         node.close()
         bus.shutdown()
         if faults is not None:
-            faults.event("stop")
+            faults.event("stop", **bus_report(codec, bus))
             faults.close()
     s = node.stats
     counts = ""

@@ -29,6 +29,9 @@ class SupervisorConfigError(UserError):
 class SupervisorProcessConfig:
     transport: str = "zenoh:twinrig?connect=tcp/127.0.0.1:7450"
     dbc: str = str(DBC_PATH)
+    crc_check: bool = True
+    """``[bus] crc_check`` of the same file (the processes share it): ``false``
+    only for a fault scenario's mutant, logged loudly."""
     heartbeat_s: float = 0.1
     do_every_scans: int = 2
     opcua_enabled: bool = True
@@ -63,12 +66,14 @@ def load_process_config(path: str | Path | None = None,
     source = "defaults"
     table: dict[str, Any] = {}
     timing: dict[str, Any] = {}
+    bus_table: dict[str, Any] = {}
     base = Path.cwd()
     if path is not None:
         source = str(path)
         doc = read_toml(path, "config file", SupervisorConfigError)
         table = dict(doc.get("supervisor", {}))
         timing = dict(doc.get("timing", {})) if isinstance(doc.get("timing"), dict) else {}
+        bus_table = dict(doc.get("bus", {})) if isinstance(doc.get("bus"), dict) else {}
         base = Path(path).resolve().parent
     try:
         unknown = set(table) - _TOP_KEYS - _SEQ_KEYS
@@ -105,13 +110,16 @@ def load_process_config(path: str | Path | None = None,
         events = str(ov.get("events", table.get("events", "")))
         if events and not Path(events).is_absolute():
             events = str((base if "events" not in ov else Path.cwd()) / events)
+        crc_check = bus_table.get("crc_check", True)
+        if not isinstance(crc_check, bool):
+            raise ValueError(f"[bus] crc_check must be true or false, got {crc_check!r}")
         dbc = str(table.get("dbc", DBC_PATH))
         if "dbc" in table and not Path(dbc).is_absolute():
             dbc = str(base / dbc)
         return SupervisorProcessConfig(
             transport=str(ov.get("transport", table.get("transport",
                                                          SupervisorProcessConfig.transport))),
-            dbc=dbc,
+            dbc=dbc, crc_check=crc_check,
             heartbeat_s=float(table.get("heartbeat_s", 0.1)),
             do_every_scans=int(table.get("do_every_scans", 2)),
             opcua_enabled=opcua_enabled,

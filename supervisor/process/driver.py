@@ -63,7 +63,7 @@ from typing import Protocol
 
 import can
 
-from bus.codec import Codec
+from bus.codec import CRC_OFF_WARNING, Codec
 from bus.messages import (
     PlcOutputs,
     SupervisorState,
@@ -75,7 +75,7 @@ from runtime.clock import (
     bus_thread_priority,
     realtime_priority,
 )
-from runtime.faults import EventLog, load_for
+from runtime.faults import EventLog, bus_report, load_for
 from runtime.output import UserError
 from supervisor.inputs import SupervisorInputs
 from supervisor.opcua_server import SupervisorOpcServer
@@ -211,7 +211,10 @@ async def serve(cfg: SupervisorProcessConfig, bus: can.BusABC, stop: asyncio.Eve
                 | None = None) -> BusSupervisor:
     """Scan on ``bus`` (and serve OPC UA if enabled) until ``stop`` is set; ``ready`` is
     called once scanning has begun (``ScanLoop.submit`` takes commands)."""
-    node = BusSupervisor(cfg, Codec(cfg.dbc), lambda: bus.recv(timeout=0), bus.send)
+    if not cfg.crc_check:
+        log.warning("supervisor: %s", CRC_OFF_WARNING)
+    node = BusSupervisor(cfg, Codec(cfg.dbc, check_crc=cfg.crc_check),
+                         lambda: bus.recv(timeout=0), bus.send)
     try:
         await _serve_scans(cfg, node, stop, ready)
     finally:
@@ -252,6 +255,8 @@ def main(cfg: SupervisorProcessConfig, *,
                 return f"state={target.machine.state.name}"
             assert bus is not None
             node = await serve(cfg, bus, stop, ready)
+            if faults is not None:
+                faults.event("stop", **bus_report(node.codec, bus))
         except OSError as exc:
             raise UserError(f"cannot serve OPC UA on {cfg.opcua.endpoint}: "
                             f"{exc.strerror or exc}") from None
@@ -283,6 +288,8 @@ def main(cfg: SupervisorProcessConfig, *,
         finally:
             gc_watch.stop()
             bus.shutdown()
+            if faults is not None:
+                faults.close()
         wall_s, cpu_s = watch.elapsed()
         summary += (f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}"
                     f" wall_ms={round(wall_s * 1e3)} cpu_ms={round(cpu_s * 1e3)}"

@@ -325,6 +325,84 @@ def spools_centred_ms(r: RunRecord, e: Expectation) -> float | None:
     return 1e3 * (float(t[k]) - (t0 - r.run0_wall_s))
 
 
+# ---- the PLC I/O watchdog and the CRC of the frames the safety decisions rest on
+
+#: Supply pressure below which a power unit counts as vented (10 % of the transducer's range).
+VENTED_PA = 1.0e6
+
+
+def io_timeout_ms(r: RunRecord, e: Expectation) -> float | None:
+    """First fault -> the PLC I/O modules' watchdog set the outputs to their
+    substitute values (the emulator's first ``io_timeout`` event), ms."""
+    t0 = r.fault_wall_s
+    trips = _events(r, "emulator", "io_timeout")
+    if t0 is None or not trips:
+        return None
+    return _since_fault_ms([float(trips[0]["wall_s"])], t0)
+
+
+def supply_vented_ms(r: RunRecord, e: Expectation) -> float | None:
+    """First fault -> both supply pressures (or ``axis``'s) below ``VENTED_PA``
+    to the end of the plant log, ms (None: still pressurised at the end)."""
+    p = _plant(r)
+    t0 = r.fault_wall_s
+    if p is None or t0 is None or r.run0_wall_s is None:
+        return None
+    t = p["t_run_s"]
+    axes = (e.axis,) if e.axis else (1, 2)
+    vented = np.ones(len(t), dtype=bool)
+    for a in axes:
+        vented &= p[f"ps{a}_pa"] < VENTED_PA
+    if not vented[-1]:
+        return None
+    pressurised = np.nonzero(~vented)[0]
+    k = 0 if not len(pressurised) else int(pressurised[-1]) + 1
+    if math.isnan(float(t[k])):
+        return None
+    return 1e3 * (float(t[k]) - (t0 - r.run0_wall_s))
+
+
+def do_switched(r: RunRecord, e: Expectation) -> int | None:
+    """Changes of the DO image driving the hardware (contactors, unloading valves,
+    amplifier enables: the emulator's ``do_applied`` events) from the first fault
+    on, or within ``window_s`` (run time)."""
+    if _log(r, "emulator") is None:
+        return None
+    lo, hi = e.window_s if e.window_s is not None else (r.first_fault_s, math.inf)
+    return sum(1 for ev in _events(r, "emulator", "do_applied")
+               if "t_run_s" in ev and lo <= float(ev["t_run_s"]) < hi)
+
+
+def _stops(r: RunRecord) -> list[dict[str, Any]] | None:
+    """Every process's ``stop`` event (its codec and received-fault counters); None
+    when a process whose log is there has none (killed: its counts are unknown)."""
+    if not r.events:
+        return None
+    out = []
+    for process in r.events:
+        stops = [ev for ev in _events(r, process, "stop") if "codec" in ev]
+        if not stops:
+            return None
+        out.append(stops[-1])
+    return out
+
+
+def crc_rejected(r: RunRecord, e: Expectation) -> int | None:
+    """Frames the receivers rejected for a bad CRC8, all processes."""
+    stops = _stops(r)
+    return None if stops is None else sum(int(s["codec"].get("bad_checksum", 0)) for s in stops)
+
+
+def corruptions_unrejected(r: RunRecord, e: Expectation) -> int | None:
+    """Frames corrupted on their way into a process minus the frames that process
+    rejected for a bad CRC8, summed (0: each corruption rejected, none besides)."""
+    stops = _stops(r)
+    if stops is None:
+        return None
+    return sum(int(s["faults_rx"].get("corrupted", 0)) - int(s["codec"].get("bad_checksum", 0))
+               for s in stops)
+
+
 MEASURES: Mapping[str, tuple[Measure, str]] = {
     "sync_error_max_mm": (sync_error("max"), "max |y1 - y2| of the truth, mm"),
     "sync_error_mean_mm": (sync_error("mean"), "mean |y1 - y2| of the truth, mm"),
@@ -360,6 +438,13 @@ MEASURES: Mapping[str, tuple[Measure, str]] = {
                           "first fault -> spools centred at 0 V for good, plant log, ms"),
     "plant_faults_applied": (_count("emulator", "plant_fault_on"),
                              "plant faults the emulator switched on"),
+    "io_timeout_ms": (io_timeout_ms, "first fault -> PLC I/O watchdog: outputs off, ms"),
+    "supply_vented_ms": (supply_vented_ms,
+                         "first fault -> supplies below 1 MPa for good, plant log, ms"),
+    "do_switched": (do_switched, "changes of the DO image on the hardware after the fault"),
+    "crc_rejected": (crc_rejected, "frames the receivers rejected for a bad CRC8"),
+    "corruptions_unrejected": (corruptions_unrejected,
+                               "frames corrupted into a process minus its CRC rejects"),
 }
 
 __doc__ = (__doc__ or "") + "\n".join(f"- ``{k}``: {v[1]}" for k, v in MEASURES.items()) + "\n"

@@ -110,6 +110,7 @@ def base_config(sc: Scenario, transport: str, config: str | None,
         "controller.clock": r.clock, "emulator.clock": r.clock,
         "controller.duration_s": r.duration_s, "emulator.plant": r.plant,
         "emulator.seed": r.seed, "emulator.command_timeout_s": r.command_timeout_s,
+        "bus.crc_check": r.crc_check, "emulator.io_timeout_s": r.io_timeout_s,
         "controller.theta1": list(thetas[0]), "controller.theta2": list(thetas[1]),
         "controller.plots": False,
     }

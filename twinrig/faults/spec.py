@@ -15,6 +15,9 @@ commercial HIL tools::
     seed = 0                                 # plant noise and the fault draws
     supervisor = false                       # run the supervisor's sequence (realtime)
     command_timeout_s = 0.015                # the amplifiers' watchdog
+    io_timeout_s = 0.1                       # the PLC I/O modules' watchdog (0: off)
+    crc_check = true                         # every process's codec verifies CRC8
+                                             # (false: a mutant's; logged loudly)
 
     [[fault]]                                # bus: a rule around one process's bus
     kind = "delay"
@@ -133,6 +136,8 @@ class RunSpec:
     supervisor: bool = False
     command_timeout_s: float = 0.015
     plant: str = "physics"
+    crc_check: bool = True
+    io_timeout_s: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -350,7 +355,8 @@ def _choice(where: str, key: str, v: Any, choices: tuple[str, ...]) -> str:
 def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
     where = f"{src}: [run]"
     _keys(src, "[run]", t, ("scenario", "sync", "params", "clock", "duration_s", "seed",
-                            "supervisor", "command_timeout_s", "plant"))
+                            "supervisor", "command_timeout_s", "plant", "crc_check",
+                            "io_timeout_s"))
     d = RunSpec()
     seed = t.get("seed", d.seed)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -358,6 +364,9 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
     sup = t.get("supervisor", d.supervisor)
     if not isinstance(sup, bool):
         raise ScenarioError(f"{where}: supervisor must be true or false, got {sup!r}")
+    crc_check = t.get("crc_check", d.crc_check)
+    if not isinstance(crc_check, bool):
+        raise ScenarioError(f"{where}: crc_check must be true or false, got {crc_check!r}")
     return RunSpec(
         scenario=_choice(where, "scenario", t.get("scenario", d.scenario), SCENARIOS),
         sync=_choice(where, "sync", t.get("sync", d.sync), SYNCS),
@@ -368,6 +377,9 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
         command_timeout_s=_number(where, "command_timeout_s",
                                   t.get("command_timeout_s", d.command_timeout_s), 0.001, 10.0),
         plant=_choice(where, "plant", t.get("plant", d.plant), PLANTS),
+        crc_check=crc_check,
+        io_timeout_s=_number(where, "io_timeout_s", t.get("io_timeout_s", d.io_timeout_s),
+                             0.0, 10.0),
     )
 
 

@@ -375,3 +375,23 @@ def test_typed_records_keep_raw_codes(codec: Codec) -> None:
     assert decoded.raw["POS_COUNTS"] == 4095
     assert decoded.values["POS_COUNTS"] == pytest.approx(0.2 * 4095 / 4096)
 
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_crc_check_off_decodes_a_flipped_bit_and_still_encodes_the_crc(fast: bool) -> None:
+    """The mutants' switch: a PLC_DO with MOTOR_CONTACTOR_AX1 flipped off passes
+    (and is acted on: the value is the flipped one); encode is unchanged."""
+    on, off = Codec(fast=fast), Codec(fast=fast, check_crc=False)
+    assert on.check_crc and not off.check_crc
+    bad = frame(0x100, "3E05CF")
+    with pytest.raises(DecodeError):
+        on.decode(bad)
+    d = off.decode(bad)
+    assert d.raw["MOTOR_CONTACTOR_AX1"] == 0 and d.raw["MOTOR_CONTACTOR_AX2"] == 1
+    assert off.stats.bad_checksum == 0 and off.stats.decoded == 1
+    values = {"POS_COUNTS": 4095, "PS_COUNTS": 2048, "SAMPLE_CNT": 3, "TICK_LO": 0xBEEF}
+    assert (off.encode("ADC_AX1", values, scaling=False).data
+            == on.encode("ADC_AX1", values, scaling=False).data)
+    # the range checks stay on: only the CRC is skipped
+    with pytest.raises(DecodeError) as info:
+        off.decode(frame(0x300, "0600000000"))
+    assert info.value.failure is DecodeFailure.OUT_OF_RANGE

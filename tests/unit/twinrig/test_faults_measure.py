@@ -293,3 +293,50 @@ def test_spools_centred_from_the_plant_not_the_watchdog_log() -> None:
                    run0_wall_s=100.0, first_fault_s=0.04)
     assert evaluate(r2, Expectation("spools_centred_ms", max=1e9)).measured is None
     assert evaluate(r2, Expectation("spools_centred_ms", axis=1, max=31.0)).passed
+
+
+# --------------------------------------------------------------------------- I/O watchdog, CRC
+
+
+def test_supply_vented_and_io_timeout_from_the_plant_log_and_events() -> None:
+    n = 200
+    ps = np.where(np.arange(n) >= 150, 0.02e6, 5.5e6)  # below 1 MPa from run time 0.10 s
+    events = {"emulator": [{"event": "io_timeout", "wall_s": 100.11}]}
+    r = RunRecord(plant=_plant(ps1_pa=ps, ps2_pa=ps), run0_wall_s=100.0, first_fault_s=0.04,
+                  events=events)
+    assert evaluate(r, Expectation("supply_vented_ms", max=61.0)).measured == \
+        pytest.approx(60.0)
+    assert evaluate(r, Expectation("io_timeout_ms", max=100.0)).measured == pytest.approx(70.0)
+    still = RunRecord(plant=_plant(ps1_pa=ps, ps2_pa=np.full(n, 5.5e6)), run0_wall_s=100.0,
+                      first_fault_s=0.04, events={"emulator": []})
+    assert evaluate(still, Expectation("supply_vented_ms", max=1e9)).measured is None
+    assert evaluate(still, Expectation("supply_vented_ms", axis=1, max=61.0)).passed
+    assert evaluate(still, Expectation("io_timeout_ms", max=1e9)).measured is None
+
+
+def test_do_switched_counts_changes_after_the_fault_or_in_the_window() -> None:
+    ev = [{"event": "do_applied"}, {"event": "do_applied", "t_run_s": 0.2},
+          {"event": "do_applied", "t_run_s": 1.5}, {"event": "do_applied", "t_run_s": 3.8}]
+    r = RunRecord(events={"emulator": ev}, first_fault_s=0.5)
+    assert evaluate(r, Expectation("do_switched", equals=0)).measured == 2
+    assert evaluate(r, Expectation("do_switched", equals=1, window_s=(0.5, 3.5))).passed
+    assert evaluate(RunRecord(events={"controller": []}),
+                    Expectation("do_switched", equals=0)).measured is None
+
+
+def test_corruptions_set_against_the_crc_rejects_of_each_receiver() -> None:
+    def stop(rejected: int, corrupted: int) -> dict[str, Any]:
+        return {"event": "stop", "codec": {"decoded": 9, "bad_checksum": rejected} if rejected
+                else {"decoded": 9}, "faults_rx": {"corrupted": corrupted} if corrupted else {}}
+
+    ok = RunRecord(events={"emulator": [stop(31, 31)], "supervisor": [stop(40, 40)],
+                           "controller": [stop(0, 0)]})
+    assert evaluate(ok, Expectation("crc_rejected", min=60)).measured == 71
+    assert evaluate(ok, Expectation("corruptions_unrejected", equals=0)).passed
+    # the CRC check off: nothing rejected, every corruption acted on
+    off = RunRecord(events={"emulator": [stop(0, 31)], "supervisor": [stop(0, 40)]})
+    assert evaluate(off, Expectation("corruptions_unrejected", equals=0)).measured == 71
+    # a process without its stop event (killed): its counts are unknown
+    killed = RunRecord(events={"emulator": [stop(31, 31)], "supervisor": []})
+    assert evaluate(killed, Expectation("crc_rejected", min=0)).measured is None
+    assert evaluate(killed, Expectation("corruptions_unrejected", equals=0)).measured is None

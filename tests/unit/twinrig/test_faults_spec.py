@@ -1246,3 +1246,30 @@ def test_supervisor_bypass_from_the_config(tmp_path: Path) -> None:
         bad.write_text(f"[supervisor]\n{text}\n")
         with pytest.raises(SupervisorConfigError, match=words):
             load_process_config(bad)
+
+
+def test_crc_switch_reaches_every_process_config(tmp_path: Path) -> None:
+    """``[run] crc_check = false`` (a mutant's) -> the run's config file -> the
+    emulator's and controller's codec (``Config.codec``) and the supervisor's
+    ``[bus] crc_check``; the default stays on."""
+    from supervisor.process.config import SupervisorConfigError, load_process_config
+    from twinrig.faults.runner import base_config, default_thetas
+    from twinrig.orchestration.runconfig import write_run_config
+
+    expect = [{"measure": "completed", "equals": True}]
+    sc = parse_scenario(scenario(expect=expect, mutant={"link": "the CRC8 check",
+                                                        "crc_check": False}))
+    assert sc.run.crc_check is True
+    m = sc.mutated()
+    assert m.run.crc_check is False and m.run.sync == sc.run.sync
+    for run, on in ((sc, True), (m, False)):
+        cfg = base_config(run, "zenoh", None, default_thetas())
+        written = write_run_config(cfg, tmp_path / f"run_{on}.toml", {})
+        assert written.codec().check_crc is on
+        assert load_process_config(written.source).crc_check is on
+    with pytest.raises(ScenarioError, match="crc_check must be true or false"):
+        parse_scenario(scenario(run={"crc_check": 0}, expect=expect))
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[bus]\ncrc_check = "no"\n')
+    with pytest.raises(SupervisorConfigError, match="crc_check"):
+        load_process_config(bad)
