@@ -11,6 +11,14 @@ Hard-wired safety, as an e-stop relay does it regardless of the program:
 while the e-stop is pressed, both motor contactors open, both unloading
 valves de-energise (open: supply drains to tank) and both valve amplifiers
 are disabled.
+
+Communication watchdog of the I/O modules (``PlcParams.io_timeout_s``), as a
+fieldbus I/O device has one: armed by the first DO image written with its
+time (a valid PLC_DO frame); no image for ``io_timeout_s`` -> at the next
+scan the outputs go to their substitute values, all off (contactors open,
+unloading valves open, amplifiers disabled: the same image as the e-stop);
+they follow the DO images again once images come back. ``None``: no watchdog
+(in-process stations, lockstep runs without a supervisor: never armed).
 """
 
 from __future__ import annotations
@@ -55,12 +63,16 @@ class PlcParams:
     pressure_on_pa: float = 4.0e6  # supply pressure switch, rising
     pressure_off_pa: float = 3.5e6  # falling (hysteresis)
     limit_margin_m: float = 0.001  # limit switches 1 mm before each end
+    io_timeout_s: float | None = None  # I/O communication watchdog; None: none
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.scan_s) and 0.0 < self.scan_s <= 1.0):
             raise ValueError(f"PlcParams.scan_s must be in (0, 1] s, got {self.scan_s!r}")
         if not self.pressure_off_pa < self.pressure_on_pa:
             raise ValueError("PlcParams.pressure_off_pa must be below pressure_on_pa")
+        if self.io_timeout_s is not None and not self.io_timeout_s > 0.0:  # NaN too
+            raise ValueError(f"PlcParams.io_timeout_s must be > 0 or None, "
+                             f"got {self.io_timeout_s!r}")
 
 
 @dataclass(frozen=True)
@@ -79,9 +91,15 @@ class Plc:
         self.inputs = PlcInputs()
         self.estop_pressed = False
         self._next_scan_t = 0.0
+        self._last_write_t: float | None = None  # the watchdog is armed once this is set
+        self.io_timed_out = False  # outputs at their substitute values (watchdog)
 
-    def write_outputs(self, outputs: PlcOutputs) -> None:
+    def write_outputs(self, outputs: PlcOutputs, t_s: float | None = None) -> None:
+        """A DO image; ``t_s`` (the time it came over the bus) arms and feeds
+        the communication watchdog."""
         self.commanded = outputs
+        if t_s is not None:
+            self._last_write_t = t_s
 
     def due(self, t_s: float) -> bool:
         return t_s + 1e-12 >= self._next_scan_t
@@ -99,7 +117,11 @@ class Plc:
         def pressure_ok(ps: float, was_ok: bool) -> bool:
             return ps > (p.pressure_off_pa if was_ok else p.pressure_on_pa)
 
-        self.applied = PlcOutputs() if self.estop_pressed else self.commanded
+        last, timeout = self._last_write_t, p.io_timeout_s
+        self.io_timed_out = (timeout is not None and last is not None
+                             and t_s - last > timeout + 1e-12)
+        self.applied = (PlcOutputs() if self.estop_pressed or self.io_timed_out
+                        else self.commanded)
         self.inputs = PlcInputs(
             pump_running_1=ax1.motor_speed >= p.pump_running_speed,
             pump_running_2=ax2.motor_speed >= p.pump_running_speed,

@@ -101,8 +101,9 @@ class Station:
         self.amps[axis - 1].command(dac_volts(code), self.t_s)
 
     def write_outputs(self, outputs: PlcOutputs) -> None:
-        """A DO image from the supervisor; applied at the next PLC scan."""
-        self.plc.write_outputs(outputs)
+        """A DO image from the supervisor; applied at the next PLC scan (and
+        feeding the I/O modules' communication watchdog, if configured)."""
+        self.plc.write_outputs(outputs, self.t_s)
 
     def set_pump_trip(self, axis: int, tripped: bool) -> None:
         """Motor overload trip (a fault): the motor stops whatever the contactor output.

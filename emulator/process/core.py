@@ -77,7 +77,10 @@ class EmulatorStats:
 def station_for(cfg: Config) -> Station:
     e = cfg.emulator
     start = e.start_mm / 1000.0
-    params = replace(StationParams(), command_timeout_s=e.command_timeout_s)
+    base = StationParams()
+    # the I/O modules' communication watchdog: armed by the first PLC_DO (0: none)
+    plc = replace(base.plc, io_timeout_s=e.io_timeout_s if e.io_timeout_s > 0.0 else None)
+    params = replace(base, command_timeout_s=e.command_timeout_s, plc=plc)
     return Station(params, plant=e.plant, seed=e.seed, start_pos_m=(start, start),
                    pressurised=e.pressurised)
 
@@ -118,6 +121,8 @@ class EmulatorCore:
         self._latched: dict[int, tuple[int, int]] = {}  # realtime: axis -> (code, tick_lo)
         self._commanded = [False, False]
         self._timed_out = [False, False]
+        self._io_timed_out = False
+        self._do_applied = self.station.plc.applied
         self.controller_state: ProcessState | None = None
         self._tick_unwrap = 0
 
@@ -262,6 +267,7 @@ class EmulatorCore:
             self._plant_row()
         self.stats.ticks += n_ticks
         self._watchdog()
+        self._io_watchdog()
         burst: list[Frame] = [*self._positions()] if self._positions_due(st.ticks) else []
         if st.ticks % TICKS_PER_PERIOD == 0:
             burst += self._pressures()
@@ -304,6 +310,30 @@ class EmulatorCore:
             k += 0x10000
         self._tick_unwrap = k
         return k
+
+    def _io_watchdog(self) -> None:
+        """The PLC I/O modules' communication watchdog and the DO image the hardware
+        runs on: each change of either logged (the event log's ``io_timeout`` /
+        ``io_resumed`` and ``do_applied``)."""
+        plc = self.station.plc
+        if plc.io_timed_out != self._io_timed_out:
+            self._io_timed_out = plc.io_timed_out
+            timeout = plc.params.io_timeout_s or 0.0
+            if plc.io_timed_out:
+                self.log.write(f"emulator: PLC I/O watchdog: no valid PLC_DO for "
+                               f"{timeout * 1e3:.0f} ms: outputs to substitute values "
+                               f"(contactors open, unloading valves open, amplifiers off)\n")
+            else:
+                self.log.write("emulator: PLC I/O: valid PLC_DO again, outputs follow it\n")
+            self.log.flush()
+            if self.faults is not None:
+                self.faults.event("io_timeout" if plc.io_timed_out else "io_resumed",
+                                  timeout_s=timeout)
+        if plc.applied != self._do_applied:
+            self._do_applied = plc.applied
+            if self.faults is not None:
+                self.faults.event("do_applied", **{k: int(v) for k, v in
+                                                   vars(plc.applied).items()})
 
     def _watchdog(self) -> None:
         for i, amp in enumerate(self.station.amps):
