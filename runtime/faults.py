@@ -22,13 +22,17 @@ controller``, ``twinrig supervisor``) calls :func:`load_for` with its name:
   a command stuck at its value, the law's output NaN);
 - ``checks_off``: the controller's checks a mutant switches off
   (``CONTROLLER_CHECKS``; only a fault run can, never a deployment's config);
-- ``events``: an :class:`EventLog`.
+- ``events``: an :class:`EventLog`; every process ends it with a ``stop``
+  event carrying :func:`bus_report` (its codec's counters, what the injectors
+  did to the frames it received), so a scenario can set the rejects beside
+  the corruptions.
 
 Without a ``[faults]`` table nothing changes: no wrapper, no log.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -47,10 +51,12 @@ from bus.faults import (
     Duplicate,
     FaultConfig,
     FaultRule,
+    FaultyBus,
     Freeze,
     Garbage,
     Reorder,
     Silence,
+    counts_dict,
 )
 
 PROCESS_SEED = {"controller": 1, "emulator": 2, "supervisor": 3}
@@ -260,6 +266,16 @@ def load_for(process: str, source: str, dbc: str | None = None,
     pf.events = EventLog(events_dir / f"events_{process}.jsonl", process, clock)
     pf.event("start", pid=os.getpid(), rules=len(rules))
     return pf
+
+
+def bus_report(codec: Codec, bus: object) -> dict[str, Any]:
+    """A ``stop`` event's account of one process's bus: its codec's non-zero
+    counters (``bad_checksum``: frames rejected for their CRC) and what the
+    fault injectors did to the frames it received (``faults_rx``; {} on a bus
+    without injectors)."""
+    stats = {k: v for k, v in dataclasses.asdict(codec.stats).items() if v}
+    rx = counts_dict(bus.counts_rx) if isinstance(bus, FaultyBus) else {}
+    return {"codec": stats, "faults_rx": rx}
 
 
 def rule_for(b: Mapping[str, Any], dbc: str | None = None) -> FaultRule:
