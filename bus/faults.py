@@ -37,14 +37,37 @@ the clock window ``t0_s <= now < t1_s``:
 - :class:`Silence`: bus-off. Nothing in or out: received frames are read and
   discarded, sent frames are discarded (no exception: a node sees silence),
   and held frames falling due in the window are discarded too.
+- :class:`Babble`: a babbling node on the segment, sending ``babble_id`` with
+  ``load`` of the bus's time (see "Arbitration" below).
 - :class:`Corrupt`, :class:`Duplicate`, :class:`Garbage`: the frame faults
   above as rules (a window, a direction and ids of their own): one random
   data bit flipped with probability ``p``; the frame delivered twice; a random
   frame delivered before it. A windowed drop is ``BurstLoss(loss_good=p)``.
 
 Pipeline per frame and direction: silence, frame faults, garbage, corrupt,
-duplicate, burst loss, freeze, reorder, delay. The rules of a kind apply in
-the order given.
+duplicate, burst loss, freeze, reorder, delay, babble. The rules of a kind
+apply in the order given.
+
+Arbitration (:class:`Babble`): classical CAN gives the bus to the lowest id
+among the frames pending when it falls idle. The babbler sends frames of
+``dlc`` bytes (worst-case stuffed length, :func:`bus.load.frame_bits_worst_case`,
+at ``bitrate``) back to back at ``load`` = 1, or one every ``T_b / load`` (T_b:
+its frame time) below that. A matching frame with an id below ``babble_id``
+wins and passes as before. Any other waits in its sender's transmit queue
+(one FIFO, like SocketCAN's default qdisc) until the bus is idle: at
+``load`` < 1 the end of the babbler's current frame (the babbler's next one
+is not pending yet, so the queued frame wins that arbitration and is sent
+whole), at ``load`` = 1 the end of the babbling (``t1_s``); the frames
+queued behind it follow one frame time each, so a backlog drains after the
+window too. The queue holds ``queue`` frames (10: SocketCAN's default
+``txqueuelen``); a frame finding it full is lost (``babble_lost``), one that
+waits is ``babble_delayed``. The model is for the sending side
+(``direction = "send"`` on every node of the segment: each node's queue is
+where its frames wait); on the receiving side it stands for the queues of
+the nodes that send to this one. The babbler's own frames are not delivered
+(7000 frames/s of an id no twinrig node knows; ``garbage`` exercises that
+path), and the babbler does not yield to the frames it lets through (they
+are few beside it).
 
 Held frames: one heap per direction, no thread. Received frames are returned
 from ``recv`` when due (``recv`` waits on the inner bus at most until the next
@@ -75,6 +98,7 @@ from typing import Literal
 import can
 from can.typechecking import CanFilters
 
+from bus.load import DEFAULT_BITRATE, frame_bits_worst_case
 from bus.send import send_all, send_now
 
 Direction = Literal["recv", "send", "both"]
@@ -162,6 +186,51 @@ class Silence(_Rule):
 
 
 @dataclass(frozen=True)
+class Babble(_Rule):
+    """A node babbling ``babble_id`` for ``load`` of the bus time (module docstring)."""
+
+    babble_id: int = 0x000
+    load: float = 1.0
+    dlc: int = 8
+    queue: int = 10
+    bitrate: int = DEFAULT_BITRATE
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 0 <= self.babble_id < 1 << 11:
+            raise ValueError(f"Babble.babble_id must be an 11-bit id, got {self.babble_id}")
+        if not 0.0 < self.load <= 1.0:
+            raise ValueError(f"Babble.load must be in (0, 1], got {self.load}")
+        if not 0 <= self.dlc <= 8:
+            raise ValueError(f"Babble.dlc must be 0..8, got {self.dlc}")
+        if self.queue < 1:
+            raise ValueError(f"Babble.queue must be >= 1, got {self.queue}")
+        if self.bitrate <= 0:
+            raise ValueError(f"Babble.bitrate must be > 0, got {self.bitrate}")
+
+    def frame_s(self, n_data_bytes: int, extended_id: bool = False) -> float:
+        """Time on the wire of a frame of ``n_data_bytes`` (worst-case stuffing)."""
+        return frame_bits_worst_case(min(n_data_bytes, 8), extended_id) / self.bitrate
+
+    def blocks(self, msg: can.Message) -> bool:
+        """Whether ``msg`` loses arbitration to the babbler (ids, if given, and priority)."""
+        return ((self.ids is None or msg.arbitration_id in self.ids)
+                and (msg.is_extended_id or msg.arbitration_id >= self.babble_id))
+
+    def idle_from(self, t: float) -> float:
+        """The first instant at or after ``t`` a frame that loses to the babbler gets the bus."""
+        if not self.t0_s <= t < self.t1_s:
+            return t
+        if self.load >= 1.0:
+            return self.t1_s
+        busy = self.frame_s(self.dlc)
+        period = busy / self.load
+        k = math.floor((t - self.t0_s) / period)
+        start = self.t0_s + k * period
+        return start + busy if t - start < busy else t
+
+
+@dataclass(frozen=True)
 class _FrameRule(_Rule):
     """A frame fault as a rule: acts on a matching frame with probability ``p``."""
 
@@ -187,8 +256,9 @@ class Garbage(_FrameRule):
     pass
 
 
-FaultRule = BurstLoss | Delay | Reorder | Freeze | Silence | Corrupt | Duplicate | Garbage
-RULE_TYPES = (BurstLoss, Delay, Reorder, Freeze, Silence, Corrupt, Duplicate, Garbage)
+FaultRule = (BurstLoss | Delay | Reorder | Freeze | Silence | Corrupt | Duplicate | Garbage
+             | Babble)
+RULE_TYPES = (BurstLoss, Delay, Reorder, Freeze, Silence, Corrupt, Duplicate, Garbage, Babble)
 
 
 @dataclass(frozen=True)
@@ -221,6 +291,8 @@ class FaultCounts:
     reordered: int = 0
     frozen: int = 0
     silenced: int = 0
+    babble_delayed: int = 0
+    babble_lost: int = 0
 
 
 @dataclass
@@ -233,6 +305,9 @@ class _Side:
     ge_bad: dict[int, bool] = field(default_factory=dict)  # rule index -> in bad state
     last: dict[tuple[int, int], can.Message] = field(default_factory=dict)  # (rule, id) -> frame
     held: dict[int, can.Message] = field(default_factory=dict)  # rule index -> reordered frame
+    # Babble: rule index -> when the queue's last frame is through; its frames' release times
+    queue_free: dict[int, float] = field(default_factory=dict)
+    queued: dict[int, list[float]] = field(default_factory=dict)
 
 
 class FaultyBus(can.BusABC):
@@ -456,7 +531,32 @@ class FaultyBus(can.BusABC):
                     if d > 0:
                         self._count(side, "delayed")
                     due += d
-            self._push(side, due, m)
+            for i, rule in rules:
+                if isinstance(rule, Babble) and rule.blocks(m):
+                    released = self._arbitrate(side, i, rule, m, due)
+                    if released is None:
+                        break
+                    due = released
+            else:
+                self._push(side, due, m)
+
+    def _arbitrate(self, side: _Side, i: int, rule: Babble, msg: can.Message,
+                   t: float) -> float | None:
+        """When ``msg``, queued at ``t``, is through the bus past babbler ``i``
+        (None: its queue is full, the frame is lost)."""
+        free = side.queue_free.get(i, -math.inf)
+        if not rule.active(t) and free <= t:
+            return t  # no babbling and no backlog: the frame goes as before
+        queued = [r for r in side.queued.get(i, ()) if r > t]
+        if len(queued) >= rule.queue:
+            side.queued[i] = queued
+            self._count(side, "babble_lost")
+            return None
+        done = rule.idle_from(max(t, free)) + rule.frame_s(len(msg.data), msg.is_extended_id)
+        side.queue_free[i] = done
+        side.queued[i] = [*queued, done]
+        self._count(side, "babble_delayed")
+        return done
 
     def _apply(self, side: _Side, msg: can.Message, incoming: bool) -> list[can.Message]:
         rng, cfg = side.rng, self.config

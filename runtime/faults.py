@@ -45,6 +45,7 @@ from typing import IO, Any
 
 from bus.codec import Codec
 from bus.faults import (
+    Babble,
     BurstLoss,
     Corrupt,
     Delay,
@@ -308,4 +309,7 @@ def rule_for(b: Mapping[str, Any], dbc: str | None = None) -> FaultRule:
         return Freeze(**common)
     if kind == "silence":
         return Silence(**common)
+    if kind == "babble":
+        return Babble(**common, babble_id=int(b.get("babble_id", 0)),
+                      load=float(b.get("load", 1.0)), queue=int(b.get("queue", 10)))
     raise ValueError(f"not a bus fault kind: {kind!r}")

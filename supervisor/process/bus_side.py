@@ -18,6 +18,8 @@ import can
 from bus.codec import Codec
 from bus.decoded import Decoded
 from bus.messages import (
+    HOLD_TICK,
+    NO_TICK,
     AdcPressures,
     AdcSample,
     CtrlStatus,
@@ -96,6 +98,10 @@ class BusSupervisor:
         self._last_do: PlcOutputs | None = None
         self._t_hb = -math.inf
         self._alive = 0
+        #: Called once with the controller's period counter from its first
+        #: CTRL_STATUS of a run (a fault run's clock anchors on it: run time 0
+        #: is the controller's period 0).
+        self.on_run_tick: Callable[[int], None] | None = None
 
     # ---- in ----
     def drain(self) -> None:
@@ -161,6 +167,9 @@ class BusSupervisor:
                 self._fault_in_scan |= rec.state is ProcessState.FAULT or rec.fault_code != 0
         elif isinstance(rec, CtrlStatus):
             self.sync_error_m = rec.sync_err_m
+            if self.on_run_tick is not None and rec.tick_lo not in (NO_TICK, HOLD_TICK):
+                self.on_run_tick(rec.tick_lo)
+                self.on_run_tick = None
         elif isinstance(rec, AdcSample):
             self._reading(rec.axis, float(d.values["POS_COUNTS"]), rec.sample_cnt, t_s)
             ax = self._axis[rec.axis]

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from bus import DBC_PATH
+from paper.arx import PAPER_PERIOD_S
 from runtime.output import UserError, read_toml
 from supervisor.interlocks import InterlockParams
 from supervisor.opcua_server import OpcUaConfig
@@ -34,6 +35,9 @@ class SupervisorProcessConfig:
     only for a fault scenario's mutant, logged loudly."""
     heartbeat_s: float = 0.1
     do_every_scans: int = 2
+    controller_period_s: float = PAPER_PERIOD_S
+    """``[timing] period_s`` of the same file: the controller's period, which turns
+    its period counter (CTRL_STATUS ``TICK_LO``) into run time."""
     opcua_enabled: bool = True
     sequence: SupervisorParams = field(default_factory=SupervisorParams)
     opcua: OpcUaConfig = field(default_factory=OpcUaConfig)
@@ -116,7 +120,11 @@ def load_process_config(path: str | Path | None = None,
         dbc = str(table.get("dbc", DBC_PATH))
         if "dbc" in table and not Path(dbc).is_absolute():
             dbc = str(base / dbc)
+        period = timing.get("period_s", PAPER_PERIOD_S)
+        if isinstance(period, bool) or not isinstance(period, (int, float)) or not period > 0:
+            raise ValueError(f"[timing] period_s must be a number > 0, got {period!r}")
         return SupervisorProcessConfig(
+            controller_period_s=float(period),
             transport=str(ov.get("transport", table.get("transport",
                                                          SupervisorProcessConfig.transport))),
             dbc=dbc, crc_check=crc_check,

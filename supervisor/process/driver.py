@@ -75,7 +75,7 @@ from runtime.clock import (
     bus_thread_priority,
     realtime_priority,
 )
-from runtime.faults import EventLog, bus_report, load_for
+from runtime.faults import EventLog, RunClock, bus_report, load_for
 from runtime.output import UserError
 from supervisor.inputs import SupervisorInputs
 from supervisor.opcua_server import SupervisorOpcServer
@@ -208,13 +208,22 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
 
 async def serve(cfg: SupervisorProcessConfig, bus: can.BusABC, stop: asyncio.Event,
                 ready: Callable[[BusSupervisor, ScanLoop, SupervisorOpcServer | None], None]
-                | None = None) -> BusSupervisor:
+                | None = None, run_clock: RunClock | None = None) -> BusSupervisor:
     """Scan on ``bus`` (and serve OPC UA if enabled) until ``stop`` is set; ``ready`` is
-    called once scanning has begun (``ScanLoop.submit`` takes commands)."""
+    called once scanning has begun (``ScanLoop.submit`` takes commands). ``run_clock``
+    (a fault run's) anchors on the controller's first status: run time 0 is the
+    controller's period 0, as in the emulator and the controller."""
     if not cfg.crc_check:
         log.warning("supervisor: %s", CRC_OFF_WARNING)
     node = BusSupervisor(cfg, Codec(cfg.dbc, check_crc=cfg.crc_check),
                          lambda: bus.recv(timeout=0), bus.send)
+    if run_clock is not None:
+        clock = run_clock
+
+        def anchor(tick_lo: int) -> None:
+            clock.anchor(tick_lo * cfg.controller_period_s)
+
+        node.on_run_tick = anchor
     try:
         await _serve_scans(cfg, node, stop, ready)
     finally:
@@ -254,7 +263,8 @@ def main(cfg: SupervisorProcessConfig, *,
                 await _serve_scans(cfg, target, stop, ready)
                 return f"state={target.machine.state.name}"
             assert bus is not None
-            node = await serve(cfg, bus, stop, ready)
+            node = await serve(cfg, bus, stop, ready,
+                               run_clock=None if faults is None else faults.clock)
             if faults is not None:
                 faults.event("stop", **bus_report(node.codec, bus))
         except OSError as exc:
@@ -272,8 +282,6 @@ def main(cfg: SupervisorProcessConfig, *,
         # normal-priority supervisor can go silent for seconds on a busy CPU
         bus_thread_priority(cfg.rt_priority)
         faults = load_for("supervisor", cfg.source, cfg.dbc)
-        if faults is not None:  # the run clock: the supervisor's own start (it leads the sequence)
-            faults.clock.anchor(0.0)
         try:
             bus = open_bus(cfg.transport, faults=None if faults is None else faults.bus_config,
                            fault_clock=None if faults is None else faults.clock)

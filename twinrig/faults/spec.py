@@ -74,7 +74,11 @@ Bus kinds and their keys (all with process, direction, ids, start_s, end_s):
 loss_good, loss_bad), ``delay`` (delay_ms, jitter_ms), ``duplicate`` (p),
 ``reorder`` (p), ``corrupt`` (p: one bit flipped), ``freeze`` (repeat the
 last frame of each id), ``silence`` (bus-off), ``garbage`` (p: a random frame
-before a received one). Process kinds: ``kill`` (SIGKILL at ``at_s``),
+before a received one), ``babble`` (a babbling node: ``babble_id``, default
+0; ``load`` of the bus, default 1; ``queue``, the sender's transmit queue,
+default 10 frames: frames with a higher id wait for the bus or are lost,
+:class:`bus.faults.Babble`; realtime only; put it on the ``send`` side of
+every process, where the frames wait). Process kinds: ``kill`` (SIGKILL at ``at_s``),
 ``stall`` (the controller's loop blocked for ``ms`` at ``at_s``), ``restart``
 (SIGKILL at ``at_s``, a fresh process ``down_s`` later: the controller, in
 ``<out>/restarted/``, or the emulator, its logs, trace and plant log in
@@ -95,7 +99,9 @@ for the rest of the run).
 Times are run times: 0 is the controller's period 0 (after the supervisor's
 sequence, if any); the emulator and the controller both count it from the
 scenario's first command, so a fault lands on the same period in both
-clocks. Lockstep runs are deterministic (seeded draws on virtual time);
+clocks; the supervisor from the controller's first status frame (its period
+counter), so its bus faults are in run time too (nothing before: its start
+sequence runs fault-free). Lockstep runs are deterministic (seeded draws on virtual time);
 delays, stalls and kills need the wall clock and so ``clock = "realtime"``.
 """
 
@@ -126,6 +132,7 @@ BUS_KINDS: Mapping[str, tuple[str, ...]] = {
     "freeze": (),
     "silence": (),
     "garbage": ("p",),
+    "babble": ("babble_id", "load", "queue"),
 }
 PROCESS_KINDS: Mapping[str, tuple[str, ...]] = {
     "kill": ("at_s",),
@@ -148,7 +155,7 @@ CLOCKS = ("lockstep", "realtime")
 #: Measures of the supervisor's event log (absent, so missing, without the supervisor).
 SUPERVISOR_MEASURES = ("alarm_ms", "supervisor_state", "supervisor_alarms")
 #: Kinds that only make sense on the wall clock.
-REALTIME_ONLY = ("delay", "kill", "stall", "restart", "duplicate_node")
+REALTIME_ONLY = ("delay", "babble", "kill", "stall", "restart", "duplicate_node")
 
 
 @dataclass(frozen=True)
@@ -379,6 +386,14 @@ def _number(where: str, key: str, v: Any, lo: float = -math.inf, hi: float = mat
     return float(v)
 
 
+def _integer(where: str, key: str, v: Any, lo: int, hi: int) -> float:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise ScenarioError(f"{where}: {key} must be an integer, got {v!r}")
+    if not lo <= v <= hi:
+        raise ScenarioError(f"{where}: {key} must be within [{lo}, {hi}], got {v!r}")
+    return float(v)
+
+
 def _choice(where: str, key: str, v: Any, choices: tuple[str, ...]) -> str:
     if v not in choices:
         raise ScenarioError(f"{where}: {key} must be one of {', '.join(choices)}, got {v!r}")
@@ -460,6 +475,14 @@ def _bus(where: str, f: Mapping[str, Any]) -> BusFault:
     for key in BUS_KINDS[kind]:
         if key in ("delay_ms", "jitter_ms"):
             params[key] = _number(where, key, f.get(key, 0.0), 0.0, 10_000.0)
+        elif key == "babble_id":
+            params[key] = _integer(where, key, f.get(key, 0), 0, (1 << 11) - 1)
+        elif key == "queue":
+            params[key] = _integer(where, key, f.get(key, 10), 1, 10_000)
+        elif key == "load":
+            params[key] = _number(where, key, f.get(key, 1.0), 0.0, 1.0)
+            if params[key] == 0.0:
+                raise ScenarioError(f"{where}: load must be in (0, 1]")
         elif key in f or key == "p":
             params[key] = _number(where, key, f.get(key, 1.0), 0.0, 1.0)
     if kind == "delay" and params["delay_ms"] == 0.0 and params["jitter_ms"] == 0.0:

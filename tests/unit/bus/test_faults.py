@@ -13,6 +13,7 @@ import pytest
 from bus.codec import Codec
 from bus.decoded import DecodeFailure
 from bus.faults import (
+    Babble,
     BurstLoss,
     Corrupt,
     Delay,
@@ -222,6 +223,7 @@ def scenario() -> FaultConfig:
             Reorder(direction="both", p=0.2),
             Freeze(direction="both", ids=frozenset({0x030}), t0_s=0.3, t1_s=0.4),
             Silence(t0_s=0.6, t1_s=0.65),
+            Babble(direction="both", load=1.0, t0_s=0.7, t1_s=0.75, queue=2),
         ),
     )
 
@@ -395,3 +397,76 @@ def test_per_id_and_per_direction(direction: str) -> None:
 def test_rules_validated(make: Any, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         make()
+
+
+# --- a babbling node: arbitration by id, the senders' queues -------------------------------
+
+
+def test_babble_at_full_load_holds_lower_priority_frames_until_it_stops() -> None:
+    """At load 1 no frame with a higher id gets the bus: the window's frames wait in
+    the sender's queue (FIFO) and go out one frame time apart after it; the rest pass."""
+    rule = Babble(direction="send", babble_id=0x000, load=1.0, t0_s=0.1, t1_s=0.195)
+    frames = periodic(30, 0.01)
+    got, fb = stream(FaultConfig(rules=(rule,)), frames, "send")
+    assert [n for _, _, n in got] == list(range(30))  # nothing lost, order kept (FIFO)
+    for t, _, n in got:
+        if 10 <= n < 20:  # queued at 0.10 .. 0.19: released after 0.195
+            assert 0.195 < t <= 0.195 + 2 * TICK_S + 1e-9, (n, t)
+        else:
+            assert t == pytest.approx(n * 0.01, abs=1e-9), (n, t)
+    assert fb.counts.babble_delayed == 10 and fb.counts.babble_lost == 0
+
+
+def test_babble_overflows_the_senders_queue() -> None:
+    """A full queue loses the frame that finds it full, also at the instant the
+    babbling stops (its backlog is not through yet): here none, 0.195 + 3 frames < 0.2."""
+    rule = Babble(direction="send", load=1.0, t0_s=0.1, t1_s=0.195, queue=3)
+    got, fb = stream(FaultConfig(rules=(rule,)), periodic(30, 0.01), "send")
+    numbers = [n for _, _, n in got]
+    assert numbers == [*range(10), 10, 11, 12, *range(20, 30)]  # the oldest three kept
+    assert fb.counts.babble_lost == 7 and fb.counts.babble_delayed == 3
+
+
+def test_babble_lets_higher_priority_ids_through() -> None:
+    rule = Babble(direction="recv", babble_id=0x100, load=1.0, t0_s=0.0, t1_s=0.05)
+    frames = [(0.01, numbered(1, 0x020)), (0.02, numbered(2, 0x300)), (0.03, numbered(3, 0x0FF))]
+    got, fb = stream(FaultConfig(rules=(rule,)), frames)
+    assert [(round(t, 3), n) for t, _, n in got] == [(0.01, 1), (0.03, 3), (0.051, 2)]
+    assert fb.counts.babble_delayed == 1
+
+
+def test_babble_below_full_load_delays_by_at_most_its_frame() -> None:
+    """Below load 1 a queued frame wins the bus when the babbler's current frame ends."""
+    rule = Babble(load=0.5, t0_s=0.0, t1_s=1.0)
+    busy = rule.frame_s(8)
+    assert busy == pytest.approx(135e-6)  # an 8-byte standard frame, worst-case stuffing, 1 Mbit/s
+    period = busy / 0.5
+    assert rule.idle_from(0.3 * busy) == pytest.approx(busy)  # inside the babbler's frame
+    assert rule.idle_from(busy + 0.1 * busy) == pytest.approx(busy + 0.1 * busy)  # idle: at once
+    assert rule.idle_from(3 * period + 0.5 * busy) == pytest.approx(3 * period + busy)
+    assert rule.idle_from(1.5) == 1.5  # after the window
+    got, fb = stream(FaultConfig(rules=(rule,)), periodic(50, 0.01))
+    assert [n for _, _, n in got] == list(range(50))
+    assert all(t - n * 0.01 <= TICK_S + 1e-9 for t, _, n in got)
+    assert fb.counts.babble_lost == 0
+
+
+def test_a_backlog_drains_one_frame_time_apart() -> None:
+    rule = Babble(direction="send", load=1.0, t0_s=0.0, t1_s=0.01, queue=100)
+    fb = FaultyBus(can.Bus(interface="virtual", channel="babble-drain"),
+                   FaultConfig(rules=(rule,)), clock=FakeClock())
+    side, i = fb._tx, 0
+    releases = [fb._arbitrate(side, i, rule, numbered(k), 0.001 * k) for k in range(5)]
+    step = rule.frame_s(4)
+    assert releases == pytest.approx([0.01 + step * (k + 1) for k in range(5)])
+    # after the window, a new frame still queues behind the backlog
+    assert fb._arbitrate(side, i, rule, numbered(9), 0.01) == pytest.approx(0.01 + 6 * step)
+    fb.shutdown()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"load": 0.0}, "load"), ({"load": 1.5}, "load"), ({"babble_id": 1 << 11}, "babble_id"),
+    ({"queue": 0}, "queue"), ({"dlc": 9}, "dlc")])
+def test_babble_refuses_bad_settings(kwargs: dict, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        Babble(**kwargs)

@@ -12,6 +12,8 @@ from hypothesis import strategies as st
 
 from bus.codec import Codec
 from bus.messages import (
+    HOLD_TICK,
+    NO_TICK,
     AdcPressures,
     AdcSample,
     CtrlStatus,
@@ -103,3 +105,20 @@ def test_a_fault_heartbeat_cleared_within_the_scan_still_counts() -> None:
     node.drain()
     assert node._fault_in_scan and node.controller_state is ProcessState.RUNNING
     assert node.frames_in == 2 and node.superseded == 0
+
+
+def test_the_run_clock_anchors_once_on_the_controllers_first_period() -> None:
+    """A fault run's supervisor clock: the first CTRL_STATUS with a period counter
+    (not the hold's or the no-command tick) gives run time; later ones change nothing."""
+    def status(tick: int) -> can.Message:
+        return CtrlStatus(SyncMode.LADRC, 0.0, tick).to_message(CODEC)
+
+    got: list[int] = []
+    node = _node([status(NO_TICK), status(HOLD_TICK)])
+    node.on_run_tick = got.append
+    node.drain()
+    assert got == [] and node.on_run_tick is not None
+    for tick in (7, 8):
+        node._recv = iter([status(tick), None]).__next__
+        node.drain()
+    assert got == [7] and node.on_run_tick is None
