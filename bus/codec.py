@@ -194,10 +194,12 @@ def _raw_window(sc: SignalScaling) -> tuple[int, int]:
 
 
 def _message_spec(msg: DbcMessage) -> _MessageSpec:
-    if msg.is_extended_frame or msg.is_fd or msg.is_container or msg.is_multiplexed():
-        raise ValueError(
-            f"message {msg.name}: only classical, standard-id, plain messages are supported"
-        )
+    why = [what for what, flag in (("an extended id", msg.is_extended_frame),
+                                   ("CAN FD", msg.is_fd), ("a container", msg.is_container),
+                                   ("multiplexed", msg.is_multiplexed())) if flag]
+    if why:
+        raise ValueError(f"message {msg.name}: {', '.join(why)}: the codec carries only "
+                         f"classical, standard-id, plain messages")
     crc_byte: int | None = None
     signals: list[_SignalSpec] = []
     for sig in sorted(msg.signals, key=lambda s: s.start):
@@ -206,7 +208,10 @@ def _message_spec(msg: DbcMessage) -> _MessageSpec:
                 raise ValueError(f"message {msg.name}: {CRC_SIGNAL} must be one aligned byte")
             crc_byte = sig.start // 8
             continue
-        signals.append(_signal_spec(sig))
+        try:
+            signals.append(_signal_spec(sig))
+        except ValueError as exc:
+            raise ValueError(f"message {msg.name}: {exc}") from None
     seed = 0xFF
     for byte in msg.frame_id.to_bytes(2, "big"):
         seed = CRC8_J1850_TABLE[seed ^ byte]
@@ -243,8 +248,13 @@ class Codec:
         self._db = db
         self._by_name: dict[str, _MessageSpec] = {}
         self._by_id: dict[int, _MessageSpec] = {}
+        self._unsupported: dict[str, str] = {}
         for msg in db.messages:
-            spec = _message_spec(msg)
+            try:
+                spec = _message_spec(msg)
+            except ValueError as exc:  # the codec cannot carry it: known, never en/decoded
+                self._unsupported[msg.name] = str(exc)
+                continue
             self._by_name[msg.name] = spec
             self._by_id[msg.frame_id] = spec
         self._lock = threading.Lock()
@@ -261,7 +271,15 @@ class Codec:
 
     @property
     def message_names(self) -> tuple[str, ...]:
+        """The messages the codec encodes and decodes (see :meth:`unsupported`)."""
         return tuple(self._by_name)
+
+    def unsupported(self, name: str) -> str | None:
+        """Why the codec cannot carry message ``name`` of the DBC (an extended id, CAN
+        FD, multiplexed, a float signal...), or ``None``. Such messages load with the
+        DBC (a vendor's DBC describes more than one node reads) but are neither
+        encoded nor decoded: their frames are :class:`UnknownFrame`."""
+        return self._unsupported.get(name)
 
     def frame_id(self, name: str) -> int:
         return self._spec(name).message.frame_id
