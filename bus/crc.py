@@ -3,6 +3,8 @@ DBC's ``CRC8`` signals, as in AUTOSAR E2E profile 1's data id)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 
 def _crc8_table(poly: int) -> tuple[int, ...]:
     table = []
@@ -29,3 +31,23 @@ def crc8_sae_j1850(data: bytes | bytearray | memoryview) -> int:
 def frame_crc(frame_id: int, payload_without_crc: bytes | bytearray) -> int:
     """The checksum carried by control-path frames (see module docstring)."""
     return crc8_sae_j1850(frame_id.to_bytes(2, "big") + bytes(payload_without_crc))
+
+
+def _xor8(data: bytes | bytearray) -> int:
+    out = 0
+    for byte in data:
+        out ^= byte
+    return out
+
+
+#: Checksums a deployment can declare for a signal of a command message (config
+#: ``[signals.extras]``, ``"checksum:<kind>"``): kind -> f(frame id, the payload
+#: without the checksum byte) -> the byte. ``crc8_j1850``: CRC-8/SAE-J1850 of the
+#: payload; ``crc8_j1850_id``: the same with the 11-bit id first (as twinrig's own
+#: ``CRC8``); ``xor8``: XOR of the bytes; ``sum8``: their sum modulo 256.
+CHECKSUMS: dict[str, Callable[[int, bytes], int]] = {
+    "crc8_j1850": lambda _frame_id, data: crc8_sae_j1850(data),
+    "crc8_j1850_id": frame_crc,
+    "xor8": lambda _frame_id, data: _xor8(data),
+    "sum8": lambda _frame_id, data: sum(data) & 0xFF,
+}

@@ -59,6 +59,7 @@ from paper.names import (
     SYNCS,
 )
 from runtime.output import UserError, read_toml
+from runtime.signalplan import VALUE_ROLES, resolve
 
 if TYPE_CHECKING:
     from bus.codec import Codec
@@ -187,11 +188,19 @@ class TimingConfig:
 
 @dataclass(frozen=True)
 class SignalMap:
-    """Axis roles -> ``"MESSAGE.SIGNAL"`` of the DBC (physical values through
-    its scaling). Empty optional roles are not used. ``*_tick`` signals echo
+    """Axis roles -> ``"MESSAGE.SIGNAL"`` of the DBC. Empty roles are not used;
+    with a DBC other than twinrig's, every role the file does not set is empty
+    (the twinrig-only ones: ticks, pressures, heartbeats, status, dead-zone
+    frames) and the four required ones must be given. ``*_tick`` signals echo
     the tick of the command a sample reflects (needed by lockstep and for the
     round trip); ``command_seq``/``command_tick`` are signal names inside the
-    command messages; other signals of a command message are sent as raw 0."""
+    command messages (an alive counter, the tick echo).
+
+    Values are converted to SI from their DBC unit (``runtime.units``), or by a
+    role's own ``{ signal = "M.S", scale = k, offset = c }`` (si = physical * k + c);
+    a command in ``%`` is a fraction of ``command_full_scale_v``. The other
+    signals of a command message get the values declared in ``[signals.extras]``
+    (``runtime.signalplan``)."""
 
     position_ax1: str = "ADC_AX1.POS_COUNTS"
     position_ax2: str = "ADC_AX2.POS_COUNTS"
@@ -215,6 +224,12 @@ class SignalMap:
     status: str = "CTRL_STATUS"
     deadzone_ax1: str = "CTRL_DZ_AX1"
     deadzone_ax2: str = "CTRL_DZ_AX2"
+    command_full_scale_v: float = 10.0
+    """What 100 % stands for on a command signal whose unit is ``%`` (V)."""
+    scaling: tuple[tuple[str, float, float], ...] = field(default=(), metadata={"table": True})
+    """(role, scale, offset) of the roles given as tables (instead of the unit)."""
+    extras: tuple[tuple[str, Any], ...] = field(default=(), metadata={"table": True})
+    """``[signals.extras]``: (``SIGNAL`` or ``MESSAGE.SIGNAL``, declared value)."""
 
     def split(self, role: str) -> tuple[str, str] | None:
         text: str = getattr(self, role)
@@ -260,7 +275,8 @@ _SECTIONS: Mapping[str, type] = {"bus": BusConfig, "emulator": EmulatorConfig,
 
 def load_config(path: str | Path | None = None,
                 overrides: Mapping[str, Any] | None = None) -> Config:
-    """Read ``path`` (TOML) if given, apply ``overrides``, validate everything."""
+    """Read ``path`` (TOML) if given, apply ``overrides``, validate everything: all
+    the mistakes found, one line each, in one :class:`ConfigError`."""
     source = "defaults"
     raw: dict[str, Any] = {}
     base_dir = Path.cwd()
@@ -269,25 +285,101 @@ def load_config(path: str | Path | None = None,
         source = str(p)
         raw = read_toml(p, "config file", ConfigError)
         base_dir = p.resolve().parent
+    errs: list[str] = []
     sections: dict[str, Any] = {}
     for name, value in raw.items():
         if name in _FOREIGN_TABLES:  # another process's table, validated by that process
             continue
         if name not in _SECTIONS:
-            raise ConfigError(f"{source}: unknown table [{name}] "
-                              f"(valid: {', '.join('[' + s + ']' for s in _SECTIONS)})")
+            errs.append(f"{source}: unknown table [{name}] "
+                        f"(valid: {', '.join('[' + s + ']' for s in _SECTIONS)})")
+            continue
         if not isinstance(value, dict):
-            raise ConfigError(f"{source}: [{name}] must be a table")
-        sections[name] = _section(source, name, _SECTIONS[name], value)
+            errs.append(f"{source}: [{name}] must be a table")
+            continue
+        if name != "signals":  # after [bus]: its defaults depend on the DBC
+            sections[name] = _section(source, name, _SECTIONS[name], value, errs)
     if "bus" in sections and "dbc" in raw.get("bus", {}):
         dbc = Path(sections["bus"].dbc)
         if not dbc.is_absolute():
             sections["bus"] = replace(sections["bus"], dbc=str(base_dir / dbc))
+    signals = raw.get("signals", {})
+    own_dbc = _same_file(sections["bus"].dbc if "bus" in sections else DBC_PATH, DBC_PATH)
+    if isinstance(signals, dict) and (signals or not own_dbc):
+        sections["signals"] = _signals(source, signals, errs, twinrig_defaults=own_dbc)
     cfg = Config(source=source, **sections)
     if overrides:
         cfg = apply_overrides(cfg, overrides)
-    validate(cfg)
+    _validate(cfg, errs)
+    if errs:
+        raise ConfigError("\n".join(errs))
     return cfg
+
+
+def _same_file(a: str | Path, b: str | Path) -> bool:
+    try:
+        return Path(a).resolve() == Path(b).resolve()
+    except OSError:  # pragma: no cover - resolve() of an unreadable path
+        return False
+
+
+def _signals(source: str, values: Mapping[str, Any], errs: list[str], *,
+             twinrig_defaults: bool) -> SignalMap:
+    """``[signals]``: roles as strings or ``{ signal, scale, offset }`` tables, and
+    the ``[signals.extras]`` table. With another DBC than twinrig's, a role not
+    given is off (empty), not twinrig's name."""
+    where = f"{source}: [signals]"
+    plain: dict[str, Any] = {}
+    scaling: list[tuple[str, float, float]] = []
+    extras: tuple[tuple[str, Any], ...] = ()
+    for key, value in values.items():
+        if key == "extras":
+            if not isinstance(value, dict):
+                errs.append(f"{where} extras must be a table ([signals.extras])")
+                continue
+            bad = [k for k, v in value.items() if isinstance(v, dict | list)]
+            for k in bad:
+                errs.append(f"{where} extras: {k} must be a number or a string (a "
+                            f"MESSAGE.SIGNAL key is quoted: \"{k}.SIGNAL\" = ...)")
+            extras = tuple((k, v) for k, v in value.items() if k not in bad)
+        elif isinstance(value, dict):
+            unknown = sorted(set(value) - {"signal", "scale", "offset"})
+            if isinstance(value.get("signal"), str):  # no follow-up "is required"
+                plain[key] = value["signal"]
+            if unknown or "signal" not in value:
+                errs.append(f"{where} {key}: a role table has signal (required), scale and "
+                            f"offset{f', not {unknown[0]}' if unknown else ''}")
+                continue
+            nums = [_checked(errs, f"{where} {key}.{k}", float, value.get(k, d))
+                    for k, d in (("scale", 1.0), ("offset", 0.0))]
+            if None in nums:
+                continue
+            scale, offset = (float(v) for v in nums)
+            if scale == 0.0:
+                errs.append(f"{where} {key}.scale must not be 0")
+                continue
+            if key not in VALUE_ROLES:
+                errs.append(f"{where} {key}: scale/offset only apply to "
+                            f"{', '.join(VALUE_ROLES)}")
+                continue
+            plain[key] = value["signal"]
+            scaling.append((key, scale, offset))
+        else:
+            plain[key] = value
+    section: SignalMap = _section(source, "signals", SignalMap, plain, errs)
+    if not twinrig_defaults:
+        off: dict[str, Any] = {f.name: "" for f in fields(SignalMap)
+               if f.type in ("str", str) and f.name not in plain}
+        section = replace(section, **off)
+    return replace(section, scaling=tuple(scaling), extras=extras)
+
+
+def _checked(errs: list[str], where: str, hint: Any, value: Any) -> Any:
+    try:
+        return _check(where, hint, value, None)
+    except ConfigError as exc:
+        errs.append(str(exc))
+        return None
 
 
 def apply_overrides(cfg: Config, overrides: Mapping[str, Any]) -> Config:
@@ -304,22 +396,30 @@ def apply_overrides(cfg: Config, overrides: Mapping[str, Any]) -> Config:
     for sec, values in per.items():
         cls = _SECTIONS[sec]
         current = getattr(cfg, sec)
-        checked = _section("command line", sec, cls, values)
+        errs: list[str] = []
+        checked = _section("command line", sec, cls, values, errs)
+        if errs:
+            raise ConfigError("\n".join(errs))
         changes[sec] = replace(current, **{k: getattr(checked, k) for k in values})
     return replace(cfg, **changes)
 
 
-def _section(source: str, name: str, cls: type, values: Mapping[str, Any]) -> Any:
+def _section(source: str, name: str, cls: type, values: Mapping[str, Any],
+             errs: list[str]) -> Any:
     hints = typing.get_type_hints(cls)
-    known = {f.name: f for f in fields(cls)}
+    known = {f.name: f for f in fields(cls) if not f.metadata.get("table")}
     kwargs: dict[str, Any] = {}
     for key, value in values.items():
         f = known.get(key)
         if f is None:
-            raise ConfigError(f"{source}: unknown key {key!r} in [{name}] "
-                              f"(valid: {', '.join(known)})")
-        kwargs[key] = _check(f"{source}: [{name}] {key}", hints[key], value,
-                             f.metadata.get("choices"))
+            errs.append(f"{source}: unknown key {key!r} in [{name}] "
+                        f"(valid: {', '.join(known)})")
+            continue
+        try:
+            kwargs[key] = _check(f"{source}: [{name}] {key}", hints[key], value,
+                                 f.metadata.get("choices"))
+        except ConfigError as exc:
+            errs.append(str(exc))
     return cls(**kwargs)
 
 
@@ -356,117 +456,166 @@ def _check(where: str, hint: Any, value: Any, choices: tuple[str, ...] | None) -
 
 
 def validate(cfg: Config) -> None:
-    """Cross-field checks and the signal map against the DBC."""
+    """Cross-field checks and the signal map against the DBC: every mistake, one
+    line each, in one :class:`ConfigError`."""
+    errs: list[str] = []
+    _validate(cfg, errs)
+    if errs:
+        raise ConfigError("\n".join(errs))
+
+
+def _validate(cfg: Config, errs: list[str]) -> None:
     src = cfg.source
     t = cfg.timing
     if t.period_s != PERIOD_S:
-        raise ConfigError(f"{src}: [timing] period_s must be {PERIOD_S} (the controller's "
+        errs.append(f"{src}: [timing] period_s must be {PERIOD_S} (the controller's "
                           f"discretisation), got {t.period_s}")
     for key in ("ready_timeout_s", "lockstep_timeout_s", "max_sample_age_s", "trace_flush_s",
                 "heartbeat_s"):
         if not getattr(t, key) > 0.0:
-            raise ConfigError(f"{src}: [timing] {key} must be > 0, got {getattr(t, key)}")
+            errs.append(f"{src}: [timing] {key} must be > 0, got {getattr(t, key)}")
     if cfg.emulator.replay and cfg.emulator.clock != "lockstep":
-        raise ConfigError(f"{src}: [emulator] replay needs clock = \"lockstep\" (a recording "
+        errs.append(f"{src}: [emulator] replay needs clock = \"lockstep\" (a recording "
                           f"answers tick by tick)")
     if not 0 <= t.rt_priority <= 99:
-        raise ConfigError(f"{src}: [timing] rt_priority must be within 0..99 (0: off), "
+        errs.append(f"{src}: [timing] rt_priority must be within 0..99 (0: off), "
                           f"got {t.rt_priority}")
     e, c = cfg.emulator, cfg.controller
     if not 0.0 <= e.start_mm <= 200.0:
-        raise ConfigError(f"{src}: [emulator] start_mm must be within 0..200, got {e.start_mm}")
+        errs.append(f"{src}: [emulator] start_mm must be within 0..200, got {e.start_mm}")
     if not 0 <= e.seed < 2**32:
-        raise ConfigError(f"{src}: [emulator] seed must be within 0..2^32-1, got {e.seed}")
+        errs.append(f"{src}: [emulator] seed must be within 0..2^32-1, got {e.seed}")
     if not e.io_timeout_s >= 0.0:
-        raise ConfigError(f"{src}: [emulator] io_timeout_s must be >= 0 (0: off), "
+        errs.append(f"{src}: [emulator] io_timeout_s must be >= 0 (0: off), "
                           f"got {e.io_timeout_s}")
     if not e.command_timeout_s > 0.0:
-        raise ConfigError(f"{src}: [emulator] command_timeout_s must be > 0, "
+        errs.append(f"{src}: [emulator] command_timeout_s must be > 0, "
                           f"got {e.command_timeout_s}")
     if c.hold_band_v != -1.0 and not 0.0 <= c.hold_band_v < 1.0:
-        raise ConfigError(f"{src}: [controller] hold_band_v must be within [0, 1) V, or -1 "
+        errs.append(f"{src}: [controller] hold_band_v must be within [0, 1) V, or -1 "
                           f"(the parameter set's), got {c.hold_band_v}")
     if c.duration_s < 0.0:
-        raise ConfigError(f"{src}: [controller] duration_s must be >= 0, got {c.duration_s}")
+        errs.append(f"{src}: [controller] duration_s must be >= 0, got {c.duration_s}")
     for key in ("theta1", "theta2"):
         th = getattr(c, key)
         if th and len(th) != 8:
-            raise ConfigError(f"{src}: [controller] {key} needs 8 values (a1..a4, b1..b4), "
+            errs.append(f"{src}: [controller] {key} needs 8 values (a1..a4, b1..b4), "
                               f"got {len(th)}")
     if c.start == "supervisor":
         if c.clock != "realtime":
-            raise ConfigError(f"{src}: [controller] start = \"supervisor\" needs "
+            errs.append(f"{src}: [controller] start = \"supervisor\" needs "
                               f"clock = \"realtime\" (the supervisor runs on the wall clock)")
         if not cfg.signals.supervisor_heartbeat:
-            raise ConfigError(f"{src}: [controller] start = \"supervisor\" needs the "
+            errs.append(f"{src}: [controller] start = \"supervisor\" needs the "
                               f"[signals] supervisor_heartbeat")
         if not c.supervisor_timeout_s > 0.0:
-            raise ConfigError(f"{src}: [controller] supervisor_timeout_s must be > 0")
+            errs.append(f"{src}: [controller] supervisor_timeout_s must be > 0")
     if c.identify_axis not in (0, 1, 2):
-        raise ConfigError(f"{src}: [controller] identify_axis must be 0, 1 or 2, "
+        errs.append(f"{src}: [controller] identify_axis must be 0, 1 or 2, "
                           f"got {c.identify_axis}")
     if bool(c.theta1) != bool(c.theta2):
-        raise ConfigError(f"{src}: [controller] give both theta1 and theta2, or neither")
-    if c.clock == "lockstep":
-        sm = cfg.signals
-        missing = [r for r in ("tick", "position_tick_ax1", "position_tick_ax2")
-                   if not getattr(sm, r)]
-        if missing:
-            raise ConfigError(f"{src}: [controller] clock = \"lockstep\" needs the [signals] "
-                              f"{', '.join(missing)} (the tick and its echo)")
-    _check_transport(src, "emulator", e.transport)
-    _check_transport(src, "controller", c.transport)
-    _check_signals(cfg)
+        errs.append(f"{src}: [controller] give both theta1 and theta2, or neither")
+    _check_transport(src, "emulator", e.transport, errs)
+    _check_transport(src, "controller", c.transport, errs)
+    _check_signals(cfg, errs)
 
 
-def _check_transport(src: str, section: str, url: str) -> None:
+def _check_transport(src: str, section: str, url: str, errs: list[str]) -> None:
 
     try:
         parse_bus_url(url)
     except ValueError as exc:
-        raise ConfigError(f"{src}: [{section}] transport: {exc}") from None
+        errs.append(f"{src}: [{section}] transport: {exc}")
 
 
-def _check_signals(cfg: Config) -> None:
+def _check_signals(cfg: Config, errs: list[str]) -> None:
     src = cfg.source
     try:
         codec = cfg.codec()
     except FileNotFoundError:
-        raise ConfigError(f"{src}: [bus] dbc {cfg.bus.dbc!r} not found") from None
+        errs.append(f"{src}: [bus] dbc {cfg.bus.dbc!r} not found")
+        return
     except Exception as exc:  # cantools raises many types for a bad file
-        raise ConfigError(f"{src}: [bus] dbc {cfg.bus.dbc!r} does not load: "
-                          f"{str(exc).splitlines()[0]}") from None
+        errs.append(f"{src}: [bus] dbc {cfg.bus.dbc!r} does not load: "
+                    f"{str(exc).splitlines()[0]}")
+        return
     sm = cfg.signals
     names = set(codec.message_names)
+    if cfg.controller.clock == "lockstep":  # (only once the DBC loads: its roles' defaults)
+        missing = [r for r in ("tick", "position_tick_ax1", "position_tick_ax2")
+                   if not getattr(sm, r)]
+        if missing:
+            errs.append(f"{src}: [controller] clock = \"lockstep\" needs the [signals] "
+                        f"{', '.join(missing)} (the tick and its echo)")
+
+    def message(role: str, msg: str) -> bool:
+        if msg in names:
+            return True
+        why = codec.unsupported(msg)
+        if why is not None:
+            errs.append(f"{src}: [signals] {role}: {why}")
+        else:
+            errs.append(f"{src}: [signals] {role}: no message {msg!r} in the DBC")
+        return False
+
     for role in _SIGNAL_ROLES:
         text = getattr(sm, role)
         if not text:
             if role in _REQUIRED_ROLES:
-                raise ConfigError(f"{src}: [signals] {role} is required")
+                errs.append(f"{src}: [signals] {role} is required")
             continue
         msg, dot, sig = text.partition(".")
         if not dot or not sig:
-            raise ConfigError(f"{src}: [signals] {role} must look like MESSAGE.SIGNAL, "
-                              f"got {text!r}")
-        if msg not in names:
-            raise ConfigError(f"{src}: [signals] {role}: no message {msg!r} in the DBC")
+            errs.append(f"{src}: [signals] {role} must look like MESSAGE.SIGNAL, got {text!r}")
+            continue
+        if not message(role, msg):
+            continue
         if sig not in codec.signal_names(msg):
-            raise ConfigError(f"{src}: [signals] {role}: message {msg} has no signal {sig!r} "
-                              f"(has: {', '.join(codec.signal_names(msg))})")
+            errs.append(f"{src}: [signals] {role}: message {msg} has no signal {sig!r} "
+                        f"(has: {', '.join(codec.signal_names(msg))})")
     for role in _MESSAGE_ROLES:
         msg = getattr(sm, role)
-        if msg and msg not in names:
-            raise ConfigError(f"{src}: [signals] {role}: no message {msg!r} in the DBC")
+        if msg and message(role, msg):
+            _check_fixed_layout(src, role, msg, codec, errs)
     for axis in (1, 2):
         pos = sm.split(f"position_ax{axis}")
         tick = sm.split(f"position_tick_ax{axis}")
-        if pos and tick and pos[0] != tick[0]:
-            raise ConfigError(f"{src}: [signals] position_tick_ax{axis} must be in the same "
-                              f"message as position_ax{axis} ({pos[0]})")
+        if pos and tick and pos[0] != tick[0] and pos[0] in names:
+            errs.append(f"{src}: [signals] position_tick_ax{axis} must be in the same "
+                        f"message as position_ax{axis} ({pos[0]})")
         cmd = sm.split(f"command_ax{axis}")
-        assert cmd is not None
+        if cmd is None or cmd[0] not in names:
+            continue
         for key in ("command_seq", "command_tick"):
             sig = getattr(sm, key)
             if sig and sig not in codec.signal_names(cmd[0]):
-                raise ConfigError(f"{src}: [signals] {key}: message {cmd[0]} has no signal "
-                                  f"{sig!r}")
+                errs.append(f"{src}: [signals] {key}: message {cmd[0]} has no signal {sig!r}")
+    if not sm.command_full_scale_v > 0.0:
+        errs.append(f"{src}: [signals] command_full_scale_v must be > 0 V, "
+                    f"got {sm.command_full_scale_v}")
+    resolve(sm, codec, errs, src)
+
+
+#: The signals the controller reads or writes in a message role (twinrig.dbc's layout).
+_FIXED_LAYOUT: Mapping[str, tuple[str, ...]] = {
+    "emulator_heartbeat": ("STATE", "FAULT_CODE"),
+    "supervisor_heartbeat": ("STATE",),
+    "controller_heartbeat": ("STATE", "ALIVE_CNT", "FAULT_CODE"),
+    "status": ("MODE", "SYNC_ERR", "TICK_LO"),
+    "deadzone_ax1": ("M_R", "M_R_B_R", "M_L", "M_L_B_L"),
+    "deadzone_ax2": ("M_R", "M_R_B_R", "M_L", "M_L_B_L"),
+}
+
+
+def _check_fixed_layout(src: str, role: str, msg: str, codec: Codec, errs: list[str]) -> None:
+    """A message role is read or written with twinrig.dbc's signals: a message that
+    lacks them (a vendor's own heartbeat) is refused here, not at the first frame."""
+    have = codec.signal_names(msg)
+    need = _FIXED_LAYOUT[role]
+    missing = [s for s in need if s not in have]
+    sends = role in ("controller_heartbeat", "status", "deadzone_ax1", "deadzone_ax2")
+    extra = [s for s in have if s not in need] if sends else []
+    if missing or extra:
+        what = f"lacks {', '.join(missing)}" if missing else f"has {', '.join(extra)} besides"
+        errs.append(f"{src}: [signals] {role}: message {msg} {what} (the role needs exactly "
+                    f"twinrig.dbc's {', '.join(need)}); leave it \"\" on a rig without one")

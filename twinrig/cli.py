@@ -65,8 +65,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         code: int = args.run(args)
         return code
-    except UserError as exc:
-        sys.stderr.write(f"twinrig: error: {exc}\n")
+    except UserError as exc:  # a config error may hold several mistakes, one per line
+        sys.stderr.write("".join(f"twinrig: error: {line}\n"
+                                 for line in str(exc).splitlines() or [""]))
         return 2
     except can.CanInitializationError as exc:
         sys.stderr.write(f"twinrig: error: cannot open the bus: {exc}\n")

@@ -5,14 +5,18 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import can
 
 from bus.codec import Codec
+from bus.crc import CHECKSUMS
 from bus.decoded import Decoded
 from bus.messages import HOLD_TICK, ProcessState, SupervisorState, SyncMode
 from runtime.config import Config
+from runtime.signalplan import Extra, raw_window, resolve
+from runtime.units import Linear
 
 #: HB_SUPERVISOR STATE while the supervisor runs a profile.
 SUPERVISOR_RUNNING = int(SupervisorState.RUNNING)
@@ -32,6 +36,17 @@ class Reading:
     old command (a frozen or replayed frame) ages from there, whatever its arrival."""
 
 
+@dataclass(frozen=True)
+class _CommandPlan:
+    name: str
+    template: dict[str, int]
+    signal: str
+    window: tuple[int, int, float, float]
+    si: Linear | None  # None: the DBC's unit is V
+    dynamic: tuple[Extra, ...]  # alive, tick, enable: filled per period
+    checksum: tuple[int, Callable[[int, bytes], int], int] | None  # byte, kind, frame id
+
+
 @dataclass
 class _Role:
     role: str
@@ -45,6 +60,14 @@ class ControllerIO:
         self.cfg = cfg
         self.codec = codec
         sm = cfg.signals
+        errors: list[str] = []
+        self.plan = resolve(sm, codec, errors, cfg.source)
+        if errors:  # load_config refused these; a Config built by hand may not have been
+            raise ValueError(errors[0])
+        self._si = {role: lin for role, lin in self.plan.scalings.items() if not lin.identity}
+        self.driving = False
+        """The controller drives (its last heartbeat said RUNNING): what ``"enable"``
+        command signals carry."""
         self._by_msg: dict[str, list[_Role]] = {}
         for role in ("position_ax1", "position_ax2", "position_tick_ax1", "position_tick_ax2",
                      "p1_ax1", "p2_ax1", "p1_ax2", "p2_ax2", "pressure_tick_ax1",
@@ -144,7 +167,11 @@ class ControllerIO:
                 if (echo is not None and echo < HOLD_TICK and old is not None
                         and old.echo == echo):
                     fresh = old.fresh
-                self.readings[r.role] = Reading(float(d.values[r.signal]), echo, arrival, fresh)
+                value = float(d.values[r.signal])
+                lin = self._si.get(r.role)
+                if lin is not None:  # the DBC's unit to SI (twinrig.dbc's are SI already)
+                    value = value * lin.factor + lin.offset
+                self.readings[r.role] = Reading(value, echo, arrival, fresh)
                 if echo is not None and r.role.startswith("position_ax"):
                     axis = int(r.role[-1])
                     self._first_echo.setdefault(echo, {}).setdefault(axis, arrival)
@@ -184,17 +211,24 @@ class ControllerIO:
 
     def _plans(self) -> None:
         """What the 5 ms path encodes, worked out once: per command frame the
-        template, the code window and the counter masks; the tick frame's."""
+        template (constants in place), the code window, the unit's map and the
+        extras filled per period; the tick frame's."""
         sm, codec = self.cfg.signals, self.codec
-        self._cmd_plan: dict[int, tuple[str, dict[str, int], str, tuple[int, int, float, float],
-                                        int, int]] = {}
+        self._cmd_plan: dict[int, _CommandPlan] = {}
         for axis in (1, 2):
             name, sig = self._cmd[axis]
             template = dict.fromkeys(codec.signal_names(name), 0)
-            seq_mask = codec.scaling(name, sm.command_seq).raw_max if sm.command_seq else 0
-            tick_mask = codec.scaling(name, sm.command_tick).raw_max if sm.command_tick else 0
-            self._cmd_plan[axis] = (name, template, sig, self._code_window(name, sig),
-                                    seq_mask, tick_mask)
+            extras = self.plan.extras.get(axis, ())
+            for e in extras:
+                if e.kind == "constant":
+                    template[e.signal] = e.raw
+            checks = [e for e in extras if e.kind == "checksum"]
+            self._cmd_plan[axis] = _CommandPlan(
+                name, template, sig, self._code_window(name, sig),
+                self._si.get(f"command_ax{axis}"),
+                tuple(e for e in extras if e.kind in ("alive", "tick", "enable")),
+                (checks[0].byte, CHECKSUMS[checks[0].checksum],
+                 codec.frame_id(name)) if checks else None)
         self._tick_plan: tuple[str, dict[str, int], str, int] | None = None
         split = sm.split("tick")
         if split is not None:
@@ -208,31 +242,42 @@ class ControllerIO:
     def _code_window(self, name: str, sig: str) -> tuple[int, int, float, float]:
         """(lowest code, highest code, factor, offset) of a command signal."""
         sc = self.codec.scaling(name, sig)
-        lo_raw = math.ceil(sc.to_raw(sc.minimum) - 1e-9)
-        hi_raw = math.floor(sc.to_raw(sc.maximum) + 1e-9)
-        if lo_raw > hi_raw:
-            lo_raw, hi_raw = hi_raw, lo_raw
-        return max(lo_raw, sc.raw_min), min(hi_raw, sc.raw_max), sc.factor, sc.offset
+        lo, hi = raw_window(sc)
+        return lo, hi, sc.factor, sc.offset
 
     def command_messages(self, v1: float, v2: float, tick: int) -> list[can.Message]:
         out = []
-        sm = self.cfg.signals
-        self._seq = (self._seq + 1) & 0xFF
+        self._seq += 1
+        seq = self._seq
+        on = self.driving
         for axis, volts in ((1, v1), (2, v2)):
-            name, template, sig, window, seq_mask, tick_mask = self._cmd_plan[axis]
-            raw = template.copy()
-            raw[sig] = _to_code(window, volts)
-            if seq_mask:
-                raw[sm.command_seq] = self._seq & seq_mask
-            if tick_mask:
-                raw[sm.command_tick] = tick & tick_mask
-            out.append(self.codec.encode(name, raw, scaling=False))
+            plan = self._cmd_plan[axis]
+            raw = plan.template.copy()
+            if plan.si is not None:  # volts to the DBC's unit (a % of the full scale...)
+                volts = plan.si.from_si(0.0 if volts != volts else volts)
+            raw[plan.signal] = _to_code(plan.window, volts)
+            for e in plan.dynamic:
+                if e.kind == "alive":
+                    raw[e.signal] = e.lo + seq % (e.hi - e.lo + 1)
+                elif e.kind == "tick":
+                    raw[e.signal] = e.lo + tick % (e.hi - e.lo + 1)
+                else:  # enable: lo/hi hold the raw of 0 and of 1
+                    raw[e.signal] = e.hi if on else e.lo
+            msg = self.codec.encode(plan.name, raw, scaling=False)
+            if plan.checksum is not None:
+                at, fn, frame_id = plan.checksum
+                data = bytes(msg.data)
+                msg.data[at] = fn(frame_id, data[:at] + data[at + 1:])
+            out.append(msg)
         return out
 
     def command_volts(self, volts: float, axis: int = 1) -> float:
-        """The voltage the code sent for ``volts`` stands for (DBC scaling)."""
-        name, _, sig, window, _, _ = self._cmd_plan[axis]
-        return self.codec.scaling(name, sig).to_physical(_to_code(window, volts))
+        """The voltage the code sent for ``volts`` stands for (DBC scaling and unit)."""
+        plan = self._cmd_plan[axis]
+        physical = volts if plan.si is None else plan.si.from_si(volts)
+        sent = self.codec.scaling(plan.name, plan.signal).to_physical(
+            _to_code(plan.window, physical))
+        return sent if plan.si is None else plan.si.to_si(sent)
 
     def tick_message(self, k: int) -> can.Message | None:
         plan = self._tick_plan
@@ -244,6 +289,7 @@ class ControllerIO:
         return self.codec.encode(name, raw, scaling=False)
 
     def heartbeat(self, state: str, alive: int, fault: int = 0) -> can.Message | None:
+        self.driving = state == "RUNNING"
         name = self.cfg.signals.controller_heartbeat
         if not name:
             return None

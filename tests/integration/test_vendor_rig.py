@@ -62,9 +62,12 @@ PERIOD_S = 0.005
 GAP_TOL_S = PERIOD_S + 0.002  # one period and scheduling jitter
 
 
-def signals(variant: str, **extra: str) -> dict[str, str]:
+def signals(variant: str, **extra: Any) -> dict[str, Any]:
     """The [signals] table a user writes for the vendor DBC: the four roles, the
-    alive counter as the command sequence, every twinrig-only role blank."""
+    alive counter as the command sequence, every twinrig-only role blank (what a
+    vendor DBC gets anyway when they are left out; spelled out here so that the
+    table reads the same whatever the defaults). ``extras={...}`` is the
+    ``[signals.extras]`` table (the other command signals' values)."""
     table = {
         "position_ax1": "POS_AX1.POSITION", "position_ax2": "POS_AX2.POSITION",
         "command_ax1": "VALVE_CMD_AX1.SETPOINT", "command_ax2": "VALVE_CMD_AX2.SETPOINT",
@@ -87,11 +90,13 @@ def _toml(value: Any) -> str:
         return "true" if value else "false"
     if isinstance(value, list):
         return "[" + ", ".join(_toml(v) for v in value) + "]"
+    if isinstance(value, dict):  # an inline table: [signals.extras] as extras = { ... }
+        return "{ " + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + " }"
     return repr(value)
 
 
 def write_config(path: Path, dbc: Path, port: int, out: Path, *, scenario: str = "step",
-                 duration_s: float = 5.0, sig: dict[str, str] | None = None) -> Path:
+                 duration_s: float = 5.0, sig: dict[str, Any] | None = None) -> Path:
     tables: dict[str, dict[str, Any]] = {
         "bus": {"dbc": str(dbc)},
         "controller": {"transport": f"zenoh:vendor?connect=tcp/127.0.0.1:{port}",
@@ -132,7 +137,7 @@ class Run:
 
 
 def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s: float = 5.0,
-             sig: dict[str, str] | None = None, rig_args: tuple[str, ...] = (),
+             sig: dict[str, Any] | None = None, rig_args: tuple[str, ...] = (),
              sigint_after_s: float | None = None, transport: str = "zenoh") -> Run:
     """The rig and `twinrig controller --config` against it, both reaped by pid."""
     dbc = tmp_path / f"vendor_{variant}.dbc"
@@ -302,14 +307,10 @@ def assert_valves_settle(run: Run) -> None:
 # --------------------------------------------------------------------------- DBC variants
 
 
-@pytest.mark.xfail(strict=True, reason="positions are taken as DBC physical values whatever "
-                   "their unit: 100 mm reads as 100 m (position out of range, latched 0 V)")
 def test_positions_in_mm(tmp_path: Path) -> None:
     assert_loop_closes(run_pair(tmp_path, "mm", sig=signals("mm")))
 
 
-@pytest.mark.xfail(strict=True, reason="the command is written as volts into a % signal "
-                   "(7 V -> 7 % = 0.7 V at the valve), neither converted nor refused")
 def test_command_in_percent(tmp_path: Path) -> None:
     assert_closes_or_refused(run_pair(tmp_path, "percent"), ("SETPOINT", "%"))
 
@@ -318,16 +319,21 @@ def test_big_endian_signals(tmp_path: Path) -> None:
     assert_loop_closes(run_pair(tmp_path, "big_endian"))
 
 
-@pytest.mark.xfail(strict=True, reason="other command signals are sent as raw 0: ENABLE "
-                   "is never set, the rig never moves, the controller runs on regardless")
 def test_enable_bit(tmp_path: Path) -> None:
-    run = run_pair(tmp_path, "enable")
+    run = run_pair(tmp_path, "enable", sig=signals("enable", extras={"ENABLE": "enable"}))
     assert_closes_or_refused(run, ("ENABLE",))
+    c = run.record.commands
+    assert np.any(c["enable"] == 1), "the enable bit was never set"
+    assert c["enable"][-1] == 0, "the last command (0 V, stopped) still enabled the valve"
 
 
-@pytest.mark.xfail(strict=True, reason="the sequence counter wraps at the signal's bit "
-                   "width: raw 15 is outside [0|14], EncodeError in every 16th period (no "
-                   "command that period, a traceback on stderr)")
+def test_an_undeclared_enable_bit_is_refused(tmp_path: Path) -> None:
+    run = run_pair(tmp_path, "enable", duration_s=1.0)
+    line = run.refused()
+    assert line is not None and "ENABLE" in line, run.stderr
+    assert run.record.commands["t_s"].size == 0, "nothing was commanded"
+
+
 def test_four_bit_alive_counter(tmp_path: Path) -> None:
     run = run_pair(tmp_path, "counter4")
     assert_closes_or_refused(run, ("ALIVE",))
@@ -335,15 +341,11 @@ def test_four_bit_alive_counter(tmp_path: Path) -> None:
         assert not run.record.summary["fault_events"], run.record.summary
 
 
-@pytest.mark.xfail(strict=True, reason="OPMODE [1|4] is sent as raw 0: EncodeError in every "
-                   "period, no command ever sent, the run never ends (no way to declare a "
-                   "constant command signal)")
 def test_opmode_must_be_set(tmp_path: Path) -> None:
-    assert_closes_or_refused(run_pair(tmp_path, "opmode"), ("OPMODE",))
+    run = run_pair(tmp_path, "opmode", sig=signals("opmode", extras={"OPMODE": "SETPOINT"}))
+    assert_closes_or_refused(run, ("OPMODE",))
 
 
-@pytest.mark.xfail(strict=True, reason="the codec refuses the whole DBC for one extended-id, "
-                   "multiplexed or float message, even unmapped")
 def test_unmapped_extended_multiplexed_and_float_messages_do_not_matter(tmp_path: Path) -> None:
     run = run_pair(tmp_path, "extras")
     line = run.refused()
