@@ -8,6 +8,7 @@ frames are checked with cantools, not with twinrig's codec.
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 from typing import Any
@@ -166,7 +167,7 @@ def test_the_alive_counter_wraps_within_the_dbc_range(tmp_path: Path,
     seen = [decoded(cfg, io.command_messages(0.0, 0.0, 0)[0])["ALIVE"] for _ in range(600)]
     span = hi - lo + 1
     assert all(lo <= a <= hi for a in seen)
-    assert all((b - a) % span == 1 % span for a, b in zip(seen, seen[1:], strict=False))
+    assert all((b - a) % span == 1 % span for a, b in itertools.pairwise(seen))
 
 
 @settings(max_examples=25, deadline=None)
@@ -186,7 +187,7 @@ def test_any_counter_range_wraps_in_range(tmp_path_factory: pytest.TempPathFacto
     seen = [decoded(cfg, io.command_messages(0.0, 0.0, 0)[1])["ALIVE"]
             for _ in range(2 * span + 3)]
     assert all(lo <= a <= hi for a in seen)
-    assert all((b - a) % span == 1 % span for a, b in zip(seen, seen[1:], strict=False))
+    assert all((b - a) % span == 1 % span for a, b in itertools.pairwise(seen))
 
 
 @pytest.mark.parametrize("kind", sorted(CHECKSUMS))
