@@ -10,7 +10,10 @@ Layout (every table and key optional; see ``config/local.toml``)::
                  pid_gains, mradic_update, hold_band_v
     [timing]     period_s, ready_timeout_s, lockstep_timeout_s,
                  max_sample_age_s, trace_flush_s, heartbeat_s
-    [signals]    signal map: axis role -> "MESSAGE.SIGNAL" of the DBC
+    [signals]    signal map: axis role -> "MESSAGE.SIGNAL" of the DBC (or a table
+                 { signal, scale, offset }), command_full_scale_v;
+                 [signals.extras]: the other command signals' values
+                 (runtime.signalplan)
     [supervisor] `twinrig supervisor`'s own table (skipped here, checked there)
 
 The law's comparison variants (what `twinrig paper` compares besides the
@@ -28,9 +31,11 @@ and in the controller process alike):
 
 The result is a frozen :class:`Config` tree passed down to the processes; no
 module keeps mutable defaults. Every mistake (unknown table or key, wrong
-type, value out of its set, a signal the DBC does not have) raises
-:class:`ConfigError`, a :class:`~runtime.output.UserError`: the CLI prints
-it on one line and exits 2. Command-line options override the file
+type, value out of its set, a signal the DBC does not have, a unit that
+cannot be converted, an undeclared command signal) is found at load, all of
+them at once: one :class:`ConfigError` (a :class:`~runtime.output.UserError`)
+with one line per mistake; the CLI prints each line and exits 2.
+Command-line options override the file
 (``overrides`` maps ``"section.key"`` to a value; ``None`` means "not given").
 
 Relative paths in the file (``bus.dbc``) are relative to the file's folder.
