@@ -353,8 +353,8 @@ def test_unmapped_extended_multiplexed_and_float_messages_do_not_matter(tmp_path
     assert_loop_closes(run)
 
 
-@pytest.mark.xfail(strict=True, reason="a mapped rig heartbeat is only waited for: its "
-                   "state and error code are read as twinrig's STATE/FAULT_CODE and ignored")
+@pytest.mark.xfail(strict=True, reason="a rig heartbeat cannot be mapped: the role reads "
+                   "twinrig's STATE/FAULT_CODE, so VENDOR_HB is refused at load (exit 2)")
 def test_rig_heartbeat_fault_stops_the_controller(tmp_path: Path) -> None:
     trip_s = 1.5
     run = run_pair(tmp_path, "base", duration_s=3.0,
