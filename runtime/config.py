@@ -236,6 +236,18 @@ class SignalMap:
     extras: tuple[tuple[str, Any], ...] = field(default=(), metadata={"table": True})
     """``[signals.extras]``: (``SIGNAL`` or ``MESSAGE.SIGNAL``, declared value)."""
 
+    def as_table(self) -> dict[str, Any]:
+        """``[signals]`` as the file writes it (``load_config`` reads it back the same):
+        a role with its own scaling as ``{signal, scale, offset}``, the extras as
+        ``[signals.extras]``."""
+        out: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)
+                               if not f.metadata.get("table")}
+        for role, scale, offset in self.scaling:
+            out[role] = {"signal": getattr(self, role), "scale": scale, "offset": offset}
+        if self.extras:
+            out["extras"] = dict(self.extras)
+        return out
+
     def split(self, role: str) -> tuple[str, str] | None:
         text: str = getattr(self, role)
         if not text:

@@ -16,7 +16,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from runtime.config import Config, load_config
+from runtime.config import Config, SignalMap, load_config
 
 
 def _scalar(v: Any) -> str:
@@ -70,6 +70,9 @@ def config_tables(cfg: Config) -> dict[str, dict[str, Any]]:
         if f.name == "source":
             continue
         section = getattr(cfg, f.name)
+        if isinstance(section, SignalMap):  # roles with their own scaling, the extras
+            out[f.name] = section.as_table()
+            continue
         out[f.name] = {g.name: _plain(getattr(section, g.name))
                        for g in dataclasses.fields(section)}
     return out
