@@ -7,9 +7,11 @@ Layout (every table and key optional; see ``config/local.toml``)::
                  command_timeout_s, io_timeout_s, adc_schedule, commands_act, trace
     [controller] transport URL, clock, scenario, sync, params, inverse, out,
                  duration_s, theta1, theta2, start, supervisor_timeout_s,
-                 pid_gains, mradic_update, hold_band_v
+                 pid_gains, mradic_update, hold_band_v, stroke_m,
+                 position_window_m, following_error_max_m, sync_error_max_m,
+                 approach_speed_m_s, approach_tolerance_m
     [timing]     period_s, ready_timeout_s, lockstep_timeout_s,
-                 max_sample_age_s, trace_flush_s, heartbeat_s
+                 max_sample_age_s, trace_flush_s, heartbeat_s, stop_hold_s
     [signals]    signal map: axis role -> "MESSAGE.SIGNAL" of the DBC
     [supervisor] `twinrig supervisor`'s own table (skipped here, checked there)
 
@@ -164,6 +166,22 @@ class ControllerConfig:
     plots: bool = True
     """Draw run.png (and the experiment's deadzone.png) at the end; the fault
     matrix turns them off (dozens of short runs, the numbers are the point)."""
+    stroke_m: float = 0.2
+    """The rods' stroke; the defaults of the limits below follow from it."""
+    position_window_m: tuple[float, ...] = ()
+    """(lowest, highest) plausible position, m; () = -1 % .. 101 % of the stroke.
+    A position outside is FAULT_POSITION (latched)."""
+    following_error_max_m: float = 0.0
+    """|r - y| of either axis (r: the law's smoothed reference) above this is that
+    axis' following-error fault (latched); 0 = a tenth of the stroke."""
+    sync_error_max_m: float = 0.0
+    """|y1 - y2| above this is the sync-error fault (latched); 0 = a twentieth
+    of the stroke."""
+    approach_speed_m_s: float = 0.02
+    """The approach from the measured positions to the profile's start r(0):
+    both axes on one ramp at this speed, then the profile starts."""
+    approach_tolerance_m: float = 0.001
+    """Rods within this of r(0) at the start: no approach (zero length)."""
     plant_label: str = ""
     """What the controller is connected to, for metrics.json only."""
     seed_label: int = -1
@@ -179,6 +197,10 @@ class TimingConfig:
     """Realtime: older position samples are stale: the controller commands 0 V."""
     trace_flush_s: float = 0.1
     heartbeat_s: float = 0.1
+    stop_hold_s: float = 0.1
+    """Realtime: at the end of a run (its end, a signal, a fault, the supervisor)
+    0 V commands go on every period for this long, then the last frames; the
+    stream never pauses longer than one period before them."""
     rt_priority: int = 20
     """Realtime: run the 5 ms loop (controller) and the 1 ms loop (emulator) under
     SCHED_FIFO at this priority where the OS allows it (root, CAP_SYS_NICE or an
@@ -355,6 +377,29 @@ def _check(where: str, hint: Any, value: Any, choices: tuple[str, ...] | None) -
 # --------------------------------------------------------------------------- validation
 
 
+def _check_limits(cfg: Config) -> None:
+    src, c = cfg.source, cfg.controller
+    if not c.stroke_m > 0.0:
+        raise ConfigError(f"{src}: [controller] stroke_m must be > 0, got {c.stroke_m}")
+    for key in ("following_error_max_m", "sync_error_max_m"):
+        if not getattr(c, key) >= 0.0:
+            raise ConfigError(f"{src}: [controller] {key} must be >= 0 (0: the stroke's "
+                              f"default), got {getattr(c, key)}")
+    w = c.position_window_m
+    if w and not (len(w) == 2 and w[0] < w[1]):
+        raise ConfigError(f"{src}: [controller] position_window_m must be [lowest, highest] "
+                          f"with lowest < highest, got {list(w)}")
+    if not c.approach_speed_m_s > 0.0:
+        raise ConfigError(f"{src}: [controller] approach_speed_m_s must be > 0, "
+                          f"got {c.approach_speed_m_s}")
+    if not c.approach_tolerance_m >= 0.0:
+        raise ConfigError(f"{src}: [controller] approach_tolerance_m must be >= 0, "
+                          f"got {c.approach_tolerance_m}")
+    if not cfg.timing.stop_hold_s >= 0.0:
+        raise ConfigError(f"{src}: [timing] stop_hold_s must be >= 0, got "
+                          f"{cfg.timing.stop_hold_s}")
+
+
 def validate(cfg: Config) -> None:
     """Cross-field checks and the signal map against the DBC."""
     src = cfg.source
@@ -388,6 +433,7 @@ def validate(cfg: Config) -> None:
                           f"(the parameter set's), got {c.hold_band_v}")
     if c.duration_s < 0.0:
         raise ConfigError(f"{src}: [controller] duration_s must be >= 0, got {c.duration_s}")
+    _check_limits(cfg)
     for key in ("theta1", "theta2"):
         th = getattr(c, key)
         if th and len(th) != 8:

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.approach import Approach
 from controller.ffrls import identify
 from controller.law import SyncLaw
 from controller.paramsets import law_variant
@@ -61,8 +62,29 @@ class ControllerCore:
         self.n = round(self.duration_s / self.period_s)
         self.theta1, self.theta2 = theta1, theta2
         self.law = SyncLaw(law_params(spec, theta1, theta2))
+        self.n_profile = self.n
+        self.approach = Approach(self.traj(0.0), self.traj(0.0), 1.0, 0, period_s)
         self.table, self.cols = trace_table(self.n)
         self.last_v = (0.0, 0.0)
+
+    def begin(self, y1: float, y2: float, speed_m_s: float, tolerance_m: float) -> Approach:
+        """Before period 0: the approach from the measured (y1, y2) to r(0)
+        (:mod:`controller.approach`); its periods come first (profile time
+        negative), then the profile's ``n_profile``. Zero-length when the rods
+        are within ``tolerance_m`` of r(0): the run is then exactly the profile."""
+        self.approach = Approach.plan(y1, y2, self.traj(0.0), speed_m_s, self.period_s,
+                                      tolerance_m)
+        self.n = self.approach.periods + self.n_profile
+        self.table, self.cols = trace_table(self.n)
+        return self.approach
+
+    def reference(self, k: int) -> tuple[float, float]:
+        """(profile time t, reference r) of run period k (approach periods first)."""
+        ka = self.approach.periods
+        if k < ka:
+            return (k - ka) * self.period_s, self.approach(k)
+        t = (k - ka) * self.period_s
+        return t, self.traj(t)
 
     @classmethod
     def from_config(cls, cfg: Config, theta1: tuple[float, ...],
@@ -77,9 +99,10 @@ class ControllerCore:
 
     def step(self, k: int, y1: float, y2: float,
              pressures: tuple[float, ...]) -> tuple[float, float]:
-        """Period k: law on (y1, y2) at t = k T; records the row; returns (v1, v2)."""
-        t = k * self.period_s
-        r = self.traj(t)
+        """Period k: law on (y1, y2) at the reference of period k (the approach's,
+        then the profile's at t = (k - approach periods) T); records the row;
+        returns (v1, v2)."""
+        t, r = self.reference(k)
         v1, v2 = self.law.step(r, y1, y2, self.period_s)
         r_td, u_e, u_c1, u_c2, *deltas = self.law.trace_values()
         row = (t, r, r_td, y1, y2, v1, v2, u_e, u_c1, u_c2, y1 - y2, r_td - y1, r_td - y2,
@@ -93,8 +116,7 @@ class ControllerCore:
 
     def hold(self, k: int, pressures: tuple[float, ...]) -> tuple[float, float]:
         """Period k with stale sensors: 0 V, the law is not stepped."""
-        t = k * self.period_s
-        r = self.traj(t)
+        t, r = self.reference(k)
         row = (t, r, math.nan, math.nan, math.nan, 0.0, 0.0, *(math.nan,) * 14, *pressures)
         self.table[k, :_N_LAW] = row
         self.cols["tick"][k] = k
@@ -109,8 +131,10 @@ class ControllerCore:
     def metrics(self, completed: bool, stale: int = 0, missed: int = 0) -> dict[str, Any]:
         """The run's metrics (``controller.run.summarise``) over the periods that ran
         the law; ``duration_s`` is the run's when it completed with no stale or
-        missed period, else what ran. The caller adds where it ran."""
+        missed period, else what ran. The caller adds where it ran. The profile
+        only: the approach's rows (t < 0) are not in them."""
         done = ~np.isnan(self.cols["tick"]) & (self.cols["stale"] == 0.0)
+        done[:self.approach.periods] = False
         cols = {k: v[done] for k, v in self.cols.items()}
         if not np.any(done):
             raise RuntimeFailure("no control period ran: nothing to report")

@@ -39,25 +39,43 @@ models in the deployment's config.
 
 Safety chain (each period, both clocks; ``fault_bits``: 1 ``FAULT_STALE``,
 2 ``FAULT_DECODE``, 4 ``FAULT_POSITION``, 8 ``FAULT_LAW``, 16
-``FAULT_OWN_IDS``, in HB_CONTROLLER's FAULT_CODE): a stale period
-always commands 0 V (above); stale for ``STALE_FAULT_PERIODS`` in a row
-(100 ms: not a scheduling hiccup of a loaded host) is ``FAULT_STALE``, latched
-for the rest of the run (samples that come back, e.g. from a restarted
-emulator, do not make it drive again without a reset); more than
-``MAX_BAD_FRAMES_PER_S`` rejected frames of the ids it reads in the last
-second (``FAULT_DECODE``: corrupted ADC frames, not foreign traffic on other
-ids), a position outside ``POSITION_RANGE_M`` (``FAULT_POSITION``, latched
-for the rest of the run: a sensor at its rail or a broken wire must not drive
-a rod into its end stop): the period commands 0 V, the heartbeat goes out at
-once with STATE = FAULT and FAULT_CODE = the bits (the supervisor's
-CONTROLLER_FAULT interlock), and again every 100 ms while it lasts; the
-event log (fault injection runs) says when. A law output that is not finite
-(NaN, inf: a numeric blow-up; ``core.checked_command``) is never encoded: it
-is ``FAULT_LAW``, latched, 0 V on both axes from that period. Valid frames of
-ids this controller sends, received from the bus (``OWN_ID_FRAMES_FAULT``:
-no transport here delivers a node's own frames, so another node sends them: a
-second controller left on the bus), are ``FAULT_OWN_IDS``, latched. The law's
-output is clamped to +-10 V (and the DAC code to its range) whatever happens.
+``FAULT_OWN_IDS``, 32 / 64 ``FAULT_FOLLOWING_AX1`` / ``_AX2``, 128
+``FAULT_SYNC``, in HB_CONTROLLER's FAULT_CODE). Every fault latches for the
+rest of the run: 0 V on both axes from the period it is found in to the end,
+whatever comes back (samples from a restarted emulator, frames that decode
+again); the reset is a new run (a restart of `twinrig controller`). The run
+then ends ``completed: false`` with ``stop_reason`` and ``fault`` (period,
+bits, names) in metrics.json, one line on stderr and exit code 1. The checks:
+a stale period always commands 0 V (above); stale for
+``STALE_FAULT_PERIODS`` in a row (100 ms: not a scheduling hiccup of a loaded
+host) is ``FAULT_STALE`` (a mutant's ``stale_latch`` off lets it clear);
+more than ``MAX_BAD_FRAMES_PER_S`` rejected frames of the ids it reads in the
+last second is ``FAULT_DECODE`` (corrupted ADC frames, not foreign traffic on
+other ids); a position outside ``controller.position_window_m`` (default -1 %
+.. 101 % of ``controller.stroke_m``) is ``FAULT_POSITION`` (a sensor at its
+rail or a broken wire must not drive a rod into its end stop); after the law,
+|r_td - y_i| over ``controller.following_error_max_m`` (default stroke / 10)
+is that axis' following-error fault, |y1 - y2| over
+``controller.sync_error_max_m`` (default stroke / 20) ``FAULT_SYNC``
+(:mod:`controller.limits`; that period already sends 0 V). A law output that
+is not finite (NaN, inf: a numeric blow-up; ``core.checked_command``) is never
+encoded: ``FAULT_LAW``. Valid frames of ids this controller sends, received
+from the bus (``OWN_ID_FRAMES_FAULT``: no transport here delivers a node's own
+frames, so another node sends them: a second controller left on the bus), are
+``FAULT_OWN_IDS``. A new fault sends the heartbeat at once with STATE = FAULT
+and FAULT_CODE = the bits (the supervisor's CONTROLLER_FAULT interlock), and
+again every 100 ms, the stop heartbeats included; the event log (fault
+injection runs) says when. The law's output is clamped to +-10 V (and the DAC
+code to its range) whatever happens.
+
+The approach (:mod:`controller.approach`): at period 0 the controller plans a
+ramp, common to both axes, from the measured positions' mean to the profile's
+r(0) at ``controller.approach_speed_m_s``; its periods run first (profile time
+t < 0 in the trace), then the profile. Rods within
+``controller.approach_tolerance_m`` of r(0) (the lockstep paper runs: the
+emulator starts there) get none: the run is the profile alone, bit for bit.
+The metrics are the profile's; metrics.json's ``approach`` block gives the
+approach's periods, duration and largest sync error.
 
 Fault injection (a ``[faults]`` table, :mod:`runtime.faults`): the bus
 is wrapped in :class:`bus.faults.FaultyBus` on the run clock (period 0 =
@@ -68,8 +86,15 @@ above catches it); a mutant's ``checks_off`` switches the finite, own-ids or
 stale-latch check off; ``RUN controller wall_s=...`` on
 stdout marks period 0 for the orchestrator.
 
-On SIGINT/SIGTERM (or at the end) the last command is 0 V on both axes, the
-heartbeat says STOPPED, and the results are written: ``trace.csv`` (row by
+The stop (realtime): at the run's end, on SIGINT/SIGTERM (acted on at the
+next expiry, within one period) or when the supervisor leaves RUNNING, the
+expiry that sees it sends 0 V on both axes, and so does every period for
+``timing.stop_hold_s`` (a second signal cuts it short); then the last 0 V
+frames and the STOPPED heartbeat, on the same grid: the command stream never
+pauses longer than one period (an amplifier watchdog of 15 ms stays fed). A
+signal in the ready wait acts within 50 ms: nothing is commanded, exit code
+130. Lockstep: the last command is 0 V on both axes, the heartbeat says
+STOPPED. Then the results are written: ``trace.csv`` (row by
 row, flushed every ``timing.trace_flush_s``), ``metrics.json`` (the keys of
 `twinrig simulate` plus a ``timing`` block), ``run.png``.
 """
@@ -94,7 +119,7 @@ from bus.transport import open_bus
 from runtime.clock import GcWatch, PeriodicTimer, Stopwatch
 from runtime.common import RuntimeFailure
 from runtime.config import Config
-from runtime.output import UserError, prepare_dir
+from runtime.output import UserError, prepare_dir, write_json
 
 if TYPE_CHECKING:
     pass
@@ -110,8 +135,10 @@ def run_lockstep(s: Session, stop: threading.Event) -> None:
     timeout = s.cfg.timing.lockstep_timeout_s
     watch = Stopwatch()
     bus, io = s.bus, s.io
-    for k in range(s.core.n):
+    k = 0
+    while k < s.core.n:  # the approach's periods are known from period 0 on
         if stop.is_set():
+            s.stop_reason = "stopped (signal)"
             break
         started = time.monotonic()
         if k == 0:
@@ -140,6 +167,7 @@ def run_lockstep(s: Session, stop: threading.Event) -> None:
                 s.timing.resent += 1
                 asked = now
         s.collect_round_trips()
+        k += 1
     else:
         s.completed = True
     s.timing.wall_s, s.timing.cpu_s = watch.elapsed()
@@ -147,31 +175,58 @@ def run_lockstep(s: Session, stop: threading.Event) -> None:
 
 
 async def run_realtime(s: Session, stop: asyncio.Event) -> None:
-    """Periods on the timerfd grid until n or ``stop`` (after :meth:`wait_ready`)."""
+    """Periods on the timerfd grid until the run's end or ``stop`` (after
+    :meth:`wait_ready`), then the stop hold on the same grid: 0 V every period
+    for ``timing.stop_hold_s`` (the first at the very expiry that ends the run:
+    the command stream never pauses longer than one period), then the last
+    frames (:meth:`Session.stop_outputs`). A second stop signal ends the hold."""
     loop = asyncio.get_running_loop()
     done = asyncio.Event()
-    n = s.core.n
 
     c = s.cfg.controller
     gated = c.start == "supervisor"
     k0: list[int] = [] if gated else [0]  # grid index of the scenario's period 0
+    hold_periods = round(s.cfg.timing.stop_hold_s / s.cfg.timing.period_s)
+    hold: list[int] = []  # grid index where the stop hold began
+    stopped_at_hold: list[bool] = []  # stop was already set when the hold began
+
+    def end_run(exp: Any, why: str) -> None:
+        """The run is over at this expiry: the hold starts here, with this period's 0 V."""
+        s.stop_reason = s.stop_reason or why
+        s.timing.wall_s, s.timing.cpu_s = watch.elapsed()  # the run's, without the hold
+        s.timing.loop_cpu_s = watch.thread_cpu_s()
+        hold.append(exp.index)
+        stopped_at_hold.append(stop.is_set())
+        on_hold(exp)
+
+    def on_hold(exp: Any) -> None:
+        held = exp.index - hold[0]
+        if held >= hold_periods or (stop.is_set() and not stopped_at_hold[0]):
+            s.stop_outputs()  # now, on this expiry: within one period of the last 0 V
+            done.set()
+            return
+        s.hold_period(s.last_tick + 1 + held)
 
     def on_expiry(exp: Any) -> None:
         if done.is_set():  # an expiry read before the loop got to stop: not the run's
             return
+        if hold:
+            on_hold(exp)
+            return
+        n = s.core.n  # the approach's periods are known from period 0 on
         if k0 and exp.index - k0[0] >= n:  # past the end (the last periods may be missed)
             # the periods missed before the end count; those after it are not the run's
             s.timing.missed += max(0, n - 1 - s.last_tick)  # no expiry since the last
             s.completed = True
-            done.set()
+            end_run(exp, "completed")
             return
         if stop.is_set():
-            done.set()
+            end_run(exp, "stopped (signal)")
             return
         s.drain()
         if gated and not s.supervisor_allows(exp.index, started=bool(k0)):
             if k0:  # it left RUNNING (or went silent) during the run: stop here
-                done.set()
+                end_run(exp, "the supervisor left RUNNING")
             return
         if not k0:
             k0.append(exp.index)
@@ -185,7 +240,7 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
         s.period(k, exp.woke, exp.lateness_s)
         s.collect_round_trips()
         s.write_row_up_to(k)
-        if k == n - 1:
+        if k == s.core.n - 1:
             s.completed = True
         stall = s.faults.due_stall() if s.faults is not None else None
         if stall is not None:  # fault injection: the loop blocked (e.g. a GC pause, a lock)
@@ -198,20 +253,9 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
     try:
         timer.attach(loop, on_expiry)
         timer.start()
-        stopper = asyncio.ensure_future(stop.wait())
-        finisher = asyncio.ensure_future(done.wait())
-        await asyncio.wait({stopper, finisher}, return_when=asyncio.FIRST_COMPLETED)
-        for fut in (stopper, finisher):
-            fut.cancel()
+        await done.wait()
     finally:
         timer.close()
-    s.timing.wall_s, s.timing.cpu_s = watch.elapsed()
-    s.timing.loop_cpu_s = watch.thread_cpu_s()
-    # answers to the last commands
-    end = time.monotonic() + 0.02
-    while time.monotonic() < end:
-        s.drain()
-        await asyncio.sleep(0.002)
     s.collect_round_trips()
 
 
@@ -274,6 +318,8 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
             if install_signals:
                 _signals(lambda: stop.set())
             s.wait_ready(lockstep=True, stop=stop.is_set)
+            if stop.is_set():
+                return _stopped_before_run(s, out_dir, out, log)
             _ready(out, cfg)
             gc_watch.start()
             run_lockstep(s, stop)
@@ -293,12 +339,17 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
                 w = asyncio.ensure_future(watch())
                 await loop.run_in_executor(
                     None, lambda: s.wait_ready(lockstep=False, stop=aio_stop.is_set))
+                if aio_stop.is_set():
+                    w.cancel()
+                    return
                 _ready(out, cfg)
                 gc_watch.start()
                 await run_realtime(s, aio_stop)
                 w.cancel()
 
             asyncio.run(main_async())
+            if not s.announced:
+                return _stopped_before_run(s, out_dir, out, log)
     finally:
         try:
             s.stop_outputs()
@@ -315,6 +366,20 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
     t = m["timing"]
     out.write(f"DONE controller ticks={t['ticks']} missed={t['missed_periods']} "
               f"completed={m['completed']} out={out_dir}\n")
+    out.flush()
+    return m
+
+
+def _stopped_before_run(s: Session, out_dir: Path, out: TextIO, log: TextIO) -> dict[str, Any]:
+    """A stop signal in the ready wait: nothing was commanded, nothing ran."""
+    s.trace.close()
+    s.stopped_outputs = True  # no command was ever sent: none now either
+    s.heartbeat("STOPPED")
+    log.write("controller: stopped before the run started (no command sent)\n")
+    m = {"scenario": s.cfg.controller.scenario, "completed": False,
+         "stop_reason": "stopped (signal) before the run started", "fault_bits": 0}
+    write_json(out_dir / "metrics.json", m)
+    out.write(f"DONE controller ticks=0 missed=0 completed=False out={out_dir}\n")
     out.flush()
     return m
 
@@ -349,7 +414,22 @@ def _plot(s: Session, m: dict[str, Any]) -> None:
                    s.out_dir / "run.png")
 
 
+#: The exit code of a run that ended on a latched fault (1: the CLI's "cannot go on").
+EXIT_FAULT = 1
+#: The exit code of a stop signal before the run started (the shell's SIGINT convention).
+EXIT_STOPPED_BEFORE_RUN = 130
+
+
 def main(cfg: Config) -> int:
-    """The `twinrig controller` process."""
-    serve(cfg, install_signals=True)
+    """The `twinrig controller` process: 0 when the run ended without a fault
+    (its end, a stop signal, the supervisor's stop); ``EXIT_FAULT`` with the
+    reason on stderr when a fault latched; ``EXIT_STOPPED_BEFORE_RUN`` when a
+    signal came in the ready wait."""
+    m = serve(cfg, install_signals=True)
+    if m.get("fault_bits"):
+        sys.stderr.write(f"twinrig controller: error: {m.get('stop_reason') or 'fault'} "
+                         f"(fault bits {m['fault_bits']}; latched: restart to reset)\n")
+        return EXIT_FAULT
+    if m.get("stop_reason", "").endswith("before the run started"):
+        return EXIT_STOPPED_BEFORE_RUN
     return 0

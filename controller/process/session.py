@@ -13,12 +13,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
 import can
+import numpy as np
 
 from bus.codec import CRC_OFF_WARNING
 from bus.faults import FaultyBus, counts_dict
 from bus.messages import HOLD_TICK, NO_TICK
 from bus.send import send_all
 from bus.zenoh_bus import ZenohBus
+from controller.limits import Limits
 from controller.process.bus_side import SUPERVISOR_RUNNING, ControllerIO, Reading
 from controller.process.core import TRACE_COLUMNS, ControllerCore, IdentifyCore, checked_command
 from runtime.common import CsvStream, RuntimeFailure
@@ -34,9 +36,13 @@ if TYPE_CHECKING:
 RESEND_AFTER_S = 0.5
 HEARTBEAT_PERIODS = 20  # 100 ms (timing.heartbeat_s at 5 ms)
 FAULT_STALE, FAULT_DECODE, FAULT_POSITION, FAULT_LAW, FAULT_OWN_IDS = 1, 2, 4, 8, 16
+FAULT_FOLLOWING_AX1, FAULT_FOLLOWING_AX2, FAULT_SYNC = 32, 64, 128
 FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
                FAULT_POSITION: "position out of range", FAULT_LAW: "law output not finite",
-               FAULT_OWN_IDS: "another node sends my ids"}
+               FAULT_OWN_IDS: "another node sends my ids",
+               FAULT_FOLLOWING_AX1: "axis 1 following error over its limit",
+               FAULT_FOLLOWING_AX2: "axis 2 following error over its limit",
+               FAULT_SYNC: "sync error over its limit"}
 #: Valid frames of ids this controller sends, received from the bus, that make
 #: ``FAULT_OWN_IDS``: a bus delivers none of a node's own frames (python-can's
 #: receive_own_messages is off on every transport here), so each one is
@@ -47,8 +53,6 @@ OWN_ID_FRAMES_FAULT = 3
 MAX_BAD_FRAMES_PER_S = 200
 #: Consecutive stale periods that make a fault (each one commands 0 V anyway).
 STALE_FAULT_PERIODS = 20
-#: Plausible positions (m): the sensor spans 0..200 mm, the rods stop at 0 and the stroke.
-POSITION_RANGE_M = (-0.002, 0.202)
 
 
 # --------------------------------------------------------------------------- drivers
@@ -90,6 +94,12 @@ class Session:
         self.virtual_t = 0.0  # lockstep run time (the fault clock there)
         self.announced = False  # run_started() done
         self.fault_bits = 0
+        self.first_fault: dict[str, Any] | None = None  # period, bits, what: the run's reason
+        self.stop_reason = ""
+        self.stopped_outputs = False
+        c0 = cfg.controller
+        self.limits = Limits.from_stroke(c0.stroke_m, c0.position_window_m,
+                                         c0.following_error_max_m, c0.sync_error_max_m)
         self._hb_index = -HEARTBEAT_PERIODS  # grid index of the last heartbeat while gated
         self._hb_k = 0  # period of the last heartbeat while running
         self._latched_bits = 0
@@ -230,9 +240,9 @@ class Session:
             self._bad_total -= self._bad.popleft()[1]
         if self._bad_total > MAX_BAD_FRAMES_PER_S:
             bits |= FAULT_DECODE
-        lo, hi = POSITION_RANGE_M
+            self._latched_bits |= FAULT_DECODE
         for axis, r in ((1, p1), (2, p2)):
-            if r is not None and not lo <= r.value <= hi:
+            if r is not None and not self.limits.in_window(r.value):
                 if not self._latched_bits & FAULT_POSITION:
                     self.log.write(f"controller: axis {axis} position {r.value * 1e3:.1f} mm out "
                                    f"of range: 0 V for the rest of the run\n")
@@ -248,6 +258,8 @@ class Session:
             names = [FAULT_NAMES[b] for b in FAULT_NAMES if bits & b]
             if raised:
                 self.log.write(f"controller: FAULT at period {k}: {', '.join(names)}: 0 V\n")
+                if self.first_fault is None:
+                    self.first_fault = {"period": k, "bits": bits, "what": names}
                 if self.faults is not None:
                     self.faults.event("fault", bits=bits, period=k, what=names)
             else:
@@ -263,8 +275,10 @@ class Session:
         """Until the emulator's heartbeat and first samples of both axes are in."""
         deadline = time.monotonic() + self.cfg.timing.ready_timeout_s
         inner = getattr(self.bus, "inner", self.bus)  # under a fault injector
-        if isinstance(inner, ZenohBus):
-            inner.wait_for_peers(1, timeout=self.cfg.timing.ready_timeout_s)
+        if isinstance(inner, ZenohBus):  # in slices: a stop signal acts within 50 ms
+            while not stop() and time.monotonic() < deadline:
+                if inner.wait_for_peers(1, timeout=0.05):
+                    break
         next_hb = 0.0
         while not stop():
             now = time.monotonic()
@@ -325,6 +339,8 @@ class Session:
         self.virtual_t = k * cfg.timing.period_s
         stale = p1 is None or p2 is None or age is None or (
             realtime and max(age, echo_age) > cfg.timing.max_sample_age_s)
+        if k == 0 and not isinstance(core, IdentifyCore):
+            self.begin(p1, p2)
         bits = self.safety(k, p1, p2, stale) if not isinstance(core, IdentifyCore) else 0
         if stale or bits:
             v1, v2 = core.hold(k, self.pressures())
@@ -345,6 +361,8 @@ class Session:
                     self._latched_bits |= FAULT_LAW
                     v1, v2 = core.hold(k, self.pressures())
                     self._report(k, self.fault_bits | FAULT_LAW)
+                elif not isinstance(core, IdentifyCore):
+                    v1, v2 = self.check_limits(k, v1, v2)
         if self.faults is not None and self.faults.commands:  # injected (command_stuck)
             v1, v2 = self.faults.command_output(self.virtual_t, v1, v2)
             core.cols["v1_v"][k], core.cols["v2_v"][k] = v1, v2  # the trace: what was sent
@@ -377,6 +395,60 @@ class Session:
         cols["sensor_age_s"][k] = math.nan if age is None else age
         self.last_tick = k
 
+    def begin(self, p1: Reading | None, p2: Reading | None) -> None:
+        """Period 0: the approach from the measured positions (:meth:`ControllerCore.begin`)."""
+        core = self.core
+        c = self.cfg.controller
+        r0 = core.traj(0.0)
+        y1, y2 = (p1.value, p2.value) if p1 is not None and p2 is not None else (r0, r0)
+        a = core.begin(y1, y2, c.approach_speed_m_s, c.approach_tolerance_m)
+        if a.periods:
+            self.log.write(f"controller: approach from {y1 * 1e3:.1f} / {y2 * 1e3:.1f} mm to "
+                           f"r(0) = {r0 * 1e3:.1f} mm at {c.approach_speed_m_s * 1e3:g} mm/s: "
+                           f"{a.periods} periods ({a.duration_s:.3f} s), then {c.scenario}\n")
+            self.log.flush()
+
+    def check_limits(self, k: int, v1: float, v2: float) -> tuple[float, float]:
+        """The following- and sync-error limits on period k's row (:mod:`controller.limits`):
+        exceeded, the fault latches and this period already commands 0 V."""
+        cols = self.core.cols
+        over = self.limits.exceeded(float(cols["track_error1_m"][k]),
+                                    float(cols["track_error2_m"][k]),
+                                    float(cols["sync_error_m"][k]))
+        bits = 0
+        for bit, hit in zip((FAULT_FOLLOWING_AX1, FAULT_FOLLOWING_AX2, FAULT_SYNC), over,
+                            strict=True):
+            if hit:
+                bits |= bit
+        if not bits:
+            return v1, v2
+        lim = self.limits
+        self.log.write(f"controller: at period {k} tracking errors "
+                       f"{cols['track_error1_m'][k] * 1e3:.2f} / "
+                       f"{cols['track_error2_m'][k] * 1e3:.2f} mm (limit "
+                       f"{lim.following_max_m * 1e3:g}), sync error "
+                       f"{cols['sync_error_m'][k] * 1e3:.2f} mm (limit {lim.sync_max_m * 1e3:g}): "
+                       f"0 V for the rest of the run\n")
+        self._latched_bits |= bits
+        self._report(k, self.fault_bits | bits)
+        cols["v1_v"][k], cols["v2_v"][k] = 0.0, 0.0  # the trace: what was sent
+        self.core.last_v = (0.0, 0.0)
+        return 0.0, 0.0
+
+    def hold_period(self, k: int) -> None:
+        """A period after the run (the stop hold): 0 V on both axes, the heartbeat
+        every 100 ms; the bus is drained (answers to the last commands)."""
+        self.drain()
+        frames: list[can.Message | None] = list(self.io.command_messages(0.0, 0.0, HOLD_TICK))
+        if k - self._hb_k >= HEARTBEAT_PERIODS:
+            self._hb_k = k
+            frames.append(self.heartbeat_message(self.stop_state("STOPPING")))
+        self.send_all([f for f in frames if f is not None])
+
+    def stop_state(self, state: str) -> str:
+        """The heartbeat's state at the stop: FAULT while a fault is latched."""
+        return "FAULT" if self.fault_bits or self._latched_bits else state
+
     def collect_round_trips(self) -> None:
         for tick_lo, sent in list(self._sent_at.items()):
             got = self.io.answer_arrival(tick_lo)
@@ -408,13 +480,17 @@ class Session:
             self._pending_row = k
 
     def stop_outputs(self) -> None:
-        """Last command 0 V on both axes, heartbeat STOPPED."""
-        self.heartbeat("STOPPING")
+        """Last command 0 V on both axes, heartbeat STOPPED (FAULT, with the bits,
+        if a fault latched); once."""
+        if self.stopped_outputs:
+            return
+        self.stopped_outputs = True
+        self.heartbeat(self.stop_state("STOPPING"))
         nxt = self.last_tick + 1
         for _ in range(2):  # twice: a single lost frame must not leave the valve open
             for f in self.io.command_messages(0.0, 0.0, nxt):
                 self.send(f)
-        self.heartbeat("STOPPED")
+        self.heartbeat(self.stop_state("STOPPED"))
 
     def metrics(self) -> dict[str, Any]:
         """The core's metrics with where and how it ran, and the timing block."""
@@ -426,6 +502,14 @@ class Session:
                     "excitation": r["excitation"], "theta": r["theta"],
                     "fit_percent": r["fit_percent"], **where, "completed": r["completed"],
                     "timing": self.timing_block()}
+        a = core.approach
+        sync = core.cols["sync_error_m"][:a.periods]
+        sync = sync[~np.isnan(sync)]
+        # the metrics above are the profile's; the approach before it, on its own
+        r["approach"] = {"periods": a.periods, "duration_s": a.duration_s,
+                         "start_m": a.start_m, "target_m": a.target_m,
+                         "speed_m_s": a.speed_m_s,
+                         "sync_error_max_m": float(np.max(np.abs(sync))) if sync.size else None}
         r["plant"] = c.plant_label or None
         r["seed"] = c.seed_label if c.seed_label >= 0 else None
         r.update(where)
@@ -465,7 +549,25 @@ class Session:
             self.trace.write(self.core.row(self._pending_row))
             self._pending_row = None
         self.trace.close()
-        m = self.metrics()
+        bits = self.fault_bits | self._latched_bits
+        if bits:  # a latched fault: the run did not complete, whatever periods ran
+            self.completed = False
+            if self.first_fault is not None:
+                self.stop_reason = (f"fault at period {self.first_fault['period']}: "
+                                    f"{', '.join(self.first_fault['what'])}")
+        try:
+            m = self.metrics()
+        except RuntimeFailure:
+            if not (bits or self.stop_reason) or isinstance(self.core, IdentifyCore):
+                raise
+            # no profile period ran (a fault in the approach, a stop before the run)
+            m = {"scenario": self.cfg.controller.scenario, "completed": False,
+                 "timing": self.timing_block()}
+        m["completed"] = self.completed
+        m["stop_reason"] = self.stop_reason or ("completed" if self.completed else "")
+        if self.first_fault is not None:
+            m["fault"] = {**self.first_fault, "names": [FAULT_NAMES[b] for b in FAULT_NAMES
+                                                        if bits & b]}
         m["bus"] = {"frames_in": self.io.frames_in, "rejected": self.io.rejected}
         m["fault_bits"] = self.fault_bits | self._latched_bits
         if isinstance(self.bus, FaultyBus):

@@ -91,14 +91,15 @@ def _toml(value: Any) -> str:
 
 
 def write_config(path: Path, dbc: Path, port: int, out: Path, *, scenario: str = "step",
-                 duration_s: float = 5.0, sig: dict[str, str] | None = None) -> Path:
+                 duration_s: float = 5.0, sig: dict[str, str] | None = None,
+                 controller: dict[str, Any] | None = None) -> Path:
     tables: dict[str, dict[str, Any]] = {
         "bus": {"dbc": str(dbc)},
         "controller": {"transport": f"zenoh:vendor?connect=tcp/127.0.0.1:{port}",
                        "clock": "realtime", "scenario": scenario, "sync": "ladrc",
                        "params": "tuned", "out": str(out), "plant_label": "vendor rig",
                        "duration_s": duration_s, "plots": False,
-                       "theta1": THETA1, "theta2": THETA2},
+                       "theta1": THETA1, "theta2": THETA2, **(controller or {})},
         "timing": {"max_sample_age_s": 0.02, "ready_timeout_s": 10.0},
         "signals": sig if sig is not None else signals("base"),
     }
@@ -130,10 +131,21 @@ class Run:
         assert self.rc == 0, f"controller exit {self.rc}: {self.stderr[-2000:]}"
         assert "Traceback" not in self.stderr, self.stderr[-2000:]
 
+    def faulted(self, bits: int) -> None:
+        """Ended on a latched fault: exit 1, the reason on stderr and in metrics.json."""
+        assert self.rc == 1, f"controller exit {self.rc}: {self.stderr[-2000:]}"
+        assert "Traceback" not in self.stderr, self.stderr[-2000:]
+        assert "fault" in self.stderr.strip().splitlines()[-1], self.stderr[-2000:]
+        m = self.metrics
+        assert m is not None and m["completed"] is False, m
+        assert m["fault_bits"] & bits == bits, m["fault_bits"]
+        assert m["stop_reason"].startswith("fault at period"), m["stop_reason"]
+
 
 def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s: float = 5.0,
              sig: dict[str, str] | None = None, rig_args: tuple[str, ...] = (),
-             sigint_after_s: float | None = None, transport: str = "zenoh") -> Run:
+             sigint_after_s: float | None = None, transport: str = "zenoh",
+             controller: dict[str, Any] | None = None) -> Run:
     """The rig and `twinrig controller --config` against it, both reaped by pid."""
     dbc = tmp_path / f"vendor_{variant}.dbc"
     dbc.write_text(dbc_text(variant))
@@ -145,7 +157,7 @@ def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s
         kwargs = {"interface": "socketcan", "channel": transport.split(":", 1)[1]}
     rig_out, ctl_out = tmp_path / "rig", tmp_path / "ctl"
     cfg = write_config(tmp_path / "rig.toml", dbc, port, ctl_out, scenario=scenario,
-                       duration_s=duration_s, sig=sig)
+                       duration_s=duration_s, sig=sig, controller=controller)
     if transport != "zenoh":
         text = cfg.read_text().replace(f"zenoh:vendor?connect=tcp/127.0.0.1:{port}", transport)
         cfg.write_text(text)
@@ -369,8 +381,6 @@ def test_rig_heartbeat_fault_stops_the_controller(tmp_path: Path) -> None:
 # ------------------------------------------------------------------------ safety on a foreign rig
 
 
-@pytest.mark.xfail(strict=True, reason="no approach move: the sine starts at 100 mm with the "
-                   "rods at 10 mm and both axes run saturated, apart")
 def test_approach_keeps_the_axes_together(tmp_path: Path) -> None:
     run = run_pair(tmp_path, "base", scenario="sine", duration_s=3.0,
                    rig_args=("--start-mm", "10", "10"))
@@ -382,11 +392,57 @@ def test_approach_keeps_the_axes_together(tmp_path: Path) -> None:
     assert float(np.max(sync)) <= SYNC_TOL_M, f"sync error up to {np.max(sync) * 1e3:.1f} mm"
 
 
+def test_a_dead_valve_is_a_following_error_fault(tmp_path: Path) -> None:
+    # axis 2's valve passes nothing (break-points beyond +-10 V): its rod stays at 0
+    # while the step's reference rises; the sync limit out of the way (the sync law
+    # holds axis 1 back, so the sync error grows slower than the following error)
+    run = run_pair(tmp_path, "base", duration_s=5.0,
+                   rig_args=("--deadzones", "2.6", "-3.1", "99", "-99"),
+                   controller={"sync_error_max_m": 0.15, "following_error_max_m": 0.01})
+    run.faulted(64)  # FAULT_FOLLOWING_AX2
+    assert run.metrics is not None and "axis 2 following error" in " ".join(
+        run.metrics["fault"]["what"]), run.metrics["fault"]
+    c = run.record.commands
+    t = run.record.since_first_command(c["t_s"])
+    k = run.metrics["fault"]["period"]
+    after = t > k * PERIOD_S + 0.05
+    assert np.any(after), "the controller stopped commanding at the fault"
+    assert np.all(np.abs(c["setpoint_v"][after]) < 1e-3), "it drove on after the fault"
+    y2 = run.record.ticks["y2_m"]
+    assert float(np.max(np.abs(y2))) < 1e-3, "the dead axis moved: not the test's rig"
+
+
+def test_sigint_in_the_ready_wait_acts_at_once(tmp_path: Path) -> None:
+    # nobody on the bus: the controller waits for the rig's samples (10 s timeout)
+    dbc = tmp_path / "vendor_base.dbc"
+    dbc.write_text(dbc_text("base"))
+    cfg = write_config(tmp_path / "rig.toml", dbc, free_port(), tmp_path / "ctl")
+    ctl = twinrig("controller", "--config", str(cfg))
+    with reaped(ctl):
+        read_until(ctl, "controller: realtime loop", 30, stream="stderr")
+        time.sleep(1.0)  # well inside the wait
+        sent = time.monotonic()
+        ctl.send_signal(signal.SIGINT)
+        read_until(ctl, "controller: stopped before the run started", 10, stream="stderr")
+        took = time.monotonic() - sent
+        rc = ctl.wait(10)
+        exited = time.monotonic() - sent
+        assert ctl.stderr is not None
+        err = ctl.stderr.read()
+    print(f"SIGINT in the ready wait: acted after {took * 1e3:.0f} ms, exited after "
+          f"{exited * 1e3:.0f} ms")
+    assert took <= 0.2, f"the controller took {took * 1e3:.0f} ms to act on SIGINT"
+    assert exited <= 2.0, f"the controller took {exited:.2f} s to exit after SIGINT"
+    assert rc == 130 and "Traceback" not in err, (rc, err)
+    m = json.loads((tmp_path / "ctl" / "metrics.json").read_text())
+    assert m["completed"] is False and "before the run" in m["stop_reason"], m
+
+
 def test_stale_samples_latch_a_fault(tmp_path: Path) -> None:
     at, span = 1.5, 0.3
     run = run_pair(tmp_path, "base", duration_s=3.0,
                    rig_args=("--silence-at-s", str(at), "--silence-for-s", str(span)))
-    run.ran()
+    run.faulted(1)
     assert "FAULT" in run.stderr, run.stderr
     c = run.record.commands
     after = run.record.since_first_command(c["t_s"]) > at + span + 0.02
@@ -395,8 +451,6 @@ def test_stale_samples_latch_a_fault(tmp_path: Path) -> None:
     assert worst < 1e-3, f"after the silence the valves were driven again ({worst:.2f} V)"
 
 
-@pytest.mark.xfail(strict=True, reason="the command stream pauses 25-29 ms before the final "
-                   "0 V frames (the end drain)")
 def test_no_command_gap_at_the_normal_end(tmp_path: Path) -> None:
     run = run_pair(tmp_path, "base", duration_s=2.0)
     run.ran()
@@ -407,8 +461,6 @@ def test_no_command_gap_at_the_normal_end(tmp_path: Path) -> None:
                               f"as they arrived)")
 
 
-@pytest.mark.xfail(strict=True, reason="the command stream pauses 25-29 ms before the final "
-                   "0 V frames (the end drain)")
 def test_no_command_gap_at_sigint(tmp_path: Path) -> None:
     run = run_pair(tmp_path, "base", duration_s=10.0, sigint_after_s=1.5)
     run.ran()

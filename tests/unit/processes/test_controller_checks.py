@@ -15,9 +15,12 @@ import can
 import pytest
 
 from bus.messages import NO_TICK, AdcPressures, AdcSample, DacCommand, Heartbeat, from_message
+from controller.limits import Limits
 from controller.process.bus_side import ControllerIO
 from controller.process.core import checked_command
 from controller.process.session import (
+    FAULT_FOLLOWING_AX1,
+    FAULT_FOLLOWING_AX2,
     FAULT_LAW,
     FAULT_OWN_IDS,
     FAULT_STALE,
@@ -214,4 +217,42 @@ def test_the_stale_fault_holds_when_samples_return(
     for k in range(30, 35):
         s.safety(k, p1, p2, stale=False)
     assert s.fault_bits == after
+    s.trace.close()
+
+
+def test_a_following_error_over_its_limit_latches_and_ends_the_run_not_completed(
+        tmp_path: Path) -> None:
+    s, bus = session(tmp_path)
+    s.limits = Limits.from_stroke(0.2, following_max_m=0.005)
+    assert s.core.approach.periods == 0
+    k = 0
+    while not s.fault_bits and k < 400:  # the rods stay where they are, the sine rises
+        s.period(k, 0.0, None)
+        k += 1
+    assert s.fault_bits == FAULT_FOLLOWING_AX1 | FAULT_FOLLOWING_AX2
+    err = s.core.cols["track_error1_m"][k - 1]
+    assert 0.005 < abs(err) < 0.006  # tripped at the first period over the limit
+    c = sent(s, bus.bursts[-1])
+    assert (c["ax1"], c["ax2"]) == (ZERO, ZERO)  # already in the period that tripped
+    for j in range(k, s.core.n):  # to the end of the run: still 0 V, still the bits
+        s.period(j, 0.0, None)
+    c = sent(s, bus.bursts[-1])
+    assert (c["ax1"], c["ax2"]) == (ZERO, ZERO)
+    s.completed = True  # every period ran
+    m = s.finish()
+    assert m["completed"] is False and m["fault_bits"] == FAULT_FOLLOWING_AX1 | FAULT_FOLLOWING_AX2
+    assert m["stop_reason"] == f"fault at period {k - 1}: axis 1 following error over its " \
+                               f"limit, axis 2 following error over its limit"
+
+
+def test_rods_away_from_r0_get_an_approach_first(tmp_path: Path) -> None:
+    s, _ = session(tmp_path)
+    samples(s, counts=300)  # low in the stroke; the sine starts mid-stroke
+    n_profile = s.core.n
+    s.period(0, 0.0, None)
+    a = s.core.approach
+    assert a.periods > 0 and s.core.n == a.periods + n_profile
+    assert s.core.cols["t_s"][0] == pytest.approx(-a.duration_s)  # profile time after it
+    assert s.core.cols["r_m"][0] == pytest.approx(a.start_m)
+    assert "approach from" in s.log.getvalue()  # type: ignore[attr-defined]
     s.trace.close()
