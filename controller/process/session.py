@@ -495,7 +495,14 @@ class Session:
     def metrics(self) -> dict[str, Any]:
         """The core's metrics with where and how it ran, and the timing block."""
         c, t, core = self.cfg.controller, self.timing, self.core
-        r = core.metrics(self.completed, t.stale, t.missed)
+        try:
+            r = core.metrics(self.completed, t.stale, t.missed)
+        except RuntimeFailure:
+            if isinstance(core, IdentifyCore) or not (self.stop_reason or self.first_fault):
+                raise
+            # no period of the profile ran (stopped or faulted in the approach)
+            r = {"scenario": c.scenario, "sync": c.sync, "completed": False,
+                 "duration_s": 0.0}
         where = {"transport": transport_kind(c.transport), "clock": c.clock}
         if isinstance(core, IdentifyCore):
             return {"axis": r["axis"], "plant": c.plant_label or None,
@@ -555,14 +562,7 @@ class Session:
             if self.first_fault is not None:
                 self.stop_reason = (f"fault at period {self.first_fault['period']}: "
                                     f"{', '.join(self.first_fault['what'])}")
-        try:
-            m = self.metrics()
-        except RuntimeFailure:
-            if not (bits or self.stop_reason) or isinstance(self.core, IdentifyCore):
-                raise
-            # no profile period ran (a fault in the approach, a stop before the run)
-            m = {"scenario": self.cfg.controller.scenario, "completed": False,
-                 "timing": self.timing_block()}
+        m = self.metrics()
         m["completed"] = self.completed
         m["stop_reason"] = self.stop_reason or ("completed" if self.completed else "")
         if self.first_fault is not None:
