@@ -8,7 +8,7 @@ Layout (every table and key optional; see ``config/local.toml``)::
     [controller] transport URL, clock, scenario, sync, params, inverse, out,
                  duration_s, theta1, theta2, start, supervisor_timeout_s,
                  pid_gains, mradic_update, hold_band_v, stroke_m,
-                 position_window_m, following_error_max_m, sync_error_max_m,
+                 position_window_m, following_error_max_m, sync_error_max_m, limit_periods,
                  approach_speed_m_s, approach_tolerance_m
     [timing]     period_s, ready_timeout_s, lockstep_timeout_s,
                  max_sample_age_s, trace_flush_s, heartbeat_s, stop_hold_s
@@ -177,6 +177,9 @@ class ControllerConfig:
     sync_error_max_m: float = 0.0
     """|y1 - y2| above this is the sync-error fault (latched); 0 = a twentieth
     of the stroke."""
+    limit_periods: int = 3
+    """A following or sync error over its limit in this many periods in a row is
+    the fault (3: 15 ms; a one-sample sensor spike is not a runaway axis)."""
     approach_speed_m_s: float = 0.02
     """The approach from the measured positions to the profile's start r(0):
     both axes on one ramp at this speed, then the profile starts."""
@@ -389,6 +392,9 @@ def _check_limits(cfg: Config) -> None:
     if w and not (len(w) == 2 and w[0] < w[1]):
         raise ConfigError(f"{src}: [controller] position_window_m must be [lowest, highest] "
                           f"with lowest < highest, got {list(w)}")
+    if not 1 <= c.limit_periods <= 100:
+        raise ConfigError(f"{src}: [controller] limit_periods must be within 1..100, "
+                          f"got {c.limit_periods}")
     if not c.approach_speed_m_s > 0.0:
         raise ConfigError(f"{src}: [controller] approach_speed_m_s must be > 0, "
                           f"got {c.approach_speed_m_s}")

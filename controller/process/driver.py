@@ -56,8 +56,10 @@ other ids); a position outside ``controller.position_window_m`` (default -1 %
 rail or a broken wire must not drive a rod into its end stop); after the law,
 |r_td - y_i| over ``controller.following_error_max_m`` (default stroke / 10)
 is that axis' following-error fault, |y1 - y2| over
-``controller.sync_error_max_m`` (default stroke / 20) ``FAULT_SYNC``
-(:mod:`controller.limits`; that period already sends 0 V). A law output that
+``controller.sync_error_max_m`` (default stroke / 20) ``FAULT_SYNC``, each
+when over in ``controller.limit_periods`` (3) periods in a row: a one-sample
+sensor spike is not a runaway axis (:mod:`controller.limits`; the period that
+trips already sends 0 V). A law output that
 is not finite (NaN, inf: a numeric blow-up; ``core.checked_command``) is never
 encoded: ``FAULT_LAW``. Valid frames of ids this controller sends, received
 from the bus (``OWN_ID_FRAMES_FAULT``: no transport here delivers a node's own

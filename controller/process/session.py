@@ -100,6 +100,7 @@ class Session:
         c0 = cfg.controller
         self.limits = Limits.from_stroke(c0.stroke_m, c0.position_window_m,
                                          c0.following_error_max_m, c0.sync_error_max_m)
+        self._over = [0, 0, 0]  # periods in a row over each limit (following 1, 2, sync)
         self._hb_index = -HEARTBEAT_PERIODS  # grid index of the last heartbeat while gated
         self._hb_k = 0  # period of the last heartbeat while running
         self._latched_bits = 0
@@ -410,15 +411,18 @@ class Session:
 
     def check_limits(self, k: int, v1: float, v2: float) -> tuple[float, float]:
         """The following- and sync-error limits on period k's row (:mod:`controller.limits`):
-        exceeded, the fault latches and this period already commands 0 V."""
+        exceeded in ``controller.limit_periods`` periods in a row, the fault
+        latches and this period already commands 0 V."""
         cols = self.core.cols
         over = self.limits.exceeded(float(cols["track_error1_m"][k]),
                                     float(cols["track_error2_m"][k]),
                                     float(cols["sync_error_m"][k]))
         bits = 0
-        for bit, hit in zip((FAULT_FOLLOWING_AX1, FAULT_FOLLOWING_AX2, FAULT_SYNC), over,
-                            strict=True):
-            if hit:
+        need = self.cfg.controller.limit_periods
+        for i, (bit, hit) in enumerate(zip((FAULT_FOLLOWING_AX1, FAULT_FOLLOWING_AX2,
+                                            FAULT_SYNC), over, strict=True)):
+            self._over[i] = self._over[i] + 1 if hit else 0
+            if self._over[i] >= need:
                 bits |= bit
         if not bits:
             return v1, v2

@@ -24,6 +24,7 @@ from controller.process.session import (
     FAULT_LAW,
     FAULT_OWN_IDS,
     FAULT_STALE,
+    FAULT_SYNC,
     OWN_ID_FRAMES_FAULT,
     STALE_FAULT_PERIODS,
     Session,
@@ -231,7 +232,9 @@ def test_a_following_error_over_its_limit_latches_and_ends_the_run_not_completed
         k += 1
     assert s.fault_bits == FAULT_FOLLOWING_AX1 | FAULT_FOLLOWING_AX2
     err = s.core.cols["track_error1_m"][k - 1]
-    assert 0.005 < abs(err) < 0.006  # tripped at the first period over the limit
+    assert 0.005 < abs(err) < 0.0065  # tripped at the third period in a row over the limit
+    assert all(abs(e) > 0.005 for e in s.core.cols["track_error1_m"][k - 3:k])
+    assert abs(s.core.cols["track_error1_m"][k - 4]) <= 0.005
     c = sent(s, bus.bursts[-1])
     assert (c["ax1"], c["ax2"]) == (ZERO, ZERO)  # already in the period that tripped
     for j in range(k, s.core.n):  # to the end of the run: still 0 V, still the bits
@@ -255,4 +258,21 @@ def test_rods_away_from_r0_get_an_approach_first(tmp_path: Path) -> None:
     assert s.core.cols["t_s"][0] == pytest.approx(-a.duration_s)  # profile time after it
     assert s.core.cols["r_m"][0] == pytest.approx(a.start_m)
     assert "approach from" in s.log.getvalue()  # type: ignore[attr-defined]
+    s.trace.close()
+
+
+@pytest.mark.parametrize(("spike_periods", "bits"), [(1, 0), (2, 0),
+                                                     (3, FAULT_FOLLOWING_AX1 | FAULT_SYNC)])
+def test_a_limit_trips_only_when_exceeded_periods_in_a_row(
+        tmp_path: Path, spike_periods: int, bits: int) -> None:
+    s, _ = session(tmp_path)  # default limits: 20 mm following, 10 mm sync, 3 periods
+    for k in range(5):
+        s.period(k, 0.0, None)
+    for k in range(5, 5 + spike_periods):  # axis 1 reads ~24 mm high (a sensor spike)
+        s.io.handle(AdcSample(1, 2048 + 500, 3000, 0, NO_TICK).to_message(s.codec))
+        s.period(k, 0.0, None)
+    samples(s)
+    for k in range(5 + spike_periods, 12):
+        s.period(k, 0.0, None)
+    assert s.fault_bits == bits
     s.trace.close()
