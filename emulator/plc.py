@@ -16,8 +16,12 @@ Communication watchdog of the I/O modules (``PlcParams.io_timeout_s``), as a
 fieldbus I/O device has one: armed by the first DO image written with its
 time (a valid PLC_DO frame); no image for ``io_timeout_s`` -> at the next
 scan the outputs go to their substitute values, all off (contactors open,
-unloading valves open, amplifiers disabled: the same image as the e-stop);
-they follow the DO images again once images come back. ``None``: no watchdog
+unloading valves open, amplifiers disabled: the same image as the e-stop),
+and stay there (passivated) until the master acknowledges with an image that
+switches everything off; from then on the outputs follow the DO images again.
+The acknowledgement matters: the images a sender had queued while the bus was
+blocked (a babbling node) come out afterwards and would switch the rig back on
+for a moment; its safe-state image comes after them. ``None``: no watchdog
 (in-process stations, lockstep runs without a supervisor: never armed).
 """
 
@@ -95,6 +99,7 @@ class Plc:
         self._next_scan_t = 0.0
         self._last_write_t: float | None = None  # the watchdog is armed once this is set
         self.io_timed_out = False  # outputs at their substitute values (watchdog)
+        self._acknowledged = False  # an all-off image came since the timeout
 
     def write_outputs(self, outputs: PlcOutputs, t_s: float | None = None) -> None:
         """A DO image; ``t_s`` (the time it came over the bus) arms and feeds
@@ -102,6 +107,8 @@ class Plc:
         self.commanded = outputs
         if t_s is not None:
             self._last_write_t = t_s
+            if self.io_timed_out and outputs == PlcOutputs():
+                self._acknowledged = True
 
     def due(self, t_s: float) -> bool:
         return t_s + 1e-12 >= self._next_scan_t
@@ -120,8 +127,12 @@ class Plc:
             return ps > (p.pressure_off_pa if was_ok else p.pressure_on_pa)
 
         last, timeout = self._last_write_t, p.io_timeout_s
-        self.io_timed_out = (timeout is not None and last is not None
-                             and t_s - last > timeout + 1e-12)
+        if timeout is not None and last is not None and t_s - last > timeout + 1e-12:
+            if not self.io_timed_out:
+                self._acknowledged = False
+            self.io_timed_out = True
+        elif self.io_timed_out and self._acknowledged:
+            self.io_timed_out = False
         self.applied = (PlcOutputs() if self.estop_pressed or self.io_timed_out
                         else self.commanded)
         self.inputs = PlcInputs(

@@ -134,8 +134,9 @@ class Stall:
 
 #: The controller's checks a fault scenario's mutant may switch off (``checks_off``):
 #: the finite check of the law's output, the check for another node sending the
-#: controller's ids, the latch of the stale-samples fault.
-CONTROLLER_CHECKS = ("finite", "own_ids", "stale_latch")
+#: controller's ids, the latch of the stale-samples fault, the samples' age
+#: limit (late or frozen samples then count as fresh).
+CONTROLLER_CHECKS = ("finite", "own_ids", "stale_latch", "sample_age")
 COMMAND_KINDS = ("command_stuck", "law_nan")
 
 

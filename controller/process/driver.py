@@ -84,8 +84,8 @@ is wrapped in :class:`bus.faults.FaultyBus` on the run clock (period 0 =
 0 s: virtual in lockstep, monotonic in realtime); a stall blocks the loop for
 its milliseconds at its time (realtime); a ``command_stuck`` freezes one
 axis' command, a ``law_nan`` makes the law's output NaN (the finite check
-above catches it); a mutant's ``checks_off`` switches the finite, own-ids or
-stale-latch check off; ``RUN controller wall_s=...`` on
+above catches it); a mutant's ``checks_off`` switches the finite, own-ids,
+stale-latch or sample-age check off; ``RUN controller wall_s=...`` on
 stdout marks period 0 for the orchestrator.
 
 The stop (realtime): at the run's end, on SIGINT/SIGTERM (acted on at the

@@ -338,8 +338,9 @@ class Session:
             echo_age = now_wall - min(p1.fresh, p2.fresh)
         realtime = cfg.controller.clock == "realtime"
         self.virtual_t = k * cfg.timing.period_s
+        aged = self.faults is None or "sample_age" not in self.faults.checks_off
         stale = p1 is None or p2 is None or age is None or (
-            realtime and max(age, echo_age) > cfg.timing.max_sample_age_s)
+            realtime and aged and max(age, echo_age) > cfg.timing.max_sample_age_s)
         if k == 0 and not isinstance(core, IdentifyCore):
             self.begin(p1, p2)
         bits = self.safety(k, p1, p2, stale) if not isinstance(core, IdentifyCore) else 0

@@ -62,6 +62,7 @@ from bus.messages import (  # noqa: E402
 )
 from bus.transport import open_bus, open_recorder  # noqa: E402
 from paper.arx import TABLE1_G1, TABLE1_G2  # noqa: E402
+from runtime.config import TimingConfig  # noqa: E402
 from tests.integration.bus_traffic import traffic  # noqa: E402
 from tests.integration.runtime_helpers import free_port  # noqa: E402
 from tests.uml.guest import INSTALL_HINT, RESULTS_ENV  # noqa: E402
@@ -666,9 +667,11 @@ def check_timing_block(m: dict[str, object], ticks: int) -> dict[str, object]:
     assert t["clock"] == "realtime" and t["period_s"] == PERIOD_S
     # every grid period ran or is counted missed -- except those skipped by
     # the expiry that ends the run (the controller stops there without
-    # adding them): a short count is reported, not failed
+    # adding them): a short count is reported, not failed; the stop hold's
+    # 0 V periods (timing.stop_hold_s) follow the profile's
     counted = t["ticks"] + t["missed_periods"]
-    assert 0.9 * ticks <= counted <= ticks, t
+    hold = round(TimingConfig().stop_hold_s / PERIOD_S)
+    assert 0.9 * ticks <= counted <= ticks + hold, t
     assert t["ticks"] > 0, t
     for name in ("missed_periods", "stale_periods", "unanswered_commands"):
         assert isinstance(t[name], int) and t[name] >= 0, name
@@ -1363,9 +1366,11 @@ def test_supervisor_sequence_and_heartbeat_loss_over_vcan(runtime: None, tmp_pat
         "PUMP_STARTING", "PRESSURISED", "READY", "RUNNING", "READY", "STOPPING", "OFF",
     ]  # fmt: skip
     assert estop[1] == ["HEARTBEAT_CONTROLLER"]
-    # the last heartbeat is up to 100 ms before the kill; the trip within a
-    # scan of the timeout; the rest is the guest's scheduling (generous)
-    low = GUEST_HEARTBEAT_TIMEOUT_S - 0.1 - GUEST_SCAN_S
+    # the last heartbeat is 100 ms before the kill, more when the guest's
+    # loaded CPU makes the controller miss periods (a heartbeat goes out in the
+    # first period that runs after 100 ms: measured 0.19 s once); the trip
+    # within a scan of the timeout; the rest is the guest's scheduling (generous)
+    low = GUEST_HEARTBEAT_TIMEOUT_S - 0.3 - GUEST_SCAN_S
     assert low < latency_s < GUEST_HEARTBEAT_TIMEOUT_S + GUEST_SCAN_S + 1.5
     # the controller ran the sine for the profile's 20 s (grid periods, run or missed)
     assert t["ticks"] + t["missed_periods"] >= 0.9 * 20.0 / PERIOD_S, t

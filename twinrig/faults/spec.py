@@ -16,7 +16,7 @@ commercial HIL tools::
     supervisor = false                       # run the supervisor's sequence (realtime)
     command_timeout_s = 0.015                # the amplifiers' watchdog
     checks_off = []                          # controller checks off (mutants): finite,
-                                             # own_ids, stale_latch
+                                             # own_ids, stale_latch, sample_age
     io_timeout_s = 0.1                       # the PLC I/O modules' watchdog (0: off)
     crc_check = true                         # every process's codec verifies CRC8
                                              # (false: a mutant's; logged loudly)

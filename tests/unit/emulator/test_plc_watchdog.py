@@ -1,5 +1,6 @@
 """The PLC I/O modules' communication watchdog: substitute values (all off) when
-the DO images stop, the images again when they return; unarmed it never acts."""
+the DO images stop, the images again once an all-off image acknowledges; unarmed
+it never acts."""
 
 from __future__ import annotations
 
@@ -43,10 +44,17 @@ def test_outputs_off_after_the_timeout_and_back_when_images_return() -> None:
     # substitute values hold while nothing comes
     st.run(0.5)
     assert st.plc.applied == PlcOutputs()
-    # a valid image again: the outputs follow it from the next scan
+    # a valid image again (one queued before the outage): the outputs stay off
+    st.write_outputs(all_on())
+    st.run(5 * SCAN_S)
+    assert st.plc.applied == PlcOutputs() and st.plc.io_timed_out
+    # the master acknowledges with the safe image; from then on they follow
+    st.write_outputs(PlcOutputs())
+    st.run(SCAN_S + 0.001)
+    assert not st.plc.io_timed_out
     st.write_outputs(all_on())
     st.run(SCAN_S + 0.001)
-    assert st.plc.applied == all_on() and not st.plc.io_timed_out
+    assert st.plc.applied == all_on()
 
 
 def test_supply_vents_and_valves_close_after_the_timeout() -> None:
@@ -81,9 +89,13 @@ def test_plc_alone_and_its_parameter() -> None:
     assert plc.scan(0.05, r, r) == all_on()  # exactly the timeout: still fed
     assert plc.scan(0.06, r, r) == PlcOutputs() and plc.io_timed_out
     assert not plc.inputs.amp_enabled_1
+    plc.write_outputs(all_on(), t_s=0.07)  # not an acknowledgement: still off
+    assert plc.scan(0.07, r, r) == PlcOutputs() and plc.io_timed_out
+    plc.write_outputs(PlcOutputs(), t_s=0.08)  # the safe image acknowledges
+    assert plc.scan(0.08, r, r) == PlcOutputs() and not plc.io_timed_out
     plc.estop_pressed = True
-    plc.write_outputs(all_on(), t_s=0.07)
-    assert plc.scan(0.07, r, r) == PlcOutputs() and not plc.io_timed_out  # the e-stop wins
+    plc.write_outputs(all_on(), t_s=0.09)
+    assert plc.scan(0.09, r, r) == PlcOutputs() and not plc.io_timed_out  # the e-stop wins
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="io_timeout_s"):
             PlcParams(io_timeout_s=bad)
