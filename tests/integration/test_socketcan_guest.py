@@ -1088,7 +1088,8 @@ GUEST_HEARTBEAT_TIMEOUT_S = 2.0  # supervisor: heartbeat loss (default 0.3 s)
 GUEST_SUPERVISOR_TIMEOUT_S = 4.0  # controller: HB_SUPERVISOR silence (default 0.5 s)
 GUEST_MAX_SAMPLE_AGE_S = 0.5  # controller: stale samples -> 0 V, FAULT (default 0.02 s)
 GUEST_SCAN_S = 0.05  # supervisor scan (default 0.01 s): a fifth of its CPU
-GUEST_SYNC_LIMIT_M = 0.05  # SYNC_ERROR interlock (default 0.01 m)
+GUEST_SYNC_LIMIT_M = 0.05  # SYNC_ERROR interlock and the controller's limit (default 0.01 m)
+GUEST_FOLLOWING_LIMIT_M = 0.05  # the controller's following-error limit (default 0.02 m)
 GUEST_COMMAND_TIMEOUT_S = 0.2  # amplifier watchdog (default 0.015 s)
 
 
@@ -1113,6 +1114,9 @@ clock = "realtime"
 scenario = "step"
 start = "supervisor"
 supervisor_timeout_s = {GUEST_SUPERVISOR_TIMEOUT_S}
+# the starved guest's errors (as the supervisor's SYNC_ERROR limit below)
+sync_error_max_m = {GUEST_SYNC_LIMIT_M}
+following_error_max_m = {GUEST_FOLLOWING_LIMIT_M}
 
 [timing]
 max_sample_age_s = {GUEST_MAX_SAMPLE_AGE_S}
