@@ -31,15 +31,30 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 from bus.codec import CRC_SIGNAL, Codec
 from bus.crc import CHECKSUMS
 from bus.decoded import SignalScaling
 from runtime.units import IDENTITY, Linear, UnitError, to_si
 
-if TYPE_CHECKING:
-    from runtime.config import SignalMap
+
+class SignalMap(Protocol):
+    """What a plan reads of ``runtime.config.SignalMap`` (a protocol, so this
+    module needs nothing of the config's)."""
+
+    @property
+    def scaling(self) -> tuple[tuple[str, float, float], ...]: ...
+    @property
+    def extras(self) -> tuple[tuple[str, Any], ...]: ...
+    @property
+    def command_full_scale_v(self) -> float: ...
+    @property
+    def command_seq(self) -> str: ...
+    @property
+    def command_tick(self) -> str: ...
+
+    def split(self, role: str) -> tuple[str, str] | None: ...
 
 #: Roles whose value is a physical quantity, and which one.
 VALUE_ROLES: Mapping[str, str] = {
