@@ -508,19 +508,19 @@ def _check_limits(cfg: Config, errs: list[str]) -> None:
     w = c.position_window_m
     if w and not (len(w) == 2 and w[0] < w[1]):
         errs.append(f"{src}: [controller] position_window_m must be [lowest, highest] "
-                          f"with lowest < highest, got {list(w)}")
+                    f"with lowest < highest, got {list(w)}")
     if not 1 <= c.limit_periods <= 100:
         errs.append(f"{src}: [controller] limit_periods must be within 1..100, "
-                          f"got {c.limit_periods}")
+                    f"got {c.limit_periods}")
     if not c.approach_speed_m_s > 0.0:
         errs.append(f"{src}: [controller] approach_speed_m_s must be > 0, "
-                          f"got {c.approach_speed_m_s}")
+                    f"got {c.approach_speed_m_s}")
     if not c.approach_tolerance_m >= 0.0:
         errs.append(f"{src}: [controller] approach_tolerance_m must be >= 0, "
-                          f"got {c.approach_tolerance_m}")
+                    f"got {c.approach_tolerance_m}")
     if not cfg.timing.stop_hold_s >= 0.0:
         errs.append(f"{src}: [timing] stop_hold_s must be >= 0, got "
-                          f"{cfg.timing.stop_hold_s}")
+                    f"{cfg.timing.stop_hold_s}")
 
 
 def validate(cfg: Config) -> None:
