@@ -6,7 +6,8 @@ Layout (every table and key optional; see ``config/local.toml``)::
     [emulator]   transport URL, plant, seed, clock, start_mm, pressurised,
                  command_timeout_s, io_timeout_s, adc_schedule, commands_act, trace
     [controller] transport URL, clock, scenario, sync, params, inverse, out,
-                 duration_s, theta1, theta2, start, supervisor_timeout_s,
+                 duration_s, theta1, theta2, deadzone_start_ax1/2, start,
+                 supervisor_timeout_s,
                  pid_gains, mradic_update, hold_band_v, stroke_m,
                  position_window_m, following_error_max_m, sync_error_max_m, limit_periods,
                  approach_speed_m_s, approach_tolerance_m
@@ -160,6 +161,11 @@ class ControllerConfig:
     theta1: tuple[float, ...] = ()
     theta2: tuple[float, ...] = ()
     """Identified ARX models (8 values: a1..a4, b1..b4, `twinrig identify`)."""
+    deadzone_start_ax1: tuple[float, ...] = ()
+    deadzone_start_ax2: tuple[float, ...] = ()
+    """The dead-zone inverse's initial estimates [m_r, b_r, m_l, b_l] (slopes, and
+    break-points in V, b_l < 0 < b_r), where it starts adapting; () = the paper's
+    (b = +-3.3 V). A valve much smaller than that starts over-compensated."""
     start: str = field(default="at_once", metadata=_choices("at_once", "supervisor"))
     """Realtime: start the scenario at once, or hold 0 V until the supervisor's
     heartbeat says RUNNING and stop when it leaves RUNNING (the PLC sequence
@@ -518,9 +524,30 @@ def _check_limits(cfg: Config, errs: list[str]) -> None:
     if not c.approach_tolerance_m >= 0.0:
         errs.append(f"{src}: [controller] approach_tolerance_m must be >= 0, "
                     f"got {c.approach_tolerance_m}")
+    for axis in (1, 2):
+        key = f"deadzone_start_ax{axis}"
+        d = getattr(c, key)
+        if d and not _deadzone_start_ok(d):
+            errs.append(f"{src}: [controller] {key} must be [m_r, b_r, m_l, b_l] with slopes "
+                        f"in [{DZ_M_RANGE[0]:g}, {DZ_M_RANGE[1]:g}] and {DZ_B_RANGE_V[0]:g} "
+                        f"<= b_r, -b_l <= {DZ_B_RANGE_V[1]:g} V, got {list(d)}")
     if not cfg.timing.stop_hold_s >= 0.0:
         errs.append(f"{src}: [timing] stop_hold_s must be >= 0, got "
                     f"{cfg.timing.stop_hold_s}")
+
+
+#: What the adaptive law's projection admits (controller.mradic.MRADICParams' bounds).
+DZ_M_RANGE = (0.2, 5.0)
+DZ_B_RANGE_V = (0.05, 10.0)
+
+
+def _deadzone_start_ok(d: tuple[float, ...]) -> bool:
+    if len(d) != 4 or not all(math.isfinite(x) for x in d):
+        return False
+    m_r, b_r, m_l, b_l = d
+    lo, hi = DZ_M_RANGE
+    blo, bhi = DZ_B_RANGE_V
+    return lo <= m_r <= hi and lo <= m_l <= hi and blo <= b_r <= bhi and blo <= -b_l <= bhi
 
 
 def validate(cfg: Config) -> None:

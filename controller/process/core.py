@@ -43,6 +43,13 @@ def checked_command(v1: float, v2: float) -> tuple[float, float, bool]:
     return 0.0, 0.0, True
 
 
+def deadzone_delta(start: tuple[float, ...]) -> tuple[float, float, float, float]:
+    """``[m_r, b_r, m_l, b_l]`` (config ``deadzone_start_ax*``) as the inverse's
+    parameter vector delta = (m_r, m_r b_r, m_l, m_l b_l) (controller.mradic)."""
+    m_r, b_r, m_l, b_l = start
+    return (m_r, m_r * b_r, m_l, m_l * b_l)
+
+
 def trace_table(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The per-period record: one row per period (a trace row is one slice) and
     the columns by name (views into it)."""
@@ -93,6 +100,10 @@ class ControllerCore:
         c = cfg.controller
         law = law_variant(c.params, theta1, theta2, pid_gains=c.pid_gains,
                           mradic_update=c.mradic_update, hold_band_v=c.hold_band_v)
+        if c.deadzone_start_ax1:
+            law = replace(law, delta10=deadzone_delta(c.deadzone_start_ax1))
+        if c.deadzone_start_ax2:
+            law = replace(law, delta20=deadzone_delta(c.deadzone_start_ax2))
         spec = ControlSpec(c.scenario, sync=c.sync, inverse=c.inverse, param_set=c.params,
                            law=law)
         return cls(spec, theta1, theta2, cfg.timing.period_s, c.duration_s)
@@ -149,6 +160,8 @@ class ControllerCore:
         m["scenario"] = self.spec.scenario
         m["completed"] = completed
         m["thetas"] = {"axis1": list(self.theta1), "axis2": list(self.theta2)}
+        p = self.law.params
+        m["deadzone_start"] = {"axis1": list(p.delta10), "axis2": list(p.delta20)}
         return m
 
     def deadzone_values(self) -> tuple[float, ...] | None:

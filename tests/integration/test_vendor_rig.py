@@ -290,15 +290,18 @@ def test_base_at_a_1ms_position_cycle(tmp_path: Path) -> None:
     assert_loop_closes(run_pair(tmp_path, "base", rig_args=("--cycle-ms", "1")))
 
 
-@pytest.mark.xfail(strict=True, reason="the dead-zone inverse starts from the paper's "
-                   "+-3.3 V estimates and cannot be given the rig's: on a 0.6-0.9 V valve it "
-                   "over-compensates and limit-cycles (24 reversals per axis in the last "
-                   "0.7 s, tracking 0.94 mm)")
 def test_a_valve_with_a_small_dead_zone(tmp_path: Path) -> None:
+    # the inverse starts from the user's rough estimate (a valve that starts to move
+    # at about 1 V), not the paper's +-3.3 V, which over-compensates a 0.6-0.9 V
+    # valve into a limit cycle; the adaptive law takes it from there
     small = tuple(str(b) for b in SMALL_DEADZONES_V)
-    run = run_pair(tmp_path, "base", rig_args=("--deadzones", *small))
+    rough = [1.0, 1.0, 1.0, -1.0]
+    run = run_pair(tmp_path, "base", rig_args=("--deadzones", *small),
+                   controller={"deadzone_start_ax1": rough, "deadzone_start_ax2": rough})
     assert_loop_closes(run)
     assert_valves_settle(run)
+    assert run.metrics is not None
+    assert run.metrics["deadzone_start"]["axis1"] == [1.0, 1.0, 1.0, -1.0], run.metrics
 
 
 def valve_reversals(run: Run, axis: int, from_s: float = SETTLED_FROM_S) -> int:

@@ -47,6 +47,10 @@ def test_command_line_overrides_win(tmp_path: Path) -> None:
      "theta1 needs 8 values"),
     ('[controller]\ntheta1 = [1, 2, 3, 4, 5, 6, 7, 8]\n', "give both theta1 and theta2"),
     ('[controller]\ntheta1 = "abc"\n', "theta1 must be a list of numbers"),
+    ('[controller]\ndeadzone_start_ax1 = [1.0, 1.0, 1.0]\n', "deadzone_start_ax1 must be"),
+    ('[controller]\ndeadzone_start_ax2 = [1.0, 1.0, 1.0, 1.0]\n',
+     "deadzone_start_ax2 must be [m_r, b_r, m_l, b_l]"),
+    ('[controller]\ndeadzone_start_ax1 = [9.0, 1.0, 1.0, -1.0]\n', "slopes in [0.2, 5]"),
     ('[emulator]\ntransport = "can0"\n', "[emulator] transport: invalid transport 'can0'"),
     ('[signals]\nposition_ax1 = "ADC_AX9.POS_COUNTS"\n', "no message 'ADC_AX9' in the DBC"),
     ('[signals]\nposition_ax1 = "ADC_AX1.POS"\n', "message ADC_AX1 has no signal 'POS'"),
@@ -134,3 +138,16 @@ def test_an_unavailable_socketcan_interface_says_how_to_set_it_up(url: str, hint
     # what bus.transport.open_bus raises: the URL, then the OS's reason
     exc = OSError(f"{url}: No such device\nsecond line")
     assert socketcan_unavailable(url, exc) == f"{url}: No such device (on Linux: {hint})"
+
+
+def test_deadzone_start_reaches_the_law(tmp_path: Path) -> None:
+    from controller.process.core import ControllerCore  # a layer-3 module, for this check only
+    from paper.arx import TABLE1_G1, TABLE1_G2
+
+    path = tmp_path / "dz.toml"
+    path.write_text("[controller]\ndeadzone_start_ax2 = [1.5, 0.8, 1.2, -0.6]\n")
+    cfg = load_config(path)
+    core = ControllerCore.from_config(cfg, TABLE1_G1, TABLE1_G2)
+    p = core.law.params
+    assert p.delta20 == pytest.approx((1.5, 1.2, 1.2, -0.72))
+    assert p.delta10 == (1.2, 3.96, 1.6, -5.28)  # the paper's, untouched
