@@ -67,7 +67,7 @@ from paper.names import (
     SYNCS,
 )
 from runtime.output import UserError, read_toml
-from runtime.signalplan import VALUE_ROLES, resolve
+from runtime.signalplan import LAYOUT_ROLES, VALUE_ROLES, resolve
 
 if TYPE_CHECKING:
     from bus.codec import Codec
@@ -266,6 +266,10 @@ class SignalMap:
     """(role, scale, offset) of the roles given as tables (instead of the unit)."""
     extras: tuple[tuple[str, Any], ...] = field(default=(), metadata={"table": True})
     """``[signals.extras]``: (``SIGNAL`` or ``MESSAGE.SIGNAL``, declared value)."""
+    layouts: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = field(
+        default=(), metadata={"table": True})
+    """Heartbeat roles given in the rig's own layout (``runtime.signalplan.LAYOUT_ROLES``):
+    (role, the table's items); the role's string is then its message."""
 
     def as_table(self) -> dict[str, Any]:
         """``[signals]`` as the file writes it (``load_config`` reads it back the same):
@@ -275,6 +279,8 @@ class SignalMap:
                                if not f.metadata.get("table")}
         for role, scale, offset in self.scaling:
             out[role] = {"signal": getattr(self, role), "scale": scale, "offset": offset}
+        for role, items in self.layouts:
+            out[role] = dict(items)
         if self.extras:
             out["extras"] = dict(self.extras)
         return out
@@ -380,8 +386,13 @@ def _signals(source: str, values: Mapping[str, Any], errs: list[str], *,
     plain: dict[str, Any] = {}
     scaling: list[tuple[str, float, float]] = []
     extras: tuple[tuple[str, Any], ...] = ()
+    layouts: list[tuple[str, tuple[tuple[str, Any], ...]]] = []
     for key, value in values.items():
-        if key == "extras":
+        if key in LAYOUT_ROLES and isinstance(value, dict):
+            msg = value.get("message", "")
+            plain[key] = msg if isinstance(msg, str) else ""  # (signalplan says what is wrong)
+            layouts.append((key, tuple(value.items())))
+        elif key == "extras":
             if not isinstance(value, dict):
                 errs.append(f"{where} extras must be a table ([signals.extras])")
                 continue
@@ -419,7 +430,7 @@ def _signals(source: str, values: Mapping[str, Any], errs: list[str], *,
         off: dict[str, Any] = {f.name: "" for f in fields(SignalMap)
                if f.type in ("str", str) and f.name not in plain}
         section = replace(section, **off)
-    return replace(section, scaling=tuple(scaling), extras=extras)
+    return replace(section, scaling=tuple(scaling), extras=extras, layouts=tuple(layouts))
 
 
 def _checked(errs: list[str], where: str, hint: Any, value: Any) -> Any:
@@ -669,9 +680,12 @@ def _check_signals(cfg: Config, errs: list[str]) -> None:
         if sig not in codec.signal_names(msg):
             errs.append(f"{src}: [signals] {role}: message {msg} has no signal {sig!r} "
                         f"(has: {', '.join(codec.signal_names(msg))})")
+    own_layout = {role for role, _ in sm.layouts}
     for role in _MESSAGE_ROLES:
         msg = getattr(sm, role)
-        if msg and message(role, msg):
+        if role in own_layout and not msg:
+            continue  # (signalplan: message is required)
+        if msg and message(role, msg) and role not in own_layout:
             _check_fixed_layout(src, role, msg, codec, errs)
     for axis in (1, 2):
         pos = sm.split(f"position_ax{axis}")
@@ -703,6 +717,9 @@ _FIXED_LAYOUT: Mapping[str, tuple[str, ...]] = {
 }
 
 
+_LAYOUT_HINT = ", or give the rig's layout: { message, state, ... } (runtime.signalplan)"
+
+
 def _check_fixed_layout(src: str, role: str, msg: str, codec: Codec, errs: list[str]) -> None:
     """A message role is read or written with twinrig.dbc's signals: a message that
     lacks them (a vendor's own heartbeat) is refused here, not at the first frame."""
@@ -714,4 +731,5 @@ def _check_fixed_layout(src: str, role: str, msg: str, codec: Codec, errs: list[
     if missing or extra:
         what = f"lacks {', '.join(missing)}" if missing else f"has {', '.join(extra)} besides"
         errs.append(f"{src}: [signals] {role}: message {msg} {what} (the role needs exactly "
-                    f"twinrig.dbc's {', '.join(need)}); leave it \"\" on a rig without one")
+                    f"twinrig.dbc's {', '.join(need)}); leave it \"\" on a rig without one"
+                    f"{_LAYOUT_HINT if role in LAYOUT_ROLES else ''}")

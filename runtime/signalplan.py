@@ -29,13 +29,14 @@ the first) and returns what it could work out.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 from bus.codec import CRC_SIGNAL, Codec
 from bus.crc import CHECKSUMS
 from bus.decoded import SignalScaling
+from bus.messages import ProcessState
 from runtime.units import IDENTITY, Linear, UnitError, to_si
 
 
@@ -53,6 +54,8 @@ class SignalMap(Protocol):
     def command_seq(self) -> str: ...
     @property
     def command_tick(self) -> str: ...
+    @property
+    def layouts(self) -> tuple[tuple[str, tuple[tuple[str, Any], ...]], ...]: ...
 
     def split(self, role: str) -> tuple[str, str] | None: ...
 
@@ -63,6 +66,14 @@ VALUE_ROLES: Mapping[str, str] = {
     "command_ax1": "voltage", "command_ax2": "voltage",
 }
 EXTRA_KINDS = ("enable", "alive", "checksum:<kind>")
+#: Heartbeat roles that may be given in the rig's own layout (a table instead of a
+#: message name): the rig's heartbeat (read) and the controller's (sent).
+LAYOUT_ROLES: Mapping[str, tuple[str, ...]] = {
+    "emulator_heartbeat": ("message", "state", "ok", "fault", "timeout_s"),
+    "controller_heartbeat": ("message", "state", "states", "fault", "alive"),
+}
+#: The states the controller's heartbeat carries (bus.messages.ProcessState).
+CONTROLLER_STATES = tuple(s.name for s in ProcessState)
 
 
 @dataclass(frozen=True)
@@ -79,11 +90,48 @@ class Extra:
 
 
 @dataclass(frozen=True)
+class RigHeartbeat:
+    """The rig's own heartbeat (``emulator_heartbeat`` as a table): the rig may
+    be driven while ``state`` is one of ``ok`` (raw values) and ``fault`` (if
+    mapped) reads 0; silent for longer than ``timeout_s`` (0: not checked) is a
+    fault too."""
+
+    message: str
+    state: str
+    ok: frozenset[int]
+    fault: str
+    timeout_s: float
+
+    def describe(self, state: int, fault: int, names: Mapping[int, str]) -> str:
+        text = f"{self.message}.{self.state} = {names.get(state, str(state))}"
+        return text + (f", {self.fault} = {fault}" if self.fault else "")
+
+
+@dataclass(frozen=True)
+class HeartbeatOut:
+    """The controller's heartbeat in the rig's layout (``controller_heartbeat``
+    as a table): its state by the signal's value-table names, the fault bits
+    (saturated at the signal's highest raw value), an alive counter per frame,
+    the message's other signals as ``[signals.extras]`` declares them."""
+
+    message: str
+    state: str
+    states: Mapping[str, int]
+    """Controller state name (``ProcessState``) -> raw value."""
+    fault: str
+    fault_max: int
+    alive: Extra | None
+    extras: tuple[Extra, ...]
+
+
+@dataclass(frozen=True)
 class Plan:
     scalings: Mapping[str, Linear]
     """Value role -> physical to SI (only mapped roles)."""
     extras: Mapping[int, tuple[Extra, ...]]
     """Command axis (1, 2) -> its message's other signals."""
+    rig_heartbeat: RigHeartbeat | None = None
+    heartbeat_out: HeartbeatOut | None = None
 
 
 def raw_window(sc: SignalScaling) -> tuple[int, int]:
@@ -120,7 +168,150 @@ def resolve(sm: SignalMap, codec: Codec, errors: list[str], src: str) -> Plan:
         if role not in VALUE_ROLES:
             errors.append(f"{where} {role}: scale/offset only apply to "
                           f"{', '.join(VALUE_ROLES)}")
-    return Plan(scalings, _extras(sm, codec, errors, where))
+    layouts = dict(sm.layouts)
+    hb_out = None
+    out_layout = layouts.get("controller_heartbeat")
+    fill: list[tuple[str, dict[str, str]]] = []
+    if out_layout is not None:
+        keys = dict(out_layout)
+        msg = keys.get("message")
+        if isinstance(msg, str) and msg in codec.message_names:
+            fill.append((msg, {str(keys.get(k)): k for k in ("state", "fault", "alive")
+                               if isinstance(keys.get(k), str)}))
+    extras, hb_extras = _extras(sm, codec, errors, where, fill)
+    if out_layout is not None:
+        hb_out = _heartbeat_out(dict(out_layout), codec, errors, where, hb_extras)
+    rig = layouts.get("emulator_heartbeat")
+    return Plan(scalings, extras,
+                _rig_heartbeat(dict(rig), codec, errors, where) if rig is not None else None,
+                hb_out)
+
+
+def _layout_signal(keys: Mapping[str, Any], key: str, codec: Codec, errors: list[str],
+                   here: str, required: bool) -> str:
+    """The signal named by ``keys[key]`` in the layout's message ("" if absent or bad)."""
+    value = keys.get(key, "")
+    msg = keys.get("message", "")
+    if value == "" and not required:
+        return ""
+    if not isinstance(value, str) or not value:
+        errors.append(f"{here}: {key} must name a signal of {msg}, got {value!r}")
+        return ""
+    if value not in codec.signal_names(msg):
+        errors.append(f"{here}: {key}: message {msg} has no signal {value!r} (has: "
+                      f"{', '.join(codec.signal_names(msg))})")
+        return ""
+    return value
+
+
+def _layout_keys(role: str, keys: Mapping[str, Any], codec: Codec, errors: list[str],
+                 where: str) -> str | None:
+    """The layout's message if the table is usable (its mistakes appended)."""
+    here = f"{where} {role}"
+    unknown = sorted(set(keys) - set(LAYOUT_ROLES[role]))
+    if unknown:
+        errors.append(f"{here}: unknown key {unknown[0]!r} (valid: "
+                      f"{', '.join(LAYOUT_ROLES[role])})")
+    msg = keys.get("message")
+    if not isinstance(msg, str) or not msg:
+        errors.append(f"{here}: message (the rig's heartbeat message) is required")
+        return None
+    if msg not in codec.message_names:
+        return None  # the role check said why
+    return msg
+
+
+def _raw_state(codec: Codec, msg: str, sig: str, value: Any) -> int | None:
+    """A state given as a value-table name or a raw number."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int):
+        lo, hi = raw_window(codec.scaling(msg, sig))
+        return value if lo <= value <= hi else None
+    if isinstance(value, str):
+        for number, label in codec.choices(msg, sig).items():
+            if label == value:
+                return int(number)
+    return None
+
+
+def _state_names(codec: Codec, msg: str, sig: str) -> str:
+    table = codec.choices(msg, sig)
+    return f" (its values: {', '.join(table.values())})" if table else " (it has no value table)"
+
+
+def _rig_heartbeat(keys: dict[str, Any], codec: Codec, errors: list[str],
+                   where: str) -> RigHeartbeat | None:
+    role = "emulator_heartbeat"
+    here = f"{where} {role}"
+    msg = _layout_keys(role, keys, codec, errors, where)
+    if msg is None:
+        return None
+    state = _layout_signal(keys, "state", codec, errors, here, required=True)
+    fault = _layout_signal(keys, "fault", codec, errors, here, required=False)
+    ok_given = keys.get("ok")
+    ok: set[int] = set()
+    if state:
+        if not isinstance(ok_given, list) or not ok_given:
+            errors.append(f"{here}: ok must list the states in which the rig may be driven"
+                          f"{_state_names(codec, msg, state)}")
+        else:
+            for v in ok_given:
+                raw = _raw_state(codec, msg, state, v)
+                if raw is None:
+                    errors.append(f"{here}: ok: {v!r} is not a state of {msg}.{state}"
+                                  f"{_state_names(codec, msg, state)}")
+                else:
+                    ok.add(raw)
+    timeout = keys.get("timeout_s", 0.5)
+    if isinstance(timeout, bool) or not isinstance(timeout, int | float) \
+            or not math.isfinite(timeout) or timeout < 0.0:
+        errors.append(f"{here}: timeout_s must be a number >= 0 (0: not checked), "
+                      f"got {timeout!r}")
+        timeout = 0.0
+    if not state or not ok:
+        return None
+    return RigHeartbeat(msg, state, frozenset(ok), fault, float(timeout))
+
+
+def _heartbeat_out(keys: dict[str, Any], codec: Codec, errors: list[str], where: str,
+                   extras: tuple[Extra, ...]) -> HeartbeatOut | None:
+    role = "controller_heartbeat"
+    here = f"{where} {role}"
+    msg = _layout_keys(role, keys, codec, errors, where)
+    if msg is None:
+        return None
+    state = _layout_signal(keys, "state", codec, errors, here, required=True)
+    fault = _layout_signal(keys, "fault", codec, errors, here, required=False)
+    alive_sig = _layout_signal(keys, "alive", codec, errors, here, required=False)
+    given = keys.get("states", {})
+    if not isinstance(given, dict):
+        errors.append(f"{here}: states must be a table (controller state = the rig's name)")
+        given = {}
+    for name in given:
+        if name not in CONTROLLER_STATES:
+            errors.append(f"{here}: states: {name!r} is not a controller state "
+                          f"({', '.join(CONTROLLER_STATES)})")
+    states: dict[str, int] = {}
+    if state:
+        missing = []
+        for name in CONTROLLER_STATES:
+            raw = _raw_state(codec, msg, state, given.get(name, name))
+            if raw is None:
+                missing.append(name)
+            else:
+                states[name] = raw
+        if missing:
+            errors.append(f"{here}: {msg}.{state} has no value for the controller's "
+                          f"{', '.join(missing)}: map them in states = {{ {missing[0]} = "
+                          f"\"...\" }}{_state_names(codec, msg, state)}")
+    fault_max = raw_window(codec.scaling(msg, fault))[1] if fault else 0
+    alive = None
+    if alive_sig:
+        alive = _declared(codec, msg, alive_sig, "alive", errors, f"{here}: alive")
+    if not state or len(states) != len(CONTROLLER_STATES):
+        return None
+    return HeartbeatOut(msg, state, states, fault, fault_max, alive, extras)
 
 
 def _mapped(sm: SignalMap, role: str, codec: Codec) -> tuple[str, str] | None:
@@ -131,28 +322,34 @@ def _mapped(sm: SignalMap, role: str, codec: Codec) -> tuple[str, str] | None:
     return split
 
 
-def _extras(sm: SignalMap, codec: Codec, errors: list[str],
-            where: str) -> dict[int, tuple[Extra, ...]]:
+def _extras(sm: SignalMap, codec: Codec, errors: list[str], where: str,
+            more: Sequence[tuple[str, dict[str, str]]] = (),
+            ) -> tuple[dict[int, tuple[Extra, ...]], tuple[Extra, ...]]:
+    """The other signals of the command messages (per axis) and of ``more``'s
+    messages (name, {signal the role fills: its key}; the controller's heartbeat
+    in the rig's layout), from ``[signals.extras]``."""
     declared: dict[str, Any] = dict(sm.extras)
     used: set[str] = set()
     out: dict[int, tuple[Extra, ...]] = {}
     undeclared: dict[str, list[str]] = {}  # one line per signal name, both axes
+    targets: list[tuple[int, str, dict[str, Any]]] = []
     for axis in (1, 2):
         split = _mapped(sm, f"command_ax{axis}", codec)
-        if split is None:
-            continue
-        name, command = split
+        if split is not None:
+            targets.append((axis, split[0], {split[1]: None, sm.command_seq: "alive",
+                                             sm.command_tick: "tick"}))
+    for name, roles in more:
+        targets.append((0, name, dict.fromkeys(roles)))
+    other: tuple[Extra, ...] = ()
+    for axis, name, own in targets:
         extras: list[Extra] = []
         for sig in codec.signal_names(name):
-            if sig == command:
-                continue
             key = f"{name}.{sig}"
-            if sig == sm.command_seq:
-                value: Any = "alive"
-                key = f"command_seq {sig}"
-            elif sig == sm.command_tick:
-                value = "tick"
-                key = f"command_tick {sig}"
+            if sig in own:
+                if own[sig] is None:
+                    continue
+                value: Any = own[sig]
+                key = f"command_{'seq' if value == 'alive' else 'tick'} {sig}"
             elif key in declared:
                 used.add(key)
                 value = declared[key]
@@ -160,8 +357,13 @@ def _extras(sm: SignalMap, codec: Codec, errors: list[str],
                 used.add(sig)
                 value = declared[sig]
                 key = sig  # one line for both command messages
+            elif axis == 0 and sig == CRC_SIGNAL and codec.has_checksum(name):
+                continue  # the codec fills it
             else:
                 undeclared.setdefault(sig, []).append(f"{name}.{sig}")
+                continue
+            if axis == 0 and value == "tick":
+                errors.append(f"{where} extras: {key}: \"tick\" is for command messages")
                 continue
             extra = _extra(codec, name, sig, value, errors, f"{where} extras: {key}")
             if extra is not None:
@@ -170,24 +372,27 @@ def _extras(sm: SignalMap, codec: Codec, errors: list[str],
         if len(checks) > 1:
             errors.append(f"{where} extras: {name} has more than one checksum "
                           f"({', '.join(e.signal for e in checks)})")
-        out[axis] = tuple(extras)
+        if axis:
+            out[axis] = tuple(extras)
+        else:
+            other = tuple(extras)
     for sig, where_all in undeclared.items():
         errors.append(f"{where} extras: {', '.join(where_all)} has no declared value: give "
                       f"it one in [signals.extras] ({sig} = a constant, "
                       f"{', '.join(repr(k) for k in EXTRA_KINDS)})")
-    commands = {s[0] for s in (sm.split("command_ax1"), sm.split("command_ax2")) if s}
+    filled = {name for _, name, _ in targets}
     for key in declared:
         if key in used:
             continue
         msg, dot, sig = key.rpartition(".")
-        if dot and msg not in commands:
+        if dot and msg not in filled:
             errors.append(f"{where} extras: {key}: {msg} is not a mapped command message "
-                          f"({', '.join(sorted(commands))})")
+                          f"or heartbeat ({', '.join(sorted(filled))})")
         else:
             errors.append(f"{where} extras: {key}: no mapped command message has a signal "
                           f"{sig!r} to fill (or it is the command, command_seq or "
                           f"command_tick)")
-    return out
+    return out, other
 
 
 def _extra(codec: Codec, name: str, sig: str, value: Any, all_errors: list[str],

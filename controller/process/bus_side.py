@@ -83,6 +83,11 @@ class ControllerIO:
         self.emulator_state: int | None = None
         self.emulator_fault = 0
         self.emulator_seen = 0.0
+        self.rig_heartbeat = self.plan.rig_heartbeat
+        """The rig's own heartbeat (a layout table), checked every period; None:
+        twinrig's HB_EMULATOR (the supervisor judges it)."""
+        self.rig_ok = True
+        """The last rig heartbeat's state is one it may be driven in, its fault 0."""
         self.supervisor_state: int | None = None
         self.supervisor_seen = 0.0
         self.frames_in = 0
@@ -147,8 +152,14 @@ class ControllerIO:
         if roles is not None:
             self._readings(d, roles, msg.timestamp)
         elif d.name == self.cfg.signals.emulator_heartbeat:
-            self.emulator_state = int(d.raw.get("STATE", 0))
-            self.emulator_fault = int(d.raw.get("FAULT_CODE", 0))
+            rig = self.rig_heartbeat
+            if rig is None:
+                self.emulator_state = int(d.raw.get("STATE", 0))
+                self.emulator_fault = int(d.raw.get("FAULT_CODE", 0))
+            else:
+                self.emulator_state = int(d.raw[rig.state])
+                self.emulator_fault = int(d.raw[rig.fault]) if rig.fault else 0
+                self.rig_ok = self.emulator_state in rig.ok and self.emulator_fault == 0
             self.emulator_seen = time.monotonic()
         elif d.name == self.cfg.signals.supervisor_heartbeat:
             self.supervisor_state = int(d.raw.get("STATE", 0))
@@ -238,6 +249,13 @@ class ControllerIO:
             if per is not None and per[0] == name:
                 template[per[1]] = round(self.cfg.timing.period_s * 1e6)
             self._tick_plan = (name, template, sig, codec.scaling(name, sig).raw_max)
+        self._hb_template: dict[str, int] = {}
+        out = self.plan.heartbeat_out
+        if out is not None:
+            self._hb_template = dict.fromkeys(codec.signal_names(out.message), 0)
+            for e in out.extras:
+                if e.kind == "constant":
+                    self._hb_template[e.signal] = e.raw
 
     def _code_window(self, name: str, sig: str) -> tuple[int, int, float, float]:
         """(lowest code, highest code, factor, offset) of a command signal."""
@@ -263,12 +281,8 @@ class ControllerIO:
                     raw[e.signal] = e.lo + tick % (e.hi - e.lo + 1)
                 else:  # enable: lo/hi hold the raw of 0 and of 1
                     raw[e.signal] = e.hi if on else e.lo
-            msg = self.codec.encode(plan.name, raw, scaling=False)
-            if plan.checksum is not None:
-                at, fn, frame_id = plan.checksum
-                data = bytes(msg.data)
-                msg.data[at] = fn(frame_id, data[:at] + data[at + 1:])
-            out.append(msg)
+            out.append(_checked(self.codec.encode(plan.name, raw, scaling=False),
+                                plan.checksum))
         return out
 
     def command_volts(self, volts: float, axis: int = 1) -> float:
@@ -288,14 +302,39 @@ class ControllerIO:
         raw[sig] = k & mask
         return self.codec.encode(name, raw, scaling=False)
 
+    def rig_heartbeat_text(self) -> str:
+        """The rig heartbeat's last state and fault, by the DBC's names."""
+        rig = self.rig_heartbeat
+        if rig is None or self.emulator_state is None:
+            return "no rig heartbeat"
+        names = self.codec.choices(rig.message, rig.state)
+        return rig.describe(self.emulator_state, self.emulator_fault, names)
+
     def heartbeat(self, state: str, alive: int, fault: int = 0) -> can.Message | None:
         self.driving = state == "RUNNING"
         name = self.cfg.signals.controller_heartbeat
         if not name:
             return None
-        return self.codec.encode(name, {"STATE": int(ProcessState[state]),
-                                        "ALIVE_CNT": alive & 0xFF, "FAULT_CODE": fault},
-                                 scaling=False)
+        out = self.plan.heartbeat_out
+        if out is None:
+            return self.codec.encode(name, {"STATE": int(ProcessState[state]),
+                                            "ALIVE_CNT": alive & 0xFF, "FAULT_CODE": fault},
+                                     scaling=False)
+        raw = self._hb_template.copy()
+        raw[out.state] = out.states[state]
+        if out.fault:
+            raw[out.fault] = min(fault, out.fault_max)  # any fault reads non-zero
+        if out.alive is not None:
+            raw[out.alive.signal] = out.alive.lo + alive % (out.alive.hi - out.alive.lo + 1)
+        checksum = None
+        for e in out.extras:
+            if e.kind == "alive":
+                raw[e.signal] = e.lo + alive % (e.hi - e.lo + 1)
+            elif e.kind == "enable":
+                raw[e.signal] = e.hi if self.driving else e.lo
+            elif e.kind == "checksum":
+                checksum = (e.byte, CHECKSUMS[e.checksum], self.codec.frame_id(name))
+        return _checked(self.codec.encode(name, raw, scaling=False), checksum)
 
     def status(self, sync: str, sync_err_m: float, tick: int) -> can.Message | None:
         name = self.cfg.signals.status
@@ -313,6 +352,16 @@ class ControllerIO:
         vals = [min(max(round(v, 3), -32.768), 32.767) if v == v else 0.0 for v in delta]
         return self.codec.encode(name, dict(zip(("M_R", "M_R_B_R", "M_L", "M_L_B_L"), vals,
                                                 strict=True)))
+
+
+def _checked(msg: can.Message,
+             checksum: tuple[int, Callable[[int, bytes], int], int] | None) -> can.Message:
+    """``msg`` with its declared checksum byte filled (byte, kind, frame id)."""
+    if checksum is not None:
+        at, fn, frame_id = checksum
+        data = bytes(msg.data)
+        msg.data[at] = fn(frame_id, data[:at] + data[at + 1:])
+    return msg
 
 
 def _to_code(window: tuple[int, int, float, float], physical: float) -> int:

@@ -40,7 +40,9 @@ models in the deployment's config.
 Safety chain (each period, both clocks; ``fault_bits``: 1 ``FAULT_STALE``,
 2 ``FAULT_DECODE``, 4 ``FAULT_POSITION``, 8 ``FAULT_LAW``, 16
 ``FAULT_OWN_IDS``, 32 / 64 ``FAULT_FOLLOWING_AX1`` / ``_AX2``, 128
-``FAULT_SYNC``, in HB_CONTROLLER's FAULT_CODE). Every fault latches for the
+``FAULT_SYNC``, 512 ``FAULT_RIG`` (the rig's own heartbeat, mapped in its
+layout, says it may not be driven, or is silent), in HB_CONTROLLER's
+FAULT_CODE). Every fault latches for the
 rest of the run: 0 V on both axes from the period it is found in to the end,
 whatever comes back (samples from a restarted emulator, frames that decode
 again); the reset is a new run (a restart of `twinrig controller`). The run

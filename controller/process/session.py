@@ -37,12 +37,14 @@ RESEND_AFTER_S = 0.5
 HEARTBEAT_PERIODS = 20  # 100 ms (timing.heartbeat_s at 5 ms)
 FAULT_STALE, FAULT_DECODE, FAULT_POSITION, FAULT_LAW, FAULT_OWN_IDS = 1, 2, 4, 8, 16
 FAULT_FOLLOWING_AX1, FAULT_FOLLOWING_AX2, FAULT_SYNC = 32, 64, 128
+FAULT_RIG = 512
 FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
                FAULT_POSITION: "position out of range", FAULT_LAW: "law output not finite",
                FAULT_OWN_IDS: "another node sends my ids",
                FAULT_FOLLOWING_AX1: "axis 1 following error over its limit",
                FAULT_FOLLOWING_AX2: "axis 2 following error over its limit",
-               FAULT_SYNC: "sync error over its limit"}
+               FAULT_SYNC: "sync error over its limit",
+               FAULT_RIG: "the rig's heartbeat reports a fault"}
 #: Valid frames of ids this controller sends, received from the bus, that make
 #: ``FAULT_OWN_IDS``: a bus delivers none of a node's own frames (python-can's
 #: receive_own_messages is off on every transport here), so each one is
@@ -104,6 +106,8 @@ class Session:
         self._hb_index = -HEARTBEAT_PERIODS  # grid index of the last heartbeat while gated
         self._hb_k = 0  # period of the last heartbeat while running
         self._latched_bits = 0
+        self.fault_detail: list[str] = []
+        """What the fault lines of the log said (the rig's own state, ...)."""
         self._stale_run = 0
         self._bad: deque[tuple[float, int]] = deque()
         self._bad_total = 0
@@ -242,6 +246,20 @@ class Session:
         if self._bad_total > MAX_BAD_FRAMES_PER_S:
             bits |= FAULT_DECODE
             self._latched_bits |= FAULT_DECODE
+        rig = self.io.rig_heartbeat
+        if rig is not None:
+            silent = now - self.io.emulator_seen
+            mute = rig.timeout_s > 0.0 and self.cfg.controller.clock == "realtime" \
+                and silent > rig.timeout_s
+            if mute or not self.io.rig_ok:
+                if not self._latched_bits & FAULT_RIG:
+                    why = (f"{rig.message} silent for {silent:.3f} s" if mute
+                           else self.io.rig_heartbeat_text())
+                    self.fault_detail.append(f"rig heartbeat: {why}")
+                    self.log.write(f"controller: the rig's heartbeat: {why}: 0 V for the "
+                                   f"rest of the run\n")
+                bits |= FAULT_RIG
+                self._latched_bits |= FAULT_RIG
         for axis, r in ((1, p1), (2, p2)):
             if r is not None and not self.limits.in_window(r.value):
                 if not self._latched_bits & FAULT_POSITION:
@@ -261,6 +279,8 @@ class Session:
                 self.log.write(f"controller: FAULT at period {k}: {', '.join(names)}: 0 V\n")
                 if self.first_fault is None:
                     self.first_fault = {"period": k, "bits": bits, "what": names}
+                    if self.fault_detail:
+                        self.first_fault["detail"] = list(self.fault_detail)
                 if self.faults is not None:
                     self.faults.event("fault", bits=bits, period=k, what=names)
             else:

@@ -37,6 +37,7 @@ import pytest
 
 from tests.integration.runtime_helpers import ROOT, free_port, read_until, reaped, twinrig
 from tests.integration.vendor_rig import (
+    CTRL_STATES,
     SMALL_DEADZONES_V,
     VARIANTS,
     Recorded,
@@ -91,7 +92,8 @@ def _toml(value: Any) -> str:
     if isinstance(value, list):
         return "[" + ", ".join(_toml(v) for v in value) + "]"
     if isinstance(value, dict):  # an inline table: [signals.extras] as extras = { ... }
-        return "{ " + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + " }"
+        return "{ " + ", ".join(f"{json.dumps(k) if '.' in k else k} = {_toml(v)}"
+                                for k, v in value.items()) + " }"
     return repr(value)
 
 
@@ -368,16 +370,70 @@ def test_unmapped_extended_multiplexed_and_float_messages_do_not_matter(tmp_path
     assert_loop_closes(run)
 
 
-@pytest.mark.xfail(strict=True, reason="a rig heartbeat cannot be mapped: the role reads "
-                   "twinrig's STATE/FAULT_CODE, so VENDOR_HB is refused at load (exit 2)")
+RIG_HB = {"message": "VENDOR_HB", "state": "NMT_STATE", "ok": ["OPERATIONAL"],
+          "fault": "ERROR_CODE"}
+"""The vendor rig's heartbeat in its own layout (CiA 301-like NMT state, an error code)."""
+
+
+def test_a_rig_heartbeat_in_twinrig_layout_is_refused_with_the_way_out(tmp_path: Path) -> None:
+    run = run_pair(tmp_path, "base", duration_s=1.0,
+                   sig=signals("base", emulator_heartbeat="VENDOR_HB"))
+    line = run.refused()
+    assert line is not None and "VENDOR_HB" in line and "rig's layout" in line, run.stderr
+
+
+CTRL_HB = {"message": "CTRL_HB", "state": "STATE", "fault": "FAULT", "alive": "CNT",
+           "states": {"INIT": "BOOTING", "READY": "STANDBY", "RUNNING": "ACTIVE",
+                      "STOPPING": "HALTED", "STOPPED": "HALTED", "FAULT": "ERROR"}}
+"""The controller's heartbeat as the "status" rig wants it (its names for the states)."""
+CTRL_HB_EXTRAS = {"CTRL_HB.NODE": 5, "CTRL_HB.CHK": "checksum:xor8"}
+STATE_CODE = {name: code for code, name in CTRL_STATES.items()}
+
+
+def status_signals(**extra: Any) -> dict[str, Any]:
+    return signals("status", controller_heartbeat=CTRL_HB, extras=CTRL_HB_EXTRAS, **extra)
+
+
+def test_controller_heartbeat_in_the_rigs_layout(tmp_path: Path) -> None:
+    run = run_pair(tmp_path, "status", duration_s=2.0, sig=status_signals())
+    run.ran()
+    hb = run.record.controller_hb
+    assert hb["t_s"].size >= 15, f"{hb['t_s'].size} CTRL_HB frames in a 2 s run"
+    assert np.all(hb["checksum_ok"] == 1), "a CTRL_HB's XOR checksum is wrong"
+    assert np.all(hb["node"] == 5) and np.all(hb["fault"] == 0)
+    states = hb["state"].astype(int)
+    # the sequence as the rig reads it: booting, active, halted (repeats collapsed)
+    seq = [CTRL_STATES[int(v)] for i, v in enumerate(states) if i == 0 or v != states[i - 1]]
+    assert seq == ["BOOTING", "ACTIVE", "HALTED"], seq
+    assert np.all(np.diff(hb["cnt"].astype(int)) % 16 == 1), "the 4-bit counter skipped"
+    active = hb["t_s"][states == STATE_CODE["ACTIVE"]]
+    assert float(np.max(np.diff(active))) <= 0.15, "ACTIVE heartbeats more than 150 ms apart"
+
+
+def test_a_state_the_rig_has_no_name_for_is_refused(tmp_path: Path) -> None:
+    partial = {**CTRL_HB, "states": {"RUNNING": "ACTIVE"}}
+    run = run_pair(tmp_path, "status", duration_s=1.0,
+                   sig=signals("status", controller_heartbeat=partial, extras=CTRL_HB_EXTRAS))
+    line = run.refused()
+    assert line is not None and "CTRL_HB.STATE has no value for the controller's INIT" in line, (
+        run.stderr)
+
+
 def test_rig_heartbeat_fault_stops_the_controller(tmp_path: Path) -> None:
     trip_s = 1.5
-    run = run_pair(tmp_path, "base", duration_s=3.0,
-                   sig=signals("base", emulator_heartbeat="VENDOR_HB"),
+    run = run_pair(tmp_path, "status", duration_s=3.0,
+                   sig=status_signals(emulator_heartbeat=RIG_HB),
                    rig_args=("--hpu-trip-at-s", str(trip_s)))
     assert run.rc == 1 and run.metrics is not None and run.metrics["fault_bits"] != 0, (
         "the rig reported a fault in its heartbeat; the controller did not")
-    run.faulted(run.metrics["fault_bits"])
+    run.faulted(512)  # FAULT_RIG
+    detail = " ".join(run.metrics["fault"].get("detail", []))
+    assert "NMT_STATE = STOPPED" in detail and "ERROR_CODE = 4" in detail, run.metrics["fault"]
+    hb = run.record.controller_hb  # and the rig hears it: ERROR with the fault bits
+    t = run.record.since_first_command(hb["t_s"])
+    err = (hb["state"] == STATE_CODE["ERROR"]) & (hb["fault"].astype(int) & 512 != 0)
+    assert np.any(err), "no CTRL_HB said ERROR with FAULT_RIG"
+    assert float(np.min(t[err])) < trip_s + 0.25, "the ERROR heartbeat came late"
     c = run.record.commands
     after = run.record.since_first_command(c["t_s"]) > trip_s + 0.25
     assert np.all(np.abs(c["setpoint_v"][after]) < 1e-3), "it kept driving a faulted rig"

@@ -15,6 +15,9 @@ writes every variant, the files in ``vendor_dbc/`` are its output)::
                                           ENABLE (in "enable"), OPMODE [1|4] (in "opmode")
     0x281          HPU_STATUS             supply pressure (bar), pump running
     0x70A          VENDOR_HB              NMT_STATE, ERROR_CODE, HB_CNT
+    0x70B          CTRL_HB (in "status")  the controller's heartbeat as the rig wants it:
+                                          STATE (value table CTRL_STATES), FAULT (16 bit),
+                                          CNT (4 bit), NODE (4 bit, 5), CHK (XOR of bytes 0-3)
     "extras" adds what the controller must ignore: an extended-id message
     (0x18FF0A0A), a multiplexed one (0x301) and one with a float signal (0x290).
     "big_endian": every signal Motorola.
@@ -72,7 +75,11 @@ OPMODE_SETPOINT = 2
 NMT_OPERATIONAL, NMT_STOPPED = 0x05, 0x04
 ERR_ALIVE, ERR_WATCHDOG, ERR_HPU = 1, 2, 4
 
-VARIANTS = ("base", "mm", "percent", "big_endian", "enable", "counter4", "opmode", "extras")
+VARIANTS = ("base", "mm", "percent", "big_endian", "enable", "counter4", "opmode", "extras",
+            "status")
+#: "status": the controller's heartbeat in the rig's layout (CTRL_HB's STATE names).
+CTRL_STATES = {0: "OFF", 1: "BOOTING", 2: "STANDBY", 3: "ACTIVE", 4: "ERROR", 5: "HALTED"}
+CTRL_HB_TIMEOUT_S = 0.3
 
 
 # --------------------------------------------------------------------------- the DBC family
@@ -142,6 +149,13 @@ def dbc_text(variant: str) -> str:
                                  _Sig("ERROR_CODE", 8, 8, False, 1, 0, 0, 255),
                                  _Sig("HB_CNT", 16, 8, False, 1, 0, 0, 255)], "RIG_IO"),
     ]
+    if variant == "status":
+        messages.append((0x70B, "CTRL_HB", 5, [_Sig("STATE", 0, 8, False, 1, 0, 0, 7),
+                                              _Sig("FAULT", 8, 16, False, 1, 0, 0, 65535),
+                                              _Sig("CNT", 24, 4, False, 1, 0, 0, 15),
+                                              _Sig("NODE", 28, 4, False, 1, 0, 0, 15),
+                                              _Sig("CHK", 32, 8, False, 1, 0, 0, 255)],
+                         "CONTROLLER"))
     if variant == "extras":
         messages += [
             (0x80000000 | 0x18FF0A0A, "VENDOR_EXT_DIAG", 8,
@@ -172,6 +186,9 @@ def dbc_text(variant: str) -> str:
         lines.append("VAL_ 514 OPMODE 1 \"HOLD\" 2 \"SETPOINT\" 3 \"JOG\" 4 \"SERVICE\" ;")
     lines.append("VAL_ 1802 NMT_STATE 0 \"BOOTUP\" 4 \"STOPPED\" 5 \"OPERATIONAL\" "
                  "127 \"PRE_OPERATIONAL\" ;")
+    if variant == "status":
+        lines.append("VAL_ 1803 STATE " + " ".join(f'{k} "{v}"' for k, v in CTRL_STATES.items())
+                     + " ;")
     if variant == "extras":
         lines.append("SIG_VALTYPE_ 656 OIL_TEMP : 1;")
     return "\n".join(lines) + "\n"
@@ -277,6 +294,8 @@ class Record:
     the rig got the frame, ``stamp_s`` the frame's timestamp (the sender's wall
     clock where the transport keeps it, e.g. Zenoh with ``preserve_timestamps``)"""
     rejected: list[tuple[float, int, str]] = field(default_factory=list)
+    controller_hb: list[tuple[float, ...]] = field(default_factory=list)
+    """(t_s, state, fault, cnt, node, checksum_ok) of every CTRL_HB frame ("status")."""
     first_command_s: float = math.nan
     fault_events: list[tuple[float, str]] = field(default_factory=list)
 
@@ -285,6 +304,7 @@ TICK_COLUMNS = ("t_s", "y1_m", "y2_m", "v1_v", "v2_v", "error_code", "supply_bar
                 "enabled1", "enabled2")
 COMMAND_COLUMNS = ("t_s", "axis", "setpoint_v", "alive", "enable", "opmode", "accepted",
                    "stamp_s")
+CONTROLLER_HB_COLUMNS = ("t_s", "state", "fault", "cnt", "node", "checksum_ok")
 
 
 class VendorRig:
@@ -322,6 +342,9 @@ class VendorRig:
         self.setpoint_unit = sigs["SETPOINT"].unit
         self.position_unit = self.db.get_message_by_name("POS_AX1").get_signal_by_name(
             "POSITION").unit
+        names = {m.name for m in self.db.messages}
+        self._ctrl_hb_id = (self.db.get_message_by_name("CTRL_HB").frame_id
+                            if "CTRL_HB" in names else None)
 
     def now(self) -> float:
         return time.monotonic() - self.t0
@@ -333,7 +356,21 @@ class VendorRig:
             self.rec.fault_events.append((self.now(), why))
         self.error_code |= bit
 
+    def _controller_hb(self, msg: can.Message, t: float) -> None:
+        data = bytes(msg.data)
+        ok = len(data) == 5 and data[4] == data[0] ^ data[1] ^ data[2] ^ data[3]
+        try:
+            d = self.db.decode_message(msg.arbitration_id, data, decode_choices=False)
+        except Exception as exc:  # a frame the DBC does not describe
+            self.rec.rejected.append((t, 0, f"CTRL_HB decode: {exc}"))
+            return
+        self.rec.controller_hb.append((t, int(d["STATE"]), int(d["FAULT"]), int(d["CNT"]),
+                                       int(d["NODE"]), int(ok)))
+
     def handle(self, msg: can.Message, t: float) -> None:
+        if msg.arbitration_id == self._ctrl_hb_id and not msg.is_extended_id:
+            self._controller_hb(msg, t)
+            return
         axis = self._cmd_ids.get(msg.arbitration_id)
         if axis is None or msg.is_extended_id:
             return
@@ -470,7 +507,9 @@ class VendorRig:
         folder = Path(out)
         folder.mkdir(parents=True, exist_ok=True)
         for name, cols, rows in (("ticks.csv", TICK_COLUMNS, self.rec.ticks),
-                                 ("commands.csv", COMMAND_COLUMNS, self.rec.commands)):
+                                 ("commands.csv", COMMAND_COLUMNS, self.rec.commands),
+                                 ("controller_hb.csv", CONTROLLER_HB_COLUMNS,
+                                  self.rec.controller_hb)):
             with (folder / name).open("w", newline="") as fh:
                 w = csv.writer(fh)
                 w.writerow(cols)
@@ -485,6 +524,7 @@ class Recorded:
     ticks: dict[str, np.ndarray]
     commands: dict[str, np.ndarray]
     summary: dict[str, Any]
+    controller_hb: dict[str, np.ndarray] = field(default_factory=dict)
 
     def command_times(self, axis: int, column: str = "t_s") -> np.ndarray:
         return self.commands[column][self.commands["axis"] == axis]
@@ -504,7 +544,8 @@ def read_record(out: str | Path) -> Recorded:
     folder = Path(out)
     return Recorded(_columns(folder / "ticks.csv", TICK_COLUMNS),
                     _columns(folder / "commands.csv", COMMAND_COLUMNS),
-                    json.loads((folder / "summary.json").read_text()))
+                    json.loads((folder / "summary.json").read_text()),
+                    _columns(folder / "controller_hb.csv", CONTROLLER_HB_COLUMNS))
 
 
 # --------------------------------------------------------------------------- command line

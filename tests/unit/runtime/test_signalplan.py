@@ -282,3 +282,80 @@ def test_unmapped_unsupported_messages_load_and_are_unknown_frames() -> None:
     assert codec.unsupported("POS_AX1") is None
     with pytest.raises(UnknownFrame):
         codec.decode(frame(0x301, bytes(4)))
+
+
+# ---------------------------------------------------------- heartbeats in the rig's layout
+
+CTRL_HB = {"message": "CTRL_HB", "state": "STATE", "fault": "FAULT", "alive": "CNT",
+           "states": {"INIT": "BOOTING", "READY": "STANDBY", "RUNNING": "ACTIVE",
+                      "STOPPING": "HALTED", "STOPPED": "HALTED", "FAULT": "ERROR"}}
+RIG_HB = {"message": "VENDOR_HB", "state": "NMT_STATE", "ok": ["OPERATIONAL"],
+          "fault": "ERROR_CODE"}
+HB_EXTRAS = {"CTRL_HB.NODE": 5, "CTRL_HB.CHK": "checksum:xor8"}
+
+
+def test_the_controller_heartbeat_in_the_rigs_layout_decodes_with_cantools(
+        tmp_path: Path) -> None:
+    cfg = config(tmp_path, "status", controller_heartbeat=CTRL_HB, extras=HB_EXTRAS)
+    io = io_of(cfg)
+    db = cantools.database.load_file(str(VENDOR / "vendor_status.dbc"))
+    for alive, (state, bits, want) in enumerate([("INIT", 0, "BOOTING"),
+                                                  ("RUNNING", 0, "ACTIVE"),
+                                                  ("FAULT", 512, "ERROR"),
+                                                  ("FAULT", 1 << 20, "ERROR")]):
+        msg = io.heartbeat(state, alive + 14, bits)
+        assert msg is not None
+        d = db.decode_message(msg.arbitration_id, msg.data)
+        assert str(d["STATE"]) == want
+        assert d["FAULT"] == min(bits, 65535)  # saturated: any fault reads non-zero
+        assert d["CNT"] == (alive + 14) % 16 and d["NODE"] == 5
+        data = bytes(msg.data)
+        assert data[4] == data[0] ^ data[1] ^ data[2] ^ data[3]
+    # the table survives the config's own round trip (write_run_config)
+    assert dict(cfg.signals.as_table()["controller_heartbeat"]) == CTRL_HB
+
+
+def test_the_rig_heartbeat_decides_whether_the_rig_may_be_driven(tmp_path: Path) -> None:
+    io = io_of(config(tmp_path, "base", emulator_heartbeat=RIG_HB))
+    db = cantools.database.load_file(str(VENDOR / "vendor_base.dbc"))
+    hb = db.get_message_by_name("VENDOR_HB")
+
+    def feed(state: int, code: int) -> bool:
+        io.receive(can.Message(arbitration_id=hb.frame_id, is_extended_id=False,
+                               data=hb.encode({"NMT_STATE": state, "ERROR_CODE": code,
+                                               "HB_CNT": 1})))
+        return io.rig_ok
+
+    assert feed(5, 0) and io.emulator_state == 5
+    assert not feed(4, 0)  # STOPPED
+    assert not feed(5, 2)  # OPERATIONAL with an error code
+    assert "NMT_STATE = OPERATIONAL, ERROR_CODE = 2" in io.rig_heartbeat_text()
+    assert feed(5, 0)
+
+
+@pytest.mark.parametrize(("role", "table", "needle"), [
+    ("emulator_heartbeat", {**RIG_HB, "ok": ["RUNNING"]},
+     "ok: 'RUNNING' is not a state of VENDOR_HB.NMT_STATE (its values: BOOTUP, STOPPED"),
+    ("emulator_heartbeat", {**RIG_HB, "ok": []}, "ok must list the states"),
+    ("emulator_heartbeat", {**RIG_HB, "fault": "ERR"}, "message VENDOR_HB has no signal 'ERR'"),
+    ("emulator_heartbeat", {**RIG_HB, "timeout_s": -1}, "timeout_s must be a number >= 0"),
+    ("emulator_heartbeat", {**RIG_HB, "colour": "red"}, "unknown key 'colour'"),
+    ("emulator_heartbeat", {"state": "NMT_STATE", "ok": [5]}, "message (the rig's heartbeat"),
+    ("emulator_heartbeat", {**RIG_HB, "message": "NO_HB"}, "no message 'NO_HB'"),
+    ("controller_heartbeat", {**CTRL_HB, "states": {"RUNNING": "ACTIVE"}},
+     "has no value for the controller's INIT, READY, STOPPING, STOPPED, FAULT"),
+    ("controller_heartbeat", {**CTRL_HB, "states": {**CTRL_HB["states"], "IDLE": "OFF"}},
+     "states: 'IDLE' is not a controller state"),
+])
+def test_a_heartbeat_layout_mistake_is_one_line(tmp_path: Path, role: str,
+                                                table: dict[str, Any], needle: str) -> None:
+    dbc = "status" if role == "controller_heartbeat" else "base"
+    extras = HB_EXTRAS if role == "controller_heartbeat" else None
+    lines = errors(tmp_path, dbc, **{role: table}, extras=extras)
+    assert any(needle in line for line in lines), lines
+
+
+def test_the_heartbeats_other_signals_need_declared_values(tmp_path: Path) -> None:
+    lines = errors(tmp_path, "status", controller_heartbeat=CTRL_HB)
+    assert any("CTRL_HB.NODE has no declared value" in line for line in lines), lines
+    assert any("CTRL_HB.CHK has no declared value" in line for line in lines), lines
