@@ -161,6 +161,17 @@ class SyncLaw:
         self._last = (0.0,) * 9
         self._r_prev = None
 
+    def restart(self) -> None:
+        """After a reset fault, before the law drives again: every state starts
+        afresh (PI integrators, TD, sync observer, the adaptive law's filters,
+        which initialise at rest on the next measurement), except what the
+        dead-zone inverse has learnt: its estimates carry on."""
+        learnt = [(m, m.state.delta_hat, m.state.delta_applied)
+                  for m in (self._mr1, self._mr2) if m is not None]
+        self.reset()
+        for m, hat, applied in learnt:
+            m.state.delta_hat, m.state.delta_applied = hat, applied
+
     @staticmethod
     def safe_output() -> tuple[float, float]:
         """Valve commands for a safe state: spools centred."""

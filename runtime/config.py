@@ -260,6 +260,9 @@ class SignalMap:
     status: str = "CTRL_STATUS"
     deadzone_ax1: str = "CTRL_DZ_AX1"
     deadzone_ax2: str = "CTRL_DZ_AX2"
+    reset: str = ""
+    """A signal the rig sends to reset the controller's latched faults (a change
+    from 0 to non-zero is one request; the operator's panel)."""
     command_full_scale_v: float = 10.0
     """What 100 % stands for on a command signal whose unit is ``%`` (V)."""
     scaling: tuple[tuple[str, float, float], ...] = field(default=(), metadata={"table": True})
@@ -295,7 +298,8 @@ class SignalMap:
 
 _SIGNAL_ROLES = ("position_ax1", "position_ax2", "position_tick_ax1", "position_tick_ax2",
                  "p1_ax1", "p2_ax1", "p1_ax2", "p2_ax2", "pressure_tick_ax1",
-                 "pressure_tick_ax2", "command_ax1", "command_ax2", "tick", "tick_period_us")
+                 "pressure_tick_ax2", "command_ax1", "command_ax2", "tick", "tick_period_us",
+                 "reset")
 _MESSAGE_ROLES = ("emulator_heartbeat", "supervisor_heartbeat", "controller_heartbeat", "status",
                   "deadzone_ax1", "deadzone_ax2")
 _REQUIRED_ROLES = ("position_ax1", "position_ax2", "command_ax1", "command_ax2")

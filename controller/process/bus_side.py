@@ -71,11 +71,14 @@ class ControllerIO:
         self._by_msg: dict[str, list[_Role]] = {}
         for role in ("position_ax1", "position_ax2", "position_tick_ax1", "position_tick_ax2",
                      "p1_ax1", "p2_ax1", "p1_ax2", "p2_ax2", "pressure_tick_ax1",
-                     "pressure_tick_ax2"):
+                     "pressure_tick_ax2", "reset"):
             split = sm.split(role)
             if split is not None:
                 self._by_msg.setdefault(split[0], []).append(_Role(role, split[1]))
         self.readings: dict[str, Reading] = {}
+        self.reset_requests = 0
+        """Changes of the mapped ``reset`` signal from 0 to non-zero so far."""
+        self._reset_level = False
         self.has_pressures = bool(sm.p1_ax1 and sm.p1_ax2)
         self.has_echo = bool(sm.position_tick_ax1 and sm.position_tick_ax2)
         self.has_pressure_echo = self.has_pressures and bool(
@@ -172,7 +175,12 @@ class ControllerIO:
             if r.role.startswith(("position_tick", "pressure_tick")):
                 echo = int(d.raw[r.signal])
         for r in roles:
-            if not r.role.startswith(("position_tick", "pressure_tick")):
+            if r.role == "reset":
+                pressed = float(d.values[r.signal]) != 0.0
+                if pressed and not self._reset_level:
+                    self.reset_requests += 1
+                self._reset_level = pressed
+            elif not r.role.startswith(("position_tick", "pressure_tick")):
                 old = self.readings.get(r.role)
                 fresh = arrival
                 if (echo is not None and echo < HOLD_TICK and old is not None

@@ -73,6 +73,8 @@ class ControllerCore:
         self.approach = Approach(self.traj(0.0), self.traj(0.0), 1.0, 0, period_s)
         self.table, self.cols = trace_table(self.n)
         self.last_v = (0.0, 0.0)
+        self._segments: list[tuple[int, Approach | None, float]] = [(0, self.approach, 0.0)]
+        """(first period, its approach or None: paused, profile time it starts at)."""
 
     def begin(self, y1: float, y2: float, speed_m_s: float, tolerance_m: float) -> Approach:
         """Before period 0: the approach from the measured (y1, y2) to r(0)
@@ -83,15 +85,64 @@ class ControllerCore:
                                       tolerance_m)
         self.n = self.approach.periods + self.n_profile
         self.table, self.cols = trace_table(self.n)
+        self._segments = [(0, self.approach, 0.0)]
         return self.approach
 
     def reference(self, k: int) -> tuple[float, float]:
-        """(profile time t, reference r) of run period k (approach periods first)."""
-        ka = self.approach.periods
-        if k < ka:
-            return (k - ka) * self.period_s, self.approach(k)
-        t = (k - ka) * self.period_s
+        """(profile time t, reference r) of run period k: the approach's periods
+        first (t < 0), then the profile; while paused (a fault) the profile's
+        time stands still; after a reset a new approach, then the profile on
+        from where it stopped."""
+        k0, a, t0 = self._segments[-1]
+        for seg in reversed(self._segments):
+            if seg[0] <= k:
+                k0, a, t0 = seg
+                break
+        if a is None:  # paused
+            return t0, self.traj(t0)
+        j = k - k0
+        if j < a.periods:
+            return t0 + (j - a.periods) * self.period_s, a(j)
+        t = t0 + (j - a.periods) * self.period_s
         return t, self.traj(t)
+
+    def pause(self, k: int) -> None:
+        """A fault from period k on: the profile's time stops there (the law is
+        not stepped, ``hold`` records the periods)."""
+        if self._segments[-1][1] is None:
+            return
+        t, _ = self.reference(k)
+        self._segments.append((k, None, max(t, 0.0)))
+
+    def resume(self, k: int, y1: float, y2: float, speed_m_s: float,
+               tolerance_m: float) -> Approach:
+        """After a reset at period k: the approach from the measured (y1, y2) to the
+        reference where the profile stopped, then the rest of the profile; the
+        run grows by the pause and the approach. The law restarts
+        (:meth:`SyncLaw.restart`: the dead-zone estimates carry on)."""
+        _, a, t_pause = self._segments[-1]
+        if a is not None:
+            raise ValueError("resume() without a pause")
+        approach = Approach.plan(y1, y2, self.traj(t_pause), speed_m_s, self.period_s,
+                                 tolerance_m)
+        self._segments.append((k, approach, t_pause))
+        left = max(self.n_profile - round(t_pause / self.period_s), 0)
+        n = k + approach.periods + left
+        if n > self.n:
+            table, cols = trace_table(n)
+            table[:self.n] = self.table
+            self.table, self.cols = table, cols
+        self.n = n
+        self.law.restart()
+        return approach
+
+    def approach_rows(self) -> np.ndarray:
+        """True for the periods of an approach (the first one and after each reset)."""
+        mask = np.zeros(self.n, dtype=bool)
+        for k0, a, _ in self._segments:
+            if a is not None and a.periods:
+                mask[k0:k0 + a.periods] = True
+        return mask
 
     @classmethod
     def from_config(cls, cfg: Config, theta1: tuple[float, ...],
@@ -145,7 +196,7 @@ class ControllerCore:
         missed period, else what ran. The caller adds where it ran. The profile
         only: the approach's rows (t < 0) are not in them."""
         done = ~np.isnan(self.cols["tick"]) & (self.cols["stale"] == 0.0)
-        done[:self.approach.periods] = False
+        done[self.approach_rows()] = False
         cols = {k: v[done] for k, v in self.cols.items()}
         if not np.any(done):
             raise RuntimeFailure("no control period ran: nothing to report")

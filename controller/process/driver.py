@@ -42,12 +42,17 @@ Safety chain (each period, both clocks; ``fault_bits``: 1 ``FAULT_STALE``,
 ``FAULT_OWN_IDS``, 32 / 64 ``FAULT_FOLLOWING_AX1`` / ``_AX2``, 128
 ``FAULT_SYNC``, 512 ``FAULT_RIG`` (the rig's own heartbeat, mapped in its
 layout, says it may not be driven, or is silent), in HB_CONTROLLER's
-FAULT_CODE). Every fault latches for the
-rest of the run: 0 V on both axes from the period it is found in to the end,
-whatever comes back (samples from a restarted emulator, frames that decode
-again); the reset is a new run (a restart of `twinrig controller`). The run
-then ends ``completed: false`` with ``stop_reason`` and ``fault`` (period,
-bits, names) in metrics.json, one line on stderr and exit code 1. The checks:
+FAULT_CODE). Every fault latches: 0 V on both axes from the period it is
+found in, whatever comes back (samples from a restarted emulator, frames that
+decode again), and the profile's time stops, until an operator's reset
+(SIGUSR1, or the mapped ``reset`` signal going non-zero) finds the causes gone
+(:meth:`Session._try_reset`; refused and logged otherwise): the law restarts
+with its dead-zone estimates, an approach to where the profile stopped, the
+rest of the profile. A run that ends with a fault latched ends
+``completed: false`` with ``stop_reason`` and ``fault`` (period, bits, names)
+in metrics.json, one line on stderr and exit code 1; one whose faults were
+reset ends ``completed: true`` with them under ``resets``, and exit code 1
+too (the exit code never hides a fault). The checks:
 a stale period always commands 0 V (above); stale for
 ``STALE_FAULT_PERIODS`` in a row (100 ms: not a scheduling hiccup of a loaded
 host) is ``FAULT_STALE`` (a mutant's ``stale_latch`` off lets it clear);
@@ -321,6 +326,7 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
         if c.clock == "lockstep":
             if install_signals:
                 _signals(lambda: stop.set())
+                signal.signal(signal.SIGUSR1, lambda *_: s.request_reset("SIGUSR1"))
             s.wait_ready(lockstep=True, stop=stop.is_set)
             if stop.is_set():
                 return _stopped_before_run(s, out_dir, out, log)
@@ -334,6 +340,7 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
                 if install_signals:
                     for sig in (signal.SIGINT, signal.SIGTERM):
                         loop.add_signal_handler(sig, aio_stop.set)
+                    loop.add_signal_handler(signal.SIGUSR1, s.request_reset, "SIGUSR1")
 
                 async def watch() -> None:  # a threading stop (tests) -> the loop's
                     while not stop.is_set():
@@ -432,7 +439,12 @@ def main(cfg: Config) -> int:
     m = serve(cfg, install_signals=True)
     if m.get("fault_bits"):
         sys.stderr.write(f"twinrig controller: error: {m.get('stop_reason') or 'fault'} "
-                         f"(fault bits {m['fault_bits']}; latched: restart to reset)\n")
+                         f"(fault bits {m['fault_bits']}; latched: reset with SIGUSR1 or "
+                         f"the mapped reset signal during the run)\n")
+        return EXIT_FAULT
+    if m.get("resets"):  # the exit code never hides a fault, reset or not
+        sys.stderr.write(f"twinrig controller: error: {m.get('stop_reason')} (fault bits "
+                         f"{m['faults_seen_bits']})\n")
         return EXIT_FAULT
     if m.get("stop_reason", "").endswith("before the run started"):
         return EXIT_STOPPED_BEFORE_RUN

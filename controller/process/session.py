@@ -108,6 +108,11 @@ class Session:
         self._latched_bits = 0
         self.fault_detail: list[str] = []
         """What the fault lines of the log said (the rig's own state, ...)."""
+        self._reset_asked: list[str] = []  # sources of reset requests since the last period
+        self._resets_seen = 0  # the bus side's reset_requests already taken
+        self.resets: list[dict[str, Any]] = []
+        """Faults an operator reset during the run (period, source, what was cleared)."""
+        self.faults_seen = 0  # the bits of every fault reset during the run
         self._stale_run = 0
         self._bad: deque[tuple[float, int]] = deque()
         self._bad_total = 0
@@ -270,11 +275,15 @@ class Session:
         self._report(k, bits)
         return bits
 
-    def _report(self, k: int, bits: int) -> None:
-        """A change of the fault bits: logged, an event, the heartbeat at once."""
+    def _report(self, k: int, bits: int, after_step: bool = False) -> None:
+        """A change of the fault bits: logged, an event, the heartbeat at once; a
+        new fault pauses the profile (from this period, or from the next if this
+        one's law step ran)."""
         if bits != self.fault_bits:
             raised = bits & ~self.fault_bits
             names = [FAULT_NAMES[b] for b in FAULT_NAMES if bits & b]
+            if raised and not isinstance(self.core, IdentifyCore):
+                self.core.pause(k + 1 if after_step else k)
             if raised:
                 self.log.write(f"controller: FAULT at period {k}: {', '.join(names)}: 0 V\n")
                 if self.first_fault is None:
@@ -363,6 +372,11 @@ class Session:
             realtime and aged and max(age, echo_age) > cfg.timing.max_sample_age_s)
         if k == 0 and not isinstance(core, IdentifyCore):
             self.begin(p1, p2)
+        if io.reset_requests != self._resets_seen:
+            self._resets_seen = io.reset_requests
+            self._reset_asked.append(f"bus {cfg.signals.reset}")
+        if self._reset_asked and not isinstance(core, IdentifyCore):
+            self._try_reset(k, p1, p2, stale)
         bits = self.safety(k, p1, p2, stale) if not isinstance(core, IdentifyCore) else 0
         if stale or bits:
             v1, v2 = core.hold(k, self.pressures())
@@ -417,6 +431,75 @@ class Session:
         cols["sensor_age_s"][k] = math.nan if age is None else age
         self.last_tick = k
 
+    def request_reset(self, source: str) -> None:
+        """An operator's reset (SIGUSR1; the bus's mapped ``reset`` signal comes
+        through the bus side): tried at the next period (:meth:`_try_reset`)."""
+        self._reset_asked.append(source)
+
+    def _reset_blockers(self, p1: Reading | None, p2: Reading | None, stale: bool) -> list[str]:
+        """Why the latched faults cannot be reset now (their causes still there)."""
+        why = []
+        if stale or p1 is None or p2 is None:
+            return ["position samples stale"]
+        for axis, r in ((1, p1), (2, p2)):
+            if not self.limits.in_window(r.value):
+                why.append(f"axis {axis} at {r.value * 1e3:.1f} mm, outside the position window")
+        gap = abs(p1.value - p2.value)
+        if gap > self.limits.sync_max_m:
+            why.append(f"the rods are {gap * 1e3:.1f} mm apart (sync limit "
+                       f"{self.limits.sync_max_m * 1e3:g} mm): bring them together first")
+        if self._bad_total > MAX_BAD_FRAMES_PER_S:
+            why.append(f"{self._bad_total} bad frames in the last second")
+        rig = self.io.rig_heartbeat
+        if rig is not None and not self.io.rig_ok:
+            why.append(f"rig heartbeat: {self.io.rig_heartbeat_text()}")
+        elif rig is not None and rig.timeout_s > 0.0 and \
+                time.monotonic() - self.io.emulator_seen > rig.timeout_s:
+            why.append(f"rig heartbeat: {rig.message} silent")
+        return why
+
+    def _try_reset(self, k: int, p1: Reading | None, p2: Reading | None, stale: bool) -> None:
+        """Reset the latched faults if their causes are gone: the law restarts
+        (the dead-zone estimates kept), an approach from where the rods are to
+        where the profile stopped, then the rest of the profile. Refused (said
+        in the log, the fault stays) while a cause is still there."""
+        sources = ", ".join(dict.fromkeys(self._reset_asked))
+        self._reset_asked.clear()
+        bits = self._latched_bits | self.fault_bits
+        if not bits:
+            self.log.write(f"controller: reset ({sources}) at period {k}: no fault to reset\n")
+            return
+        names = [FAULT_NAMES[b] for b in FAULT_NAMES if bits & b]
+        why = self._reset_blockers(p1, p2, stale)
+        if why:
+            self.log.write(f"controller: reset ({sources}) refused at period {k}: "
+                           f"{'; '.join(why)} (still latched: {', '.join(names)})\n")
+            if self.faults is not None:
+                self.faults.event("reset_refused", period=k, why=why)
+            self.log.flush()
+            return
+        assert p1 is not None and p2 is not None
+        c = self.cfg.controller
+        a = self.core.resume(k, p1.value, p2.value, c.approach_speed_m_s,
+                             c.approach_tolerance_m)
+        t_resume = self.core.reference(k + a.periods)[0]
+        self.resets.append({"period": k, "source": sources, "bits": bits, "what": names,
+                            "approach_periods": a.periods, "profile_from_s": t_resume})
+        self.faults_seen |= bits
+        self._latched_bits = 0
+        self._stale_run = 0
+        self._over = [0, 0, 0]
+        self._bad.clear()
+        self._bad_total = 0
+        self.io.own_id_frames = 0
+        self.fault_detail = []
+        self.log.write(f"controller: reset ({sources}) at period {k}: {', '.join(names)} "
+                       f"cleared; approach from {p1.value * 1e3:.1f} / {p2.value * 1e3:.1f} mm "
+                       f"({a.periods} periods), then {c.scenario} from t = {t_resume:.3f} s\n")
+        if self.faults is not None:
+            self.faults.event("reset", period=k, bits=bits, source=sources)
+        self._report(k, 0)
+
     def begin(self, p1: Reading | None, p2: Reading | None) -> None:
         """Period 0: the approach from the measured positions (:meth:`ControllerCore.begin`)."""
         core = self.core
@@ -455,7 +538,7 @@ class Session:
                        f"{cols['sync_error_m'][k] * 1e3:.2f} mm (limit {lim.sync_max_m * 1e3:g}): "
                        f"0 V for the rest of the run\n")
         self._latched_bits |= bits
-        self._report(k, self.fault_bits | bits)
+        self._report(k, self.fault_bits | bits, after_step=True)
         cols["v1_v"][k], cols["v2_v"][k] = 0.0, 0.0  # the trace: what was sent
         self.core.last_v = (0.0, 0.0)
         return 0.0, 0.0
@@ -595,6 +678,13 @@ class Session:
                                                         if bits & b]}
         m["bus"] = {"frames_in": self.io.frames_in, "rejected": self.io.rejected}
         m["fault_bits"] = self.fault_bits | self._latched_bits
+        m["resets"] = self.resets
+        m["faults_seen_bits"] = self.faults_seen | m["fault_bits"]
+        if self.resets and not bits and self.completed:
+            self.stop_reason = m["stop_reason"] = (
+                f"completed after {len(self.resets)} reset fault(s): " + "; ".join(
+                    f"{', '.join(r['what'])} (reset at period {r['period']})"
+                    for r in self.resets))
         if isinstance(self.bus, FaultyBus):
             m["faults"] = counts_dict(self.bus.counts)
         if isinstance(self.core, IdentifyCore):

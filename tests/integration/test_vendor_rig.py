@@ -152,7 +152,8 @@ class Run:
 def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s: float = 5.0,
              sig: dict[str, Any] | None = None, rig_args: tuple[str, ...] = (),
              sigint_after_s: float | None = None, transport: str = "zenoh",
-             controller: dict[str, Any] | None = None) -> Run:
+             controller: dict[str, Any] | None = None,
+             usr1_after_s: float | None = None) -> Run:
     """The rig and `twinrig controller --config` against it, both reaped by pid."""
     dbc = tmp_path / f"vendor_{variant}.dbc"
     dbc.write_text(dbc_text(variant))
@@ -182,6 +183,10 @@ def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s
                 read_until(ctl, "RUN controller", 30)
                 time.sleep(sigint_after_s)
                 ctl.send_signal(signal.SIGINT)
+            if usr1_after_s is not None:  # the operator's reset from the shell
+                read_until(ctl, "RUN controller", 30)
+                time.sleep(usr1_after_s)
+                ctl.send_signal(signal.SIGUSR1)
             rc = ctl.wait(duration_s + 10)
             assert ctl.stderr is not None
             err = ctl.stderr.read()
@@ -510,6 +515,64 @@ def test_stale_samples_latch_a_fault(tmp_path: Path) -> None:
     assert np.any(after), "the controller stopped commanding"
     worst = float(np.max(np.abs(c["setpoint_v"][after])))
     assert worst < 1e-3, f"after the silence the valves were driven again ({worst:.2f} V)"
+
+
+def _driven(run: Run, t0: float, t1: float) -> float:
+    """The largest |setpoint| the rig received between t0 and t1 after the first command."""
+    c = run.record.commands
+    t = run.record.since_first_command(c["t_s"])
+    window = (t >= t0) & (t <= t1)
+    assert np.any(window), f"no command between {t0} and {t1} s"
+    return float(np.max(np.abs(c["setpoint_v"][window])))
+
+
+def test_a_reset_from_the_rig_resumes_the_profile(tmp_path: Path) -> None:
+    # samples silent 0.5-0.8 s: FAULT_STALE (latched, the profile's time stops at
+    # ~0.6 s); samples back, nothing moves; RESET on the rig's panel at 1.5 s:
+    # the profile goes on from where it stopped, its step (at 1.0 s of profile
+    # time) comes 0.9 s late (the rod crosses 50 mm at ~2.4 s without a fault,
+    # the tracking differentiator's rise), and settles
+    run = run_pair(tmp_path, "status", duration_s=6.0,
+                   sig=status_signals(reset="RIG_CMD.RESET"),
+                   rig_args=("--silence-at-s", "0.5", "--silence-for-s", "0.3",
+                             "--reset-at-s", "1.5"))
+    assert run.rc == 1, f"a run with a fault must not exit 0, reset or not: {run.stderr}"
+    assert "reset" in run.stderr.strip().splitlines()[-1], run.stderr[-1000:]
+    m = run.metrics
+    assert m is not None and m["completed"] is True and m["fault_bits"] == 0, m
+    assert m["faults_seen_bits"] & 1 and len(m["resets"]) == 1, m
+    reset = m["resets"][0]
+    assert "samples stale" in reset["what"] and "RIG_CMD.RESET" in reset["source"], reset
+    worst = _driven(run, 0.85, 1.45)
+    assert worst < 1e-3, f"driven at {worst:.2f} V with the fault latched, before the reset"
+    rec = run.record
+    t = rec.since_first_command(rec.ticks["t_s"])
+    y1 = rec.ticks["y1_m"]
+    assert float(np.max(np.abs(y1[t <= 1.5]))) < 2e-3, "the rod moved before the reset"
+    crossed = float(t[np.argmax(y1 > STEP_M / 2)])
+    assert 2.9 < crossed < 3.8, f"the step came at {crossed:.2f} s, not ~0.9 s late"
+    last = float(rec.since_first_command(rec.commands["t_s"])[-1])
+    assert tracking_error_m(run, from_s=last - 1.2) <= TRACKING_TOL_M
+    hb = rec.controller_hb  # the rig heard ERROR (bit 1), then ACTIVE again
+    states = [CTRL_STATES[int(v)] for v in hb["state"]]
+    first_error = states.index("ERROR")
+    assert hb["fault"][first_error] == 1 and "ACTIVE" in states[first_error:], states
+
+
+def test_a_reset_is_refused_while_the_cause_lasts(tmp_path: Path) -> None:
+    # samples silent 0.5-2.0 s: RESET pressed at 1.0 s is refused (still stale);
+    # SIGUSR1 at 2.6 s, the samples back: accepted
+    run = run_pair(tmp_path, "status", duration_s=3.0,
+                   sig=status_signals(reset="RIG_CMD.RESET"),
+                   rig_args=("--silence-at-s", "0.5", "--silence-for-s", "1.5",
+                             "--reset-at-s", "1.0"),
+                   usr1_after_s=2.6)
+    assert "refused" in run.stderr and "position samples stale" in run.stderr, run.stderr
+    m = run.metrics
+    assert m is not None and len(m["resets"]) == 1, m
+    assert m["resets"][0]["source"] == "SIGUSR1", m["resets"]
+    assert _driven(run, 2.05, 2.5) < 1e-3, "driven after the samples came back, before a reset"
+    assert run.rc == 1
 
 
 def test_no_command_gap_at_the_normal_end(tmp_path: Path) -> None:

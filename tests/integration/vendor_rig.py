@@ -18,6 +18,7 @@ writes every variant, the files in ``vendor_dbc/`` are its output)::
     0x70B          CTRL_HB (in "status")  the controller's heartbeat as the rig wants it:
                                           STATE (value table CTRL_STATES), FAULT (16 bit),
                                           CNT (4 bit), NODE (4 bit, 5), CHK (XOR of bytes 0-3)
+    0x70C          RIG_CMD (in "status")  the operator panel: RESET (1 while pressed)
     "extras" adds what the controller must ignore: an extended-id message
     (0x18FF0A0A), a multiplexed one (0x301) and one with a float signal (0x290).
     "big_endian": every signal Motorola.
@@ -156,6 +157,8 @@ def dbc_text(variant: str) -> str:
                                               _Sig("NODE", 28, 4, False, 1, 0, 0, 15),
                                               _Sig("CHK", 32, 8, False, 1, 0, 0, 255)],
                          "CONTROLLER"))
+        messages.append((0x70C, "RIG_CMD", 1, [_Sig("RESET", 0, 1, False, 1, 0, 0, 1)],
+                         "RIG_IO"))
     if variant == "extras":
         messages += [
             (0x80000000 | 0x18FF0A0A, "VENDOR_EXT_DIAG", 8,
@@ -280,6 +283,10 @@ class Options:
     """Stop sending positions for this long, from this time after the first command."""
     hpu_trip_at_s: float = -1.0
     """Pump trips (latched) at this time after the first command."""
+    reset_at_s: float = -1.0
+    """The operator presses RESET (RIG_CMD, "status") for 50 ms at this time after
+    the first command; RIG_CMD goes out every 100 ms (RESET = 0), every 10 ms
+    while pressed."""
     seed: int = 0
     deadzones_v: tuple[float, float, float, float] | None = None
     """(b_r1, b_l1, b_r2, b_l2) instead of ``AXES``' break-points."""
@@ -345,6 +352,7 @@ class VendorRig:
         names = {m.name for m in self.db.messages}
         self._ctrl_hb_id = (self.db.get_message_by_name("CTRL_HB").frame_id
                             if "CTRL_HB" in names else None)
+        self._has_rig_cmd = "RIG_CMD" in names
 
     def now(self) -> float:
         return time.monotonic() - self.t0
@@ -442,6 +450,10 @@ class VendorRig:
                 self._send(f"POS_AX{a}", {"POSITION": y, "SAMPLE_CNT": self._sample_cnt})
         if k % round(STATUS_PERIOD_S / TICK_S) == 0:
             self._status()
+        if self._has_rig_cmd:
+            pressed = 0.0 <= o.reset_at_s <= rel < o.reset_at_s + 0.05
+            if (pressed and k % 10 == 0) or k % round(STATUS_PERIOD_S / TICK_S) == 0:
+                self._send("RIG_CMD", {"RESET": int(pressed)})
 
     def _send(self, name: str, values: dict[str, float | int]) -> None:
         m = self.db.get_message_by_name(name)
@@ -563,6 +575,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--silence-at-s", type=float, default=-1.0)
     p.add_argument("--silence-for-s", type=float, default=0.0)
     p.add_argument("--hpu-trip-at-s", type=float, default=-1.0)
+    p.add_argument("--reset-at-s", type=float, default=-1.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--deadzones", type=float, nargs=4, metavar=("BR1", "BL1", "BR2", "BL2"))
     a = p.parse_args(argv)
@@ -575,7 +588,7 @@ def main(argv: list[str] | None = None) -> int:
     opts = Options(dbc=a.dbc, bus_kwargs=json.loads(a.bus_kwargs), out=a.out,
                    cycle_ms=a.cycle_ms, start_mm=tuple(a.start_mm), max_s=a.max_s,
                    silence_at_s=a.silence_at_s, silence_for_s=a.silence_for_s,
-                   hpu_trip_at_s=a.hpu_trip_at_s, seed=a.seed,
+                   hpu_trip_at_s=a.hpu_trip_at_s, reset_at_s=a.reset_at_s, seed=a.seed,
                    deadzones_v=tuple(a.deadzones) if a.deadzones else None)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):

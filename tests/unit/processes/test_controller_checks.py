@@ -276,3 +276,58 @@ def test_a_limit_trips_only_when_exceeded_periods_in_a_row(
         s.period(k, 0.0, None)
     assert s.fault_bits == bits
     s.trace.close()
+
+
+def test_a_fault_stops_the_profiles_time_and_a_reset_resumes_it(tmp_path: Path) -> None:
+    s, bus = session(tmp_path)
+    period = s.cfg.timing.period_s
+    n0 = s.core.n
+    for k in range(40):
+        s.period(k, 0.0, None)
+    for k in range(40, 40 + STALE_FAULT_PERIODS):  # silent samples: stale, then the fault
+        s.safety(k, None, None, stale=True)
+        s.core.hold(k, s.pressures())
+    assert s.fault_bits == FAULT_STALE
+    k_fault = 40 + STALE_FAULT_PERIODS - 1
+    frozen = s.core.reference(k_fault)[0]
+    assert s.core.reference(k_fault + 500) == s.core.reference(k_fault)  # time stands still
+    samples(s)  # the samples are back: still latched
+    s.period(k_fault + 1, 0.0, None)
+    assert s.fault_bits == FAULT_STALE
+    assert sent(s, bus.bursts[-1])["ax1"] == ZERO
+    s.request_reset("test")
+    k_reset = k_fault + 2
+    s.period(k_reset, 0.0, None)
+    assert s.fault_bits == 0 and len(s.resets) == 1
+    assert s.resets[0]["what"] == ["samples stale"] and s.resets[0]["source"] == "test"
+    # an approach from where the rods are (mid-stroke) to where the sine stopped,
+    # then the sine from there; the run grew by the pause and the approach
+    ka = s.resets[0]["approach_periods"]
+    assert ka > 0 and s.resets[0]["profile_from_s"] == pytest.approx(frozen)
+    assert s.core.reference(k_reset)[1] == pytest.approx(0.1, abs=1e-3)  # the measured start
+    assert s.core.reference(k_reset + ka)[0] == pytest.approx(frozen)
+    assert s.core.reference(k_reset + ka + 10)[0] == pytest.approx(frozen + 10 * period)
+    assert s.core.n == n0 + (k_reset - k_fault) + ka
+    assert s.core.approach_rows()[k_reset:k_reset + ka].all()
+    s.trace.close()
+
+
+def test_a_reset_is_refused_while_the_samples_are_stale(tmp_path: Path) -> None:
+    s, _ = session(tmp_path)
+    s.period(0, 0.0, None)
+    for k in range(1, 1 + STALE_FAULT_PERIODS):
+        s.safety(k, None, None, stale=True)
+    s.request_reset("test")
+    s.io.readings.clear()  # nothing comes in
+    s.period(30, 0.0, None)
+    assert s.fault_bits == FAULT_STALE and not s.resets
+    assert "refused at period 30: position samples stale" in s.log.getvalue()  # type: ignore[attr-defined]
+    s.trace.close()
+
+
+def test_a_nothing_to_reset_request_changes_nothing(tmp_path: Path) -> None:
+    s, _ = session(tmp_path)
+    s.request_reset("test")
+    s.period(0, 0.0, None)
+    assert not s.resets and "no fault to reset" in s.log.getvalue()  # type: ignore[attr-defined]
+    s.trace.close()
