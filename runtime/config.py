@@ -375,9 +375,12 @@ def load_config(path: str | Path | None = None,
 
 
 def _same_file(a: str | Path, b: str | Path) -> bool:
+    """The same file, or a copy of it (twinrig.dbc copied next to a deployment's
+    config keeps twinrig's roles)."""
     try:
-        return Path(a).resolve() == Path(b).resolve()
-    except OSError:  # pragma: no cover - resolve() of an unreadable path
+        pa, pb = Path(a).resolve(), Path(b).resolve()
+        return pa == pb or (pa.is_file() and pa.read_bytes() == pb.read_bytes())
+    except OSError:  # pragma: no cover - an unreadable path (the DBC check says so)
         return False
 
 

@@ -89,10 +89,16 @@ class ControllerCore:
         return self.approach
 
     def reference(self, k: int) -> tuple[float, float]:
-        """(profile time t, reference r) of run period k: the approach's periods
-        first (t < 0), then the profile; while paused (a fault) the profile's
-        time stands still; after a reset a new approach, then the profile on
-        from where it stopped."""
+        """(t, reference r) of run period k: t is the run's time since the first
+        approach ended (negative before; a trace's time axis, through pauses
+        too); r the first approach's, then the profile's (:meth:`profile`)."""
+        return (k - self.approach.periods) * self.period_s, self.profile(k)[1]
+
+    def profile(self, k: int) -> tuple[float, float]:
+        """(profile time, r) of run period k: the approach's periods first (profile
+        time < 0), then the profile; while paused (a fault) the profile's time
+        stands still; after a reset a new approach, then the profile on from
+        where it stopped (its time lags the run's by the pause and the approach)."""
         k0, a, t0 = self._segments[-1]
         for seg in reversed(self._segments):
             if seg[0] <= k:
@@ -111,7 +117,7 @@ class ControllerCore:
         not stepped, ``hold`` records the periods)."""
         if self._segments[-1][1] is None:
             return
-        t, _ = self.reference(k)
+        t, _ = self.profile(k)
         self._segments.append((k, None, max(t, 0.0)))
 
     def resume(self, k: int, y1: float, y2: float, speed_m_s: float,

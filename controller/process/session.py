@@ -402,6 +402,9 @@ class Session:
         if self.faults is not None and self.faults.commands:  # injected (command_stuck)
             v1, v2 = self.faults.command_output(self.virtual_t, v1, v2)
             core.cols["v1_v"][k], core.cols["v2_v"][k] = v1, v2  # the trace: what was sent
+        # "enable" follows the period, not the last heartbeat: period 0's command
+        # already enables (its RUNNING heartbeat rides in the same burst, after it)
+        io.driving = not (self.fault_bits or self._latched_bits)
         frames = [io.tick_message(k), *io.command_messages(v1, v2, k)]
         sent = time.time()
         if k % 2 == 0:  # the status rides along (one burst)
@@ -482,7 +485,7 @@ class Session:
         c = self.cfg.controller
         a = self.core.resume(k, p1.value, p2.value, c.approach_speed_m_s,
                              c.approach_tolerance_m)
-        t_resume = self.core.reference(k + a.periods)[0]
+        t_resume = self.core.profile(k + a.periods)[0]
         self.resets.append({"period": k, "source": sources, "bits": bits, "what": names,
                             "approach_periods": a.periods, "profile_from_s": t_resume})
         self.faults_seen |= bits
@@ -547,6 +550,7 @@ class Session:
         """A period after the run (the stop hold): 0 V on both axes, the heartbeat
         every 100 ms; the bus is drained (answers to the last commands)."""
         self.drain()
+        self.io.driving = False  # the stop hold's 0 V frames disable
         frames: list[can.Message | None] = list(self.io.command_messages(0.0, 0.0, HOLD_TICK))
         if k - self._hb_k >= HEARTBEAT_PERIODS:
             self._hb_k = k

@@ -44,6 +44,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import can
+import cantools
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -306,6 +308,59 @@ def test_candump_log_of_codec_traffic_decodes_with_cantools(vcan: str, tmp_path:
     hb = next(line for line in out if "HB_SUPERVISOR(" in line)
     assert "STATE: RUNNING" in hb
     report("candump_cantools", {"frames": len(sent), "messages": len(names)})
+
+
+@pytest.mark.timeout(150)
+def test_the_controller_drives_the_vendor_rig_over_vcan(vcan: str, tmp_path: Path) -> None:
+    """The drop-in controller (`twinrig controller --config`) against the fake vendor
+    rig (python-can + cantools only) on vcan0, with the rig's own heartbeats both
+    ways; candump sees the bus and cantools decodes it with the rig's DBC."""
+    need_tools("candump", "stdbuf")
+    # (the vendor tests' harness: a test module, imported for its helpers only)
+    from tests.integration.test_vendor_rig import (
+        CTRL_STATES,
+        RIG_HB,
+        TRACKING_TOL_M,
+        run_pair,
+        status_signals,
+        tracking_error_m,
+    )
+
+    with open_bus(URL) as tx:
+        dump = Candump(vcan, tmp_path / "candump.log", tx)
+        try:
+            # one UML CPU for both processes: samples may be late by more than
+            # the bench's 20 ms; the loop is judged, its timing reported
+            run = run_pair(tmp_path, "status", transport=URL,
+                           sig=status_signals(emulator_heartbeat=RIG_HB),
+                           timing={"max_sample_age_s": 0.1, "ready_timeout_s": 30.0})
+            dump.wait_for(tx, END_ID, resend=True)
+        finally:
+            dump.stop()
+    run.ran()
+    err = tracking_error_m(run)
+    assert err <= 2 * TRACKING_TOL_M, f"tracking error {err * 1e3:.2f} mm after settling"
+    hb = run.record.controller_hb
+    assert np.all(hb["checksum_ok"] == 1) and hb["t_s"].size >= 20
+    assert "ACTIVE" in {CTRL_STATES[int(v)] for v in hb["state"]}
+    db = cantools.database.load_file(str(tmp_path / "vendor_status.dbc"))
+    seen: Counter[str] = Counter()
+    for line in dump.lines():
+        _, _, frame = line.split()
+        ident, data = frame.split("#")
+        frame_id = int(ident, 16)
+        if frame_id in (PROBE_ID, END_ID):
+            continue
+        seen[db.get_message_by_id(frame_id).name] += 1
+        db.decode_message(frame_id, bytes.fromhex(data))  # every frame decodes
+    sent = int(run.record.summary["commands"])
+    assert seen["VALVE_CMD_AX1"] + seen["VALVE_CMD_AX2"] >= sent, (seen, sent)
+    assert seen["POS_AX1"] > 0 and seen["VENDOR_HB"] > 0 and seen["CTRL_HB"] > 0, seen
+    assert run.metrics is not None
+    timing = run.metrics["timing"]
+    report("vendor_rig_vcan", {"tracking_error_mm": round(err * 1e3, 3),
+                               "frames": dict(seen), "missed_periods": timing["missed_periods"],
+                               "stale_periods": timing["stale_periods"]})
 
 
 def test_our_recording_replays_with_canplayer(vcan: str, tmp_path: Path) -> None:

@@ -99,7 +99,8 @@ def _toml(value: Any) -> str:
 
 def write_config(path: Path, dbc: Path, port: int, out: Path, *, scenario: str = "step",
                  duration_s: float = 5.0, sig: dict[str, Any] | None = None,
-                 controller: dict[str, Any] | None = None) -> Path:
+                 controller: dict[str, Any] | None = None,
+                 timing: dict[str, Any] | None = None) -> Path:
     tables: dict[str, dict[str, Any]] = {
         "bus": {"dbc": str(dbc)},
         "controller": {"transport": f"zenoh:vendor?connect=tcp/127.0.0.1:{port}",
@@ -107,7 +108,7 @@ def write_config(path: Path, dbc: Path, port: int, out: Path, *, scenario: str =
                        "params": "tuned", "out": str(out), "plant_label": "vendor rig",
                        "duration_s": duration_s, "plots": False,
                        "theta1": THETA1, "theta2": THETA2, **(controller or {})},
-        "timing": {"max_sample_age_s": 0.02, "ready_timeout_s": 10.0},
+        "timing": {"max_sample_age_s": 0.02, "ready_timeout_s": 10.0, **(timing or {})},
         "signals": sig if sig is not None else signals("base"),
     }
     lines = []
@@ -153,7 +154,7 @@ def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s
              sig: dict[str, Any] | None = None, rig_args: tuple[str, ...] = (),
              sigint_after_s: float | None = None, transport: str = "zenoh",
              controller: dict[str, Any] | None = None,
-             usr1_after_s: float | None = None) -> Run:
+             usr1_after_s: float | None = None, timing: dict[str, Any] | None = None) -> Run:
     """The rig and `twinrig controller --config` against it, both reaped by pid."""
     dbc = tmp_path / f"vendor_{variant}.dbc"
     dbc.write_text(dbc_text(variant))
@@ -165,7 +166,7 @@ def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s
         kwargs = {"interface": "socketcan", "channel": transport.split(":", 1)[1]}
     rig_out, ctl_out = tmp_path / "rig", tmp_path / "ctl"
     cfg = write_config(tmp_path / "rig.toml", dbc, port, ctl_out, scenario=scenario,
-                       duration_s=duration_s, sig=sig, controller=controller)
+                       duration_s=duration_s, sig=sig, controller=controller, timing=timing)
     if transport != "zenoh":
         text = cfg.read_text().replace(f"zenoh:vendor?connect=tcp/127.0.0.1:{port}", transport)
         cfg.write_text(text)
@@ -346,6 +347,9 @@ def test_enable_bit(tmp_path: Path) -> None:
     assert_closes_or_refused(run, ("ENABLE",))
     c = run.record.commands
     assert np.any(c["enable"] == 1), "the enable bit was never set"
+    assert c["enable"][0] == 1 and c["enable"][1] == 1, "period 0's commands did not enable"
+    moving = np.abs(c["setpoint_v"]) > 0.0
+    assert np.all(c["enable"][moving] == 1), "a non-zero setpoint went out disabled"
     assert c["enable"][-1] == 0, "the last command (0 V, stopped) still enabled the valve"
 
 

@@ -289,8 +289,10 @@ def test_a_fault_stops_the_profiles_time_and_a_reset_resumes_it(tmp_path: Path) 
         s.core.hold(k, s.pressures())
     assert s.fault_bits == FAULT_STALE
     k_fault = 40 + STALE_FAULT_PERIODS - 1
-    frozen = s.core.reference(k_fault)[0]
-    assert s.core.reference(k_fault + 500) == s.core.reference(k_fault)  # time stands still
+    frozen = s.core.profile(k_fault)[0]
+    assert s.core.profile(k_fault + 500) == s.core.profile(k_fault)  # time stands still
+    # (the trace's time axis goes on: the run's time, through the pause)
+    assert s.core.reference(k_fault + 500)[0] == pytest.approx(frozen + 500 * period)
     samples(s)  # the samples are back: still latched
     s.period(k_fault + 1, 0.0, None)
     assert s.fault_bits == FAULT_STALE
@@ -305,8 +307,8 @@ def test_a_fault_stops_the_profiles_time_and_a_reset_resumes_it(tmp_path: Path) 
     ka = s.resets[0]["approach_periods"]
     assert ka > 0 and s.resets[0]["profile_from_s"] == pytest.approx(frozen)
     assert s.core.reference(k_reset)[1] == pytest.approx(0.1, abs=1e-3)  # the measured start
-    assert s.core.reference(k_reset + ka)[0] == pytest.approx(frozen)
-    assert s.core.reference(k_reset + ka + 10)[0] == pytest.approx(frozen + 10 * period)
+    assert s.core.profile(k_reset + ka)[0] == pytest.approx(frozen)
+    assert s.core.profile(k_reset + ka + 10)[0] == pytest.approx(frozen + 10 * period)
     assert s.core.n == n0 + (k_reset - k_fault) + ka
     assert s.core.approach_rows()[k_reset:k_reset + ka].all()
     s.trace.close()

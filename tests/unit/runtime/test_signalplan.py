@@ -359,3 +359,16 @@ def test_the_heartbeats_other_signals_need_declared_values(tmp_path: Path) -> No
     lines = errors(tmp_path, "status", controller_heartbeat=CTRL_HB)
     assert any("CTRL_HB.NODE has no declared value" in line for line in lines), lines
     assert any("CTRL_HB.CHK has no declared value" in line for line in lines), lines
+
+
+def test_a_copy_of_twinrigs_dbc_keeps_twinrigs_roles(tmp_path: Path) -> None:
+    from bus import DBC_PATH
+
+    copy = tmp_path / "elsewhere" / "my_rig.dbc"
+    copy.parent.mkdir()
+    copy.write_bytes(Path(DBC_PATH).read_bytes())
+    toml = tmp_path / "rig.toml"
+    toml.write_text(f'[bus]\ndbc = "{copy}"\n')
+    cfg = load_config(toml)
+    assert cfg.signals.controller_heartbeat == "HB_CONTROLLER"
+    assert cfg.signals.position_ax1 == "ADC_AX1.POS_COUNTS"
