@@ -240,15 +240,23 @@ def _state_names(codec: Codec, msg: str, sig: str) -> str:
     return f" (its values: {', '.join(table.values())})" if table else " (it has no value table)"
 
 
-def _rig_heartbeat(keys: dict[str, Any], codec: Codec, errors: list[str],
-                   where: str) -> RigHeartbeat | None:
-    role = "emulator_heartbeat"
+def _layout_head(role: str, keys: dict[str, Any], codec: Codec, errors: list[str],
+                 where: str) -> tuple[str, str, str, str] | None:
+    """(where, message, state signal, fault signal) of a heartbeat layout table."""
     here = f"{where} {role}"
     msg = _layout_keys(role, keys, codec, errors, where)
     if msg is None:
         return None
-    state = _layout_signal(keys, "state", codec, errors, here, required=True)
-    fault = _layout_signal(keys, "fault", codec, errors, here, required=False)
+    return (here, msg, _layout_signal(keys, "state", codec, errors, here, required=True),
+            _layout_signal(keys, "fault", codec, errors, here, required=False))
+
+
+def _rig_heartbeat(keys: dict[str, Any], codec: Codec, errors: list[str],
+                   where: str) -> RigHeartbeat | None:
+    head = _layout_head("emulator_heartbeat", keys, codec, errors, where)
+    if head is None:
+        return None
+    here, msg, state, fault = head
     ok_given = keys.get("ok")
     ok: set[int] = set()
     if state:
@@ -276,13 +284,10 @@ def _rig_heartbeat(keys: dict[str, Any], codec: Codec, errors: list[str],
 
 def _heartbeat_out(keys: dict[str, Any], codec: Codec, errors: list[str], where: str,
                    extras: tuple[Extra, ...]) -> HeartbeatOut | None:
-    role = "controller_heartbeat"
-    here = f"{where} {role}"
-    msg = _layout_keys(role, keys, codec, errors, where)
-    if msg is None:
+    head = _layout_head("controller_heartbeat", keys, codec, errors, where)
+    if head is None:
         return None
-    state = _layout_signal(keys, "state", codec, errors, here, required=True)
-    fault = _layout_signal(keys, "fault", codec, errors, here, required=False)
+    here, msg, state, fault = head
     alive_sig = _layout_signal(keys, "alive", codec, errors, here, required=False)
     given = keys.get("states", {})
     if not isinstance(given, dict):
