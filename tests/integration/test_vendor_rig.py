@@ -379,9 +379,12 @@ def test_unmapped_extended_multiplexed_and_float_messages_do_not_matter(tmp_path
     assert_loop_closes(run)
 
 
-RIG_HB = {"message": "VENDOR_HB", "state": "NMT_STATE", "ok": ["OPERATIONAL"],
-          "fault": "ERROR_CODE"}
-"""The vendor rig's heartbeat in its own layout (CiA 301-like NMT state, an error code)."""
+RIG_HB = {"message": "VENDOR_HB", "state": "NMT_STATE", "ok": ["OPERATIONAL"]}
+"""The vendor rig's heartbeat in its own layout (a CiA 301-like NMT state). Its
+ERROR_CODE is not mapped as the fault: it also carries the rig's command-watchdog
+warning (a command more than 15 ms late on a loaded host), which the rig clears by
+itself; the NMT state says whether it may be driven (the unit tests map a fault
+signal too)."""
 
 
 def test_a_rig_heartbeat_in_twinrig_layout_is_refused_with_the_way_out(tmp_path: Path) -> None:
@@ -437,7 +440,7 @@ def test_rig_heartbeat_fault_stops_the_controller(tmp_path: Path) -> None:
         "the rig reported a fault in its heartbeat; the controller did not")
     run.faulted(512)  # FAULT_RIG
     detail = " ".join(run.metrics["fault"].get("detail", []))
-    assert "NMT_STATE = STOPPED" in detail and "ERROR_CODE = 4" in detail, run.metrics["fault"]
+    assert "NMT_STATE = STOPPED" in detail, run.metrics["fault"]
     hb = run.record.controller_hb  # and the rig hears it: ERROR with the fault bits
     t = run.record.since_first_command(hb["t_s"])
     err = (hb["state"] == STATE_CODE["ERROR"]) & (hb["fault"].astype(int) & 512 != 0)
