@@ -275,6 +275,9 @@ class Options:
     bus_kwargs: dict[str, Any] = field(default_factory=dict)
     out: str = ""
     cycle_ms: int = 5
+    tick_ms: int = 1
+    """The physics' step (1 ms; 5 ms for a slow host: the same exact ZOH, five
+    times fewer wake-ups); ``cycle_ms`` must be a multiple of it."""
     start_mm: tuple[float, float] = (0.0, 0.0)
     max_s: float = 60.0
     """Lifetime bound (a forgotten rig ends by itself)."""
@@ -325,7 +328,12 @@ class VendorRig:
             b = opts.deadzones_v
             axes = (replace(AXES[0], b_r_v=b[0], b_l_v=b[1]),
                     replace(AXES[1], b_r_v=b[2], b_l_v=b[3]))
-        self.axes = [Axis(p, s / 1e3) for p, s in zip(axes, opts.start_mm, strict=True)]
+        if opts.cycle_ms % opts.tick_ms:
+            raise ValueError(f"cycle_ms={opts.cycle_ms} is not a multiple of "
+                             f"tick_ms={opts.tick_ms}")
+        self.tick_s = opts.tick_ms * TICK_S
+        self.axes = [Axis(p, s / 1e3, self.tick_s)
+                     for p, s in zip(axes, opts.start_mm, strict=True)]
         self.rng = np.random.default_rng(opts.seed)
         self.rec = Record()
         self.t0 = time.monotonic()
@@ -424,7 +432,7 @@ class VendorRig:
             self.pump = False
             self._fault(ERR_HPU, "pump tripped")
         target = P_NOMINAL_BAR if self.pump else 0.0
-        self.supply_bar += (target - self.supply_bar) * (1.0 - math.exp(-TICK_S / HPU_TAU_S))
+        self.supply_bar += (target - self.supply_bar) * (1.0 - math.exp(-self.tick_s / HPU_TAU_S))
         applied = []
         watchdog = False
         for i, ax in enumerate(self.axes):
@@ -441,18 +449,19 @@ class VendorRig:
                                self.error_code, self.supply_bar,
                                int(self._enabled[0]), int(self._enabled[1])))
         silent = o.silence_at_s >= 0.0 and o.silence_at_s <= rel < o.silence_at_s + o.silence_for_s
-        if k % o.cycle_ms == 0 and not silent:
+        ms = k * o.tick_ms  # the rig's time in whole milliseconds
+        if ms % o.cycle_ms == 0 and not silent:
             self._sample_cnt = (self._sample_cnt + 1) & 0xFF
             scale = 1e3 if self.position_unit == "mm" else 1.0
             for a, ax in enumerate(self.axes, 1):
                 y = ax.y_m + float(self.rng.normal(0.0, NOISE_M))
                 y = min(max(y, 0.0), STROKE_M) * scale
                 self._send(f"POS_AX{a}", {"POSITION": y, "SAMPLE_CNT": self._sample_cnt})
-        if k % round(STATUS_PERIOD_S / TICK_S) == 0:
+        if ms % round(STATUS_PERIOD_S / TICK_S) == 0:
             self._status()
         if self._has_rig_cmd:
             pressed = 0.0 <= o.reset_at_s <= rel < o.reset_at_s + 0.05
-            if (pressed and k % 10 == 0) or k % round(STATUS_PERIOD_S / TICK_S) == 0:
+            if (pressed and ms % 10 == 0) or ms % round(STATUS_PERIOD_S / TICK_S) == 0:
                 self._send("RIG_CMD", {"RESET": int(pressed)})
 
     def _send(self, name: str, values: dict[str, float | int]) -> None:
@@ -496,11 +505,11 @@ class VendorRig:
             if k == 0 and ready is not None:
                 ready.set()
             k += 1
-            deadline += TICK_S
+            deadline += self.tick_s
             if time.monotonic() - deadline > 0.05:  # far behind (a stalled host): resync
-                skipped = int((time.monotonic() - deadline) / TICK_S)
+                skipped = int((time.monotonic() - deadline) / self.tick_s)
                 k += skipped
-                deadline += skipped * TICK_S
+                deadline += skipped * self.tick_s
 
     def close(self) -> None:
         if self._own_bus:
@@ -570,6 +579,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bus-kwargs", default="{}", help="JSON: can.Bus(**kwargs)")
     p.add_argument("--out", default="")
     p.add_argument("--cycle-ms", type=int, choices=(1, 5), default=5)
+    p.add_argument("--tick-ms", type=int, choices=(1, 5), default=1)
     p.add_argument("--start-mm", type=float, nargs=2, default=(0.0, 0.0))
     p.add_argument("--max-s", type=float, default=60.0)
     p.add_argument("--silence-at-s", type=float, default=-1.0)
@@ -586,7 +596,7 @@ def main(argv: list[str] | None = None) -> int:
     if not a.dbc:
         p.error("--dbc is required")
     opts = Options(dbc=a.dbc, bus_kwargs=json.loads(a.bus_kwargs), out=a.out,
-                   cycle_ms=a.cycle_ms, start_mm=tuple(a.start_mm), max_s=a.max_s,
+                   cycle_ms=a.cycle_ms, tick_ms=a.tick_ms, start_mm=tuple(a.start_mm), max_s=a.max_s,
                    silence_at_s=a.silence_at_s, silence_for_s=a.silence_for_s,
                    hpu_trip_at_s=a.hpu_trip_at_s, reset_at_s=a.reset_at_s, seed=a.seed,
                    deadzones_v=tuple(a.deadzones) if a.deadzones else None)
