@@ -40,7 +40,7 @@ from controller.mradic import DELTA10, DELTA20, MRADIC, MRADICParams
 from controller.pi import PI, PIParams
 from controller.pid_sync import NoSync, PIDSync, PIDSyncParams, SyncController
 from controller.td import TDParams, TrackingDifferentiator
-from paper.arx import TABLE1_G1, TABLE1_G2, Theta, velocity_gain
+from paper.arx import PAPER_PERIOD_S, TABLE1_G1, TABLE1_G2, Theta, velocity_gain
 from paper.checks import require_positive
 from paper.names import Inverse, Sync
 
@@ -64,8 +64,13 @@ class LawParams:
     delta10: Delta = DELTA10
     delta20: Delta = DELTA20
     """Initial (adaptive) or fixed dead-zone estimates per axis."""
-    period_s: float = 0.005
-    """Control period the MRADIC filters are designed for."""
+    period_s: float = PAPER_PERIOD_S
+    """Control period: the MRADIC filters and the feedforward's velocity gains are
+    designed for it (``step``'s dt_s drives the PI, LESO, TD and the adaptive law's
+    integration; a driver passes this period)."""
+    theta_period_s: float = PAPER_PERIOD_S
+    """The period theta1/theta2 are discrete at (Table 1: the paper's 5 ms); must be
+    ``period_s`` (``paper.arx.resample_arx`` makes a model of another period fit)."""
     v_limit_v: float = 10.0
     pi: PIParams = field(default_factory=PIParams)
     ladrc: LADRCParams = field(default_factory=LADRCParams)
@@ -81,6 +86,13 @@ class LawParams:
         if self.inverse not in ("adaptive", "fixed", "none"):
             raise ValueError(f"inverse must be 'adaptive', 'fixed' or 'none', got {self.inverse!r}")
         require_positive("period_s", self.period_s)
+        if abs(self.theta_period_s - self.period_s) > 1e-9:
+            raise ValueError(f"theta1/theta2 are discrete at {self.theta_period_s} s but "
+                             f"period_s is {self.period_s} s: resample them "
+                             f"(paper.arx.resample_arx) or identify at {self.period_s} s")
+        if self.use_td and self.td.h0_s < self.period_s:
+            raise ValueError(f"td.h0_s = {self.td.h0_s} s must be >= period_s = "
+                             f"{self.period_s} s (Han's fhan: h0 >= h)")
         if not (math.isfinite(self.hold_band_v) and 0.0 <= self.hold_band_v < 1.0):
             raise ValueError(f"hold_band_v must be within [0, 1) V, got {self.hold_band_v}")
         require_positive("v_limit_v", self.v_limit_v)

@@ -5,7 +5,8 @@ IEEE TAC 39(1), 1994 (the paper's [23]). Per axis: the PI output u_c (plus
 the synchronisation term, see below) goes through the inverse, Eq. (29),
 whose parameters delta_hat = (m_r, m_r b_r, m_l, m_l b_l) are adapted.
 
-Discrete-time design (T = ``period_s``, 5 ms). From the identified ARX
+Discrete-time design (T = ``period_s``, the control period: the paper's
+5 ms by default; theta must be discrete at T). From the identified ARX
 theta, G(z) = B/A (ffrls.py: A = 1 + a1 z^-1 + ..., B = b1 z^-1 + ...),
 and the backward-Euler PI of pi.py, C(z) = Nc/Dc with
 Nc = (kp + ki T) - kp z^-1, Dc = 1 - z^-1::
@@ -99,7 +100,7 @@ from typing import Literal
 import numpy as np
 
 from controller.deadzone_inverse import Delta, inverse, validate_delta
-from paper.arx import TABLE1_G1, Theta
+from paper.arx import PAPER_PERIOD_S, TABLE1_G1, Theta
 from paper.checks import require_positive
 
 UpdateMode = Literal["continuous", "stepped"]
@@ -117,8 +118,8 @@ class MRADICParams:
     kp_v_m: float = 900.0
     ki_v_ms: float = 20.0
     """The PI of pi.py that the reference model assumes (Eq. 28)."""
-    period_s: float = 0.005
-    """Sample period the filters are designed for."""
+    period_s: float = PAPER_PERIOD_S
+    """Sample period the filters are designed for; ``theta`` must be discrete at it."""
     gamma: float = 60.0
     """Adaptation gain, Gamma = gamma * I_4."""
     sigma0: float = 50.0

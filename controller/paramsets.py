@@ -54,20 +54,22 @@ from controller.pid_sync import PIDSyncParams
 from paper.arx import PAPER_PERIOD_S
 from paper.names import MRADIC_UPDATES, PARAM_SETS, PID_GAINS
 
-PERIOD_S = PAPER_PERIOD_S  # the control period: the paper's (its models are discrete at it)
 TUNED_L_E = 10.0
 TUNED_W_O_FACTOR = 4.0
 TUNED_HOLD_BAND_V = 0.1
 
 
-def law_base(name: str, theta1: tuple[float, ...], theta2: tuple[float, ...]) -> LawParams:
-    """LawParams of a named set for the identified models (sync/inverse filled per run)."""
+def law_base(name: str, theta1: tuple[float, ...], theta2: tuple[float, ...],
+             period_s: float = PAPER_PERIOD_S) -> LawParams:
+    """LawParams of a named set for the identified models, discrete at the control
+    period ``period_s`` (sync/inverse filled per run)."""
+    periodic = LawParams(period_s=period_s, theta_period_s=period_s)
     if name == "paper":
-        return LawParams()
+        return periodic
     if name == "tuned":
-        b0 = sync_input_gain(theta1, theta2, PERIOD_S)
+        b0 = sync_input_gain(theta1, theta2, period_s)
         base = replace(
-            LawParams(),
+            periodic,
             feedforward=True,
             hold_band_v=TUNED_HOLD_BAND_V,
             mradic=replace(LawParams().mradic, update_mode="stepped"),
@@ -104,6 +106,7 @@ def law_variant(
     pid_gains: str = "set",
     mradic_update: str = "set",
     hold_band_v: float = -1.0,
+    period_s: float = PAPER_PERIOD_S,
 ) -> LawParams:
     """`law_base` of set ``name`` with the comparison variants applied.
 
@@ -111,14 +114,14 @@ def law_variant(
     (LADRC-SC's equivalent PI, :func:`pid_equal_to_ladrc`);
     ``mradic_update``: ``"set"``, ``"stepped"`` or ``"continuous"``;
     ``hold_band_v``: < 0 keeps the set's band, else the band in V (LawParams
-    checks [0, 1))."""
+    checks [0, 1)); ``period_s``: the control period (the models' too)."""
     if pid_gains not in PID_GAINS:
         raise ValueError(f"pid_gains must be one of {', '.join(PID_GAINS)}; got {pid_gains!r}")
     if mradic_update not in MRADIC_UPDATES:
         raise ValueError(
             f"mradic_update must be one of {', '.join(MRADIC_UPDATES)}; got {mradic_update!r}"
         )
-    base = law_base(name, theta1, theta2)
+    base = law_base(name, theta1, theta2, period_s)
     if mradic_update != "set":
         mode = cast(UpdateMode, mradic_update)  # "stepped" or "continuous", checked above
         base = replace(base, mradic=replace(base.mradic, update_mode=mode))

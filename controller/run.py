@@ -18,7 +18,7 @@ import numpy as np
 
 from controller.law import InverseMode, LawParams, SyncMode
 from controller.metrics import error_metrics
-from paper.arx import Theta
+from paper.arx import PAPER_PERIOD_S, Theta
 from paper.names import INVERSES, PLANTS, SCENARIOS, SYNCS
 
 
@@ -52,9 +52,17 @@ class ControlSpec:
 
 
 def law_params(
-    spec: ControlSpec, theta1: tuple[float, ...], theta2: tuple[float, ...]
+    spec: ControlSpec, theta1: tuple[float, ...], theta2: tuple[float, ...],
+    period_s: float | None = None,
 ) -> LawParams:
-    base = spec.law or LawParams()
+    """The law of ``spec`` with the identified models, both at the control period
+    ``period_s`` (None: the base law's). A base law built for another period is a
+    ``ValueError``: its gains (b0, the equivalent PI) were derived at that period."""
+    base = spec.law or LawParams(period_s=period_s or PAPER_PERIOD_S,
+                                 theta_period_s=period_s or PAPER_PERIOD_S)
+    if period_s is not None and abs(base.period_s - period_s) > 1e-9:
+        raise ValueError(f"the law was built for a period of {base.period_s} s, the run's "
+                         f"is {period_s} s")
     # ControlSpec checked sync and inverse; LawParams checks all four (thetas: 8 finite numbers)
     return replace(
         base,
@@ -63,6 +71,7 @@ def law_params(
         use_td=spec.td,
         theta1=cast(Theta, tuple(theta1)),
         theta2=cast(Theta, tuple(theta2)),
+        theta_period_s=base.period_s,
     )
 
 

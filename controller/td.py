@@ -21,7 +21,15 @@ peaks at v = sqrt(r0*D) and takes 2*sqrt(D/r0). A 0 -> 0.1 m step
 cannot both hold (0.1 m in 1 s needs at least 0.1 m/s on average), so the
 velocity bound wins: r0 = 0.05 m/s^2 gives a peak of 0.071 m/s and the
 transition takes ~2.9 s (the 0.1 -> 0.12 m step at 6 s takes ~1.3 s with
-a 0.032 m/s peak). h0 = 4 * T = 0.02 s.
+a 0.032 m/s peak). h0 = 0.02 s (4 of the paper's 5 ms periods).
+
+The period: the step h is the control period ``dt_s``; r0 and h0 are times
+(m/s^2, s), so the design does not move with the period. In fhan's linear
+zone (near the end of a transition) the continuous TD is
+v1'' = -(v1 - r)/h0^2 - 2 v1'/h0, a double pole at s = -1/h0; Han's
+forward-Euler step puts its discrete image at z = 1 - h/h0 (to first order
+exp(-h/h0)), stable for h < 2 h0, deadbeat at h = h0; Han's rule h0 >= h
+holds for every control period up to 20 ms (the law checks it).
 
 Sign convention: v1 tracks r (m), v2 estimates dr/dt (m/s).
 """
@@ -61,7 +69,7 @@ class TDParams:
     r0_m_s2: float = 0.05
     """Acceleration bound r0, m/s^2 (see module docstring)."""
     h0_s: float = 0.02
-    """Filter factor h0, s (4 control periods)."""
+    """Filter factor h0, s (4 of the paper's 5 ms periods; >= the control period)."""
 
     def __post_init__(self) -> None:
         require_positive("r0_m_s2", self.r0_m_s2)

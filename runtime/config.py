@@ -6,7 +6,8 @@ Layout (every table and key optional; see ``config/local.toml``)::
     [emulator]   transport URL, plant, seed, clock, start_mm, pressurised,
                  command_timeout_s, io_timeout_s, adc_schedule, commands_act, trace
     [controller] transport URL, clock, scenario, sync, params, inverse, out,
-                 duration_s, theta1, theta2, start, supervisor_timeout_s,
+                 duration_s, theta1, theta2, theta_period_s, resample_models,
+                 start, supervisor_timeout_s,
                  pid_gains, mradic_update, hold_band_v, stroke_m,
                  position_window_m, following_error_max_m, sync_error_max_m, limit_periods,
                  approach_speed_m_s, approach_tolerance_m
@@ -41,6 +42,21 @@ Command-line options override the file
 (``overrides`` maps ``"section.key"`` to a value; ``None`` means "not given").
 
 Relative paths in the file (``bus.dbc``) are relative to the file's folder.
+
+The control period, ``[timing] period_s``: a whole number of milliseconds
+within 1..20 ms (``PERIOD_MIN_S``, ``PERIOD_MAX_S``; the emulator's plant
+ticks at ``PLANT_TICK_S`` = 1 ms and a period is a whole number of ticks, in
+both clocks); the paper's 5 ms by default. What is counted in time follows
+it where the file does not set it: the amplifiers' command watchdog
+(``[emulator] command_timeout_s``: 3 periods) and the stale-sample age
+(``[timing] max_sample_age_s``: 4 periods, at least 20 ms); a sample age the
+file sets must exceed one period. The identified models ``theta1``/``theta2``
+are discrete at ``[controller] theta_period_s`` (the paper's 5 ms unless
+set; ``--ident FILE`` sets it from the file's ``period_s``): a model of
+another period than the control period is refused, or, with
+``resample_models = true``, resampled (``paper.arx.resample_arx``: zero-
+order hold) by the controller, which says so on stderr and in metrics.json
+(``models``); one that cannot be resampled is refused at load.
 """
 
 from __future__ import annotations
@@ -55,7 +71,7 @@ from typing import TYPE_CHECKING, Any
 from bus import DBC_PATH
 from bus.codec import Codec
 from bus.transport import parse_bus_url
-from paper.arx import PAPER_PERIOD_S
+from paper.arx import PAPER_PERIOD_S, resample_arx
 from paper.names import (
     INVERSES,
     MRADIC_UPDATES,
@@ -73,7 +89,31 @@ if TYPE_CHECKING:
 
 CLOCKS = ("lockstep", "realtime")
 EXPERIMENT_TRANSPORTS = ("zenoh", "socketcan:<ifname>", "virtual")
-PERIOD_S = PAPER_PERIOD_S  # the control period: the paper's (its models are discrete at it)
+PERIOD_S = PAPER_PERIOD_S  # the default control period: the paper's (Table 1 is discrete at it)
+PERIOD_MIN_S = 0.001
+PERIOD_MAX_S = 0.020
+PLANT_TICK_S = 0.001  # the emulator's I/O tick: a control period is a whole number of them
+#: What the file does not set follows the period: the amplifiers' command watchdog
+#: (periods), the stale-sample age (periods, and never below the floor).
+COMMAND_TIMEOUT_PERIODS = 3
+SAMPLE_AGE_PERIODS = 4
+SAMPLE_AGE_FLOOR_S = 0.02
+
+
+def ticks_per_period(period_s: float) -> int:
+    """The emulator's 1 ms ticks in one control period (a checked period: whole ms)."""
+    return round(period_s / PLANT_TICK_S)
+
+
+def period_error(period_s: float) -> str | None:
+    """Why ``period_s`` is not an allowed control period, or None."""
+    if not PERIOD_MIN_S - 1e-12 <= period_s <= PERIOD_MAX_S + 1e-12:
+        return (f"must be within {PERIOD_MIN_S:g}..{PERIOD_MAX_S:g} s "
+                f"({PERIOD_MIN_S * 1e3:g}..{PERIOD_MAX_S * 1e3:g} ms), got {period_s:g}")
+    if abs(period_s / PLANT_TICK_S - ticks_per_period(period_s)) > 1e-9:
+        return (f"must be a whole number of milliseconds (the emulator's plant ticks at "
+                f"{PLANT_TICK_S * 1e3:g} ms), got {period_s:g}")
+    return None
 
 
 class ConfigError(UserError):
@@ -109,6 +149,8 @@ class EmulatorConfig:
     """Start with pumps running and amplifiers enabled (what the supervisor's
     start sequence ends with); PLC_DO frames, if any arrive, still apply."""
     command_timeout_s: float = 0.015
+    """The amplifiers' command watchdog: no valid command for this long centres the
+    spool. Unset: 3 control periods (15 ms at 5 ms)."""
     io_timeout_s: float = 0.1
     """The PLC I/O modules' communication watchdog: armed by the first valid
     PLC_DO, no valid PLC_DO for this long -> all outputs off (contactors and
@@ -160,6 +202,11 @@ class ControllerConfig:
     theta1: tuple[float, ...] = ()
     theta2: tuple[float, ...] = ()
     """Identified ARX models (8 values: a1..a4, b1..b4, `twinrig identify`)."""
+    theta_period_s: float = PERIOD_S
+    """The period theta1/theta2 were identified at (`twinrig identify`'s ``period_s``)."""
+    resample_models: bool = False
+    """theta_period_s other than [timing] period_s: false refuses the config, true
+    resamples the models to the control period (zero-order hold) and says so."""
     start: str = field(default="at_once", metadata=_choices("at_once", "supervisor"))
     """Realtime: start the scenario at once, or hold 0 V until the supervisor's
     heartbeat says RUNNING and stop when it leaves RUNNING (the PLC sequence
@@ -199,11 +246,13 @@ class ControllerConfig:
 @dataclass(frozen=True)
 class TimingConfig:
     period_s: float = PERIOD_S
+    """The control period: whole milliseconds within 1..20 ms (the paper's 5 ms)."""
     ready_timeout_s: float = 30.0
     lockstep_timeout_s: float = 10.0
     """Lockstep: give up when the answer to a tick takes longer than this."""
     max_sample_age_s: float = 0.02
-    """Realtime: older position samples are stale: the controller commands 0 V."""
+    """Realtime: older position samples are stale: the controller commands 0 V.
+    Unset: 4 control periods, at least 20 ms."""
     trace_flush_s: float = 0.1
     heartbeat_s: float = 0.1
     stop_hold_s: float = 0.1
@@ -352,6 +401,10 @@ def load_config(path: str | Path | None = None,
     cfg = Config(source=source, **sections)
     if overrides:
         cfg = apply_overrides(cfg, overrides)
+    given = {f"{name}.{key}" for name, table in raw.items() if isinstance(table, dict)
+             for key in table}
+    given |= {k for k, v in (overrides or {}).items() if v is not None}
+    cfg = _follow_period(cfg, given)
     _validate(cfg, errs)
     if errs:
         raise ConfigError("\n".join(errs))
@@ -535,9 +588,9 @@ def validate(cfg: Config) -> None:
 def _validate(cfg: Config, errs: list[str]) -> None:
     src = cfg.source
     t = cfg.timing
-    if t.period_s != PERIOD_S:
-        errs.append(f"{src}: [timing] period_s must be {PERIOD_S} (the controller's "
-                          f"discretisation), got {t.period_s}")
+    bad_period = period_error(t.period_s)
+    if bad_period:
+        errs.append(f"{src}: [timing] period_s {bad_period}")
     for key in ("ready_timeout_s", "lockstep_timeout_s", "max_sample_age_s", "trace_flush_s",
                 "heartbeat_s"):
         if not getattr(t, key) > 0.0:
@@ -584,9 +637,62 @@ def _validate(cfg: Config, errs: list[str]) -> None:
                           f"got {c.identify_axis}")
     if bool(c.theta1) != bool(c.theta2):
         errs.append(f"{src}: [controller] give both theta1 and theta2, or neither")
+    if not bad_period:
+        _check_period_follows(cfg, errs)
     _check_transport(src, "emulator", e.transport, errs)
     _check_transport(src, "controller", c.transport, errs)
     _check_signals(cfg, errs)
+
+
+def _check_period_follows(cfg: Config, errs: list[str]) -> None:
+    """What is counted in time against the period, and the models' period."""
+    src, t, c = cfg.source, cfg.timing, cfg.controller
+    ms = t.period_s * 1e3
+    # (a command_timeout_s the file sets is taken as it is: shorter than a period,
+    # the amplifiers centre the spools between two commands, what a test of the
+    # watchdog may want)
+    if 0.0 < t.max_sample_age_s <= t.period_s:
+        errs.append(f"{src}: [timing] max_sample_age_s ({t.max_sample_age_s:g} s) must exceed "
+                    f"[timing] period_s ({t.period_s:g} s): every sample would be stale")
+    if not c.theta_period_s > 0.0:
+        errs.append(f"{src}: [controller] theta_period_s must be > 0, got {c.theta_period_s}")
+        return
+    if not (c.theta1 and c.theta2) or same_period(c.theta_period_s, t.period_s):
+        return
+    mt = c.theta_period_s * 1e3
+    if not c.resample_models:
+        errs.append(f"{src}: [controller] theta1/theta2 were identified at {mt:g} ms "
+                    f"(theta_period_s) but the control period is {ms:g} ms ([timing] "
+                    f"period_s): identify the rig at {ms:g} ms, or set [controller] "
+                    f"resample_models = true (zero-order-hold resampling)")
+        return
+    for key in ("theta1", "theta2"):
+        th = getattr(c, key)
+        if len(th) != 8:
+            continue  # said above
+        try:
+            resample_arx(th, c.theta_period_s, t.period_s, name=key)
+        except ValueError as exc:
+            errs.append(f"{src}: [controller] resample_models: {exc}")
+
+
+def same_period(a_s: float, b_s: float) -> bool:
+    """Two periods are the same (to a nanosecond: a period written in ms or in s)."""
+    return abs(a_s - b_s) < 1e-9
+
+
+def _follow_period(cfg: Config, given: Mapping[str, Any]) -> Config:
+    """The timeouts counted in periods that the file and the command line leave unset."""
+    t = cfg.timing
+    if same_period(t.period_s, PERIOD_S) or period_error(t.period_s):
+        return cfg  # the defaults are the paper period's as written
+    if "emulator.command_timeout_s" not in given:
+        cfg = replace(cfg, emulator=replace(
+            cfg.emulator, command_timeout_s=round(COMMAND_TIMEOUT_PERIODS * t.period_s, 9)))
+    if "timing.max_sample_age_s" not in given:
+        age = max(SAMPLE_AGE_FLOOR_S, round(SAMPLE_AGE_PERIODS * t.period_s, 9))
+        cfg = replace(cfg, timing=replace(t, max_sample_age_s=age))
+    return cfg
 
 
 def _check_transport(src: str, section: str, url: str, errs: list[str]) -> None:

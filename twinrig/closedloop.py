@@ -2,16 +2,17 @@
 emulator process's core, joined by an in-process bus side; no bus, no clock.
 
 The same per-period code as the processes over a bus, so a lockstep run over
-Zenoh or SocketCAN is this run bit for bit by construction. Every 5 ms period
-k, as the lockstep controller does it:
+Zenoh or SocketCAN is this run bit for bit by construction. Every control
+period k (the paper's 5 ms unless ``period_s`` says otherwise), as the
+lockstep controller does it:
 
 1. read the samples answering period k-1 (the initial sample for k = 0): the
    held ADC counts of both axes (what the PCI-1710 delivers), in metres and
    pascals on the controller side;
 2. :meth:`ControllerCore.step`: the law, the reference, the row;
 3. the valve commands as DAC codes (PCI-1723) and TICK k go to
-   :class:`EmulatorCore`, which writes them, runs the station's five 1 ms
-   I/O ticks and answers with the new samples (and the truth row).
+   :class:`EmulatorCore`, which writes them, runs the station's 1 ms I/O
+   ticks of one period and answers with the new samples (and the truth row).
 
 The caller passes the identified models (twinrig.experiments identifies each
 axis first: FFRLS on the paper's 7 V step, through the same DAQ); the MRADIC
@@ -40,7 +41,7 @@ from paper.arx import PAPER_PERIOD_S
 from runtime.config import Config, load_config
 from runtime.faults import ProcessFaults, RunClock
 
-PERIOD_S = PAPER_PERIOD_S  # the control period: the paper's (its models are discrete at it)
+PERIOD_S = PAPER_PERIOD_S  # the default control period: the paper's (Table 1 is discrete at it)
 #: The columns of a run's trace, first those every run has (the controller's
 #: measurements and law internals, the emulator's truth), in this order.
 INPROCESS_COLUMNS = (
@@ -72,9 +73,10 @@ class RunResult:
 
 
 @cache
-def _emulator_config() -> Config:
-    """The emulator core's settings in one process: lockstep, the defaults."""
-    return load_config(None, {"emulator.clock": "lockstep"})
+def _emulator_config(period_s: float = PERIOD_S) -> Config:
+    """The emulator core's settings in one process: lockstep, the defaults at the
+    control period ``period_s``."""
+    return load_config(None, {"emulator.clock": "lockstep", "timing.period_s": period_s})
 
 
 class InProcessLink:
@@ -84,6 +86,7 @@ class InProcessLink:
 
     def __init__(self, emulator: EmulatorCore) -> None:
         self.emulator = emulator
+        self._period_us = round(emulator.period_s * 1e6)
         self._seq = 0
         self._pos: dict[int, float] = {}
         self._pressures: dict[int, tuple[float, float]] = {}
@@ -113,7 +116,7 @@ class InProcessLink:
         emu.on_frame(DacCommand(1, dac_code(v1), self._seq & 0xFF, tick_lo))
         emu.on_frame(DacCommand(2, dac_code(v2), (self._seq + 1) & 0xFF, tick_lo))
         self._seq += 2
-        emu.on_frame(Tick(k, round(PERIOD_S * 1e6)))
+        emu.on_frame(Tick(k, self._period_us))
         if not emu.lockstep_ready():  # pragma: no cover - both commands were just given
             raise RuntimeError(f"the emulator core is not ready for period {k}")
         emu.lockstep_advance()
@@ -126,11 +129,13 @@ def run(
     theta2: tuple[float, ...],
     progress: Callable[[float], None] | None = None,
     plant_faults: Sequence[PlantFault] = (),
+    period_s: float = PERIOD_S,
 ) -> RunResult:
     """One run; ``plant_faults`` (disturbances, wear, faults of the plant) are
     applied on the run's time by the emulator core, as the emulator process
-    applies a fault scenario's."""
-    core = ControllerCore(spec, theta1, theta2, PERIOD_S)
+    applies a fault scenario's. ``period_s``: the control period (whole ms,
+    1..20 ms), which the models (and ``spec.law``, if given) are discrete at."""
+    core = ControllerCore(spec, theta1, theta2, period_s)
     r0 = core.traj(0.0)
     station = Station(spec.station, plant=spec.plant, seed=spec.seed, start_pos_m=(r0, r0),
                       pressurised=True)
@@ -138,8 +143,8 @@ def run(
     if plant_faults:
         faults = ProcessFaults("emulator", RunClock(lambda: station.t_s),
                                plant=PlantFaultSchedule(list(plant_faults), seed=spec.seed))
-    emulator = EmulatorCore(_emulator_config(), log=io.StringIO(), faults=faults, station=station,
-                            want_truth=True)
+    emulator = EmulatorCore(_emulator_config(period_s), log=io.StringIO(), faults=faults,
+                            station=station, want_truth=True)
     link = InProcessLink(emulator)
     n = core.n
     every = max(1, n // 20)

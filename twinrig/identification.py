@@ -1,15 +1,20 @@
 """FFRLS identification on the emulated rig, through the DAQ (Section 2.3).
 
 The excitation is written to the DAC as raw codes and the response read back
-as raw ADC counts every 5 ms, exactly what the controller would see on the
-real rig; `controller.ffrls` then does the estimation.
+as raw ADC counts every control period (the paper's 5 ms unless ``period_s``
+says otherwise: whole milliseconds, the station's 1 ms ticks), exactly what
+the controller would see on the real rig; `controller.ffrls` then does the
+estimation. A model is discrete at the period it was identified at: it
+carries that ``period_s`` (``Identified.period_s``, the JSON's ``period_s``).
 
-* `step` (the paper's): 7 V from 10 mm for 1.5 s, plain 8-parameter ARX.
+* `step` (the paper's): 7 V from 10 mm for 1.5 s, plain 8-parameter ARX; at
+  any control period.
 * `prbs`: seeded random levels beyond the dead-zone (4..8 V, both signs)
   around mid-stroke, identified with the dead-zone regressor in the
   regression (`identify_with_deadzone`), which also estimates delta.
   Open loop: the PRBS balances the command, not the dead-zone's output, so
-  the rod can drift to a stop (a warning says when).
+  the rod can drift to a stop (a warning says when). At any control period
+  (the record's 8 s and its 40..150 ms holds in periods).
 * `closed`: the identification that holds through the DAQ. Random levels
   beyond the dead-zone (4.5..8 V), each held 40..150 ms; a level's sign is
   random while the measured rod is within +-30 mm of mid-stroke and points
@@ -20,7 +25,8 @@ real rig; `controller.ffrls` then does the estimation.
   record, from another seed, validates the model: free-run fit and the
   20-step (100 ms) ahead fit. A staircase of constant commands (0.5..7 V
   both ways, re-centred between steps) gives the break-points a second time,
-  from steady velocities.
+  from steady velocities. At the paper's 5 ms only (its records are in 5 ms
+  samples).
 """
 
 from __future__ import annotations
@@ -42,7 +48,7 @@ from controller.refine import (
 from emulator.daq import dac_code, dac_volts, position_from_counts
 from emulator.openloop import end_stop_s
 from emulator.params import RigParams
-from emulator.station import Station
+from emulator.station import IO_TICK_S, Station
 from emulator.valve import deadzone
 from paper.arx import (
     PAPER_PERIOD_S,
@@ -53,9 +59,10 @@ from paper.arx import (
     velocity_gain,
 )
 
-TICKS_PER_PERIOD = 5
 EXCITATIONS = ("step", "prbs", "closed")
 
+#: The paper's step: 7 V for this long (300 samples at 5 ms).
+STEP_S = 1.5
 #: The closed-loop excitation: its record and its held-out record, in 5 ms samples.
 CLOSED_SAMPLES = 1600
 HELD_OUT_SAMPLES = 800
@@ -82,12 +89,15 @@ class Identified:
     forgetting_factor: float = 1.0
     #: `closed` only: what the model does on the held-out record, and the rest.
     validation: Validation | None = None
+    #: The sample period the model is discrete at (the control period it was identified at).
+    period_s: float = PAPER_PERIOD_S
 
     def as_json(self) -> dict[str, object]:
         out: dict[str, object] = {
             "axis": self.axis,
             "plant": self.plant,
             "theta": list(self.theta),
+            "period_s": self.period_s,
             "fit_percent": self.fit_percent,
             "excitation": self.excitation,
         }
@@ -136,11 +146,16 @@ class Validation:
 
 
 class _Probe:
-    """One axis of an emulated station, driven and read through the DAQ every 5 ms."""
+    """One axis of an emulated station, driven and read through the DAQ every period."""
 
-    def __init__(self, axis: int, plant: str, seed: int, start_pos_m: float) -> None:
+    def __init__(self, axis: int, plant: str, seed: int, start_pos_m: float,
+                 period_s: float = PAPER_PERIOD_S) -> None:
         self.axis = axis
         self.other = 2 if axis == 1 else 1
+        self.ticks = round(period_s / IO_TICK_S)
+        if self.ticks < 1 or abs(self.ticks * IO_TICK_S - period_s) > 1e-12:
+            raise ValueError(f"period_s must be a whole number of the station's "
+                             f"{IO_TICK_S * 1e3:g} ms ticks, got {period_s}")
         self.st = Station(plant=plant, seed=seed, start_pos_m=(start_pos_m, start_pos_m),
                           pressurised=True)
 
@@ -152,16 +167,17 @@ class _Probe:
         code = dac_code(volts)
         self.st.write_dac(self.axis, code)
         self.st.write_dac(self.other, dac_code(0.0))
-        for _ in range(TICKS_PER_PERIOD):
+        for _ in range(self.ticks):
             self.st.tick()
         return dac_volts(code)
 
 
 def record(
-    axis: int, plant: str, volts: np.ndarray, seed: int = 0, start_pos_m: float = 0.01
+    axis: int, plant: str, volts: np.ndarray, seed: int = 0, start_pos_m: float = 0.01,
+    period_s: float = PAPER_PERIOD_S,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Apply `volts` (one value per 5 ms) to `axis`; return (applied u [V], measured y [m])."""
-    probe = _Probe(axis, plant, seed, start_pos_m)
+    """Apply `volts` (one value per period) to `axis`; return (applied u [V], measured y [m])."""
+    probe = _Probe(axis, plant, seed, start_pos_m, period_s)
     u = np.empty(len(volts))
     y = np.empty(len(volts))
     for k, v in enumerate(volts):
@@ -282,35 +298,48 @@ def identify_closed(axis: int, plant: str, seed: int) -> Identified:
 
 
 def identify_axis(
-    axis: int, plant: str = "physics", excitation: str = "step", seed: int = 0
+    axis: int, plant: str = "physics", excitation: str = "step", seed: int = 0,
+    period_s: float = PAPER_PERIOD_S,
 ) -> Identified:
+    """One axis' model, discrete at ``period_s`` (the control period it is for)."""
     if axis not in (1, 2):
         raise ValueError(f"axis must be 1 or 2, got {axis!r}")
     if excitation not in EXCITATIONS:
         raise ValueError(f"excitation must be one of {EXCITATIONS}, got {excitation!r}")
     if excitation == "closed":
+        if abs(period_s - PAPER_PERIOD_S) > 1e-12:
+            raise ValueError(f"the closed identification runs at the paper's "
+                             f"{PAPER_PERIOD_S * 1e3:g} ms only (use step or prbs at "
+                             f"{period_s * 1e3:g} ms)")
         return identify_closed(axis, plant, seed)
     stroke = RigParams().axis(axis).stroke_m
     if excitation == "step":
-        u, y = record(axis, plant, np.full(300, 7.0), seed=seed, start_pos_m=0.01)
+        n = round(STEP_S / period_s)
+        u, y = record(axis, plant, np.full(n, 7.0), seed=seed, start_pos_m=0.01,
+                      period_s=period_s)
         res = identify(u, y, lam=1.0)
         return Identified(axis, plant, excitation, res.theta, res.fit_percent,
-                          end_stop_s=end_stop_s(_times(y), y, stroke))
-    v = prbs(1600, seed, level_min_v=4.0, level_max_v=8.0, min_hold=8, max_hold=30)
-    u, y = record(axis, plant, v, seed=seed, start_pos_m=0.1)
+                          end_stop_s=end_stop_s(_times(y, period_s), y, stroke),
+                          period_s=period_s)
+    per = PAPER_PERIOD_S / period_s  # the record is written in the paper's 5 ms samples
+    v = prbs(round(1600 * per), seed, level_min_v=4.0, level_max_v=8.0,
+             min_hold=max(1, round(8 * per)), max_hold=max(1, round(30 * per)))
+    u, y = record(axis, plant, v, seed=seed, start_pos_m=0.1, period_s=period_s)
     dres = identify_with_deadzone(u, y, lam=1.0)
     u_eff = np.array([deadzone_delta(float(x), dres.delta) for x in u])
     fit = nrmse_fit_percent(y, simulate_arx(dres.theta, u_eff, float(y[0])))
     return Identified(axis, plant, excitation, dres.theta, fit, dres.delta,
-                      end_stop_s=end_stop_s(_times(y), y, stroke))
+                      end_stop_s=end_stop_s(_times(y, period_s), y, stroke), period_s=period_s)
 
 
-def _times(y: np.ndarray) -> np.ndarray:
-    return np.arange(len(y)) * PAPER_PERIOD_S
+def _times(y: np.ndarray, period_s: float = PAPER_PERIOD_S) -> np.ndarray:
+    return np.arange(len(y)) * period_s
 
 
-def identify_both(plant: str, seed: int) -> dict[int, Identified]:
-    return {a: identify_axis(a, plant, "step", seed=seed) for a in (1, 2)}
+def identify_both(plant: str, seed: int, period_s: float = PAPER_PERIOD_S
+                  ) -> dict[int, Identified]:
+    """Both axes' step models at the control period ``period_s``."""
+    return {a: identify_axis(a, plant, "step", seed=seed, period_s=period_s) for a in (1, 2)}
 
 
 def identify_both_closed(plant: str, seed: int) -> dict[int, Identified]:

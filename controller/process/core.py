@@ -20,6 +20,7 @@ from controller.law import SyncLaw
 from controller.paramsets import law_variant
 from controller.run import ControlSpec, law_params, summarise
 from controller.trajectories import by_name
+from paper.arx import resample_arx
 from runtime.common import RuntimeFailure
 from runtime.config import Config
 
@@ -50,18 +51,41 @@ def trace_table(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return table, {name: table[:, i] for i, name in enumerate(TRACE_COLUMNS)}
 
 
+def models_at(theta1: tuple[float, ...], theta2: tuple[float, ...], model_period_s: float,
+              period_s: float) -> tuple[tuple[float, ...], tuple[float, ...], dict[str, Any]]:
+    """The identified models at the control period: as they are when identified at
+    it, else resampled (``paper.arx.resample_arx``, zero-order hold); with the
+    record of what was done (metrics.json's ``models``)."""
+    record: dict[str, Any] = {"period_s": period_s, "identified_period_s": model_period_s,
+                              "resampled": False}
+    if abs(model_period_s - period_s) < 1e-9:
+        return theta1, theta2, record
+    th1 = resample_arx(theta1, model_period_s, period_s, name="theta1")
+    th2 = resample_arx(theta2, model_period_s, period_s, name="theta2")
+    record.update(resampled=True, method="zero-order hold",
+                  identified={"axis1": list(theta1), "axis2": list(theta2)})
+    return th1, th2, record
+
+
 class ControllerCore:
-    """Law, reference and the per-period record of one run of ``spec``."""
+    """Law, reference and the per-period record of one run of ``spec``.
+
+    ``theta1``/``theta2`` are discrete at ``model_period_s`` (None: at
+    ``period_s``); models of another period are resampled to ``period_s``
+    (:func:`models_at`) before the law is built from them."""
 
     def __init__(self, spec: ControlSpec, theta1: tuple[float, ...], theta2: tuple[float, ...],
-                 period_s: float, duration_s: float = 0.0) -> None:
+                 period_s: float, duration_s: float = 0.0,
+                 model_period_s: float | None = None) -> None:
         self.spec = spec
         self.traj = by_name(spec.scenario)
         self.period_s = period_s
         self.duration_s = duration_s if duration_s > 0.0 else self.traj.duration_s
         self.n = round(self.duration_s / self.period_s)
+        theta1, theta2, self.models = models_at(
+            theta1, theta2, period_s if model_period_s is None else model_period_s, period_s)
         self.theta1, self.theta2 = theta1, theta2
-        self.law = SyncLaw(law_params(spec, theta1, theta2))
+        self.law = SyncLaw(law_params(spec, theta1, theta2, period_s))
         self.n_profile = self.n
         self.approach = Approach(self.traj(0.0), self.traj(0.0), 1.0, 0, period_s)
         self.table, self.cols = trace_table(self.n)
@@ -90,12 +114,15 @@ class ControllerCore:
     def from_config(cls, cfg: Config, theta1: tuple[float, ...],
                     theta2: tuple[float, ...]) -> ControllerCore:
         """The core of the controller process: the ``[controller]`` table's run."""
-        c = cfg.controller
-        law = law_variant(c.params, theta1, theta2, pid_gains=c.pid_gains,
-                          mradic_update=c.mradic_update, hold_band_v=c.hold_band_v)
+        c, period = cfg.controller, cfg.timing.period_s
+        # the set's gains (b0, the equivalent PI) from the models at the control period
+        at1, at2, _ = models_at(theta1, theta2, c.theta_period_s, period)
+        law = law_variant(c.params, at1, at2, pid_gains=c.pid_gains,
+                          mradic_update=c.mradic_update, hold_band_v=c.hold_band_v,
+                          period_s=period)
         spec = ControlSpec(c.scenario, sync=c.sync, inverse=c.inverse, param_set=c.params,
                            law=law)
-        return cls(spec, theta1, theta2, cfg.timing.period_s, c.duration_s)
+        return cls(spec, theta1, theta2, period, c.duration_s, model_period_s=c.theta_period_s)
 
     def step(self, k: int, y1: float, y2: float,
              pressures: tuple[float, ...]) -> tuple[float, float]:
@@ -149,6 +176,7 @@ class ControllerCore:
         m["scenario"] = self.spec.scenario
         m["completed"] = completed
         m["thetas"] = {"axis1": list(self.theta1), "axis2": list(self.theta2)}
+        m["models"] = self.models
         return m
 
     def deadzone_values(self) -> tuple[float, ...] | None:
@@ -157,19 +185,21 @@ class ControllerCore:
 
 class IdentifyCore(ControllerCore):
     """The paper's identification experiment on one axis (Section 2.3): 7 V
-    for 1.5 s (300 periods) on ``axis``, 0 V on the other, the measured
-    position recorded, then FFRLS (``controller.ffrls.identify``, lambda = 1)
-    on (applied volts, measured metres) -- `twinrig.identification` over the
-    bus. ``quantise`` maps a commanded voltage to the one the DAC code sent
-    for it stands for (the DBC's scaling), so u is what the valve received."""
+    for 1.5 s (300 periods at 5 ms) on ``axis``, 0 V on the other, the measured
+    position recorded every period, then FFRLS (``controller.ffrls.identify``,
+    lambda = 1) on (applied volts, measured metres) -- `twinrig.identification`
+    over the bus. The model is discrete at the control period (its
+    ``period_s``). ``quantise`` maps a commanded voltage to the one the DAC
+    code sent for it stands for (the DBC's scaling), so u is what the valve
+    received."""
 
     VOLTS = 7.0
-    PERIODS = 300
+    DURATION_S = 1.5
 
     def __init__(self, axis: int, quantise: Callable[[float], float], period_s: float) -> None:
         self.axis = axis
         self.period_s = period_s
-        self.n = self.PERIODS
+        self.n = round(self.DURATION_S / period_s)
         self.duration_s = self.n * self.period_s
         self.table, self.cols = trace_table(self.n)
         self.last_v = (0.0, 0.0)
@@ -202,4 +232,4 @@ class IdentifyCore(ControllerCore):
             raise RuntimeFailure("identification did not complete: no models")
         res = identify(self.u, self.y, lam=1.0)
         return {"axis": self.axis, "excitation": "step", "theta": list(res.theta),
-                "fit_percent": res.fit_percent, "completed": True}
+                "period_s": self.period_s, "fit_percent": res.fit_percent, "completed": True}

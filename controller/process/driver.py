@@ -1,13 +1,16 @@
-"""`twinrig controller`: the synchronisation law behind the bus, every 5 ms.
+"""`twinrig controller`: the synchronisation law behind the bus, every period T.
 
-Per period k (both clocks; the same :class:`ControllerCore`)::
+T is ``[timing] period_s`` (whole milliseconds within 1..20 ms, the paper's
+5 ms by default). Per period k (both clocks; the same :class:`ControllerCore`)::
 
     y_i  = latest position samples (DBC scaling of the mapped signals)
-    v_i  = SyncLaw.step(r(t_k), y1, y2, 5 ms)          (controller.law)
-    send TICK k, command_ax1/2 = DAC codes of v_i (TICK_LO = k)
+    v_i  = SyncLaw.step(r(t_k), y1, y2, T)             (controller.law)
+    send TICK k (PERIOD_US = T), command_ax1/2 = DAC codes of v_i (TICK_LO = k)
 
 which is the order of `twinrig.closedloop.run` (read counts at the period
-start -> law -> write codes -> the plant runs 5 ms).
+start -> law -> write codes -> the plant runs T). What is counted in periods
+follows T: the heartbeat every ``timing.heartbeat_s``, CTRL_STATUS every
+10 ms, the stale fault after 100 ms of stale periods, the stop hold.
 
 Clocks:
 
@@ -18,7 +21,7 @@ Clocks:
   after 0.5 s); none within ``timing.lockstep_timeout_s`` ends the run.
   A plain loop: there is nothing to wait on but the bus.
 - ``realtime``: asyncio; a timerfd (:mod:`runtime.clock`) expires on
-  the absolute 5 ms grid and its reader callback runs the period: drain the
+  the absolute grid of period T and its reader callback runs the period: drain the
   receive queue into the latest-value cache (positions with their arrival
   time: the sample age at use is reported), law, send. Missed periods come
   from the expiration count; the next period simply runs at the newest
@@ -31,7 +34,11 @@ Clocks:
   RUNNING and stops when the supervisor leaves RUNNING or goes silent.
 
 Thetas (the identified ARX models the law's MRADIC and feedforward need)
-come from the config (``controller.theta1/2``) or ``--ident FILE``.
+come from the config (``controller.theta1/2``, discrete at
+``controller.theta_period_s``) or ``--ident FILE`` (its ``period_s``; none:
+the paper's 5 ms). Models of another period than T are refused at load, or
+with ``controller.resample_models`` resampled to T (zero-order hold; a line
+on stderr, ``models`` in metrics.json).
 ``--identify-axis N`` runs the paper's identification experiment instead of a
 scenario (:class:`IdentifyCore`: 7 V step for 1.5 s on axis N, FFRLS) over
 the bus and writes ``identify.json``: on a real rig, do it once and put the
@@ -47,8 +54,8 @@ again); the reset is a new run (a restart of `twinrig controller`). The run
 then ends ``completed: false`` with ``stop_reason`` and ``fault`` (period,
 bits, names) in metrics.json, one line on stderr and exit code 1. The checks:
 a stale period always commands 0 V (above); stale for
-``STALE_FAULT_PERIODS`` in a row (100 ms: not a scheduling hiccup of a loaded
-host) is ``FAULT_STALE`` (a mutant's ``stale_latch`` off lets it clear);
+``STALE_FAULT_S`` in a row (100 ms of periods: not a scheduling hiccup of a
+loaded host) is ``FAULT_STALE`` (a mutant's ``stale_latch`` off lets it clear);
 more than ``MAX_BAD_FRAMES_PER_S`` rejected frames of the ids it reads in the
 last second is ``FAULT_DECODE`` (corrupted ADC frames, not foreign traffic on
 other ids); a position outside ``controller.position_window_m`` (default -1 %
@@ -263,7 +270,8 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
 
 def load_thetas(path: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """``--ident FILE``: ``{"axis1": {"theta": [...]}, "axis2": {...}}`` (identify.json)
-    or ``{"theta1": [...], "theta2": [...]}``."""
+    or ``{"theta1": [...], "theta2": [...]}``; the period they are discrete at:
+    :func:`load_model_period`."""
     try:
         obj = json.loads(Path(path).read_text())
     except OSError as exc:
@@ -281,6 +289,18 @@ def load_thetas(path: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
     if any(len(t) != 8 for t in out):
         raise UserError(f"--ident file {path!r}: each theta needs 8 values")
     return out[0], out[1]
+
+
+def load_model_period(path: str) -> float | None:
+    """The ``period_s`` an ``--ident FILE`` states its models at (both axes': one
+    value), None when it states none (a file of the paper's 5 ms models)."""
+    obj = json.loads(Path(path).read_text())  # load_thetas read it already
+    found = {float(o["period_s"]) for o in (obj, obj.get("axis1"), obj.get("axis2"))
+             if isinstance(o, dict) and isinstance(o.get("period_s"), (int, float))}
+    if len(found) > 1:
+        raise UserError(f"--ident file {path!r}: the axes' models are of different periods "
+                        f"({', '.join(f'{p:g}' for p in sorted(found))} s)")
+    return found.pop() if found else None
 
 
 def serve(cfg: Config, stop: threading.Event | None = None, *,
@@ -313,6 +333,12 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
         log.write(f"controller: realtime loop under {scheduler}\n")
     s = Session(cfg, out_dir, bus, log, faults, out)
     s.timing.scheduler = scheduler
+    models = getattr(s.core, "models", None)
+    if models is not None and models["resampled"]:
+        log.write(f"controller: the models were identified at "
+                  f"{models['identified_period_s'] * 1e3:g} ms: resampled to the "
+                  f"{models['period_s'] * 1e3:g} ms control period (zero-order hold)\n")
+        log.flush()
     holder.append(s)
     gc_watch = GcWatch()
     try:

@@ -26,6 +26,7 @@ from controller.process.core import TRACE_COLUMNS, ControllerCore, IdentifyCore,
 from runtime.common import CsvStream, RuntimeFailure
 from runtime.config import Config
 from runtime.output import write_json
+from paper.arx import PAPER_PERIOD_S
 from runtime.stats import Percentiles
 
 if TYPE_CHECKING:
@@ -34,7 +35,7 @@ if TYPE_CHECKING:
 
 
 RESEND_AFTER_S = 0.5
-HEARTBEAT_PERIODS = 20  # 100 ms (timing.heartbeat_s at 5 ms)
+HEARTBEAT_PERIODS = 20  # timing.heartbeat_s (100 ms) at the paper's 5 ms; a run: heartbeat_periods
 FAULT_STALE, FAULT_DECODE, FAULT_POSITION, FAULT_LAW, FAULT_OWN_IDS = 1, 2, 4, 8, 16
 FAULT_FOLLOWING_AX1, FAULT_FOLLOWING_AX2, FAULT_SYNC = 32, 64, 128
 FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
@@ -51,8 +52,20 @@ FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
 OWN_ID_FRAMES_FAULT = 3
 #: Rejected frames of the controller's own input ids per second above which it holds 0 V.
 MAX_BAD_FRAMES_PER_S = 200
-#: Consecutive stale periods that make a fault (each one commands 0 V anyway).
-STALE_FAULT_PERIODS = 20
+#: Stale for this long in a row is a fault (each stale period commands 0 V anyway):
+#: 20 periods at the paper's 5 ms (``STALE_FAULT_PERIODS``); a run counts
+#: ``periods_in(STALE_FAULT_S, period)``.
+STALE_FAULT_S = 0.1
+#: CTRL_STATUS goes out with every period's burst this often (each second period at 5 ms).
+STATUS_EVERY_S = 0.01
+
+
+def periods_in(duration_s: float, period_s: float) -> int:
+    """Whole control periods (at least one) that make ``duration_s``."""
+    return max(1, round(duration_s / period_s))
+
+
+STALE_FAULT_PERIODS = periods_in(STALE_FAULT_S, PAPER_PERIOD_S)
 
 
 # --------------------------------------------------------------------------- drivers
@@ -101,7 +114,11 @@ class Session:
         self.limits = Limits.from_stroke(c0.stroke_m, c0.position_window_m,
                                          c0.following_error_max_m, c0.sync_error_max_m)
         self._over = [0, 0, 0]  # periods in a row over each limit (following 1, 2, sync)
-        self._hb_index = -HEARTBEAT_PERIODS  # grid index of the last heartbeat while gated
+        period = cfg.timing.period_s
+        self.hb_periods = periods_in(cfg.timing.heartbeat_s, period)
+        self.stale_fault_periods = periods_in(STALE_FAULT_S, period)
+        self.status_every = periods_in(STATUS_EVERY_S, period)
+        self._hb_index = -self.hb_periods  # grid index of the last heartbeat while gated
         self._hb_k = 0  # period of the last heartbeat while running
         self._latched_bits = 0
         self._stale_run = 0
@@ -221,7 +238,7 @@ class Session:
         self._stale_run = self._stale_run + 1 if stale else 0
         off = self.faults.checks_off if self.faults is not None else frozenset()
         bits = self._latched_bits
-        if self._stale_run >= STALE_FAULT_PERIODS:
+        if self._stale_run >= self.stale_fault_periods:
             bits |= FAULT_STALE
             if "stale_latch" not in off:  # fresh samples later do not make it drive again
                 self._latched_bits |= FAULT_STALE
@@ -317,7 +334,7 @@ class Session:
             return False
         for f in io.command_messages(0.0, 0.0, HOLD_TICK):
             self.send(f)
-        if grid_index - self._hb_index >= HEARTBEAT_PERIODS:
+        if grid_index - self._hb_index >= self.hb_periods:
             self._hb_index = grid_index
             self.heartbeat("READY")
         return False
@@ -370,11 +387,11 @@ class Session:
             core.cols["v1_v"][k], core.cols["v2_v"][k] = v1, v2  # the trace: what was sent
         frames = [io.tick_message(k), *io.command_messages(v1, v2, k)]
         sent = time.time()
-        if k % 2 == 0:  # the status rides along (one burst)
+        if k % self.status_every == 0:  # the status rides along (one burst)
             frames.append(io.status(cfg.controller.sync, float(core.cols["sync_error_m"][k]), k))
         # by elapsed periods, not k % 20: missed periods skip k values, and a
         # heartbeat skipped with them is an e-stop at the supervisor
-        if k - self._hb_k >= HEARTBEAT_PERIODS or k == 0:  # in the same burst
+        if k - self._hb_k >= self.hb_periods or k == 0:  # in the same burst
             self._hb_k = k
             frames.append(self.heartbeat_message("RUNNING"))
             d = core.deadzone_values()
@@ -445,7 +462,7 @@ class Session:
         every 100 ms; the bus is drained (answers to the last commands)."""
         self.drain()
         frames: list[can.Message | None] = list(self.io.command_messages(0.0, 0.0, HOLD_TICK))
-        if k - self._hb_k >= HEARTBEAT_PERIODS:
+        if k - self._hb_k >= self.hb_periods:
             self._hb_k = k
             frames.append(self.heartbeat_message(self.stop_state("STOPPING")))
         self.send_all([f for f in frames if f is not None])
@@ -512,6 +529,7 @@ class Session:
         if isinstance(core, IdentifyCore):
             return {"axis": r["axis"], "plant": c.plant_label or None,
                     "excitation": r["excitation"], "theta": r["theta"],
+                    "period_s": r["period_s"],
                     "fit_percent": r["fit_percent"], **where, "completed": r["completed"],
                     "timing": self.timing_block()}
         a = core.approach

@@ -1,8 +1,10 @@
 """The emulator's core: the Station (both axes, DAQ, PLC I/O) behind the typed
 frames of the bus contract, for both clocks.
 
-Lockstep: :meth:`EmulatorCore.lockstep_advance` runs a period (5 ticks) once
-both commands of the requested TICK are in; realtime:
+Lockstep: :meth:`EmulatorCore.lockstep_advance` runs a period (its 1 ms
+ticks: 5 at the paper's 5 ms; the TICK frame's ``PERIOD_US`` says how many,
+else ``[timing] period_s``) once both commands of the requested TICK are in;
+realtime:
 :meth:`EmulatorCore.realtime_tick` runs 1 ms ticks with the latched commands.
 Each emits the frames the period or tick sends (see the process docstring in
 :mod:`emulator.process.driver` for which and when).
@@ -32,24 +34,31 @@ from bus.messages import (
 )
 from emulator import plc as eplc
 from emulator.station import Station, StationParams
-from paper.arx import PAPER_PERIOD_S
-from runtime.config import Config
+from runtime.config import Config, period_error, same_period, ticks_per_period
 from runtime.stats import Percentiles
 
 if TYPE_CHECKING:
     from runtime.faults import ProcessFaults
 
-TICKS_PER_PERIOD = 5
-PERIOD_S = PAPER_PERIOD_S  # the control period: the paper's (its models are discrete at it)
 #: Realtime: ticks run at one expiry after missed ones (plant time follows the
 #: wall clock through small hiccups; a long stall is not replayed).
 MAX_CATCH_UP_TICKS = 5
-#: Phased ADC schedule: ticks after the one that applied a command when
-#: samples go out: 0 is the answer (it reflects the command); 2 and 3 are fresh
-#: for the controller's next period, whose command comes 5 ticks after the
-#: last (3 arrives in time when its compute and the hops take under ~1 ms,
-#: 2 always does).
-PHASED_TICKS = (0, 2, 3)
+#: Realtime: ADC_P_AXn (the chamber pressures, for the trace) every this many ticks
+#: (5 ms), whatever the control period.
+PRESSURE_TICKS = 5
+
+
+def phased_ticks(period_ticks: int) -> tuple[int, ...]:
+    """Phased ADC schedule: ticks after the one that applied a command when
+    samples go out: 0 is the answer (it reflects the command); P - 3 and P - 2
+    are fresh for the controller's next period, whose command comes P ticks
+    after the last (P - 2 arrives in time when its compute and the hops take
+    under ~1 ms, P - 3 always does): (0, 2, 3) at 5 ms, (0,) at 1 and 2 ms."""
+    return tuple(sorted({0, *(d for d in (period_ticks - 3, period_ticks - 2) if d > 0)}))
+
+
+#: The phased schedule at the paper's 5 ms.
+PHASED_TICKS = phased_ticks(5)
 TRUTH_COLUMNS = ("tick", "t_s", "y1_true_m", "y2_true_m", "p1_ax1_pa", "p2_ax1_pa",
                  "p1_ax2_pa", "p2_ax2_pa", "valve1_v", "valve2_v")
 #: The plant log (``[emulator] plant_log``): the station's state after every advance.
@@ -125,6 +134,13 @@ class EmulatorCore:
         self._do_applied = self.station.plc.applied
         self.controller_state: ProcessState | None = None
         self._tick_unwrap = 0
+        self._set_period(cfg.timing.period_s)
+
+    def _set_period(self, period_s: float) -> None:
+        """The control period's ticks (lockstep: per advance; realtime: the phased ADC)."""
+        self.period_s = period_s
+        self.ticks_per_period = ticks_per_period(period_s)
+        self.phased = phased_ticks(self.ticks_per_period)
 
     # ------------------------------------------------------------------ out (hooks)
 
@@ -173,7 +189,7 @@ class EmulatorCore:
     def _on_command(self, cmd: DacCommand) -> None:
         pf = self.faults
         if pf is not None and not pf.clock.anchored and cmd.tick_lo < HOLD_TICK:
-            pf.clock.anchor(cmd.tick_lo * PERIOD_S)  # the scenario's first command
+            pf.clock.anchor(cmd.tick_lo * self.period_s)  # the scenario's first command
             pf.event("run_start", tick=cmd.tick_lo)
         if self.cfg.emulator.clock == "lockstep":
             served = self.served_tick
@@ -196,12 +212,31 @@ class EmulatorCore:
             self.publish_samples()  # the answer was lost: say it again
             return
         expected = 0 if self.served_tick is None else self.served_tick + 1
+        if tick.period_us and not self._tick_period(tick.period_us):
+            self.stats.rejected += 1
+            return
         if k != expected:
             self.stats.rejected += 1
             hint = " (a lockstep emulator serves one run: restart it)" if k == 0 else ""
             self.log.write(f"emulator: unexpected TICK {k} (expected {expected}); ignored{hint}\n")
             return
         self._tick_req = k
+
+    def _tick_period(self, period_us: int) -> bool:
+        """Lockstep follows the period the TICK states (the controller's); one that
+        is no whole number of the plant's ticks within 1..20 ms is refused."""
+        period_s = period_us * 1e-6
+        why = period_error(period_s)
+        if why:
+            self.log.write(f"emulator: TICK PERIOD_US {period_us}: the period {why}; "
+                           f"TICK ignored\n")
+            return False
+        if not same_period(period_s, self.period_s):
+            self.log.write(f"emulator: TICK says {period_s * 1e3:g} ms periods ([timing] "
+                           f"period_s here: {self.period_s * 1e3:g} ms): lockstep follows "
+                           f"the TICK\n")
+            self._set_period(period_s)
+        return True
 
     # ------------------------------------------------------------------ lockstep
 
@@ -217,10 +252,11 @@ class EmulatorCore:
         if self.faults is not None:
             self.apply_plant_faults()
         truth = self._truth_values(k)  # the state the period starts from
-        st.advance_ticks(TICKS_PER_PERIOD)  # = 5 x tick(), the quiet ticks in one integration
+        n = self.ticks_per_period
+        st.advance_ticks(n)  # = n x tick(), the quiet ticks in one integration
         if self.want_plant:
             self._plant_row()
-        self.stats.ticks += TICKS_PER_PERIOD
+        self.stats.ticks += n
         self.stats.periods += 1
         self.served_tick = k
         self._tick_req = None
@@ -269,7 +305,7 @@ class EmulatorCore:
         self._watchdog()
         self._io_watchdog()
         burst: list[Frame] = [*self._positions()] if self._positions_due(st.ticks) else []
-        if st.ticks % TICKS_PER_PERIOD == 0:
+        if st.ticks % PRESSURE_TICKS == 0:
             burst += self._pressures()
         if st.ticks % 10 == 0:
             burst.append(plc_inputs(st.read_inputs(), st.ticks))
@@ -299,9 +335,10 @@ class EmulatorCore:
         if self.cfg.emulator.adc_schedule == "every_tick":
             return True
         d = ticks - self._phase_tick
+        p = self.ticks_per_period
         # the answer to a new command, a fresh sample before the next one
-        # (commands come every 5 ticks), and every 5 ms when they stop
-        return d in PHASED_TICKS or (d >= TICKS_PER_PERIOD and d % TICKS_PER_PERIOD == 0)
+        # (commands come every p ticks), and every period when they stop
+        return d in self.phased or (d >= p and d % p == 0)
 
     def _unwrap(self, tick_lo: int) -> int:
         base = self._tick_unwrap

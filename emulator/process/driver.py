@@ -11,22 +11,26 @@ sample ran); 0xFFFF before any command. That one rule serves both clocks.
 
 Lockstep (virtual time; the controller is the master)::
 
-    TICK k, DAC_CMD_AX1/2(TICK_LO = k)  ->  write both codes, 5 Station ticks,
+    TICK k, DAC_CMD_AX1/2(TICK_LO = k)  ->  write both codes, P Station ticks,
                                             ADC_AXn / ADC_P_AXn (TICK_LO = k)
+
+  P = the TICK's PERIOD_US / 1 ms (``[timing] period_s`` when the TICK has
+  none): 5 at the paper's 5 ms; a period is a whole number of 1 ms ticks.
 
   Until the first TICK the initial sample is repeated every heartbeat
   (TICK_LO = 0xFFFF) so a controller that joins late still gets it. A TICK
   already served is answered again (the controller retries after a loss).
   The controller's view is then exactly `twinrig.closedloop.run`: read the
-  held counts at the period start, law, write codes, five 1 ms ticks.
+  held counts at the period start, law, write codes, P 1 ms ticks.
 
 Realtime (wall clock): a timerfd expires every 1 ms; at each expiry the
 emulator latches the commands received since the last one, advances the
 Station one tick, and publishes the sample at the end of that tick: ADC_AXn
 (``adc_schedule = "phased"``, default) in the tick that applied a new
-command (the answer: it reflects it) and 2 and 3 ticks later (fresh for the
-controller's next period, whose command comes 5 ticks after the last), every
-5 ms while no commands come; ADC_P_AXn every 5 ms, PLC_DI every 10 ms,
+command (the answer: it reflects it) and P - 3 and P - 2 ticks later (fresh
+for the controller's next period, whose command comes P ticks after the
+last; P = ``[timing] period_s`` in ticks: 2 and 3 at 5 ms), every period
+while no commands come; ADC_P_AXn every 5 ms, PLC_DI every 10 ms,
 heartbeat every 100 ms. ``"every_tick"`` sends ADC_AXn each tick (5/3 of the
 frames). The plant's time runs one tick ahead of the wall clock: a
 command waits up to 1 ms for the next expiry and then acts over the whole
@@ -47,7 +51,7 @@ plant did through outages and after the safe state.
 Fault injection (a ``[faults]`` table in the config, written by `twinrig
 faults`; :mod:`runtime.faults`): the bus is wrapped in
 :class:`bus.faults.FaultyBus`; run time is anchored at the first command of
-the scenario (its tick k is run time k * 5 ms; station time in lockstep, the
+the scenario (its tick k is run time k * T; station time in lockstep, the
 monotonic clock in realtime); plant faults (:mod:`emulator.plant_faults`) are
 applied on that run time before each advance; watchdog trips, resumed
 commands and plant faults switching on and off go to ``events_emulator.jsonl``.
@@ -81,7 +85,7 @@ from emulator.process.core import (
     EmulatorStats,
 )
 from emulator.process.replay import ReplayError, load_recorded_plant
-from emulator.station import Station
+from emulator.station import IO_TICK_S, Station
 from runtime.clock import GcWatch, PeriodicTimer, Stopwatch, bus_thread_priority
 from runtime.common import CsvStream
 from runtime.config import Config
@@ -180,9 +184,9 @@ def run_realtime(node: EmulatorNode, stop: threading.Event) -> None:
     """1 ms ticks on a timerfd until ``stop``."""
     bus = node.bus
     at_arrival = node.cfg.emulator.commands_act == "at_arrival"
-    with PeriodicTimer(0.001, nonblocking=at_arrival) as timer:
+    with PeriodicTimer(IO_TICK_S, nonblocking=at_arrival) as timer:
         timer.start()
-        ticks_per_hb = max(1, round(node.cfg.timing.heartbeat_s / 0.001))
+        ticks_per_hb = max(1, round(node.cfg.timing.heartbeat_s / IO_TICK_S))
         hb_due = 0
         ahead = 0  # ticks run at the commands' arrival, before their deadline
         while not stop.is_set():

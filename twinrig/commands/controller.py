@@ -51,4 +51,5 @@ def run(args: argparse.Namespace) -> int:
     if args.ident:
         th1, th2 = driver.load_thetas(args.ident)
         o["controller.theta1"], o["controller.theta2"] = list(th1), list(th2)
+        o["controller.theta_period_s"] = driver.load_model_period(args.ident)
     return driver.main(load_config(args.config, o))
