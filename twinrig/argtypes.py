@@ -7,6 +7,7 @@ from collections.abc import Callable
 from typing import Any
 
 from paper.names import MRADIC_UPDATES, PID_GAINS
+from runtime.config import period_error
 
 
 def axis(text: str) -> int:
@@ -31,6 +32,18 @@ def bounded(
         return v
 
     return parse
+
+
+def period(text: str) -> float:
+    """A control period in seconds: whole milliseconds within 1..20 ms (runtime.config)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    why = period_error(v)
+    if why:
+        raise argparse.ArgumentTypeError(f"the period {why}")
+    return v
 
 
 volts = bounded("volts", -10.0, 10.0, "V")

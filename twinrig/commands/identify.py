@@ -7,8 +7,9 @@ import json
 import sys
 from pathlib import Path
 
+from paper.arx import PAPER_PERIOD_S
 from paper.names import PLANTS
-from twinrig.argtypes import axis, integer, seed
+from twinrig.argtypes import axis, integer, period, seed
 
 HELP = "FFRLS identification of one axis on the emulated rig"
 
@@ -28,6 +29,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
              "output-error fit, validated on a held-out record, break-points from a staircase",
     )
     p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--period", type=period, default=PAPER_PERIOD_S,
+                   help="the control period the model is for, s: whole ms within 1..20 ms "
+                        "(default the paper's 0.005); the model is discrete at it (the JSON's "
+                        "period_s); step and prbs")
     p.add_argument("--json", action="store_true")
     p.add_argument("--table", action="store_true",
                    help="closed identification of both axes for seeds 0..N-1 (--seeds), a "
@@ -46,7 +51,8 @@ def run(args: argparse.Namespace) -> int:
         return _table(args)
     plant = args.plant or "physics"
     try:
-        res = identify_axis(args.axis, plant, args.excitation, seed=args.seed)
+        res = identify_axis(args.axis, plant, args.excitation, seed=args.seed,
+                            period_s=args.period)
     except ValueError as exc:  # ill-conditioned record (e.g. a PRBS that drifted to a stop)
         sys.stderr.write(f"twinrig: identification failed: {exc}; try another --seed\n")
         return 1
@@ -58,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(res.as_json()))
         return 0
-    print(f"axis {res.axis} ({res.plant}, {res.excitation}): fit {res.fit_percent:.2f} % "
+    print(f"axis {res.axis} ({res.plant}, {res.excitation}, {res.period_s * 1e3:g} ms "
+          f"samples): fit {res.fit_percent:.2f} % "
           f"(FFRLS, forgetting factor {res.forgetting_factor:g}"
           + (", then an output-error fit)" if res.validation is not None else ")"))
     for n, v in zip(NAMES, res.theta, strict=True):

@@ -184,12 +184,13 @@ def thetas(cfg: Config, out: Path, log: TextIO) -> tuple[Path, dict[str, Any] | 
     path = out / "identify.json"
     c = cfg.controller
     if c.theta1 and c.theta2:
-        write_json(path, {"theta1": list(c.theta1), "theta2": list(c.theta2)})
+        write_json(path, {"theta1": list(c.theta1), "theta2": list(c.theta2),
+                          "period_s": c.theta_period_s})
         return path, None
 
     log.write(f"[experiment] identifying both axes (FFRLS, 7 V step, {cfg.emulator.plant} "
               f"plant, seed {cfg.emulator.seed})\n")
-    ident = identify_both(cfg.emulator.plant, cfg.emulator.seed)
+    ident = identify_both(cfg.emulator.plant, cfg.emulator.seed, cfg.timing.period_s)
     obj = {f"axis{a}": ident[a].as_json() for a in (1, 2)}
     write_json(path, obj)
     return path, obj

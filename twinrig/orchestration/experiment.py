@@ -546,6 +546,7 @@ def identify_over_bus(cfg: Config, out: Path, log: TextIO) -> tuple[Path, dict[s
                  log)
         m = json.loads((folder / "metrics.json").read_text())
         obj[f"axis{axis}"] = {"axis": axis, "plant": cfg.emulator.plant, "theta": m["theta"],
+                              "period_s": m["period_s"],
                               "fit_percent": m["fit_percent"], "excitation": "step",
                               "over": f"{m['transport']} {m['clock']}"}
     path = out / "identify.json"

@@ -136,3 +136,62 @@ def test_an_unavailable_socketcan_interface_says_how_to_set_it_up(url: str, hint
     # what bus.transport.open_bus raises: the URL, then the OS's reason
     exc = OSError(f"{url}: No such device\nsecond line")
     assert socketcan_unavailable(url, exc) == f"{url}: No such device (on Linux: {hint})"
+
+
+# --------------------------------------------------------------------------- the period
+
+TH = {"controller.theta1": [-1.118, 0.1751, -0.1332, 0.0761, 4.437e-5, 1.81e-5, 1.099e-6,
+                            -6.873e-7],
+      "controller.theta2": [-1.003, 0.03041, -0.01021, -0.0172, 5.795e-5, 1.504e-6, -1.342e-5,
+                            3.025e-5]}
+
+
+@pytest.mark.parametrize(("period_s", "ok"), [(0.001, True), (0.002, True), (0.01, True),
+                                              (0.02, True), (0.0005, False), (0.025, False),
+                                              (0.0015, False), (0.0, False)])
+def test_the_period_is_whole_ms_within_1_to_20_ms(period_s: float, ok: bool) -> None:
+    if ok:
+        assert load_config(None, {"timing.period_s": period_s}).timing.period_s == period_s
+        return
+    with pytest.raises(ConfigError) as exc:
+        load_config(None, {"timing.period_s": period_s})
+    assert str(exc.value).startswith("defaults: [timing] period_s must be")
+    assert "\n" not in str(exc.value)
+
+
+def test_what_is_counted_in_periods_follows_the_period_unless_set(tmp_path: Path) -> None:
+    d = load_config(None)
+    assert (d.emulator.command_timeout_s, d.timing.max_sample_age_s) == (0.015, 0.02)
+    slow = load_config(None, {"timing.period_s": 0.02})
+    assert (slow.emulator.command_timeout_s, slow.timing.max_sample_age_s) == (0.06, 0.08)
+    fast = load_config(None, {"timing.period_s": 0.002})
+    assert (fast.emulator.command_timeout_s, fast.timing.max_sample_age_s) == (0.006, 0.02)
+    path = tmp_path / "set.toml"
+    path.write_text("[timing]\nperiod_s = 0.02\nmax_sample_age_s = 0.05\n"
+                    "[emulator]\ncommand_timeout_s = 0.1\n")
+    given = load_config(path)
+    assert (given.emulator.command_timeout_s, given.timing.max_sample_age_s) == (0.1, 0.05)
+    path.write_text("[timing]\nperiod_s = 0.02\nmax_sample_age_s = 0.02\n")
+    with pytest.raises(ConfigError, match=r"max_sample_age_s \(0\.02 s\) must exceed \[timing\] "
+                                          r"period_s \(0\.02 s\)"):
+        load_config(path)
+
+
+def test_models_of_another_period_are_refused_in_one_line_unless_resampled() -> None:
+    with pytest.raises(ConfigError) as exc:
+        load_config(None, {"timing.period_s": 0.01, **TH})
+    msg = str(exc.value)
+    assert "\n" not in msg and msg == (
+        "defaults: [controller] theta1/theta2 were identified at 5 ms (theta_period_s) but the "
+        "control period is 10 ms ([timing] period_s): identify the rig at 10 ms, or set "
+        "[controller] resample_models = true (zero-order-hold resampling)")
+    ok = load_config(None, {"timing.period_s": 0.01, "controller.resample_models": True, **TH})
+    assert ok.controller.resample_models and ok.controller.theta_period_s == 0.005
+    same = load_config(None, {"timing.period_s": 0.01, "controller.theta_period_s": 0.01, **TH})
+    assert same.controller.theta_period_s == 0.01
+    with pytest.raises(ConfigError) as exc:  # G2's pole at -0.222: no 2 ms equivalent
+        load_config(None, {"timing.period_s": 0.002, "controller.resample_models": True, **TH})
+    assert str(exc.value) == (
+        "defaults: [controller] resample_models: theta2 has a pole at z = -0.2221: no "
+        "zero-order-hold continuous equivalent, so it cannot be resampled from 5 ms to 2 ms; "
+        "identify the rig at 2 ms")
