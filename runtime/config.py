@@ -681,7 +681,7 @@ def same_period(a_s: float, b_s: float) -> bool:
     return abs(a_s - b_s) < 1e-9
 
 
-def _follow_period(cfg: Config, given: Mapping[str, Any]) -> Config:
+def _follow_period(cfg: Config, given: set[str]) -> Config:
     """The timeouts counted in periods that the file and the command line leave unset."""
     t = cfg.timing
     if same_period(t.period_s, PERIOD_S) or period_error(t.period_s):

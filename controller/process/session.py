@@ -23,10 +23,10 @@ from bus.zenoh_bus import ZenohBus
 from controller.limits import Limits
 from controller.process.bus_side import SUPERVISOR_RUNNING, ControllerIO, Reading
 from controller.process.core import TRACE_COLUMNS, ControllerCore, IdentifyCore, checked_command
+from paper.arx import PAPER_PERIOD_S
 from runtime.common import CsvStream, RuntimeFailure
 from runtime.config import Config
 from runtime.output import write_json
-from paper.arx import PAPER_PERIOD_S
 from runtime.stats import Percentiles
 
 if TYPE_CHECKING:
