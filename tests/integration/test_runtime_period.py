@@ -19,7 +19,7 @@ import pytest
 from controller.paramsets import law_base
 from controller.process import driver as controller_driver
 from emulator.process import driver as emulator_driver
-from paper.arx import TABLE1_G1, TABLE1_G2
+from paper.arx import TABLE1_G1, TABLE1_G2, resample_arx
 from runtime.config import load_config
 from runtime.output import read_csv
 from tests.integration.runtime_helpers import reaped, twinrig
@@ -177,3 +177,43 @@ def test_an_ident_file_of_another_period_is_refused_and_says_its_period(tmp_path
         "twinrig: error: defaults: [controller] theta1/theta2 were identified at 10 ms "
         "(theta_period_s) but the control period is 5 ms ([timing] period_s): identify the "
         "rig at 5 ms, or set [controller] resample_models = true (zero-order-hold resampling)"]
+
+
+@pytest.mark.timeout(120)
+def test_models_of_5_ms_resampled_for_a_10_ms_run_say_so(tmp_path: Path) -> None:
+    """Table 1 (5 ms) for a 10 ms controller with resample_models: the run resamples,
+    says it on stderr and records both in metrics.json."""
+    url = f"virtual:resample-{id(tmp_path)}"
+    cfg = load_config(None, {
+        "timing.period_s": 0.010, "controller.resample_models": True,
+        "controller.theta1": list(TABLE1_G1), "controller.theta2": list(TABLE1_G2),
+        "emulator.transport": url, "emulator.clock": "lockstep", "emulator.start_mm": 0.0,
+        "controller.transport": url, "controller.clock": "lockstep",
+        "controller.scenario": "step", "controller.duration_s": 1.0,
+        "controller.out": str(tmp_path / "ctl")})
+    m = _serve_pair(cfg, tmp_path / "pair.out")
+    assert m["completed"] and m["timing"]["ticks"] == 100
+    mo = m["models"]
+    assert mo["resampled"] and (mo["period_s"], mo["identified_period_s"]) == (0.010, 0.005)
+    assert mo["identified"] == {"axis1": list(TABLE1_G1), "axis2": list(TABLE1_G2)}
+    assert tuple(m["thetas"]["axis2"]) == resample_arx(TABLE1_G2, 0.005, 0.010)
+    log = (tmp_path / "pair.out").read_text()
+    assert ("controller: the models were identified at 5 ms: resampled to the 10 ms control "
+            "period (zero-order hold)") in log
+
+
+@pytest.mark.timeout(120)
+def test_identification_over_the_bus_at_2_ms_is_the_inprocess_one(tmp_path: Path) -> None:
+    """`twinrig controller --identify-axis 1` at 2 ms (threads, virtual bus): the 1.5 s
+    step in 750 periods, the in-process model bit for bit, with its period."""
+    url = f"virtual:ident-2ms-{id(tmp_path)}"
+    cfg = load_config(None, {
+        "timing.period_s": 0.002, "emulator.transport": url, "emulator.start_mm": 10.0,
+        "controller.transport": url, "controller.identify_axis": 1,
+        "controller.out": str(tmp_path / "ctl")})
+    m = _serve_pair(cfg, tmp_path / "out.txt")
+    ref = identify_both("physics", 0, 0.002)[1]
+    saved = json.loads((tmp_path / "ctl" / "identify.json").read_text())["axis1"]
+    assert m["timing"]["ticks"] == 750 and saved["period_s"] == m["period_s"] == 0.002
+    assert tuple(m["theta"]) == ref.theta and m["fit_percent"] == ref.fit_percent
+    assert controller_driver.load_model_period(str(tmp_path / "ctl" / "identify.json")) == 0.002
