@@ -35,7 +35,7 @@ if TYPE_CHECKING:
 
 
 RESEND_AFTER_S = 0.5
-HEARTBEAT_PERIODS = 20  # timing.heartbeat_s (100 ms) at the paper's 5 ms; a run: heartbeat_periods
+HEARTBEAT_PERIODS = 20  # timing.heartbeat_s (100 ms) at the paper's 5 ms; a run: Session.hb_periods
 FAULT_STALE, FAULT_DECODE, FAULT_POSITION, FAULT_LAW, FAULT_OWN_IDS = 1, 2, 4, 8, 16
 FAULT_FOLLOWING_AX1, FAULT_FOLLOWING_AX2, FAULT_SYNC = 32, 64, 128
 FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
