@@ -1,7 +1,9 @@
 """Forgetting-factor recursive least squares (FFRLS), paper Eqs. (24)-(27).
 
 Model (4th-order ARX, Eq. 24-25), input ``u`` in V, output ``y`` in m,
-sample period T = 5 ms::
+one sample per control period T (the paper's 5 ms; the recursion itself knows
+no time: the model is discrete at the period of its record, which the caller
+states with it, ``paper.arx.resample_arx`` moves it to another)::
 
     y(k) = H(k)^T theta
     H(k) = [-y(k-1), -y(k-2), -y(k-3), -y(k-4), u(k-1), u(k-2), u(k-3), u(k-4)]
