@@ -25,8 +25,8 @@ carries that ``period_s`` (``Identified.period_s``, the JSON's ``period_s``).
   record, from another seed, validates the model: free-run fit and the
   20-step (100 ms) ahead fit. A staircase of constant commands (0.5..7 V
   both ways, re-centred between steps) gives the break-points a second time,
-  from steady velocities. At the paper's 5 ms only (its records are in 5 ms
-  samples).
+  from steady velocities. At any control period (its records, holds and
+  the 100 ms horizon are written in the paper's 5 ms samples and scaled).
 """
 
 from __future__ import annotations
@@ -189,9 +189,11 @@ def record(
 def record_closed(
     axis: int, plant: str, n: int, seed: int, *, mid_m: float = 0.1, band_m: float = 0.03,
     levels_v: tuple[float, float] = (4.5, 8.0), hold: tuple[int, int] = (8, 30),
+    period_s: float = PAPER_PERIOD_S,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The `closed` excitation: return (applied v [V], measured y [m]), n samples."""
-    probe = _Probe(axis, plant, seed, mid_m)
+    """The `closed` excitation: return (applied v [V], measured y [m]), n samples
+    (``hold``: periods)."""
+    probe = _Probe(axis, plant, seed, mid_m, period_s)
     rng = np.random.default_rng(seed)
     u = np.empty(n)
     y = np.empty(n)
@@ -216,6 +218,7 @@ def record_closed(
 def staircase(
     axis: int, plant: str, seed: int, levels_v: tuple[float, ...] = STAIRCASE_V,
     hold: int = STAIRCASE_HOLD, mid_m: float = 0.1, recentre_v: float = 5.0,
+    period_s: float = PAPER_PERIOD_S,
 ) -> np.ndarray:
     """Steady velocity at each command of a staircase: rows (v [V], velocity [m/s]).
 
@@ -224,13 +227,14 @@ def staircase(
     0.1 s at 0 V lets it settle. The velocity is the slope of a line through
     the last two thirds of the step's samples.
     """
-    probe = _Probe(axis, plant, seed, mid_m)
-    t = np.arange(hold) * PAPER_PERIOD_S
+    probe = _Probe(axis, plant, seed, mid_m, period_s)
+    t = np.arange(hold) * period_s
     tail = slice(hold // 3, hold)
+    per = PAPER_PERIOD_S / period_s
     rows = []
     for magnitude in levels_v:
         for sign in (1.0, -1.0):
-            _recentre(probe, mid_m, recentre_v)
+            _recentre(probe, mid_m, recentre_v, round(400 * per), round(20 * per), period_s)
             ys = np.empty(hold)
             v = 0.0
             for k in range(hold):
@@ -240,16 +244,18 @@ def staircase(
     return np.array(rows)
 
 
-def _recentre(probe: _Probe, mid_m: float, volts: float, max_periods: int = 400) -> None:
+def _recentre(probe: _Probe, mid_m: float, volts: float, max_periods: int = 400,
+              settle_periods: int = 20, period_s: float = PAPER_PERIOD_S) -> None:
     below = probe.position_m() < mid_m
     for _ in range(max_periods):
         if (probe.position_m() < mid_m) != below:
             break
         probe.apply(volts if below else -volts)
     else:
-        raise ValueError(f"the rod did not cross mid-stroke within {max_periods * 5} ms "
-                         f"at {volts} V: is the valve's dead-zone wider than that?")
-    for _ in range(20):
+        raise ValueError(f"the rod did not cross mid-stroke within "
+                         f"{max_periods * period_s * 1e3:g} ms at {volts} V: is the valve's "
+                         f"dead-zone wider than that?")
+    for _ in range(settle_periods):
         probe.apply(0.0)
 
 
@@ -265,36 +271,42 @@ def in_stroke_prefix(y: np.ndarray, stroke_m: float, margin_m: float = 0.005) ->
     return len(y) if len(near) == 0 else int(near[0])
 
 
-def identify_closed(axis: int, plant: str, seed: int) -> Identified:
-    """The `closed` identification (see the module's docstring)."""
+def identify_closed(axis: int, plant: str, seed: int,
+                    period_s: float = PAPER_PERIOD_S) -> Identified:
+    """The `closed` identification (see the module's docstring), at ``period_s``: its
+    records, holds and horizon are the 5 ms ones' times in periods."""
     stroke = RigParams().axis(axis).stroke_m
-    u, y = record_closed(axis, plant, CLOSED_SAMPLES, seed)
+    per = PAPER_PERIOD_S / period_s
+    n, n_held = round(CLOSED_SAMPLES * per), round(HELD_OUT_SAMPLES * per)
+    hold = (max(1, round(8 * per)), max(1, round(30 * per)))
+    u, y = record_closed(axis, plant, n, seed, hold=hold, period_s=period_s)
     used = in_stroke_prefix(y, stroke)
-    if used < CLOSED_SAMPLES // 2:
+    if used < n // 2:
         raise ValueError(f"axis {axis} came within 5 mm of an end stop at "
-                         f"{used * PAPER_PERIOD_S:.3f} s of the closed-loop record")
+                         f"{used * period_s:.3f} s of the closed-loop record")
     u, y = u[:used], y[:used]
     start = identify_with_deadzone(u, y, lam=1.0)
     oe = refine_output_error(u, y, start.theta, start.delta)
     held = seed + HELD_OUT_SEED_OFFSET
-    uv, yv = record_closed(axis, plant, HELD_OUT_SAMPLES, held)
+    uv, yv = record_closed(axis, plant, n_held, held, hold=hold, period_s=period_s)
     y0 = float(yv[0])
-    rows = staircase(axis, plant, seed)
+    rows = staircase(axis, plant, seed, hold=round(STAIRCASE_HOLD * per), period_s=period_s)
     validation = Validation(
         ffrls_fit_percent=oe.start_fit_percent,
         ffrls_held_out_fit_percent=nrmse_fit_percent(
             yv, simulate(start.theta, start.delta, uv, y0)),
         held_out_fit_percent=nrmse_fit_percent(yv, simulate(oe.theta, oe.delta, uv, y0)),
         held_out_k_step_fit_percent=k_step_fit_percent(oe.theta, oe.delta, uv, yv,
-                                                       K_STEP_HORIZON),
-        velocity_gain_m_s_v=velocity_gain(oe.theta),
+                                                       round(K_STEP_HORIZON * per)),
+        velocity_gain_m_s_v=velocity_gain(oe.theta, period_s),
         breakpoints_v=breakpoints(oe.delta),
         staircase_breakpoints_v=staircase_breakpoints(rows),
         samples_used=used,
         seed_held_out=held,
     )
     return Identified(axis, plant, "closed", oe.theta, oe.fit_percent, oe.delta,
-                      end_stop_s=end_stop_s(_times(y), y, stroke), validation=validation)
+                      end_stop_s=end_stop_s(_times(y, period_s), y, stroke),
+                      validation=validation, period_s=period_s)
 
 
 def identify_axis(
@@ -307,11 +319,7 @@ def identify_axis(
     if excitation not in EXCITATIONS:
         raise ValueError(f"excitation must be one of {EXCITATIONS}, got {excitation!r}")
     if excitation == "closed":
-        if abs(period_s - PAPER_PERIOD_S) > 1e-12:
-            raise ValueError(f"the closed identification runs at the paper's "
-                             f"{PAPER_PERIOD_S * 1e3:g} ms only (use step or prbs at "
-                             f"{period_s * 1e3:g} ms)")
-        return identify_closed(axis, plant, seed)
+        return identify_closed(axis, plant, seed, period_s)
     stroke = RigParams().axis(axis).stroke_m
     if excitation == "step":
         n = round(STEP_S / period_s)

@@ -32,7 +32,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--period", type=period, default=PAPER_PERIOD_S,
                    help="the control period the model is for, s: whole ms within 1..20 ms "
                         "(default the paper's 0.005); the model is discrete at it (the JSON's "
-                        "period_s); step and prbs")
+                        "period_s)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--table", action="store_true",
                    help="closed identification of both axes for seeds 0..N-1 (--seeds), a "

@@ -69,3 +69,20 @@ def test_table_wants_the_closed_excitation(capsys: pytest.CaptureFixture[str]) -
     assert main(["identify", "--table"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--excitation closed" in err
+
+
+@pytest.mark.parametrize("plant", ["arx", "physics"])
+def test_closed_identification_at_10_ms_meets_the_targets_and_carries_its_period(
+        plant: str) -> None:
+    """At a 10 ms control period the same records (in periods: holds, the 100 ms
+    horizon, the staircase) give a 10 ms model that meets the same targets."""
+    dz = RigParams().axis(2).deadzone
+    res = identify_axis(2, plant, "closed", seed=SEEDS[0], period_s=0.010)
+    v = res.validation
+    assert v is not None and res.period_s == 0.010 and res.as_json()["period_s"] == 0.010
+    assert v.held_out_fit_percent >= 95.0 and v.held_out_k_step_fit_percent >= 95.0, v
+    b_r, b_l = v.staircase_breakpoints_v
+    assert abs(b_r - dz.b_r_v) <= 0.1 and abs(b_l - dz.b_l_v) <= 0.1, v
+    if plant == "arx":
+        assert velocity_gain(res.theta, 0.010) == pytest.approx(velocity_gain(TABLE1_G2),
+                                                                rel=0.02)
