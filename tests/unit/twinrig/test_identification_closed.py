@@ -86,3 +86,17 @@ def test_closed_identification_at_10_ms_meets_the_targets_and_carries_its_period
     if plant == "arx":
         assert velocity_gain(res.theta, 0.010) == pytest.approx(velocity_gain(TABLE1_G2),
                                                                 rel=0.02)
+
+
+def test_identify_takes_the_period_and_says_it(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["identify", "--period", "0.0005"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].endswith("argument --period: the period must be within 0.001..0.02 s "
+                            "(1..20 ms), got 0.0005")
+    assert main(["identify", "--period", "0.01", "--plant", "arx", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["period_s"] == 0.01 and len(out["theta"]) == 8
+    assert velocity_gain(tuple(out["theta"]), 0.01) == pytest.approx(velocity_gain(TABLE1_G1),
+                                                                     rel=0.05)
