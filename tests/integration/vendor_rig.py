@@ -596,7 +596,8 @@ def main(argv: list[str] | None = None) -> int:
     if not a.dbc:
         p.error("--dbc is required")
     opts = Options(dbc=a.dbc, bus_kwargs=json.loads(a.bus_kwargs), out=a.out,
-                   cycle_ms=a.cycle_ms, tick_ms=a.tick_ms, start_mm=tuple(a.start_mm), max_s=a.max_s,
+                   cycle_ms=a.cycle_ms, tick_ms=a.tick_ms, start_mm=tuple(a.start_mm),
+                   max_s=a.max_s,
                    silence_at_s=a.silence_at_s, silence_for_s=a.silence_for_s,
                    hpu_trip_at_s=a.hpu_trip_at_s, reset_at_s=a.reset_at_s, seed=a.seed,
                    deadzones_v=tuple(a.deadzones) if a.deadzones else None)
