@@ -9,6 +9,11 @@ Per tick, with r the reference and y1, y2 the measured positions (m)::
     v1   = N1^-1(u_c1 + u_e),  v2 = N2^-1(u_c2 - u_e)   Eq. (29), Section 4
     v_i  = clamp(v_i, +-10 V)
 
+With a reference per axis (``step(..., r2_m=...)``, a per-axis profile) each
+axis has its own TD and PI on its own r_i, and the sync loop holds the
+commanded difference instead of zero: y_e = (y1 - y2) - (r1_td - r2_td).
+Without ``r2_m`` both axes share r (the paper's scheme, exactly as above).
+
 Sign conventions: positive error / command extends the rod; u_e is added to
 axis 1 and subtracted from axis 2, so y_e > 0 (axis 1 ahead) makes
 v1 smaller relative to v2. The inverse is the MRADIC (``adaptive``, which
@@ -149,11 +154,17 @@ class SyncLaw:
         self._inv_k1 = 1.0 / velocity_gain(p.theta1, p.period_s)
         self._inv_k2 = 1.0 / velocity_gain(p.theta2, p.period_s)
         self._r_prev: float | None = None
+        self._td2 = TrackingDifferentiator(p.td)  # axis 2's, for a per-axis reference
+        self._r2_prev: float | None = None
+        self._r2 = (0.0, 0.0)  # (r2, r2_td) of the last step
 
     def reset(self) -> None:
         self._pi1.reset()
         self._pi2.reset()
         self._td.reset()
+        self._td2.reset()
+        self._r2_prev = None
+        self._r2 = (0.0, 0.0)
         self._sync.reset()
         for m in (self._mr1, self._mr2):
             if m is not None:
@@ -173,12 +184,20 @@ class SyncLaw:
         f = self._fx1 if axis == 1 else self._fx2
         return f.delta if f is not None else _NO_DELTA
 
-    def step(self, r_m: float, y1_m: float, y2_m: float, dt_s: float) -> tuple[float, float]:
-        """One control period; returns (v1_v, v2_v), each within +-v_limit_v."""
+    def step(self, r_m: float, y1_m: float, y2_m: float, dt_s: float,
+             r2_m: float | None = None) -> tuple[float, float]:
+        """One control period; returns (v1_v, v2_v), each within +-v_limit_v.
+        ``r2_m``: axis 2's own reference (``r_m`` is then axis 1's)."""
         p = self.params
         lim = p.v_limit_v
         r_td = self._td.step(r_m, dt_s) if p.use_td else r_m
-        y_e = y1_m - y2_m
+        if r2_m is None:
+            r2_td = r_td
+            y_e = y1_m - y2_m
+        else:
+            r2_td = self._td2.step(r2_m, dt_s) if p.use_td else r2_m
+            y_e = (y1_m - y2_m) - (r_td - r2_td)
+        self._r2 = (r_m if r2_m is None else r2_m, r2_td)
         u_e = self._sync.step(y_e, dt_s)
 
         d1 = self._delta(1)
@@ -197,10 +216,17 @@ class SyncLaw:
             else:
                 rd = 0.0 if self._r_prev is None else (r_m - self._r_prev) / dt_s
             self._r_prev = r_m
+            rd2 = rd
+            if r2_m is not None:
+                if p.use_td:
+                    rd2 = self._td2.state.v2_m_s
+                else:
+                    rd2 = 0.0 if self._r2_prev is None else (r2_m - self._r2_prev) / dt_s
+                self._r2_prev = r2_m
             ff1 = rd * self._inv_k1
-            ff2 = rd * self._inv_k2
+            ff2 = rd2 * self._inv_k2
         u_c1 = ff1 + self._pi1.step(r_td - y1_m, dt_s, lo1 - u_e - ff1, hi1 - u_e - ff1)
-        u_c2 = ff2 + self._pi2.step(r_td - y2_m, dt_s, lo2 + u_e - ff2, hi2 + u_e - ff2)
+        u_c2 = ff2 + self._pi2.step(r2_td - y2_m, dt_s, lo2 + u_e - ff2, hi2 + u_e - ff2)
         u1 = u_c1 + u_e
         u2 = u_c2 - u_e
         eps = p.hold_band_v
@@ -228,6 +254,11 @@ class SyncLaw:
             v2 = -lim
         self._last = (r_m, r_td, self._td.state.v2_m_s, y_e, u_e, u_c1, u_c2, v1, v2)
         return v1, v2
+
+    def reference2(self) -> tuple[float, float]:
+        """(r2, r2_td) of the last ``step``: axis 2's reference and its smoothed
+        value (axis 1's when the axes share one)."""
+        return self._r2
 
     def trace_values(self) -> tuple[float, ...]:
         """Cheap flat view of the last step for per-tick traces:

@@ -19,7 +19,7 @@ import numpy as np
 from controller.law import InverseMode, LawParams, SyncMode
 from controller.metrics import error_metrics
 from paper.arx import Theta
-from paper.names import INVERSES, PLANTS, SCENARIOS, SYNCS
+from paper.names import INVERSES, PLANTS, REFERENCES, SYNCS
 
 
 @dataclass(frozen=True)
@@ -35,20 +35,30 @@ class ControlSpec:
     use_td: bool | None = None  # None: the paper's choice (TD on the step only)
     law: LawParams | None = None  # base law parameters (thetas filled in by identification)
     param_set: str = "tuned"  # label only, reported in metrics.json
+    profile: str = ""
+    """scenario ``file``: the profile file (``runtime.profile``)."""
 
     def __post_init__(self) -> None:
         for name, value, allowed in (
-            ("scenario", self.scenario, SCENARIOS),
+            ("scenario", self.scenario, REFERENCES),
             ("sync", self.sync, SYNCS),
             ("plant", self.plant, PLANTS),
             ("inverse", self.inverse, INVERSES),
         ):
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
+        if (self.scenario == "file") != bool(self.profile):
+            raise ValueError(f"scenario {self.scenario!r} with profile {self.profile!r}: a "
+                             f"profile file goes with scenario 'file' only, and it needs one")
 
     @property
     def td(self) -> bool:
-        return self.scenario == "step" if self.use_td is None else self.use_td
+        """The tracking differentiator: the paper's choice for its scenarios (on the
+        step only); on for a profile file and the bus reference, whose steps and
+        jumps it smooths."""
+        if self.use_td is not None:
+            return self.use_td
+        return self.scenario in ("step", "file", "bus")
 
 
 def law_params(

@@ -26,13 +26,23 @@
 
 Before t = 0 a trajectory returns its start value, after its duration its
 final value.
+
+Besides Section 5's, a profile of samples (:func:`from_samples`, what a
+profile file holds: ``runtime.profile``): linear between samples, held after
+the last, common to both axes or one per axis (:meth:`Trajectory.pair`).
+:func:`feasibility` says, before a run, where such a profile asks for more
+than the axes can do within the following-error limit.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from bisect import bisect_right
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from itertools import pairwise
+
+from controller.td import TDParams, TrackingDifferentiator
 
 STROKE_M = 0.2
 
@@ -42,9 +52,22 @@ class Trajectory:
     name: str
     duration_s: float
     fn: Callable[[float], float]
+    fn2: Callable[[float], float] | None = None
+    """Axis 2's reference where it differs from axis 1's (a per-axis profile);
+    ``None``: ``fn`` is both axes'."""
 
     def __call__(self, t_s: float) -> float:
+        """Axis 1's reference (both axes' unless :attr:`per_axis`)."""
         return self.fn(t_s)
+
+    @property
+    def per_axis(self) -> bool:
+        return self.fn2 is not None
+
+    def pair(self, t_s: float) -> tuple[float, float]:
+        """(r1, r2) at ``t_s``."""
+        r1 = self.fn(t_s)
+        return r1, (r1 if self.fn2 is None else self.fn2(t_s))
 
 
 def sine(offset_m: float = 0.1, amplitude_m: float = 0.05, duration_s: float = 20.0) -> Trajectory:
@@ -136,3 +159,83 @@ def by_name(name: str) -> Trajectory:
         raise ValueError(
             f"unknown trajectory name {name!r}; expected one of {sorted(table)}"
         ) from None
+
+
+def _linear(t_s: tuple[float, ...], r_m: tuple[float, ...]) -> Callable[[float], float]:
+    """r(t) linear between the samples, the first value before them, the last after."""
+    first, last = t_s[0], t_s[-1]
+
+    def fn(t: float) -> float:
+        if t <= first:
+            return r_m[0]
+        if t >= last:
+            return r_m[-1]
+        i = bisect_right(t_s, t)  # t_s[i - 1] <= t < t_s[i]
+        t0 = t_s[i - 1]
+        r0 = r_m[i - 1]
+        return r0 + (r_m[i] - r0) * (t - t0) / (t_s[i] - t0)
+
+    return fn
+
+
+def from_samples(name: str, t_s: Iterable[float], r1_m: Iterable[float],
+                 r2_m: Iterable[float] | None = None) -> Trajectory:
+    """The profile through the samples (t_i, r_i): linear between them, held after
+    the last; lasts until the last sample. ``r2_m``: axis 2's own samples at the
+    same times (a per-axis profile)."""
+    ts = tuple(float(v) for v in t_s)
+    cols = [tuple(float(v) for v in r1_m)] + ([] if r2_m is None else
+                                              [tuple(float(v) for v in r2_m)])
+    if len(ts) < 2 or any(len(c) != len(ts) for c in cols):
+        raise ValueError(f"a profile needs at least two samples, each with t and r; got "
+                         f"{len(ts)} times and {[len(c) for c in cols]} values")
+    if not all(math.isfinite(v) for c in (ts, *cols) for v in c):
+        raise ValueError("a profile's samples must be finite numbers")
+    if ts[0] < 0.0 or any(b <= a for a, b in pairwise(ts)):
+        raise ValueError("a profile's t must start at 0 or later and increase")
+    fn2 = None if r2_m is None else _linear(ts, cols[1])
+    return Trajectory(name, ts[-1], _linear(ts, cols[0]), fn2)
+
+
+def feasibility(traj: Trajectory, period_s: float, duration_s: float, td: TDParams | None,
+                top_speed_m_s: float, following_max_m: float) -> str | None:
+    """Where the profile asks for more than the axes can do: ``None`` if nothing,
+    else one line saying when, how fast and how far behind.
+
+    A kinematic bound, period by period: the law's reference (the tracking
+    differentiator's output with ``td``, the profile itself without) against
+    an axis that follows it exactly but no faster than ``top_speed_m_s``
+    (its identified velocity gain at full valve). The distance it falls behind
+    is a lower bound of the following error the run would see (the PI's own
+    lag comes on top); over ``following_max_m`` the run would trip that limit
+    (``controller.limits``), so it is said before the run instead. A jump
+    between two samples is what the tracking differentiator smooths (its
+    acceleration bound r0): a staircase passes when its steps' peak speed
+    sqrt(r0 * D) is within the top speed."""
+    if not (period_s > 0.0 and top_speed_m_s > 0.0 and following_max_m > 0.0):
+        raise ValueError(f"period_s={period_s}, top_speed_m_s={top_speed_m_s} and "
+                         f"following_max_m={following_max_m} must be > 0")
+    n = max(1, round(duration_s / period_s))
+    tds = [TrackingDifferentiator(td), TrackingDifferentiator(td)] if td is not None else []
+    y = list(traj.pair(0.0))
+    prev = list(y)
+    fastest = [0.0, 0.0]  # the reference's highest speed so far, per axis
+    worst, worst_k, worst_axis, worst_speed = 0.0, 0, 1, 0.0
+    step_max = top_speed_m_s * period_s
+    for k in range(n):
+        r = traj.pair(k * period_s)
+        for i in (0, 1):
+            ref = tds[i].step(r[i], period_s) if tds else r[i]
+            fastest[i] = max(fastest[i], abs(ref - prev[i]) / period_s)
+            prev[i] = ref
+            y[i] += max(-step_max, min(step_max, ref - y[i]))
+            behind = abs(ref - y[i])
+            if behind > worst:
+                worst, worst_k, worst_axis, worst_speed = behind, k, i + 1, fastest[i]
+    if worst <= following_max_m:
+        return None
+    return (f"by t = {worst_k * period_s:.2f} s the reference of axis {worst_axis} moves at "
+            f"up to {worst_speed * 1e3:.0f} mm/s, faster than the axes' top speed "
+            f"({top_speed_m_s * 1e3:.0f} mm/s at full valve, from the identified models): "
+            f"they would fall {worst * 1e3:.1f} mm behind, over the following-error limit "
+            f"of {following_max_m * 1e3:g} mm")

@@ -2,6 +2,8 @@
 the configuration, the command line, the controller and the emulator.
 
 - ``SCENARIOS``: Section 5's reference signals (sine with MRADIC, step, slope);
+  ``REFERENCES``: what the controller can run besides them: a profile file
+  (``file``) or a reference signal from the bus (``bus``);
 - ``SYNCS``: the synchronisation structures compared there: none (W-SC),
   PID-SC, LADRC-SC;
 - ``INVERSES``: the dead-zone inverse: adaptive (MRADIC), fixed (its initial
@@ -27,6 +29,7 @@ Sync = Literal["none", "pid", "ladrc"]
 Inverse = Literal["adaptive", "fixed", "none"]
 
 SCENARIOS: tuple[Scenario, ...] = get_args(Scenario)
+REFERENCES: tuple[str, ...] = (*SCENARIOS, "file", "bus")
 SYNCS: tuple[Sync, ...] = get_args(Sync)
 INVERSES: tuple[Inverse, ...] = get_args(Inverse)
 PLANTS = ("physics", "arx")

@@ -5,7 +5,7 @@ Layout (every table and key optional; see ``config/local.toml``)::
     [bus]        dbc, transport (what `twinrig experiment` uses), channel, crc_check
     [emulator]   transport URL, plant, seed, clock, start_mm, pressurised,
                  command_timeout_s, io_timeout_s, adc_schedule, commands_act, trace
-    [controller] transport URL, clock, scenario, sync, params, inverse, out,
+    [controller] transport URL, clock, scenario, profile, sync, params, inverse, out,
                  duration_s, theta1, theta2, start, supervisor_timeout_s,
                  pid_gains, mradic_update, hold_band_v, stroke_m,
                  position_window_m, following_error_max_m, sync_error_max_m, limit_periods,
@@ -40,7 +40,15 @@ with one line per mistake; the CLI prints each line and exits 2.
 Command-line options override the file
 (``overrides`` maps ``"section.key"`` to a value; ``None`` means "not given").
 
-Relative paths in the file (``bus.dbc``) are relative to the file's folder.
+Relative paths in the file (``bus.dbc``, ``controller.profile``) are relative
+to the file's folder.
+
+The reference (``[controller] scenario``): one of Section 5's (sine, step,
+slope), ``"file"`` with ``profile = "path.csv"`` (``runtime.profile``: read
+and checked here, against the stroke within the position window), or
+``"bus"``: the ``[signals]`` role ``reference`` (both axes) or
+``reference_ax1`` and ``reference_ax2`` (one per axis), a length converted
+from its DBC unit like the positions; ``duration_s`` is then required.
 """
 
 from __future__ import annotations
@@ -62,10 +70,11 @@ from paper.names import (
     PARAM_SETS,
     PID_GAINS,
     PLANTS,
-    SCENARIOS,
+    REFERENCES,
     SYNCS,
 )
 from runtime.output import UserError, read_toml
+from runtime.profile import read_profile
 from runtime.signalplan import VALUE_ROLES, resolve
 
 if TYPE_CHECKING:
@@ -144,7 +153,12 @@ class EmulatorConfig:
 class ControllerConfig:
     transport: str = "zenoh:twinrig?connect=tcp/127.0.0.1:7450"
     clock: str = field(default="lockstep", metadata=_choices(*CLOCKS))
-    scenario: str = field(default="step", metadata=_choices(*SCENARIOS))
+    scenario: str = field(default="step", metadata=_choices(*REFERENCES))
+    """Section 5's sine, step or slope; ``file`` (``profile``); ``bus`` (the
+    ``[signals]`` reference role(s))."""
+    profile: str = ""
+    """scenario ``file``: the profile CSV (``runtime.profile``), relative to the
+    config file."""
     sync: str = field(default="ladrc", metadata=_choices(*SYNCS))
     params: str = field(default="tuned", metadata=_choices(*PARAM_SETS))
     inverse: str = field(default="adaptive", metadata=_choices(*INVERSES))
@@ -248,6 +262,10 @@ class SignalMap:
     command_tick: str = "TICK_LO"
     tick: str = "TICK.TICK_CNT"
     tick_period_us: str = "TICK.PERIOD_US"
+    reference: str = ""
+    reference_ax1: str = ""
+    reference_ax2: str = ""
+    """scenario ``bus``: the reference of both axes, or one per axis (a length)."""
     emulator_heartbeat: str = "HB_EMULATOR"
     supervisor_heartbeat: str = "HB_SUPERVISOR"
     controller_heartbeat: str = "HB_CONTROLLER"
@@ -283,7 +301,8 @@ class SignalMap:
 
 _SIGNAL_ROLES = ("position_ax1", "position_ax2", "position_tick_ax1", "position_tick_ax2",
                  "p1_ax1", "p2_ax1", "p1_ax2", "p2_ax2", "pressure_tick_ax1",
-                 "pressure_tick_ax2", "command_ax1", "command_ax2", "tick", "tick_period_us")
+                 "pressure_tick_ax2", "command_ax1", "command_ax2", "tick", "tick_period_us",
+                 "reference", "reference_ax1", "reference_ax2")
 _MESSAGE_ROLES = ("emulator_heartbeat", "supervisor_heartbeat", "controller_heartbeat", "status",
                   "deadzone_ax1", "deadzone_ax2")
 _REQUIRED_ROLES = ("position_ax1", "position_ax2", "command_ax1", "command_ax2")
@@ -345,6 +364,11 @@ def load_config(path: str | Path | None = None,
         dbc = Path(sections["bus"].dbc)
         if not dbc.is_absolute():
             sections["bus"] = replace(sections["bus"], dbc=str(base_dir / dbc))
+    if "controller" in sections and sections["controller"].profile:
+        prof = Path(sections["controller"].profile)
+        if not prof.is_absolute():
+            sections["controller"] = replace(sections["controller"],
+                                             profile=str(base_dir / prof))
     signals = raw.get("signals", {})
     own_dbc = _same_file(sections["bus"].dbc if "bus" in sections else DBC_PATH, DBC_PATH)
     if isinstance(signals, dict) and (signals or not own_dbc):
@@ -523,6 +547,42 @@ def _check_limits(cfg: Config, errs: list[str]) -> None:
                     f"{cfg.timing.stop_hold_s}")
 
 
+def _check_reference(cfg: Config, errs: list[str]) -> None:
+    """The reference: a profile file with scenario "file" (read and checked here),
+    the bus reference's roles with scenario "bus"."""
+    src, c, sm = cfg.source, cfg.controller, cfg.signals
+    if c.scenario == "file" and not c.profile:
+        errs.append(f"{src}: [controller] scenario = \"file\" needs profile = \"FILE.csv\" "
+                    f"(columns t, r or t, r1, r2)")
+    elif c.profile and c.scenario != "file":
+        errs.append(f"{src}: [controller] profile is set but scenario = {c.scenario!r}: "
+                    f"set scenario = \"file\" to run it, or remove profile")
+    elif c.scenario == "file" and c.stroke_m > 0.0:
+        w = c.position_window_m if len(c.position_window_m) == 2 else (-math.inf, math.inf)
+        window = (max(0.0, w[0]), min(c.stroke_m, w[1]))
+        read_profile(c.profile, errs, window,
+                     " (the stroke [controller] stroke_m within position_window_m)")
+    per_axis = [r for r in ("reference_ax1", "reference_ax2") if getattr(sm, r)]
+    mapped = per_axis + (["reference"] if sm.reference else [])
+    if c.scenario == "bus":
+        if not mapped:
+            errs.append(f"{src}: [controller] scenario = \"bus\" needs the [signals] "
+                        f"reference (both axes) or reference_ax1 and reference_ax2")
+        if not c.duration_s > 0.0:
+            errs.append(f"{src}: [controller] scenario = \"bus\" needs duration_s > 0 (the "
+                        f"bus says where, not for how long)")
+    elif mapped:
+        errs.append(f"{src}: [signals] {', '.join(mapped)} mapped but [controller] scenario = "
+                    f"{c.scenario!r}: set scenario = \"bus\" to follow it")
+    if sm.reference and per_axis:
+        errs.append(f"{src}: [signals] give reference (both axes) or reference_ax1 and "
+                    f"reference_ax2 (one per axis), not both")
+    elif len(per_axis) == 1:
+        other = "reference_ax2" if per_axis[0] == "reference_ax1" else "reference_ax1"
+        errs.append(f"{src}: [signals] {per_axis[0]} needs {other} too (or one reference "
+                    f"for both axes)")
+
+
 def validate(cfg: Config) -> None:
     """Cross-field checks and the signal map against the DBC: every mistake, one
     line each, in one :class:`ConfigError`."""
@@ -565,6 +625,7 @@ def _validate(cfg: Config, errs: list[str]) -> None:
     if c.duration_s < 0.0:
         errs.append(f"{src}: [controller] duration_s must be >= 0, got {c.duration_s}")
     _check_limits(cfg, errs)
+    _check_reference(cfg, errs)
     for key in ("theta1", "theta2"):
         th = getattr(c, key)
         if th and len(th) != 8:

@@ -61,6 +61,7 @@ VALUE_ROLES: Mapping[str, str] = {
     "position_ax1": "length", "position_ax2": "length",
     "p1_ax1": "pressure", "p2_ax1": "pressure", "p1_ax2": "pressure", "p2_ax2": "pressure",
     "command_ax1": "voltage", "command_ax2": "voltage",
+    "reference": "length", "reference_ax1": "length", "reference_ax2": "length",
 }
 EXTRA_KINDS = ("enable", "alive", "checksum:<kind>")
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from typing import Any
 
 #: Quantity -> its SI unit (what the controller computes in).
-SI_UNITS = {"length": "m", "pressure": "Pa", "voltage": "V", "velocity": "m/s"}
+SI_UNITS = {"length": "m", "pressure": "Pa", "voltage": "V", "velocity": "m/s", "time": "s"}
 
 
 class UnitError(ValueError):

@@ -71,7 +71,7 @@ class ControllerIO:
         self._by_msg: dict[str, list[_Role]] = {}
         for role in ("position_ax1", "position_ax2", "position_tick_ax1", "position_tick_ax2",
                      "p1_ax1", "p2_ax1", "p1_ax2", "p2_ax2", "pressure_tick_ax1",
-                     "pressure_tick_ax2"):
+                     "pressure_tick_ax2", "reference", "reference_ax1", "reference_ax2"):
             split = sm.split(role)
             if split is not None:
                 self._by_msg.setdefault(split[0], []).append(_Role(role, split[1]))
@@ -178,6 +178,15 @@ class ControllerIO:
 
     def position(self, axis: int) -> Reading | None:
         return self.readings.get(f"position_ax{axis}")
+
+    def reference(self) -> tuple[Reading, Reading] | None:
+        """The latest reference (scenario ``bus``): (axis 1's, axis 2's), the same
+        reading twice when one signal is both axes'; ``None`` until it came."""
+        common = self.readings.get("reference")
+        if common is not None:
+            return common, common
+        r1, r2 = self.readings.get("reference_ax1"), self.readings.get("reference_ax2")
+        return None if r1 is None or r2 is None else (r1, r2)
 
     def pressure(self, name: str) -> float:
         r = self.readings.get(name)

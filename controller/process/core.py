@@ -3,6 +3,14 @@
 No I/O, no clock: :class:`ControllerCore` is stepped once per period with the
 positions a bus side decoded, by the controller process's driver over a bus
 and by :func:`twinrig.closedloop.run` in one process: the same core both ways.
+
+The reference is one of Section 5's trajectories, a profile file (scenario
+``file``: ``runtime.profile``, read when the core is built) or, scenario
+``bus``, the value the bus side last decoded, handed in before each period
+(:meth:`ControllerCore.set_bus_reference`). Common to both axes or one per
+axis: the trace's ``r_m``/``r_ref_m`` are axis 1's (both axes' when common),
+``r2_m``/``r2_ref_m`` axis 2's; with a reference per axis ``sync_error_m`` is
+the deviation from the commanded difference, (y1 - y2) - (r1_td - r2_td).
 """
 
 from __future__ import annotations
@@ -17,16 +25,20 @@ import numpy as np
 from controller.approach import Approach
 from controller.ffrls import identify
 from controller.law import SyncLaw
+from controller.limits import Limits
 from controller.paramsets import law_variant
 from controller.run import ControlSpec, law_params, summarise
-from controller.trajectories import by_name
+from controller.trajectories import Trajectory, by_name, feasibility, from_samples
+from paper.arx import velocity_gain
 from runtime.common import RuntimeFailure
 from runtime.config import Config
+from runtime.profile import load_profile
 
 LAW_COLUMNS = ("t_s", "r_m", "r_ref_m", "y1_m", "y2_m", "v1_v", "v2_v", "u_e_v", "u_c1_v",
                "u_c2_v", "sync_error_m", "track_error1_m", "track_error2_m",
                "d1_mr", "d1_mrbr", "d1_ml", "d1_mlbl", "d2_mr", "d2_mrbr", "d2_ml", "d2_mlbl",
-               "p1_ax1_meas_pa", "p2_ax1_meas_pa", "p1_ax2_meas_pa", "p2_ax2_meas_pa")
+               "p1_ax1_meas_pa", "p2_ax1_meas_pa", "p1_ax2_meas_pa", "p2_ax2_meas_pa",
+               "r2_m", "r2_ref_m")
 TIMING_COLUMNS = ("tick", "lateness_s", "compute_s", "sensor_age_s", "round_trip_s", "stale")
 TRACE_COLUMNS = LAW_COLUMNS + TIMING_COLUMNS
 _N_LAW = len(LAW_COLUMNS)
@@ -50,41 +62,75 @@ def trace_table(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return table, {name: table[:, i] for i, name in enumerate(TRACE_COLUMNS)}
 
 
+def _no_bus_reference(t_s: float) -> float:
+    return math.nan
+
+
+def reference_trajectory(spec: ControlSpec) -> Trajectory:
+    """The reference of ``spec``: a Section 5 trajectory, the profile file's, or
+    (``bus``) none of its own: NaN until the bus side hands a value in."""
+    if spec.scenario == "file":
+        p = load_profile(spec.profile)
+        return from_samples("file", p.t_s, p.r1_m, p.r2_m)
+    if spec.scenario == "bus":
+        return Trajectory("bus", 0.0, _no_bus_reference)
+    return by_name(spec.scenario)
+
+
 class ControllerCore:
-    """Law, reference and the per-period record of one run of ``spec``."""
+    """Law, reference and the per-period record of one run of ``spec``.
+    ``bus_per_axis``: scenario ``bus`` with a reference signal per axis."""
 
     def __init__(self, spec: ControlSpec, theta1: tuple[float, ...], theta2: tuple[float, ...],
-                 period_s: float, duration_s: float = 0.0) -> None:
+                 period_s: float, duration_s: float = 0.0, bus_per_axis: bool = False) -> None:
         self.spec = spec
-        self.traj = by_name(spec.scenario)
+        self.traj = reference_trajectory(spec)
+        self.bus = spec.scenario == "bus"
+        self.per_axis = bus_per_axis if self.bus else self.traj.per_axis
+        self.bus_r: tuple[float, float] = (math.nan, math.nan)
         self.period_s = period_s
         self.duration_s = duration_s if duration_s > 0.0 else self.traj.duration_s
+        if not self.duration_s > 0.0:
+            raise ValueError(f"scenario {spec.scenario!r} needs a duration > 0")
         self.n = round(self.duration_s / self.period_s)
         self.theta1, self.theta2 = theta1, theta2
         self.law = SyncLaw(law_params(spec, theta1, theta2))
         self.n_profile = self.n
-        self.approach = Approach(self.traj(0.0), self.traj(0.0), 1.0, 0, period_s)
+        r0 = self.start_reference()
+        self.approach = Approach(r0[0], r0[0], 1.0, 0, period_s,
+                                 r0[1] if self.per_axis else None)
         self.table, self.cols = trace_table(self.n)
         self.last_v = (0.0, 0.0)
+
+    def set_bus_reference(self, r1_m: float, r2_m: float) -> None:
+        """Scenario ``bus``: the reference of the coming periods (the latest decoded)."""
+        self.bus_r = (r1_m, r2_m)
+
+    def start_reference(self) -> tuple[float, float]:
+        """(r1(0), r2(0)): where the profile starts (the bus: its latest value)."""
+        return self.bus_r if self.bus else self.traj.pair(0.0)
 
     def begin(self, y1: float, y2: float, speed_m_s: float, tolerance_m: float) -> Approach:
         """Before period 0: the approach from the measured (y1, y2) to r(0)
         (:mod:`controller.approach`); its periods come first (profile time
         negative), then the profile's ``n_profile``. Zero-length when the rods
         are within ``tolerance_m`` of r(0): the run is then exactly the profile."""
-        self.approach = Approach.plan(y1, y2, self.traj(0.0), speed_m_s, self.period_s,
-                                      tolerance_m)
+        r1, r2 = self.start_reference()
+        self.approach = Approach.plan(y1, y2, r1, speed_m_s, self.period_s, tolerance_m,
+                                      r2 if self.per_axis else None)
         self.n = self.approach.periods + self.n_profile
         self.table, self.cols = trace_table(self.n)
         return self.approach
 
-    def reference(self, k: int) -> tuple[float, float]:
-        """(profile time t, reference r) of run period k (approach periods first)."""
+    def reference(self, k: int) -> tuple[float, float, float]:
+        """(profile time t, r1, r2) of run period k (approach periods first)."""
         ka = self.approach.periods
         if k < ka:
-            return (k - ka) * self.period_s, self.approach(k)
+            return ((k - ka) * self.period_s, *self.approach.pair(k))
         t = (k - ka) * self.period_s
-        return t, self.traj(t)
+        if self.bus:
+            return (t, *self.bus_r)
+        return (t, *self.traj.pair(t))
 
     @classmethod
     def from_config(cls, cfg: Config, theta1: tuple[float, ...],
@@ -94,19 +140,25 @@ class ControllerCore:
         law = law_variant(c.params, theta1, theta2, pid_gains=c.pid_gains,
                           mradic_update=c.mradic_update, hold_band_v=c.hold_band_v)
         spec = ControlSpec(c.scenario, sync=c.sync, inverse=c.inverse, param_set=c.params,
-                           law=law)
-        return cls(spec, theta1, theta2, cfg.timing.period_s, c.duration_s)
+                           law=law, profile=c.profile)
+        return cls(spec, theta1, theta2, cfg.timing.period_s, c.duration_s,
+                   bus_per_axis=bool(cfg.signals.reference_ax1))
 
     def step(self, k: int, y1: float, y2: float,
              pressures: tuple[float, ...]) -> tuple[float, float]:
         """Period k: law on (y1, y2) at the reference of period k (the approach's,
         then the profile's at t = (k - approach periods) T); records the row;
         returns (v1, v2)."""
-        t, r = self.reference(k)
-        v1, v2 = self.law.step(r, y1, y2, self.period_s)
+        t, r, r2 = self.reference(k)
+        if self.per_axis:
+            v1, v2 = self.law.step(r, y1, y2, self.period_s, r2)
+        else:
+            v1, v2 = self.law.step(r, y1, y2, self.period_s)
         r_td, u_e, u_c1, u_c2, *deltas = self.law.trace_values()
-        row = (t, r, r_td, y1, y2, v1, v2, u_e, u_c1, u_c2, y1 - y2, r_td - y1, r_td - y2,
-               *deltas, *pressures)
+        r2_td = self.law.reference2()[1]
+        sync = (y1 - y2) - (r_td - r2_td) if self.per_axis else y1 - y2
+        row = (t, r, r_td, y1, y2, v1, v2, u_e, u_c1, u_c2, sync, r_td - y1, r2_td - y2,
+               *deltas, *pressures, r2, r2_td)
         self.table[k, :_N_LAW] = row
         cols = self.cols
         cols["tick"][k] = k
@@ -116,8 +168,9 @@ class ControllerCore:
 
     def hold(self, k: int, pressures: tuple[float, ...]) -> tuple[float, float]:
         """Period k with stale sensors: 0 V, the law is not stepped."""
-        t, r = self.reference(k)
-        row = (t, r, math.nan, math.nan, math.nan, 0.0, 0.0, *(math.nan,) * 14, *pressures)
+        t, r, r2 = self.reference(k)
+        row = (t, r, math.nan, math.nan, math.nan, 0.0, 0.0, *(math.nan,) * 14, *pressures,
+               r2, math.nan)
         self.table[k, :_N_LAW] = row
         self.cols["tick"][k] = k
         self.cols["stale"][k] = 1.0
@@ -147,6 +200,9 @@ class ControllerCore:
             spec = replace(spec, scenario="step", use_td=spec.td)
         m = summarise(spec, cols, duration)
         m["scenario"] = self.spec.scenario
+        if self.spec.profile:
+            m["profile"] = self.spec.profile
+        m["per_axis_reference"] = self.per_axis
         m["completed"] = completed
         m["thetas"] = {"axis1": list(self.theta1), "axis2": list(self.theta2)}
         return m
@@ -203,3 +259,38 @@ class IdentifyCore(ControllerCore):
         res = identify(self.u, self.y, lam=1.0)
         return {"axis": self.axis, "excitation": "step", "theta": list(res.theta),
                 "fit_percent": res.fit_percent, "completed": True}
+
+
+def reference_problems(cfg: Config) -> list[str]:
+    """Before a run (the CLI's one-line errors, exit 2): what the run would trip
+    on from the start. A profile file that asks for more than the axes can do
+    (``controller.trajectories.feasibility``: its ramps, or the tracking
+    differentiator's moves through its steps, beyond the identified models'
+    speed at full valve, by more than the following-error limit); an approach
+    faster than that speed. Needs the identified models (none: nothing to say)."""
+    c = cfg.controller
+    if not (c.theta1 and c.theta2) or c.identify_axis:
+        return []
+    src, period_s = cfg.source, cfg.timing.period_s
+    law = law_variant(c.params, c.theta1, c.theta2, pid_gains=c.pid_gains,
+                      mradic_update=c.mradic_update, hold_band_v=c.hold_band_v)
+    spec = ControlSpec(c.scenario, sync=c.sync, inverse=c.inverse, param_set=c.params,
+                       law=law, profile=c.profile)
+    lp = law_params(spec, c.theta1, c.theta2)
+    top = min(velocity_gain(th, period_s) for th in (lp.theta1, lp.theta2)) * lp.v_limit_v
+    out: list[str] = []
+    if c.approach_speed_m_s > top:
+        out.append(f"{src}: [controller] approach_speed_m_s = {c.approach_speed_m_s:g} m/s is "
+                   f"faster than the axes' top speed ({top * 1e3:.0f} mm/s at full valve, "
+                   f"from the identified models): the approach would trip the "
+                   f"following-error limit")
+    if c.scenario == "file":
+        limits = Limits.from_stroke(c.stroke_m, c.position_window_m, c.following_error_max_m,
+                                    c.sync_error_max_m)
+        traj = reference_trajectory(spec)
+        duration = c.duration_s if c.duration_s > 0.0 else traj.duration_s
+        why = feasibility(traj, period_s, duration, lp.td if lp.use_td else None, top,
+                          limits.following_max_m)
+        if why is not None:
+            out.append(f"{c.profile}: {why}")
+    return out

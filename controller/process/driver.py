@@ -127,6 +127,7 @@ if TYPE_CHECKING:
     pass
 
 
+from controller.process.core import reference_problems
 from controller.process.session import RESEND_AFTER_S, Session
 from runtime.clock import bus_thread_priority
 from runtime.faults import bus_report, load_for
@@ -291,6 +292,9 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
     if not (c.theta1 and c.theta2) and not c.identify_axis:
         raise UserError("the controller needs the identified models: set controller.theta1/2 "
                         "in the config, pass --ident FILE, or identify first (--identify-axis)")
+    problems = reference_problems(cfg)  # before the bus: nothing is ever commanded
+    if problems:
+        raise UserError("\n".join(problems))
     out_dir = prepare_dir(c.out)
     stop = stop or threading.Event()
 

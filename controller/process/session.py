@@ -1,6 +1,14 @@
 """One controller run on the bus: the bus, the bus side, the core, the trace
 file and the timing record, and the safety chain that every period passes
-through (both clocks drive the same :class:`Session`; see :mod:`.driver`)."""
+through (both clocks drive the same :class:`Session`; see :mod:`.driver`).
+
+Scenario ``bus``: the ready wait waits for the reference too; each period
+takes the latest reference frame's value (:meth:`Session.take_reference`).
+One older than ``timing.max_sample_age_s`` (realtime; none at all, either
+clock) is stale: the last value holds, and ``STALE_FAULT_PERIODS`` stale
+periods in a row latch ``FAULT_REFERENCE_STALE``; a value outside the stroke
+(within the position window) is never used: ``FAULT_REFERENCE_RANGE`` at once.
+"""
 
 from __future__ import annotations
 
@@ -37,12 +45,15 @@ RESEND_AFTER_S = 0.5
 HEARTBEAT_PERIODS = 20  # 100 ms (timing.heartbeat_s at 5 ms)
 FAULT_STALE, FAULT_DECODE, FAULT_POSITION, FAULT_LAW, FAULT_OWN_IDS = 1, 2, 4, 8, 16
 FAULT_FOLLOWING_AX1, FAULT_FOLLOWING_AX2, FAULT_SYNC = 32, 64, 128
+FAULT_REFERENCE_STALE, FAULT_REFERENCE_RANGE = 256, 512
 FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
                FAULT_POSITION: "position out of range", FAULT_LAW: "law output not finite",
                FAULT_OWN_IDS: "another node sends my ids",
                FAULT_FOLLOWING_AX1: "axis 1 following error over its limit",
                FAULT_FOLLOWING_AX2: "axis 2 following error over its limit",
-               FAULT_SYNC: "sync error over its limit"}
+               FAULT_SYNC: "sync error over its limit",
+               FAULT_REFERENCE_STALE: "reference stale",
+               FAULT_REFERENCE_RANGE: "reference out of range"}
 #: Valid frames of ids this controller sends, received from the bus, that make
 #: ``FAULT_OWN_IDS``: a bus delivers none of a node's own frames (python-can's
 #: receive_own_messages is off on every transport here), so each one is
@@ -105,6 +116,8 @@ class Session:
         self._hb_k = 0  # period of the last heartbeat while running
         self._latched_bits = 0
         self._stale_run = 0
+        self._ref_stale_run = 0  # scenario bus: periods in a row without a fresh reference
+        self._ref_out: float | None = None  # a reference value outside the stroke, m
         self._bad: deque[tuple[float, int]] = deque()
         self._bad_total = 0
         self._rejected_seen = 0
@@ -225,6 +238,16 @@ class Session:
             bits |= FAULT_STALE
             if "stale_latch" not in off:  # fresh samples later do not make it drive again
                 self._latched_bits |= FAULT_STALE
+        if self._ref_stale_run >= STALE_FAULT_PERIODS:  # the last value held until here
+            if not self._latched_bits & FAULT_REFERENCE_STALE:
+                self.log.write(f"controller: no fresh reference for {self._ref_stale_run} "
+                               f"periods ({self._reference_roles()}): 0 V for the rest of "
+                               f"the run\n")
+            bits |= FAULT_REFERENCE_STALE
+            self._latched_bits |= FAULT_REFERENCE_STALE
+        if self._ref_out is not None:
+            bits |= FAULT_REFERENCE_RANGE
+            self._latched_bits |= FAULT_REFERENCE_RANGE
         if "own_ids" not in off and self.io.own_id_frames >= OWN_ID_FRAMES_FAULT:
             if not self._latched_bits & FAULT_OWN_IDS:
                 self.log.write(f"controller: {self.io.own_id_frames} frames of my own ids from "
@@ -292,15 +315,58 @@ class Session:
             io = self.io
             p1, p2 = io.position(1), io.position(2)
             hb_ok = io.emulator_state is not None or not self.cfg.signals.emulator_heartbeat
-            if hb_ok and p1 is not None and p2 is not None and (
+            ref_ok = not self.core_is_bus() or io.reference() is not None
+            if hb_ok and ref_ok and p1 is not None and p2 is not None and (
                     not lockstep or io.answered(NO_TICK)):
                 io.forget_echo(NO_TICK)
                 return
             if now > deadline:
                 what = "samples of both axes" if hb_ok else "heartbeat"
+                if hb_ok and not ref_ok and p1 is not None and p2 is not None:
+                    raise RuntimeFailure(
+                        f"no reference frames on {self.cfg.controller.transport} within "
+                        f"{self.cfg.timing.ready_timeout_s:g} s (scenario bus: [signals] "
+                        f"{self._reference_roles()}): is the reference source sending?")
                 raise RuntimeFailure(
                     f"no emulator {what} on {self.cfg.controller.transport} within "
                     f"{self.cfg.timing.ready_timeout_s:g} s: is the emulator running?")
+
+    def core_is_bus(self) -> bool:
+        return not isinstance(self.core, IdentifyCore) and self.core.bus
+
+    def _reference_roles(self) -> str:
+        sm = self.cfg.signals
+        return (f"reference = {sm.reference!r}" if sm.reference else
+                f"reference_ax1/2 = {sm.reference_ax1!r}, {sm.reference_ax2!r}")
+
+    def take_reference(self, k: int, now_wall: float) -> None:
+        """Scenario ``bus``, period k: the latest reference frame's value becomes the
+        core's, if fresh (realtime: younger than ``timing.max_sample_age_s``) and
+        within the stroke; a stale one leaves the last value in place (counted
+        towards ``FAULT_REFERENCE_STALE``), one out of range is never used."""
+        refs = self.io.reference()
+        fresh = refs is not None
+        if refs is not None and self.cfg.controller.clock == "realtime":
+            age = now_wall - min(refs[0].arrival, refs[1].arrival)
+            fresh = age <= self.cfg.timing.max_sample_age_s
+        if not fresh:
+            self._ref_stale_run += 1
+            return
+        assert refs is not None
+        self._ref_stale_run = 0
+        v1, v2 = refs[0].value, refs[1].value
+        c = self.cfg.controller
+        lo = max(0.0, self.limits.position_min_m)
+        hi = min(c.stroke_m, self.limits.position_max_m)
+        for v in (v1, v2):
+            if not lo <= v <= hi:  # (NaN too)
+                if self._ref_out is None:
+                    self._ref_out = v
+                    self.log.write(f"controller: reference {v * 1e3:.1f} mm at period {k} is "
+                                   f"outside {lo * 1e3:g}..{hi * 1e3:g} mm: 0 V for the rest "
+                                   f"of the run\n")
+                return
+        self.core.set_bus_reference(v1, v2)
 
     def supervisor_allows(self, grid_index: int, started: bool) -> bool:
         """``start = "supervisor"``: True while HB_SUPERVISOR says RUNNING and is
@@ -341,6 +407,8 @@ class Session:
         aged = self.faults is None or "sample_age" not in self.faults.checks_off
         stale = p1 is None or p2 is None or age is None or (
             realtime and aged and max(age, echo_age) > cfg.timing.max_sample_age_s)
+        if self.core_is_bus():
+            self.take_reference(k, now_wall)
         if k == 0 and not isinstance(core, IdentifyCore):
             self.begin(p1, p2)
         bits = self.safety(k, p1, p2, stale) if not isinstance(core, IdentifyCore) else 0
@@ -401,12 +469,13 @@ class Session:
         """Period 0: the approach from the measured positions (:meth:`ControllerCore.begin`)."""
         core = self.core
         c = self.cfg.controller
-        r0 = core.traj(0.0)
-        y1, y2 = (p1.value, p2.value) if p1 is not None and p2 is not None else (r0, r0)
+        r0, r0_2 = core.start_reference()
+        y1, y2 = (p1.value, p2.value) if p1 is not None and p2 is not None else (r0, r0_2)
         a = core.begin(y1, y2, c.approach_speed_m_s, c.approach_tolerance_m)
         if a.periods:
+            to = f"{r0 * 1e3:.1f}" if r0 == r0_2 else f"{r0 * 1e3:.1f} / {r0_2 * 1e3:.1f}"
             self.log.write(f"controller: approach from {y1 * 1e3:.1f} / {y2 * 1e3:.1f} mm to "
-                           f"r(0) = {r0 * 1e3:.1f} mm at {c.approach_speed_m_s * 1e3:g} mm/s: "
+                           f"r(0) = {to} mm at {c.approach_speed_m_s * 1e3:g} mm/s: "
                            f"{a.periods} periods ({a.duration_s:.3f} s), then {c.scenario}\n")
             self.log.flush()
 
