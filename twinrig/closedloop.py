@@ -131,9 +131,8 @@ def run(
     applied on the run's time by the emulator core, as the emulator process
     applies a fault scenario's."""
     core = ControllerCore(spec, theta1, theta2, PERIOD_S)
-    r0 = core.traj(0.0)
-    station = Station(spec.station, plant=spec.plant, seed=spec.seed, start_pos_m=(r0, r0),
-                      pressurised=True)
+    station = Station(spec.station, plant=spec.plant, seed=spec.seed,
+                      start_pos_m=core.start_reference(), pressurised=True)
     faults = None
     if plant_faults:
         faults = ProcessFaults("emulator", RunClock(lambda: station.t_s),

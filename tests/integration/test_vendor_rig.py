@@ -180,7 +180,7 @@ def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s
                 read_until(ctl, "RUN controller", 30)
                 time.sleep(sigint_after_s)
                 ctl.send_signal(signal.SIGINT)
-            rc = ctl.wait(duration_s + 10)
+            rc = ctl.wait(max(duration_s, 5.0) + 10)  # 0: the profile file's own
             assert ctl.stderr is not None
             err = ctl.stderr.read()
         time.sleep(0.1)  # the rig records the silence after the last command
@@ -478,3 +478,93 @@ def test_the_rig_runs_stand_alone() -> None:
     out = subprocess.run([sys.executable, str(RIG), "--help"], cwd=ROOT, capture_output=True,
                          text=True, timeout=60, env={**os.environ, "PYTHONPATH": ""})
     assert out.returncode == 0 and "--bus-kwargs" in out.stdout, out.stderr
+
+
+# --------------------------------------------------------------------------- the reference
+
+
+REFERENCE_ROLES = {"reference_ax1": "REF_POS.REF_AX1", "reference_ax2": "REF_POS.REF_AX2"}
+
+
+def held_level_error_m(run: Run, from_s: float, levels_m: tuple[float, float]) -> float:
+    """The largest |y_i - level_i| of the rig's true positions from ``from_s`` (after
+    the first command) to the last command."""
+    rec = run.record
+    t = rec.since_first_command(rec.ticks["t_s"])
+    last = float(rec.since_first_command(rec.commands["t_s"])[-1])
+    window = (t >= from_s) & (t <= last)
+    assert np.sum(window) > 100, f"the run ended before {from_s} s (last command {last:.2f} s)"
+    return float(max(np.max(np.abs(rec.ticks["y1_m"][window] - levels_m[0])),
+                     np.max(np.abs(rec.ticks["y2_m"][window] - levels_m[1]))))
+
+
+def test_a_reference_per_axis_from_the_bus_in_mm(tmp_path: Path) -> None:
+    # the rig sends REF_POS (its own DBC signals, in mm): the axes part to 80 / 70 mm
+    ref = tmp_path / "ref.csv"
+    ref.write_text("t [s], r1 [mm], r2 [mm]\n0, 50, 50\n0.5, 50, 50\n1.5, 80, 70\n4, 80, 70\n")
+    run = run_pair(tmp_path, "reference", scenario="bus", duration_s=4.0,
+                   sig=signals("reference", **REFERENCE_ROLES),
+                   rig_args=("--reference-csv", str(ref), "--start-mm", "50", "50"))
+    run.ran()
+    err = held_level_error_m(run, 3.0, (0.080, 0.070))
+    print(f"bus reference per axis: {err * 1e3:.3f} mm from 80 / 70 mm after 3 s (rig's truth)")
+    assert err <= TRACKING_TOL_M, f"{err * 1e3:.2f} mm off the bus reference's levels"
+    m = run.metrics
+    assert m is not None and m["scenario"] == "bus" and m["per_axis_reference"] is True, m
+    assert m["completed"] and m["fault_bits"] == 0, m
+
+
+def test_a_stale_bus_reference_holds_then_latches_its_fault(tmp_path: Path) -> None:
+    stop_s = 1.5
+    ref = tmp_path / "ref.csv"
+    ref.write_text("t [s], r [mm]\n0, 50\n0.5, 50\n1.2, 60\n4, 60\n")
+    run = run_pair(tmp_path, "reference", duration_s=3.0, scenario="bus",
+                   sig=signals("reference", reference="REF_POS.REF_AX1"),
+                   rig_args=("--reference-csv", str(ref), "--start-mm", "50", "50",
+                             "--reference-stop-at-s", str(stop_s)))
+    run.faulted(256)  # FAULT_REFERENCE_STALE
+    assert run.metrics is not None and "reference stale" in run.metrics["fault"]["names"]
+    k = run.metrics["fault"]["period"]
+    # after the last frame: max_sample_age_s (20 ms), then 20 stale periods (100 ms)
+    print(f"reference silent at {stop_s} s: FAULT at period {k} ({k * PERIOD_S:.3f} s)")
+    assert stop_s + 0.1 <= k * PERIOD_S <= stop_s + 0.3, k
+    trace = np.genfromtxt(tmp_path / "ctl" / "trace.csv", delimiter=",", names=True)
+    held = trace["r_m"][int(stop_s / PERIOD_S) + 10:k]
+    assert held.size > 10 and np.all(np.abs(held - 0.060) < 1e-4), "the last value held"
+    c = run.record.commands
+    after = run.record.since_first_command(c["t_s"]) > k * PERIOD_S + 0.05
+    assert np.any(after), "the controller stopped commanding"
+    assert np.all(np.abs(c["setpoint_v"][after]) < 1e-3), "it drove on after the fault"
+
+
+def test_a_profile_file_runs_on_the_rig(tmp_path: Path) -> None:
+    prof = tmp_path / "profile.csv"
+    prof.write_text("# a step and a ramp\nt [ms], r [mm]\n0, 50\n500, 50\n501, 70\n"
+                    "2000, 70\n2500, 60\n3500, 60\n")
+    run = run_pair(tmp_path, "base", scenario="file", duration_s=0.0,
+                   controller={"profile": str(prof)},
+                   rig_args=("--start-mm", "50", "50"))
+    run.ran()
+    err = held_level_error_m(run, 3.1, (0.060, 0.060))
+    print(f"profile file on the rig: {err * 1e3:.3f} mm from 60 mm after 3.1 s (rig's truth)")
+    assert err <= TRACKING_TOL_M
+    m = run.metrics
+    assert m is not None and m["scenario"] == "file", m
+    assert m["approach"]["periods"] == 0 and m["timing"]["ticks"] == 700, m  # the file's 3.5 s
+
+
+@pytest.mark.parametrize(("profile", "controller", "words"), [
+    ("t, r\n0, 0.05\n1, 0.25\n", {}, ("profile.csv:3", "r = 250 mm", "outside")),
+    ("t, r\n0, 0.05\n1, 0.06\n", {"approach_speed_m_s": 0.3}, ("approach_speed_m_s",
+                                                               "top speed")),
+])
+def test_a_profile_the_run_would_trip_on_is_refused_before_it(
+        tmp_path: Path, profile: str, controller: dict[str, Any],
+        words: tuple[str, ...]) -> None:
+    prof = tmp_path / "profile.csv"
+    prof.write_text(profile)
+    run = run_pair(tmp_path, "base", scenario="file", duration_s=0.0,
+                   controller={"profile": str(prof), **controller})
+    line = run.refused()
+    assert line is not None and all(w in line for w in words), run.stderr
+    assert run.record.commands["t_s"].size == 0, "nothing was commanded"

@@ -15,6 +15,8 @@ writes every variant, the files in ``vendor_dbc/`` are its output)::
                                           ENABLE (in "enable"), OPMODE [1|4] (in "opmode")
     0x281          HPU_STATUS             supply pressure (bar), pump running
     0x70A          VENDOR_HB              NMT_STATE, ERROR_CODE, HB_CNT
+    0x191          REF_POS                REF_AX1, REF_AX2: a reference per axis, mm
+                                          (in "reference"; sent with --reference-csv)
     "extras" adds what the controller must ignore: an extended-id message
     (0x18FF0A0A), a multiplexed one (0x301) and one with a float signal (0x290).
     "big_endian": every signal Motorola.
@@ -33,6 +35,12 @@ only if it decodes, its ENABLE bit (if the DBC has one) is set, its OPMODE
 latches the rig's own fault (valve 0 V, ``ERROR_CODE`` bit ``ERR_ALIVE``,
 ``NMT_STATE`` = ``NMT_STOPPED``) until the rig restarts. A watchdog puts the
 valve to 0 V when no valid command came for ``WATCHDOG_S``.
+
+Reference source (``--reference-csv FILE``, variant "reference"): the rig
+plays a profile (header ``t [s], r [mm]`` or ``t, r1, r2``; units s, ms, m,
+mm) from its first command on, r(0) before it, interpolated linearly, and
+sends REF_POS with the positions; ``--reference-stop-at-s`` ends the frames
+at that time after the first command (a reference source gone silent).
 
 Everything is recorded (:class:`Record`: per 1 ms tick the true positions and
 the applied valve voltages; every command frame with its arrival time) and
@@ -72,7 +80,8 @@ OPMODE_SETPOINT = 2
 NMT_OPERATIONAL, NMT_STOPPED = 0x05, 0x04
 ERR_ALIVE, ERR_WATCHDOG, ERR_HPU = 1, 2, 4
 
-VARIANTS = ("base", "mm", "percent", "big_endian", "enable", "counter4", "opmode", "extras")
+VARIANTS = ("base", "mm", "percent", "big_endian", "enable", "counter4", "opmode", "extras",
+            "reference")
 
 
 # --------------------------------------------------------------------------- the DBC family
@@ -142,6 +151,11 @@ def dbc_text(variant: str) -> str:
                                  _Sig("ERROR_CODE", 8, 8, False, 1, 0, 0, 255),
                                  _Sig("HB_CNT", 16, 8, False, 1, 0, 0, 255)], "RIG_IO"),
     ]
+    if variant == "reference":
+        messages.append((0x191, "REF_POS", 4,
+                         [_Sig("REF_AX1", 0, 16, False, 0.005, 0.0, 0.0, 250.0, "mm"),
+                          _Sig("REF_AX2", 16, 16, False, 0.005, 0.0, 0.0, 250.0, "mm")],
+                         "RIG_IO"))
     if variant == "extras":
         messages += [
             (0x80000000 | 0x18FF0A0A, "VENDOR_EXT_DIAG", 8,
@@ -266,6 +280,30 @@ class Options:
     seed: int = 0
     deadzones_v: tuple[float, float, float, float] | None = None
     """(b_r1, b_l1, b_r2, b_l2) instead of ``AXES``' break-points."""
+    reference_csv: str = ""
+    """A profile the rig sends as REF_POS (see the module docstring)."""
+    reference_stop_at_s: float = -1.0
+    """No more REF_POS from this time after the first command."""
+
+
+_TIME_UNITS = {"": 1.0, "s": 1.0, "ms": 1e-3}
+_LENGTH_UNITS = {"": 1.0, "m": 1.0, "mm": 1e-3}
+
+
+def read_reference(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t_s, r1_m, r2_m) of a profile CSV (the rig's own reading: numpy, a few units)."""
+    with open(path, newline="") as fh:
+        rows = [r for r in csv.reader(fh) if r and not r[0].lstrip().startswith("#")]
+    cols: dict[str, np.ndarray] = {}
+    for i, head in enumerate(rows[0]):
+        name, _, unit = head.strip().partition("[")
+        unit = unit.rstrip("] ").strip()
+        scale = (_TIME_UNITS if name.strip() == "t" else _LENGTH_UNITS)[unit]
+        cols[name.strip()] = np.array([float(r[i]) for r in rows[1:]]) * scale
+    r1 = cols.get("r", cols.get("r1"))
+    r2 = cols.get("r", cols.get("r2"))
+    assert r1 is not None and r2 is not None, f"{path}: columns t, r or t, r1, r2"
+    return cols["t"], r1, r2
 
 
 @dataclass
@@ -320,6 +358,7 @@ class VendorRig:
         self.has_opmode = "OPMODE" in sigs
         self.alive_mod = int(sigs["ALIVE"].maximum) + 1 if "ALIVE" in sigs else 0
         self.setpoint_unit = sigs["SETPOINT"].unit
+        self.reference = read_reference(opts.reference_csv) if opts.reference_csv else None
         self.position_unit = self.db.get_message_by_name("POS_AX1").get_signal_by_name(
             "POSITION").unit
 
@@ -403,6 +442,12 @@ class VendorRig:
                 y = ax.y_m + float(self.rng.normal(0.0, NOISE_M))
                 y = min(max(y, 0.0), STROKE_M) * scale
                 self._send(f"POS_AX{a}", {"POSITION": y, "SAMPLE_CNT": self._sample_cnt})
+        if k % o.cycle_ms == 0 and self.reference is not None and not (
+                0.0 <= o.reference_stop_at_s <= rel):
+            t_ref, r1, r2 = self.reference
+            at = max(rel, 0.0)
+            self._send("REF_POS", {"REF_AX1": float(np.interp(at, t_ref, r1)) * 1e3,
+                                   "REF_AX2": float(np.interp(at, t_ref, r2)) * 1e3})
         if k % round(STATUS_PERIOD_S / TICK_S) == 0:
             self._status()
 
@@ -524,6 +569,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hpu-trip-at-s", type=float, default=-1.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--deadzones", type=float, nargs=4, metavar=("BR1", "BL1", "BR2", "BL2"))
+    p.add_argument("--reference-csv", default="", help="send this profile as REF_POS (mm)")
+    p.add_argument("--reference-stop-at-s", type=float, default=-1.0)
     a = p.parse_args(argv)
     if a.write_dbc:
         for path in write_dbcs(a.write_dbc):
@@ -535,7 +582,8 @@ def main(argv: list[str] | None = None) -> int:
                    cycle_ms=a.cycle_ms, start_mm=tuple(a.start_mm), max_s=a.max_s,
                    silence_at_s=a.silence_at_s, silence_for_s=a.silence_for_s,
                    hpu_trip_at_s=a.hpu_trip_at_s, seed=a.seed,
-                   deadzones_v=tuple(a.deadzones) if a.deadzones else None)
+                   deadzones_v=tuple(a.deadzones) if a.deadzones else None,
+                   reference_csv=a.reference_csv, reference_stop_at_s=a.reference_stop_at_s)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from paper.names import INVERSES, PARAM_SETS, SCENARIOS, SYNCS
+from paper.names import INVERSES, PARAM_SETS, REFERENCES, SYNCS
 from runtime.config import CLOCKS, load_config
 from twinrig.argtypes import law_options, law_overrides, number
 
@@ -18,7 +18,12 @@ HELP = "the 5 ms synchronisation controller (one process)"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None)
     p.add_argument("--transport", default=None)
-    p.add_argument("--scenario", choices=SCENARIOS, default=None)
+    p.add_argument("--scenario", choices=REFERENCES, default=None,
+                   help="sine, step, slope; file (with --profile); bus (the [signals] "
+                        "reference roles)")
+    p.add_argument("--profile", default=None, metavar="FILE.csv",
+                   help="the profile of scenario file: columns t, r (or t, r1, r2), units "
+                        "in brackets (t [s], r [mm]); --profile alone implies --scenario file")
     p.add_argument("--sync", choices=SYNCS, default=None)
     p.add_argument("--params", choices=PARAM_SETS, default=None)
     p.add_argument("--inverse", choices=INVERSES, default=None)
@@ -47,7 +52,11 @@ def run(args: argparse.Namespace) -> int:
         "controller.inverse": args.inverse, "controller.clock": args.clock,
         "controller.duration_s": args.duration, "controller.out": args.out,
         "controller.identify_axis": args.identify_axis, "controller.plots": args.plots,
-        **law_overrides(args)}
+        "controller.profile": args.profile, **law_overrides(args)}
+    if args.profile is not None and args.scenario is None:
+        o["controller.scenario"] = "file"
+    elif args.scenario not in (None, "file") and args.profile is None:
+        o["controller.profile"] = ""  # another scenario than the file's profile
     if args.ident:
         th1, th2 = driver.load_thetas(args.ident)
         o["controller.theta1"], o["controller.theta2"] = list(th1), list(th2)

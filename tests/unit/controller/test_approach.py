@@ -46,3 +46,31 @@ def test_bad_parameters_are_refused(bad: dict[str, float]) -> None:
     kw = dict(y1_m=0.0, y2_m=0.0, target_m=0.1, speed_m_s=0.02, period_s=T) | bad
     with pytest.raises(ValueError):
         Approach.plan(**kw)
+
+
+def test_a_common_target_gives_both_axes_the_same_ramp() -> None:
+    a = Approach.plan(0.01, 0.01, 0.1, 0.02, T)
+    assert all(a.pair(k) == (a(k), a(k)) for k in range(0, a.periods + 3, 7))
+
+
+def test_targets_per_axis_leave_together_and_arrive_together() -> None:
+    # from 20 mm: axis 1 to 100 mm (the longer way, at the speed), axis 2 to 60 mm
+    a = Approach.plan(0.02, 0.02, 0.100, 0.02, T, target2_m=0.060)
+    assert a.periods == 800  # 80 mm at 20 mm/s
+    assert a.pair(0) == pytest.approx((0.02, 0.02))
+    assert a.pair(a.periods) == (0.100, 0.060) and a.pair(a.periods + 5) == (0.100, 0.060)
+    assert a(a.periods) == 0.100  # axis 1's, as without a second target
+    steps1 = [a.pair(k + 1)[0] - a.pair(k)[0] for k in range(a.periods)]
+    steps2 = [a.pair(k + 1)[1] - a.pair(k)[1] for k in range(a.periods)]
+    assert max(steps1) == pytest.approx(0.02 * T) and min(steps1) > 0.0
+    assert max(steps2) == pytest.approx(0.01 * T) and min(steps2) > 0.0  # half the way
+    # the commanded difference grows linearly from 0 to r1(0) - r2(0)
+    diffs = [a.pair(k)[0] - a.pair(k)[1] for k in range(0, a.periods + 1, 100)]
+    assert diffs == pytest.approx([0.04 * k / 8 for k in range(9)], abs=1e-12)
+
+
+def test_rods_at_their_own_targets_need_no_approach() -> None:
+    a = Approach.plan(0.1002, 0.0598, 0.1, 0.02, T, tolerance_m=0.001, target2_m=0.06)
+    assert a.periods == 0 and a.pair(0) == (0.1, 0.06)
+    # the same rods against a common target: axis 2 is 40 mm away
+    assert Approach.plan(0.1002, 0.0598, 0.1, 0.02, T, tolerance_m=0.001).periods > 0

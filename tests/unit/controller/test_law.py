@@ -209,3 +209,50 @@ def test_hold_band_centres_the_valve_for_tiny_commands() -> None:
             assert v1 > 3.0 and v2 < -3.0  # the fixed inverse's +-3.3 V break-points
     with pytest.raises(ValueError, match="hold_band_v"):
         LawParams(hold_band_v=-0.1)
+
+
+# --------------------------------------------------------------------------- a reference per axis
+
+
+@pytest.mark.parametrize("sync", SYNCS)
+@pytest.mark.parametrize("feedforward", [False, True])
+@pytest.mark.parametrize("use_td", [False, True])
+def test_the_same_reference_per_axis_is_the_common_reference_bit_for_bit(
+        sync: str, feedforward: bool, use_td: bool) -> None:
+    p = LawParams(sync=sync, feedforward=feedforward, use_td=use_td)  # type: ignore[arg-type]
+    common, per_axis = SyncLaw(p), SyncLaw(p)
+    traj = by_name("step")
+    ax_c = (ArxAxis(TABLE1_G1, DZ1, 0.0), ArxAxis(TABLE1_G2, DZ2, 0.0))
+    ax_p = (ArxAxis(TABLE1_G1, DZ1, 0.0), ArxAxis(TABLE1_G2, DZ2, 0.0))
+    for k in range(1200):
+        r = traj(k * T_S)
+        vc = common.step(r, ax_c[0].y, ax_c[1].y, T_S)
+        vp = per_axis.step(r, ax_p[0].y, ax_p[1].y, T_S, r2_m=r)
+        assert vc == vp, k
+        assert common.trace_values() == per_axis.trace_values()
+        for ax, v in zip(ax_c, vc, strict=True):
+            ax.step(v)
+        for ax, v in zip(ax_p, vp, strict=True):
+            ax.step(v)
+    assert per_axis.reference2() == common.reference2()
+
+
+@pytest.mark.parametrize("sync", ["pid", "ladrc"])
+def test_a_reference_per_axis_tracks_each_and_holds_the_difference(sync: str) -> None:
+    # axis 1 to 100 mm, axis 2 to 80 mm at 1 s: each settles on its own level, and
+    # the sync loop holds y1 - y2 at the commanded 20 mm rather than pulling it to 0
+    law = SyncLaw(LawParams(sync=sync))  # type: ignore[arg-type]
+    ax1, ax2 = ArxAxis(TABLE1_G1, DZ1, 0.02), ArxAxis(TABLE1_G2, DZ2, 0.02)
+    dev = []
+    for k in range(round(8.0 / T_S)):
+        r1, r2 = (0.02, 0.02) if k * T_S < 1.0 else (0.10, 0.08)
+        v1, v2 = law.step(r1, ax1.y, ax2.y, T_S, r2_m=r2)
+        snap = law.snapshot()
+        r2_td = law.reference2()[1]
+        assert snap.y_e_m == pytest.approx((ax1.y - ax2.y) - (snap.r_td_m - r2_td), abs=1e-15)
+        dev.append(snap.y_e_m)
+        ax1.step(v1)
+        ax2.step(v2)
+    assert ax1.y == pytest.approx(0.10, abs=5e-4) and ax2.y == pytest.approx(0.08, abs=5e-4)
+    assert law.reference2() == (0.08, pytest.approx(0.08, abs=1e-6))
+    assert max(abs(d) for d in dev) < 2e-3  # the deviation from the commanded difference

@@ -1,4 +1,4 @@
-"""Section 5 reference trajectories."""
+"""Section 5 reference trajectories, and profiles of samples (a profile file's)."""
 
 from __future__ import annotations
 
@@ -6,8 +6,20 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from controller.trajectories import SLOPE_SEGMENTS, STROKE_M, by_name, sine, slope, step
+from controller.td import TDParams
+from controller.trajectories import (
+    SLOPE_SEGMENTS,
+    STROKE_M,
+    by_name,
+    feasibility,
+    from_samples,
+    sine,
+    slope,
+    step,
+)
 
 
 @pytest.mark.parametrize(
@@ -74,3 +86,102 @@ def test_out_of_stroke_rejected(make: object) -> None:
 def test_unknown_name_rejected() -> None:
     with pytest.raises(ValueError, match="ramp"):
         by_name("ramp")
+
+
+# --------------------------------------------------------------------------- profiles of samples
+
+
+@st.composite
+def samples(draw: st.DrawFn) -> tuple[list[float], list[float], list[float]]:
+    """Strictly increasing times from >= 0 (gaps down to 1 us) and values in the stroke."""
+    n = draw(st.integers(2, 30))
+    t0 = draw(st.floats(0.0, 5.0))
+    gaps = draw(st.lists(st.floats(1e-6, 3.0), min_size=n - 1, max_size=n - 1))
+    t = [t0]
+    for g in gaps:
+        t.append(t[-1] + g)
+    r = draw(st.lists(st.floats(0.0, STROKE_M), min_size=n, max_size=n))
+    query = draw(st.lists(st.floats(-1.0, t[-1] + 2.0), min_size=1, max_size=40))
+    return t, r, query + t  # at the samples themselves too
+
+
+@settings(max_examples=300, deadline=None)
+@given(samples())
+def test_a_profile_interpolates_as_numpy_interp(case: tuple[list[float], list[float],
+                                                            list[float]]) -> None:
+    t, r, query = case
+    traj = from_samples("file", t, r)
+    want = np.interp(query, t, r)  # linear, the first value before, the last after
+    got = np.array([traj(q) for q in query])
+    np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-12)
+    assert traj.duration_s == t[-1]
+
+
+@settings(max_examples=100, deadline=None)
+@given(samples(), st.floats(-0.05, 0.05))
+def test_a_per_axis_profile_interpolates_each_axis(
+        case: tuple[list[float], list[float], list[float]], shift: float) -> None:
+    t, r, query = case
+    r2 = [v + shift for v in r]
+    traj = from_samples("file", t, r, r2)
+    assert traj.per_axis
+    for q in query:
+        r1q, r2q = traj.pair(q)
+        assert r1q == traj(q)
+        assert r2q == pytest.approx(float(np.interp(q, t, r2)), abs=1e-12)
+
+
+def test_a_common_profile_gives_both_axes_the_same() -> None:
+    traj = from_samples("file", [0.0, 1.0], [0.02, 0.04])
+    assert not traj.per_axis and traj.pair(0.5) == (traj(0.5), traj(0.5))
+    assert not by_name("step").per_axis and by_name("step").pair(2.0) == (0.1, 0.1)
+
+
+@pytest.mark.parametrize(("t", "r", "word"), [
+    ([0.0], [0.1], "at least two"),
+    ([0.0, 1.0], [0.1], "at least two"),
+    ([0.0, math.nan], [0.1, 0.1], "finite"),
+    ([0.0, 1.0], [0.1, math.inf], "finite"),
+    ([-0.5, 1.0], [0.1, 0.1], "start at 0"),
+    ([0.0, 1.0, 1.0], [0.1, 0.1, 0.1], "increase"),
+])
+def test_from_samples_refuses_what_is_not_a_profile(t: list[float], r: list[float],
+                                                    word: str) -> None:
+    with pytest.raises(ValueError, match=word):
+        from_samples("file", t, r)
+
+
+TOP_M_S = 0.146  # Table 1's velocity gains at 10 V
+
+
+def test_a_ramp_faster_than_the_axes_without_td_falls_behind_by_the_excess() -> None:
+    # 0.3 m/s for 0.5 s: an axis at 0.146 m/s falls (0.3 - 0.146) * 0.5 = 77 mm behind
+    traj = from_samples("file", [0.0, 0.5, 1.0], [0.02, 0.17, 0.17])
+    why = feasibility(traj, 0.005, traj.duration_s, None, TOP_M_S, 0.02)
+    assert why is not None
+    assert "by t = 0.50 s" in why and "axis 1" in why and "300 mm/s" in why
+    assert "146 mm/s" in why and "77.0 mm behind" in why and "limit of 20 mm" in why
+    assert feasibility(traj, 0.005, traj.duration_s, None, TOP_M_S, 0.08) is None
+
+
+def test_the_tracking_differentiator_makes_a_staircase_feasible() -> None:
+    # steps of up to 100 mm: the TD's peak speed sqrt(r0 D) = 71 mm/s is within the top speed;
+    # without it each step is a jump no axis follows
+    traj = from_samples("file", [0.0, 1.0, 1.001, 5.0, 5.001, 9.0],
+                        [0.02, 0.02, 0.12, 0.12, 0.05, 0.05])
+    assert feasibility(traj, 0.005, traj.duration_s, TDParams(), TOP_M_S, 0.02) is None
+    assert feasibility(traj, 0.005, traj.duration_s, None, TOP_M_S, 0.02) is not None
+    fast_td = TDParams(r0_m_s2=5.0)  # a TD that hardly smooths: the steps are too fast again
+    why = feasibility(traj, 0.005, traj.duration_s, fast_td, TOP_M_S, 0.02)
+    assert why is not None and why.startswith("by t = 1.") and "axis 1" in why
+
+
+def test_feasibility_sees_axis_2_of_a_per_axis_profile() -> None:
+    traj = from_samples("file", [0.0, 0.5, 1.0], [0.05, 0.05, 0.05], [0.02, 0.17, 0.17])
+    why = feasibility(traj, 0.005, 1.0, None, TOP_M_S, 0.02)
+    assert why is not None and "axis 2" in why
+
+
+def test_within_the_top_speed_nothing_falls_behind() -> None:
+    traj = by_name("slope")  # at most 25 mm/s
+    assert feasibility(traj, 0.005, traj.duration_s, None, TOP_M_S, 1e-6) is None
