@@ -84,16 +84,24 @@ def plot_run(trace: dict[str, np.ndarray], title: str, path: Path) -> Path:
     # fixed margins, not tight_layout: that lays the figure out by drawing it once
     # more (a third of the time of a plot drawn after every run over the bus)
     fig, axs = plt.subplots(4, 1, figsize=(9, 10), sharex=True, gridspec_kw=_RUN_GRID)
-    axs[0].plot(t, trace["r_m"] * 1e3, color="0.6", lw=1, label="r")
+    r2 = trace.get("r2_m")
+    per_axis = r2 is not None and not np.allclose(trace["r_m"], r2, equal_nan=True)
+    axs[0].plot(t, trace["r_m"] * 1e3, color="0.6", lw=1, label="r1" if per_axis else "r")
+    if per_axis:  # a reference per axis (a profile file's r1, r2; the bus's)
+        axs[0].plot(t, trace["r2_m"] * 1e3, color="0.75", lw=1, label="r2")
     if not np.allclose(trace["r_m"], trace["r_ref_m"]):
-        axs[0].plot(t, trace["r_ref_m"] * 1e3, "k--", lw=1, label="r (TD)")
+        axs[0].plot(t, trace["r_ref_m"] * 1e3, "k--", lw=1, label="r1 (TD)" if per_axis
+                    else "r (TD)")
+    if per_axis and "r2_ref_m" in trace:
+        axs[0].plot(t, trace["r2_ref_m"] * 1e3, "k:", lw=1, label="r2 (TD)")
     axs[0].plot(t, trace["y1_m"] * 1e3, lw=1, label="y1")
     axs[0].plot(t, trace["y2_m"] * 1e3, lw=1, label="y2")
     axs[0].set_ylabel("position [mm]")
     axs[1].plot(t, trace["track_error1_m"] * 1e3, lw=0.8, label="axis 1")
     axs[1].plot(t, trace["track_error2_m"] * 1e3, lw=0.8, label="axis 2")
     axs[1].set_ylabel("tracking error [mm]")
-    axs[2].plot(t, trace["sync_error_m"] * 1e3, lw=0.8, color="C3", label="y1 - y2")
+    axs[2].plot(t, trace["sync_error_m"] * 1e3, lw=0.8, color="C3",
+                label="(y1 - y2) - (r1 - r2)" if per_axis else "y1 - y2")
     axs[2].set_ylabel("sync error [mm]")
     axs[3].plot(t, trace["v1_v"], lw=0.6, label="v1")
     axs[3].plot(t, trace["v2_v"], lw=0.6, label="v2")

@@ -503,7 +503,7 @@ def test_a_reference_per_axis_from_the_bus_in_mm(tmp_path: Path) -> None:
     ref = tmp_path / "ref.csv"
     ref.write_text("t [s], r1 [mm], r2 [mm]\n0, 50, 50\n0.5, 50, 50\n1.5, 80, 70\n4, 80, 70\n")
     run = run_pair(tmp_path, "reference", scenario="bus", duration_s=4.0,
-                   sig=signals("reference", **REFERENCE_ROLES),
+                   sig=signals("reference", **REFERENCE_ROLES), controller={"plots": True},
                    rig_args=("--reference-csv", str(ref), "--start-mm", "50", "50"))
     run.ran()
     err = held_level_error_m(run, 3.0, (0.080, 0.070))
@@ -512,6 +512,8 @@ def test_a_reference_per_axis_from_the_bus_in_mm(tmp_path: Path) -> None:
     m = run.metrics
     assert m is not None and m["scenario"] == "bus" and m["per_axis_reference"] is True, m
     assert m["completed"] and m["fault_bits"] == 0, m
+    png = tmp_path / "ctl" / "run.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 
 
 def test_a_stale_bus_reference_holds_then_latches_its_fault(tmp_path: Path) -> None:
@@ -542,7 +544,7 @@ def test_a_profile_file_runs_on_the_rig(tmp_path: Path) -> None:
     prof.write_text("# a step and a ramp\nt [ms], r [mm]\n0, 50\n500, 50\n501, 70\n"
                     "2000, 70\n2500, 60\n3500, 60\n")
     run = run_pair(tmp_path, "base", scenario="file", duration_s=0.0,
-                   controller={"profile": str(prof)},
+                   controller={"profile": str(prof), "plots": True},
                    rig_args=("--start-mm", "50", "50"))
     run.ran()
     err = held_level_error_m(run, 3.1, (0.060, 0.060))
@@ -551,6 +553,7 @@ def test_a_profile_file_runs_on_the_rig(tmp_path: Path) -> None:
     m = run.metrics
     assert m is not None and m["scenario"] == "file", m
     assert m["approach"]["periods"] == 0 and m["timing"]["ticks"] == 700, m  # the file's 3.5 s
+    assert (tmp_path / "ctl" / "run.png").stat().st_size > 20_000
 
 
 @pytest.mark.parametrize(("profile", "controller", "words"), [

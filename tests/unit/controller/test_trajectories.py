@@ -185,3 +185,12 @@ def test_feasibility_sees_axis_2_of_a_per_axis_profile() -> None:
 def test_within_the_top_speed_nothing_falls_behind() -> None:
     traj = by_name("slope")  # at most 25 mm/s
     assert feasibility(traj, 0.005, traj.duration_s, None, TOP_M_S, 1e-6) is None
+
+
+def test_a_full_stroke_step_is_too_fast_only_for_slow_axes() -> None:
+    # the TD crosses 200 mm at up to sqrt(0.05 * 0.2) = 100 mm/s: fine at 146 mm/s,
+    # 50 mm behind an axis that tops out at 50 mm/s
+    traj = from_samples("file", [0.0, 1.0, 1.001, 20.0], [0.0, 0.0, 0.2, 0.2])
+    assert feasibility(traj, 0.005, 20.0, TDParams(), TOP_M_S, 0.02) is None
+    why = feasibility(traj, 0.005, 20.0, TDParams(), 0.05, 0.02)
+    assert why is not None and "up to 99 mm/s" in why and "(50 mm/s at full valve" in why

@@ -149,3 +149,12 @@ def test_a_reference_outside_the_stroke_is_never_used(tmp_path: Path) -> None:
     m = s.finish()
     assert m["completed"] is False and m["fault_bits"] == FAULT_REFERENCE_RANGE
     assert m["stop_reason"] == "fault at period 1: reference out of range"
+
+
+def test_every_fault_bit_is_in_the_dbc_comment() -> None:
+    twinrig = cantools.database.load_file(str(ROOT / "bus" / "twinrig.dbc"))
+    comment = twinrig.get_message_by_name("HB_CONTROLLER").get_signal_by_name(
+        "FAULT_CODE").comment
+    for bit in FAULT_NAMES:
+        assert f" {bit} " in comment, bit
+    assert "256 reference stale" in comment and "512 reference out of range" in comment

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from controller.paramsets import law_base
+from runtime.plots import plot_run
 from twinrig.closedloop import RunResult, RunSpec, run
 from twinrig.identification import identify_axis
 
@@ -72,3 +73,5 @@ def test_a_staircase_with_a_ramp_tracks_as_the_built_in_step(tmp_path: Path, tex
                    np.array([20, 20, 50, 50, 90, 90, 80, 80]) * 1e-3 + (
                        0.0 if offset_m else np.array([0, 0, 10, 10, 10, 10, 0, 0]) * 1e-3))
     np.testing.assert_allclose(tr["r2_m"], r2, atol=1e-9)  # the file's axis 2, interpolated
+    png = plot_run(tr, "stairs", tmp_path / "run.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
