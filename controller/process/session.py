@@ -343,17 +343,22 @@ class Session:
         """Scenario ``bus``, period k: the latest reference frame's value becomes the
         core's, if fresh (realtime: younger than ``timing.max_sample_age_s``) and
         within the stroke; a stale one leaves the last value in place (counted
-        towards ``FAULT_REFERENCE_STALE``), one out of range is never used."""
+        towards ``FAULT_REFERENCE_STALE``), one out of range is never used. The
+        first value is taken whatever its age (the ready wait saw it arrive; a
+        source slower than the age limit still gets its fault)."""
         refs = self.io.reference()
         fresh = refs is not None
         if refs is not None and self.cfg.controller.clock == "realtime":
             age = now_wall - min(refs[0].arrival, refs[1].arrival)
             fresh = age <= self.cfg.timing.max_sample_age_s
+        first = math.isnan(self.core.bus_r[0])  # the approach needs a target at period 0
         if not fresh:
             self._ref_stale_run += 1
-            return
+            if refs is None or not first:
+                return
+        else:
+            self._ref_stale_run = 0
         assert refs is not None
-        self._ref_stale_run = 0
         v1, v2 = refs[0].value, refs[1].value
         c = self.cfg.controller
         lo = max(0.0, self.limits.position_min_m)

@@ -158,3 +158,18 @@ def test_every_fault_bit_is_in_the_dbc_comment() -> None:
     for bit in FAULT_NAMES:
         assert f" {bit} " in comment, bit
     assert "256 reference stale" in comment and "512 reference out of range" in comment
+
+
+def test_the_first_reference_is_the_approach_target_whatever_its_age(tmp_path: Path) -> None:
+    s = session(tmp_path, PER_AXIS)
+    feed(s, time.time(), ref_mm=(60.0, 60.0))
+    s.io.receive(frame("REF_POS", time.time() - 0.05, REF_AX1=70.0, REF_AX2=65.0))
+    s.period(0, time.monotonic(), None)  # 50 ms old already at period 0
+    assert s.core.approach.target_m == pytest.approx(0.070)
+    assert s.core.approach.target2_m == pytest.approx(0.065)
+    assert s.fault_bits == 0
+    for k in range(1, STALE_FAULT_PERIODS):
+        feed(s, time.time())
+        s.period(k, time.monotonic(), None)
+    assert s.fault_bits == FAULT_REFERENCE_STALE  # it counted from period 0
+    s.trace.close()
