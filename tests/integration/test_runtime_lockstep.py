@@ -140,6 +140,35 @@ def test_lockstep_on_virtual_bus_in_threads_matches_inprocess(tmp_path: Path, sy
     np.testing.assert_array_equal(truth["y1_true_m"], ref.trace["y1_true_m"][:300])
 
 
+@pytest.mark.timeout(120)
+def test_a_profile_file_over_the_bus_is_the_inprocess_run(tmp_path: Path) -> None:
+    # a staircase with a ramp, one level per axis: the controller process reads the
+    # file, the emulator starts at its r(0) = 20 mm, as the in-process run's station does
+    prof = tmp_path / "stairs.csv"
+    prof.write_text("t [ms], r1 [mm], r2 [mm]\n0, 20, 20\n1000, 20, 20\n1001, 60, 50\n"
+                    "4000, 60, 50\n6000, 100, 90\n8000, 100, 90\n8001, 80, 80\n11000, 80, 80\n")
+    th1, th2 = thetas()
+    url = f"virtual:lockstep-file-{id(tmp_path)}"
+    cfg = load_config(None, {
+        "emulator.transport": url, "emulator.clock": "lockstep", "emulator.start_mm": 20.0,
+        "controller.transport": url, "controller.clock": "lockstep",
+        "controller.scenario": "file", "controller.profile": str(prof),
+        "controller.out": str(tmp_path / "ctl"), "controller.theta1": list(th1),
+        "controller.theta2": list(th2), "controller.plots": False})
+    m = _serve_pair(cfg, tmp_path / "emu.out")
+    assert m["completed"] and m["timing"]["ticks"] == 2200 and m["approach"]["periods"] == 0
+    spec = RunSpec("file", sync="ladrc", law=law_base("tuned", th1, th2), param_set="tuned",
+                   profile=str(prof))
+    ref = run(spec, th1, th2)
+    for key in ("sync_error", "tracking_error", "deadzone_estimate", "duration_s"):
+        assert m[key] == ref.metrics[key], key  # bit-identical
+    assert m["scenario"] == "file" and m["per_axis_reference"] is True
+    trace = read_csv(tmp_path / "ctl" / "trace.csv")
+    for col in ("r_m", "r2_m", "r_ref_m", "r2_ref_m", "y1_m", "y2_m", "v1_v", "v2_v",
+                "sync_error_m", "track_error2_m"):
+        np.testing.assert_array_equal(trace[col], ref.trace[col], err_msg=col)
+
+
 @pytest.mark.timeout(60)
 @pytest.mark.parametrize("axis", [1, 2])
 def test_identification_over_the_bus_is_the_inprocess_one(tmp_path: Path, axis: int) -> None:
