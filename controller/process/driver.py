@@ -7,7 +7,11 @@ Per period k (both clocks; the same :class:`ControllerCore`)::
     send TICK k, command_ax1/2 = DAC codes of v_i (TICK_LO = k)
 
 which is the order of `twinrig.closedloop.run` (read counts at the period
-start -> law -> write codes -> the plant runs 5 ms).
+start -> law -> write codes -> the plant runs 5 ms). r is the scenario's: a
+Section 5 trajectory, a profile file's, or the latest frame of the bus
+reference (:mod:`.session`); per axis where the file or the map gives two.
+Before the bus is opened, a profile the run would trip on is refused
+(:func:`controller.process.core.reference_problems`: one line, exit 2).
 
 Clocks:
 
