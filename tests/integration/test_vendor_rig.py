@@ -511,6 +511,7 @@ def test_a_reference_per_axis_from_the_bus_in_mm(tmp_path: Path) -> None:
     assert err <= TRACKING_TOL_M, f"{err * 1e3:.2f} mm off the bus reference's levels"
     m = run.metrics
     assert m is not None and m["scenario"] == "bus" and m["per_axis_reference"] is True, m
+    assert m["td"] is True, m  # the tracking differentiator smooths what the bus sends
     assert m["completed"] and m["fault_bits"] == 0, m
     png = tmp_path / "ctl" / "run.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000

@@ -7,6 +7,7 @@ the frames' arrival times set."""
 from __future__ import annotations
 
 import io as text_io
+import math
 import time
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from controller.process.session import (
 )
 from paper.arx import TABLE1_G1, TABLE1_G2
 from runtime.config import load_config
-from tests.unit.processes.test_controller_checks import BurstBus
+from tests.unit.processes.test_controller_checks import BurstBus, samples
 
 ROOT = Path(__file__).resolve().parents[3]
 DBC = ROOT / "tests" / "integration" / "vendor_dbc" / "vendor_reference.dbc"
@@ -172,4 +173,23 @@ def test_the_first_reference_is_the_approach_target_whatever_its_age(tmp_path: P
         feed(s, time.time())
         s.period(k, time.monotonic(), None)
     assert s.fault_bits == FAULT_REFERENCE_STALE  # it counted from period 0
+    s.trace.close()
+
+
+def test_the_approach_drives_to_the_profile_files_start(tmp_path: Path) -> None:
+    # twinrig's own DBC and emulator frames: rods at ~15 mm, the file starts at 60 / 50 mm
+    prof = tmp_path / "p.csv"
+    prof.write_text("t [s], r1 [mm], r2 [mm]\n0, 60, 50\n2, 80, 70\n")
+    cfg = load_config(None, {
+        "controller.clock": "lockstep", "controller.scenario": "file",
+        "controller.profile": str(prof), "controller.theta1": list(TABLE1_G1),
+        "controller.theta2": list(TABLE1_G2)})
+    s = Session(cfg, tmp_path, BurstBus(), text_io.StringIO())
+    samples(s, counts=300)  # 14.65 mm
+    s.period(0, time.monotonic(), None)
+    a = s.core.approach
+    assert (a.target_m, a.target2_m) == (pytest.approx(0.060), pytest.approx(0.050))
+    assert a.periods == math.ceil((0.060 - 300 * 0.2 / 4095) / 0.02 / T)  # the longer way
+    assert s.core.n == a.periods + 400  # then the file's 2 s
+    assert "to r(0) = 60.0 / 50.0 mm" in s.log.getvalue()  # type: ignore[attr-defined]
     s.trace.close()
