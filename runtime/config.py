@@ -6,7 +6,8 @@ Layout (every table and key optional; see ``config/local.toml``)::
     [emulator]   transport URL, plant, seed, clock, start_mm, pressurised,
                  command_timeout_s, io_timeout_s, adc_schedule, commands_act, trace
     [controller] transport URL, clock, scenario, profile, sync, params, inverse, out,
-                 duration_s, theta1, theta2, start, supervisor_timeout_s,
+                 duration_s, theta1, theta2, deadzone_start_ax1/2, start,
+                 supervisor_timeout_s,
                  pid_gains, mradic_update, hold_band_v, stroke_m,
                  position_window_m, following_error_max_m, sync_error_max_m, limit_periods,
                  approach_speed_m_s, approach_tolerance_m
@@ -75,7 +76,7 @@ from paper.names import (
 )
 from runtime.output import UserError, read_toml
 from runtime.profile import read_profile
-from runtime.signalplan import VALUE_ROLES, resolve
+from runtime.signalplan import LAYOUT_ROLES, VALUE_ROLES, resolve
 
 if TYPE_CHECKING:
     from bus.codec import Codec
@@ -174,6 +175,11 @@ class ControllerConfig:
     theta1: tuple[float, ...] = ()
     theta2: tuple[float, ...] = ()
     """Identified ARX models (8 values: a1..a4, b1..b4, `twinrig identify`)."""
+    deadzone_start_ax1: tuple[float, ...] = ()
+    deadzone_start_ax2: tuple[float, ...] = ()
+    """The dead-zone inverse's initial estimates [m_r, b_r, m_l, b_l] (slopes, and
+    break-points in V, b_l < 0 < b_r), where it starts adapting; () = the paper's
+    (b = +-3.3 V). A valve much smaller than that starts over-compensated."""
     start: str = field(default="at_once", metadata=_choices("at_once", "supervisor"))
     """Realtime: start the scenario at once, or hold 0 V until the supervisor's
     heartbeat says RUNNING and stop when it leaves RUNNING (the PLC sequence
@@ -272,12 +278,19 @@ class SignalMap:
     status: str = "CTRL_STATUS"
     deadzone_ax1: str = "CTRL_DZ_AX1"
     deadzone_ax2: str = "CTRL_DZ_AX2"
+    reset: str = ""
+    """A signal the rig sends to reset the controller's latched faults (a change
+    from 0 to non-zero is one request; the operator's panel)."""
     command_full_scale_v: float = 10.0
     """What 100 % stands for on a command signal whose unit is ``%`` (V)."""
     scaling: tuple[tuple[str, float, float], ...] = field(default=(), metadata={"table": True})
     """(role, scale, offset) of the roles given as tables (instead of the unit)."""
     extras: tuple[tuple[str, Any], ...] = field(default=(), metadata={"table": True})
     """``[signals.extras]``: (``SIGNAL`` or ``MESSAGE.SIGNAL``, declared value)."""
+    layouts: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = field(
+        default=(), metadata={"table": True})
+    """Heartbeat roles given in the rig's own layout (``runtime.signalplan.LAYOUT_ROLES``):
+    (role, the table's items); the role's string is then its message."""
 
     def as_table(self) -> dict[str, Any]:
         """``[signals]`` as the file writes it (``load_config`` reads it back the same):
@@ -287,6 +300,8 @@ class SignalMap:
                                if not f.metadata.get("table")}
         for role, scale, offset in self.scaling:
             out[role] = {"signal": getattr(self, role), "scale": scale, "offset": offset}
+        for role, items in self.layouts:
+            out[role] = dict(items)
         if self.extras:
             out["extras"] = dict(self.extras)
         return out
@@ -302,7 +317,7 @@ class SignalMap:
 _SIGNAL_ROLES = ("position_ax1", "position_ax2", "position_tick_ax1", "position_tick_ax2",
                  "p1_ax1", "p2_ax1", "p1_ax2", "p2_ax2", "pressure_tick_ax1",
                  "pressure_tick_ax2", "command_ax1", "command_ax2", "tick", "tick_period_us",
-                 "reference", "reference_ax1", "reference_ax2")
+                 "reset", "reference", "reference_ax1", "reference_ax2")
 _MESSAGE_ROLES = ("emulator_heartbeat", "supervisor_heartbeat", "controller_heartbeat", "status",
                   "deadzone_ax1", "deadzone_ax2")
 _REQUIRED_ROLES = ("position_ax1", "position_ax2", "command_ax1", "command_ax2")
@@ -383,9 +398,12 @@ def load_config(path: str | Path | None = None,
 
 
 def _same_file(a: str | Path, b: str | Path) -> bool:
+    """The same file, or a copy of it (twinrig.dbc copied next to a deployment's
+    config keeps twinrig's roles)."""
     try:
-        return Path(a).resolve() == Path(b).resolve()
-    except OSError:  # pragma: no cover - resolve() of an unreadable path
+        pa, pb = Path(a).resolve(), Path(b).resolve()
+        return pa == pb or (pa.is_file() and pa.read_bytes() == pb.read_bytes())
+    except OSError:  # pragma: no cover - an unreadable path (the DBC check says so)
         return False
 
 
@@ -398,8 +416,13 @@ def _signals(source: str, values: Mapping[str, Any], errs: list[str], *,
     plain: dict[str, Any] = {}
     scaling: list[tuple[str, float, float]] = []
     extras: tuple[tuple[str, Any], ...] = ()
+    layouts: list[tuple[str, tuple[tuple[str, Any], ...]]] = []
     for key, value in values.items():
-        if key == "extras":
+        if key in LAYOUT_ROLES and isinstance(value, dict):
+            msg = value.get("message", "")
+            plain[key] = msg if isinstance(msg, str) else ""  # (signalplan says what is wrong)
+            layouts.append((key, tuple(value.items())))
+        elif key == "extras":
             if not isinstance(value, dict):
                 errs.append(f"{where} extras must be a table ([signals.extras])")
                 continue
@@ -437,7 +460,7 @@ def _signals(source: str, values: Mapping[str, Any], errs: list[str], *,
         off: dict[str, Any] = {f.name: "" for f in fields(SignalMap)
                if f.type in ("str", str) and f.name not in plain}
         section = replace(section, **off)
-    return replace(section, scaling=tuple(scaling), extras=extras)
+    return replace(section, scaling=tuple(scaling), extras=extras, layouts=tuple(layouts))
 
 
 def _checked(errs: list[str], where: str, hint: Any, value: Any) -> Any:
@@ -542,6 +565,13 @@ def _check_limits(cfg: Config, errs: list[str]) -> None:
     if not c.approach_tolerance_m >= 0.0:
         errs.append(f"{src}: [controller] approach_tolerance_m must be >= 0, "
                     f"got {c.approach_tolerance_m}")
+    for axis in (1, 2):
+        key = f"deadzone_start_ax{axis}"
+        d = getattr(c, key)
+        if d and not _deadzone_start_ok(d):
+            errs.append(f"{src}: [controller] {key} must be [m_r, b_r, m_l, b_l] with slopes "
+                        f"in [{DZ_M_RANGE[0]:g}, {DZ_M_RANGE[1]:g}] and {DZ_B_RANGE_V[0]:g} "
+                        f"<= b_r, -b_l <= {DZ_B_RANGE_V[1]:g} V, got {list(d)}")
     if not cfg.timing.stop_hold_s >= 0.0:
         errs.append(f"{src}: [timing] stop_hold_s must be >= 0, got "
                     f"{cfg.timing.stop_hold_s}")
@@ -581,6 +611,20 @@ def _check_reference(cfg: Config, errs: list[str]) -> None:
         other = "reference_ax2" if per_axis[0] == "reference_ax1" else "reference_ax1"
         errs.append(f"{src}: [signals] {per_axis[0]} needs {other} too (or one reference "
                     f"for both axes)")
+
+
+#: What the adaptive law's projection admits (controller.mradic.MRADICParams' bounds).
+DZ_M_RANGE = (0.2, 5.0)
+DZ_B_RANGE_V = (0.05, 10.0)
+
+
+def _deadzone_start_ok(d: tuple[float, ...]) -> bool:
+    if len(d) != 4 or not all(math.isfinite(x) for x in d):
+        return False
+    m_r, b_r, m_l, b_l = d
+    lo, hi = DZ_M_RANGE
+    blo, bhi = DZ_B_RANGE_V
+    return lo <= m_r <= hi and lo <= m_l <= hi and blo <= b_r <= bhi and blo <= -b_l <= bhi
 
 
 def validate(cfg: Config) -> None:
@@ -703,9 +747,12 @@ def _check_signals(cfg: Config, errs: list[str]) -> None:
         if sig not in codec.signal_names(msg):
             errs.append(f"{src}: [signals] {role}: message {msg} has no signal {sig!r} "
                         f"(has: {', '.join(codec.signal_names(msg))})")
+    own_layout = {role for role, _ in sm.layouts}
     for role in _MESSAGE_ROLES:
         msg = getattr(sm, role)
-        if msg and message(role, msg):
+        if role in own_layout and not msg:
+            continue  # (signalplan: message is required)
+        if msg and message(role, msg) and role not in own_layout:
             _check_fixed_layout(src, role, msg, codec, errs)
     for axis in (1, 2):
         pos = sm.split(f"position_ax{axis}")
@@ -737,6 +784,9 @@ _FIXED_LAYOUT: Mapping[str, tuple[str, ...]] = {
 }
 
 
+_LAYOUT_HINT = ", or give the rig's layout: { message, state, ... } (runtime.signalplan)"
+
+
 def _check_fixed_layout(src: str, role: str, msg: str, codec: Codec, errs: list[str]) -> None:
     """A message role is read or written with twinrig.dbc's signals: a message that
     lacks them (a vendor's own heartbeat) is refused here, not at the first frame."""
@@ -748,4 +798,5 @@ def _check_fixed_layout(src: str, role: str, msg: str, codec: Codec, errs: list[
     if missing or extra:
         what = f"lacks {', '.join(missing)}" if missing else f"has {', '.join(extra)} besides"
         errs.append(f"{src}: [signals] {role}: message {msg} {what} (the role needs exactly "
-                    f"twinrig.dbc's {', '.join(need)}); leave it \"\" on a rig without one")
+                    f"twinrig.dbc's {', '.join(need)}); leave it \"\" on a rig without one"
+                    f"{_LAYOUT_HINT if role in LAYOUT_ROLES else ''}")

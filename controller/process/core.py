@@ -55,6 +55,13 @@ def checked_command(v1: float, v2: float) -> tuple[float, float, bool]:
     return 0.0, 0.0, True
 
 
+def deadzone_delta(start: tuple[float, ...]) -> tuple[float, float, float, float]:
+    """``[m_r, b_r, m_l, b_l]`` (config ``deadzone_start_ax*``) as the inverse's
+    parameter vector delta = (m_r, m_r b_r, m_l, m_l b_l) (controller.mradic)."""
+    m_r, b_r, m_l, b_l = start
+    return (m_r, m_r * b_r, m_l, m_l * b_l)
+
+
 def trace_table(n: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """The per-period record: one row per period (a trace row is one slice) and
     the columns by name (views into it)."""
@@ -101,6 +108,8 @@ class ControllerCore:
                                  r0[1] if self.per_axis else None)
         self.table, self.cols = trace_table(self.n)
         self.last_v = (0.0, 0.0)
+        self._segments: list[tuple[int, Approach | None, float]] = [(0, self.approach, 0.0)]
+        """(first period, its approach or None: paused, profile time it starts at)."""
 
     def set_bus_reference(self, r1_m: float, r2_m: float) -> None:
         """Scenario ``bus``: the reference of the coming periods (the latest decoded)."""
@@ -120,17 +129,77 @@ class ControllerCore:
                                       r2 if self.per_axis else None)
         self.n = self.approach.periods + self.n_profile
         self.table, self.cols = trace_table(self.n)
+        self._segments = [(0, self.approach, 0.0)]
         return self.approach
 
     def reference(self, k: int) -> tuple[float, float, float]:
-        """(profile time t, r1, r2) of run period k (approach periods first)."""
-        ka = self.approach.periods
-        if k < ka:
-            return ((k - ka) * self.period_s, *self.approach.pair(k))
-        t = (k - ka) * self.period_s
-        if self.bus:
-            return (t, *self.bus_r)
-        return (t, *self.traj.pair(t))
+        """(t, r1, r2) of run period k: t is the run's time since the first
+        approach ended (negative before; a trace's time axis, through pauses
+        too); r the first approach's, then the profile's (:meth:`profile`)."""
+        _, r1, r2 = self.profile(k)
+        return (k - self.approach.periods) * self.period_s, r1, r2
+
+    def _at(self, t_s: float) -> tuple[float, float]:
+        """(r1, r2) of the profile at its time ``t_s`` (the bus: its latest value)."""
+        return self.bus_r if self.bus else self.traj.pair(t_s)
+
+    def profile(self, k: int) -> tuple[float, float, float]:
+        """(profile time, r1, r2) of run period k: the approach's periods first
+        (profile time < 0), then the profile; while paused (a fault) the
+        profile's time stands still; after a reset a new approach, then the
+        profile on from where it stopped (its time lags the run's by the pause
+        and the approach)."""
+        k0, a, t0 = self._segments[-1]
+        for seg in reversed(self._segments):
+            if seg[0] <= k:
+                k0, a, t0 = seg
+                break
+        if a is None:  # paused
+            return (t0, *self._at(t0))
+        j = k - k0
+        if j < a.periods:
+            return (t0 + (j - a.periods) * self.period_s, *a.pair(j))
+        t = t0 + (j - a.periods) * self.period_s
+        return (t, *self._at(t))
+
+    def pause(self, k: int) -> None:
+        """A fault from period k on: the profile's time stops there (the law is
+        not stepped, ``hold`` records the periods)."""
+        if self._segments[-1][1] is None:
+            return
+        t = self.profile(k)[0]
+        self._segments.append((k, None, max(t, 0.0)))
+
+    def resume(self, k: int, y1: float, y2: float, speed_m_s: float,
+               tolerance_m: float) -> Approach:
+        """After a reset at period k: the approach from the measured (y1, y2) to the
+        reference where the profile stopped, then the rest of the profile; the
+        run grows by the pause and the approach. The law restarts
+        (:meth:`SyncLaw.restart`: the dead-zone estimates carry on)."""
+        _, a, t_pause = self._segments[-1]
+        if a is not None:
+            raise ValueError("resume() without a pause")
+        r1, r2 = self._at(t_pause)
+        approach = Approach.plan(y1, y2, r1, speed_m_s, self.period_s, tolerance_m,
+                                 r2 if self.per_axis else None)
+        self._segments.append((k, approach, t_pause))
+        left = max(self.n_profile - round(t_pause / self.period_s), 0)
+        n = k + approach.periods + left
+        if n > self.n:
+            table, cols = trace_table(n)
+            table[:self.n] = self.table
+            self.table, self.cols = table, cols
+        self.n = n
+        self.law.restart()
+        return approach
+
+    def approach_rows(self) -> np.ndarray:
+        """True for the periods of an approach (the first one and after each reset)."""
+        mask = np.zeros(self.n, dtype=bool)
+        for k0, a, _ in self._segments:
+            if a is not None and a.periods:
+                mask[k0:k0 + a.periods] = True
+        return mask
 
     @classmethod
     def from_config(cls, cfg: Config, theta1: tuple[float, ...],
@@ -139,6 +208,10 @@ class ControllerCore:
         c = cfg.controller
         law = law_variant(c.params, theta1, theta2, pid_gains=c.pid_gains,
                           mradic_update=c.mradic_update, hold_band_v=c.hold_band_v)
+        if c.deadzone_start_ax1:
+            law = replace(law, delta10=deadzone_delta(c.deadzone_start_ax1))
+        if c.deadzone_start_ax2:
+            law = replace(law, delta20=deadzone_delta(c.deadzone_start_ax2))
         spec = ControlSpec(c.scenario, sync=c.sync, inverse=c.inverse, param_set=c.params,
                            law=law, profile=c.profile)
         return cls(spec, theta1, theta2, cfg.timing.period_s, c.duration_s,
@@ -187,7 +260,7 @@ class ControllerCore:
         missed period, else what ran. The caller adds where it ran. The profile
         only: the approach's rows (t < 0) are not in them."""
         done = ~np.isnan(self.cols["tick"]) & (self.cols["stale"] == 0.0)
-        done[:self.approach.periods] = False
+        done[self.approach_rows()] = False
         cols = {k: v[done] for k, v in self.cols.items()}
         if not np.any(done):
             raise RuntimeFailure("no control period ran: nothing to report")
@@ -205,6 +278,8 @@ class ControllerCore:
         m["per_axis_reference"] = self.per_axis
         m["completed"] = completed
         m["thetas"] = {"axis1": list(self.theta1), "axis2": list(self.theta2)}
+        p = self.law.params
+        m["deadzone_start"] = {"axis1": list(p.delta10), "axis2": list(p.delta20)}
         return m
 
     def deadzone_values(self) -> tuple[float, ...] | None:

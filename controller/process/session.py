@@ -45,7 +45,7 @@ RESEND_AFTER_S = 0.5
 HEARTBEAT_PERIODS = 20  # 100 ms (timing.heartbeat_s at 5 ms)
 FAULT_STALE, FAULT_DECODE, FAULT_POSITION, FAULT_LAW, FAULT_OWN_IDS = 1, 2, 4, 8, 16
 FAULT_FOLLOWING_AX1, FAULT_FOLLOWING_AX2, FAULT_SYNC = 32, 64, 128
-FAULT_REFERENCE_STALE, FAULT_REFERENCE_RANGE = 256, 512
+FAULT_REFERENCE_STALE, FAULT_RIG, FAULT_REFERENCE_RANGE = 256, 512, 1024
 FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
                FAULT_POSITION: "position out of range", FAULT_LAW: "law output not finite",
                FAULT_OWN_IDS: "another node sends my ids",
@@ -53,6 +53,7 @@ FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
                FAULT_FOLLOWING_AX2: "axis 2 following error over its limit",
                FAULT_SYNC: "sync error over its limit",
                FAULT_REFERENCE_STALE: "reference stale",
+               FAULT_RIG: "the rig's heartbeat reports a fault",
                FAULT_REFERENCE_RANGE: "reference out of range"}
 #: Valid frames of ids this controller sends, received from the bus, that make
 #: ``FAULT_OWN_IDS``: a bus delivers none of a node's own frames (python-can's
@@ -115,6 +116,13 @@ class Session:
         self._hb_index = -HEARTBEAT_PERIODS  # grid index of the last heartbeat while gated
         self._hb_k = 0  # period of the last heartbeat while running
         self._latched_bits = 0
+        self.fault_detail: list[str] = []
+        """What the fault lines of the log said (the rig's own state, ...)."""
+        self._reset_asked: list[str] = []  # sources of reset requests since the last period
+        self._resets_seen = 0  # the bus side's reset_requests already taken
+        self.resets: list[dict[str, Any]] = []
+        """Faults an operator reset during the run (period, source, what was cleared)."""
+        self.faults_seen = 0  # the bits of every fault reset during the run
         self._stale_run = 0
         self._ref_stale_run = 0  # scenario bus: periods in a row without a fresh reference
         self._ref_out: float | None = None  # a reference value outside the stroke, m
@@ -265,6 +273,20 @@ class Session:
         if self._bad_total > MAX_BAD_FRAMES_PER_S:
             bits |= FAULT_DECODE
             self._latched_bits |= FAULT_DECODE
+        rig = self.io.rig_heartbeat
+        if rig is not None:
+            silent = now - self.io.emulator_seen
+            mute = rig.timeout_s > 0.0 and self.cfg.controller.clock == "realtime" \
+                and silent > rig.timeout_s
+            if mute or not self.io.rig_ok:
+                if not self._latched_bits & FAULT_RIG:
+                    why = (f"{rig.message} silent for {silent:.3f} s" if mute
+                           else self.io.rig_heartbeat_text())
+                    self.fault_detail.append(f"rig heartbeat: {why}")
+                    self.log.write(f"controller: the rig's heartbeat: {why}: 0 V for the "
+                                   f"rest of the run\n")
+                bits |= FAULT_RIG
+                self._latched_bits |= FAULT_RIG
         for axis, r in ((1, p1), (2, p2)):
             if r is not None and not self.limits.in_window(r.value):
                 if not self._latched_bits & FAULT_POSITION:
@@ -275,15 +297,21 @@ class Session:
         self._report(k, bits)
         return bits
 
-    def _report(self, k: int, bits: int) -> None:
-        """A change of the fault bits: logged, an event, the heartbeat at once."""
+    def _report(self, k: int, bits: int, after_step: bool = False) -> None:
+        """A change of the fault bits: logged, an event, the heartbeat at once; a
+        new fault pauses the profile (from this period, or from the next if this
+        one's law step ran)."""
         if bits != self.fault_bits:
             raised = bits & ~self.fault_bits
             names = [FAULT_NAMES[b] for b in FAULT_NAMES if bits & b]
+            if raised and not isinstance(self.core, IdentifyCore):
+                self.core.pause(k + 1 if after_step else k)
             if raised:
                 self.log.write(f"controller: FAULT at period {k}: {', '.join(names)}: 0 V\n")
                 if self.first_fault is None:
                     self.first_fault = {"period": k, "bits": bits, "what": names}
+                    if self.fault_detail:
+                        self.first_fault["detail"] = list(self.fault_detail)
                 if self.faults is not None:
                     self.faults.event("fault", bits=bits, period=k, what=names)
             else:
@@ -339,6 +367,11 @@ class Session:
         return (f"reference = {sm.reference!r}" if sm.reference else
                 f"reference_ax1/2 = {sm.reference_ax1!r}, {sm.reference_ax2!r}")
 
+    def _reference_window(self) -> tuple[float, float]:
+        """Where a bus reference may lie: the stroke within the position window."""
+        return (max(0.0, self.limits.position_min_m),
+                min(self.cfg.controller.stroke_m, self.limits.position_max_m))
+
     def take_reference(self, k: int, now_wall: float) -> None:
         """Scenario ``bus``, period k: the latest reference frame's value becomes the
         core's, if fresh (realtime: younger than ``timing.max_sample_age_s``) and
@@ -360,9 +393,7 @@ class Session:
             self._ref_stale_run = 0
         assert refs is not None
         v1, v2 = refs[0].value, refs[1].value
-        c = self.cfg.controller
-        lo = max(0.0, self.limits.position_min_m)
-        hi = min(c.stroke_m, self.limits.position_max_m)
+        lo, hi = self._reference_window()
         for v in (v1, v2):
             if not lo <= v <= hi:  # (NaN too)
                 if self._ref_out is None:
@@ -416,6 +447,11 @@ class Session:
             self.take_reference(k, now_wall)
         if k == 0 and not isinstance(core, IdentifyCore):
             self.begin(p1, p2)
+        if io.reset_requests != self._resets_seen:
+            self._resets_seen = io.reset_requests
+            self._reset_asked.append(f"bus {cfg.signals.reset}")
+        if self._reset_asked and not isinstance(core, IdentifyCore):
+            self._try_reset(k, p1, p2, stale)
         bits = self.safety(k, p1, p2, stale) if not isinstance(core, IdentifyCore) else 0
         if stale or bits:
             v1, v2 = core.hold(k, self.pressures())
@@ -441,6 +477,9 @@ class Session:
         if self.faults is not None and self.faults.commands:  # injected (command_stuck)
             v1, v2 = self.faults.command_output(self.virtual_t, v1, v2)
             core.cols["v1_v"][k], core.cols["v2_v"][k] = v1, v2  # the trace: what was sent
+        # "enable" follows the period, not the last heartbeat: period 0's command
+        # already enables (its RUNNING heartbeat rides in the same burst, after it)
+        io.driving = not (self.fault_bits or self._latched_bits)
         frames = [io.tick_message(k), *io.command_messages(v1, v2, k)]
         sent = time.time()
         if k % 2 == 0:  # the status rides along (one burst)
@@ -469,6 +508,85 @@ class Session:
         cols["lateness_s"][k] = math.nan if lateness is None else lateness
         cols["sensor_age_s"][k] = math.nan if age is None else age
         self.last_tick = k
+
+    def request_reset(self, source: str) -> None:
+        """An operator's reset (SIGUSR1; the bus's mapped ``reset`` signal comes
+        through the bus side): tried at the next period (:meth:`_try_reset`)."""
+        self._reset_asked.append(source)
+
+    def _reset_blockers(self, p1: Reading | None, p2: Reading | None, stale: bool) -> list[str]:
+        """Why the latched faults cannot be reset now (their causes still there)."""
+        why = []
+        if stale or p1 is None or p2 is None:
+            return ["position samples stale"]
+        for axis, r in ((1, p1), (2, p2)):
+            if not self.limits.in_window(r.value):
+                why.append(f"axis {axis} at {r.value * 1e3:.1f} mm, outside the position window")
+        gap = abs(p1.value - p2.value)
+        if gap > self.limits.sync_max_m:
+            why.append(f"the rods are {gap * 1e3:.1f} mm apart (sync limit "
+                       f"{self.limits.sync_max_m * 1e3:g} mm): bring them together first")
+        if self._bad_total > MAX_BAD_FRAMES_PER_S:
+            why.append(f"{self._bad_total} bad frames in the last second")
+        if self.core_is_bus():  # (take_reference ran this period)
+            refs = self.io.reference()
+            lo, hi = self._reference_window()
+            if refs is None or self._ref_stale_run:
+                why.append(f"reference stale ({self._reference_roles()})")
+            elif not all(lo <= r.value <= hi for r in refs):
+                why.append(f"reference {refs[0].value * 1e3:.1f} / {refs[1].value * 1e3:.1f} "
+                           f"mm, outside {lo * 1e3:g}..{hi * 1e3:g} mm")
+        rig = self.io.rig_heartbeat
+        if rig is not None and not self.io.rig_ok:
+            why.append(f"rig heartbeat: {self.io.rig_heartbeat_text()}")
+        elif rig is not None and rig.timeout_s > 0.0 and \
+                time.monotonic() - self.io.emulator_seen > rig.timeout_s:
+            why.append(f"rig heartbeat: {rig.message} silent")
+        return why
+
+    def _try_reset(self, k: int, p1: Reading | None, p2: Reading | None, stale: bool) -> None:
+        """Reset the latched faults if their causes are gone: the law restarts
+        (the dead-zone estimates kept), an approach from where the rods are to
+        where the profile stopped, then the rest of the profile. Refused (said
+        in the log, the fault stays) while a cause is still there."""
+        sources = ", ".join(dict.fromkeys(self._reset_asked))
+        self._reset_asked.clear()
+        bits = self._latched_bits | self.fault_bits
+        if not bits:
+            self.log.write(f"controller: reset ({sources}) at period {k}: no fault to reset\n")
+            return
+        names = [FAULT_NAMES[b] for b in FAULT_NAMES if bits & b]
+        why = self._reset_blockers(p1, p2, stale)
+        if why:
+            self.log.write(f"controller: reset ({sources}) refused at period {k}: "
+                           f"{'; '.join(why)} (still latched: {', '.join(names)})\n")
+            if self.faults is not None:
+                self.faults.event("reset_refused", period=k, why=why)
+            self.log.flush()
+            return
+        assert p1 is not None and p2 is not None
+        c = self.cfg.controller
+        a = self.core.resume(k, p1.value, p2.value, c.approach_speed_m_s,
+                             c.approach_tolerance_m)
+        t_resume = self.core.profile(k + a.periods)[0]
+        self.resets.append({"period": k, "source": sources, "bits": bits, "what": names,
+                            "approach_periods": a.periods, "profile_from_s": t_resume})
+        self.faults_seen |= bits
+        self._latched_bits = 0
+        self._stale_run = 0
+        self._ref_stale_run = 0
+        self._ref_out = None
+        self._over = [0, 0, 0]
+        self._bad.clear()
+        self._bad_total = 0
+        self.io.own_id_frames = 0
+        self.fault_detail = []
+        self.log.write(f"controller: reset ({sources}) at period {k}: {', '.join(names)} "
+                       f"cleared; approach from {p1.value * 1e3:.1f} / {p2.value * 1e3:.1f} mm "
+                       f"({a.periods} periods), then {c.scenario} from t = {t_resume:.3f} s\n")
+        if self.faults is not None:
+            self.faults.event("reset", period=k, bits=bits, source=sources)
+        self._report(k, 0)
 
     def begin(self, p1: Reading | None, p2: Reading | None) -> None:
         """Period 0: the approach from the measured positions (:meth:`ControllerCore.begin`)."""
@@ -509,7 +627,7 @@ class Session:
                        f"{cols['sync_error_m'][k] * 1e3:.2f} mm (limit {lim.sync_max_m * 1e3:g}): "
                        f"0 V for the rest of the run\n")
         self._latched_bits |= bits
-        self._report(k, self.fault_bits | bits)
+        self._report(k, self.fault_bits | bits, after_step=True)
         cols["v1_v"][k], cols["v2_v"][k] = 0.0, 0.0  # the trace: what was sent
         self.core.last_v = (0.0, 0.0)
         return 0.0, 0.0
@@ -518,6 +636,7 @@ class Session:
         """A period after the run (the stop hold): 0 V on both axes, the heartbeat
         every 100 ms; the bus is drained (answers to the last commands)."""
         self.drain()
+        self.io.driving = False  # the stop hold's 0 V frames disable
         frames: list[can.Message | None] = list(self.io.command_messages(0.0, 0.0, HOLD_TICK))
         if k - self._hb_k >= HEARTBEAT_PERIODS:
             self._hb_k = k
@@ -649,6 +768,13 @@ class Session:
                                                         if bits & b]}
         m["bus"] = {"frames_in": self.io.frames_in, "rejected": self.io.rejected}
         m["fault_bits"] = self.fault_bits | self._latched_bits
+        m["resets"] = self.resets
+        m["faults_seen_bits"] = self.faults_seen | m["fault_bits"]
+        if self.resets and not bits and self.completed:
+            self.stop_reason = m["stop_reason"] = (
+                f"completed after {len(self.resets)} reset fault(s): " + "; ".join(
+                    f"{', '.join(r['what'])} (reset at period {r['period']})"
+                    for r in self.resets))
         if isinstance(self.bus, FaultyBus):
             m["faults"] = counts_dict(self.bus.counts)
         if isinstance(self.core, IdentifyCore):

@@ -37,6 +37,7 @@ import pytest
 
 from tests.integration.runtime_helpers import ROOT, free_port, read_until, reaped, twinrig
 from tests.integration.vendor_rig import (
+    CTRL_STATES,
     SMALL_DEADZONES_V,
     VARIANTS,
     Recorded,
@@ -91,13 +92,15 @@ def _toml(value: Any) -> str:
     if isinstance(value, list):
         return "[" + ", ".join(_toml(v) for v in value) + "]"
     if isinstance(value, dict):  # an inline table: [signals.extras] as extras = { ... }
-        return "{ " + ", ".join(f"{k} = {_toml(v)}" for k, v in value.items()) + " }"
+        return "{ " + ", ".join(f"{json.dumps(k) if '.' in k else k} = {_toml(v)}"
+                                for k, v in value.items()) + " }"
     return repr(value)
 
 
 def write_config(path: Path, dbc: Path, port: int, out: Path, *, scenario: str = "step",
                  duration_s: float = 5.0, sig: dict[str, Any] | None = None,
-                 controller: dict[str, Any] | None = None) -> Path:
+                 controller: dict[str, Any] | None = None,
+                 timing: dict[str, Any] | None = None) -> Path:
     tables: dict[str, dict[str, Any]] = {
         "bus": {"dbc": str(dbc)},
         "controller": {"transport": f"zenoh:vendor?connect=tcp/127.0.0.1:{port}",
@@ -105,7 +108,7 @@ def write_config(path: Path, dbc: Path, port: int, out: Path, *, scenario: str =
                        "params": "tuned", "out": str(out), "plant_label": "vendor rig",
                        "duration_s": duration_s, "plots": False,
                        "theta1": THETA1, "theta2": THETA2, **(controller or {})},
-        "timing": {"max_sample_age_s": 0.02, "ready_timeout_s": 10.0},
+        "timing": {"max_sample_age_s": 0.02, "ready_timeout_s": 10.0, **(timing or {})},
         "signals": sig if sig is not None else signals("base"),
     }
     lines = []
@@ -150,7 +153,8 @@ class Run:
 def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s: float = 5.0,
              sig: dict[str, Any] | None = None, rig_args: tuple[str, ...] = (),
              sigint_after_s: float | None = None, transport: str = "zenoh",
-             controller: dict[str, Any] | None = None) -> Run:
+             controller: dict[str, Any] | None = None,
+             usr1_after_s: float | None = None, timing: dict[str, Any] | None = None) -> Run:
     """The rig and `twinrig controller --config` against it, both reaped by pid."""
     dbc = tmp_path / f"vendor_{variant}.dbc"
     dbc.write_text(dbc_text(variant))
@@ -162,7 +166,7 @@ def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s
         kwargs = {"interface": "socketcan", "channel": transport.split(":", 1)[1]}
     rig_out, ctl_out = tmp_path / "rig", tmp_path / "ctl"
     cfg = write_config(tmp_path / "rig.toml", dbc, port, ctl_out, scenario=scenario,
-                       duration_s=duration_s, sig=sig, controller=controller)
+                       duration_s=duration_s, sig=sig, controller=controller, timing=timing)
     if transport != "zenoh":
         text = cfg.read_text().replace(f"zenoh:vendor?connect=tcp/127.0.0.1:{port}", transport)
         cfg.write_text(text)
@@ -180,6 +184,10 @@ def run_pair(tmp_path: Path, variant: str, *, scenario: str = "step", duration_s
                 read_until(ctl, "RUN controller", 30)
                 time.sleep(sigint_after_s)
                 ctl.send_signal(signal.SIGINT)
+            if usr1_after_s is not None:  # the operator's reset from the shell
+                read_until(ctl, "RUN controller", 30)
+                time.sleep(usr1_after_s)
+                ctl.send_signal(signal.SIGUSR1)
             rc = ctl.wait(max(duration_s, 5.0) + 10)  # 0: the profile file's own
             assert ctl.stderr is not None
             err = ctl.stderr.read()
@@ -290,15 +298,18 @@ def test_base_at_a_1ms_position_cycle(tmp_path: Path) -> None:
     assert_loop_closes(run_pair(tmp_path, "base", rig_args=("--cycle-ms", "1")))
 
 
-@pytest.mark.xfail(strict=True, reason="the dead-zone inverse starts from the paper's "
-                   "+-3.3 V estimates and cannot be given the rig's: on a 0.6-0.9 V valve it "
-                   "over-compensates and limit-cycles (24 reversals per axis in the last "
-                   "0.7 s, tracking 0.94 mm)")
 def test_a_valve_with_a_small_dead_zone(tmp_path: Path) -> None:
+    # the inverse starts from the user's rough estimate (a valve that starts to move
+    # at about 1 V), not the paper's +-3.3 V, which over-compensates a 0.6-0.9 V
+    # valve into a limit cycle; the adaptive law takes it from there
     small = tuple(str(b) for b in SMALL_DEADZONES_V)
-    run = run_pair(tmp_path, "base", rig_args=("--deadzones", *small))
+    rough = [1.0, 1.0, 1.0, -1.0]
+    run = run_pair(tmp_path, "base", rig_args=("--deadzones", *small),
+                   controller={"deadzone_start_ax1": rough, "deadzone_start_ax2": rough})
     assert_loop_closes(run)
     assert_valves_settle(run)
+    assert run.metrics is not None
+    assert run.metrics["deadzone_start"]["axis1"] == [1.0, 1.0, 1.0, -1.0], run.metrics
 
 
 def valve_reversals(run: Run, axis: int, from_s: float = SETTLED_FROM_S) -> int:
@@ -336,6 +347,9 @@ def test_enable_bit(tmp_path: Path) -> None:
     assert_closes_or_refused(run, ("ENABLE",))
     c = run.record.commands
     assert np.any(c["enable"] == 1), "the enable bit was never set"
+    assert c["enable"][0] == 1 and c["enable"][1] == 1, "period 0's commands did not enable"
+    moving = np.abs(c["setpoint_v"]) > 0.0
+    assert np.all(c["enable"][moving] == 1), "a non-zero setpoint went out disabled"
     assert c["enable"][-1] == 0, "the last command (0 V, stopped) still enabled the valve"
 
 
@@ -365,16 +379,70 @@ def test_unmapped_extended_multiplexed_and_float_messages_do_not_matter(tmp_path
     assert_loop_closes(run)
 
 
-@pytest.mark.xfail(strict=True, reason="a rig heartbeat cannot be mapped: the role reads "
-                   "twinrig's STATE/FAULT_CODE, so VENDOR_HB is refused at load (exit 2)")
+RIG_HB = {"message": "VENDOR_HB", "state": "NMT_STATE", "ok": ["OPERATIONAL"],
+          "fault": "ERROR_CODE"}
+"""The vendor rig's heartbeat in its own layout (CiA 301-like NMT state, an error code)."""
+
+
+def test_a_rig_heartbeat_in_twinrig_layout_is_refused_with_the_way_out(tmp_path: Path) -> None:
+    run = run_pair(tmp_path, "base", duration_s=1.0,
+                   sig=signals("base", emulator_heartbeat="VENDOR_HB"))
+    line = run.refused()
+    assert line is not None and "VENDOR_HB" in line and "rig's layout" in line, run.stderr
+
+
+CTRL_HB = {"message": "CTRL_HB", "state": "STATE", "fault": "FAULT", "alive": "CNT",
+           "states": {"INIT": "BOOTING", "READY": "STANDBY", "RUNNING": "ACTIVE",
+                      "STOPPING": "HALTED", "STOPPED": "HALTED", "FAULT": "ERROR"}}
+"""The controller's heartbeat as the "status" rig wants it (its names for the states)."""
+CTRL_HB_EXTRAS = {"CTRL_HB.NODE": 5, "CTRL_HB.CHK": "checksum:xor8"}
+STATE_CODE = {name: code for code, name in CTRL_STATES.items()}
+
+
+def status_signals(**extra: Any) -> dict[str, Any]:
+    return signals("status", controller_heartbeat=CTRL_HB, extras=CTRL_HB_EXTRAS, **extra)
+
+
+def test_controller_heartbeat_in_the_rigs_layout(tmp_path: Path) -> None:
+    run = run_pair(tmp_path, "status", duration_s=2.0, sig=status_signals())
+    run.ran()
+    hb = run.record.controller_hb
+    assert hb["t_s"].size >= 15, f"{hb['t_s'].size} CTRL_HB frames in a 2 s run"
+    assert np.all(hb["checksum_ok"] == 1), "a CTRL_HB's XOR checksum is wrong"
+    assert np.all(hb["node"] == 5) and np.all(hb["fault"] == 0)
+    states = hb["state"].astype(int)
+    # the sequence as the rig reads it: booting, active, halted (repeats collapsed)
+    seq = [CTRL_STATES[int(v)] for i, v in enumerate(states) if i == 0 or v != states[i - 1]]
+    assert seq == ["BOOTING", "ACTIVE", "HALTED"], seq
+    assert np.all(np.diff(hb["cnt"].astype(int)) % 16 == 1), "the 4-bit counter skipped"
+    active = hb["t_s"][states == STATE_CODE["ACTIVE"]]
+    assert float(np.max(np.diff(active))) <= 0.15, "ACTIVE heartbeats more than 150 ms apart"
+
+
+def test_a_state_the_rig_has_no_name_for_is_refused(tmp_path: Path) -> None:
+    partial = {**CTRL_HB, "states": {"RUNNING": "ACTIVE"}}
+    run = run_pair(tmp_path, "status", duration_s=1.0,
+                   sig=signals("status", controller_heartbeat=partial, extras=CTRL_HB_EXTRAS))
+    line = run.refused()
+    assert line is not None and "CTRL_HB.STATE has no value for the controller's INIT" in line, (
+        run.stderr)
+
+
 def test_rig_heartbeat_fault_stops_the_controller(tmp_path: Path) -> None:
     trip_s = 1.5
-    run = run_pair(tmp_path, "base", duration_s=3.0,
-                   sig=signals("base", emulator_heartbeat="VENDOR_HB"),
+    run = run_pair(tmp_path, "status", duration_s=3.0,
+                   sig=status_signals(emulator_heartbeat=RIG_HB),
                    rig_args=("--hpu-trip-at-s", str(trip_s)))
     assert run.rc == 1 and run.metrics is not None and run.metrics["fault_bits"] != 0, (
         "the rig reported a fault in its heartbeat; the controller did not")
-    run.faulted(run.metrics["fault_bits"])
+    run.faulted(512)  # FAULT_RIG
+    detail = " ".join(run.metrics["fault"].get("detail", []))
+    assert "NMT_STATE = STOPPED" in detail and "ERROR_CODE = 4" in detail, run.metrics["fault"]
+    hb = run.record.controller_hb  # and the rig hears it: ERROR with the fault bits
+    t = run.record.since_first_command(hb["t_s"])
+    err = (hb["state"] == STATE_CODE["ERROR"]) & (hb["fault"].astype(int) & 512 != 0)
+    assert np.any(err), "no CTRL_HB said ERROR with FAULT_RIG"
+    assert float(np.min(t[err])) < trip_s + 0.25, "the ERROR heartbeat came late"
     c = run.record.commands
     after = run.record.since_first_command(c["t_s"]) > trip_s + 0.25
     assert np.all(np.abs(c["setpoint_v"][after]) < 1e-3), "it kept driving a faulted rig"
@@ -451,6 +519,64 @@ def test_stale_samples_latch_a_fault(tmp_path: Path) -> None:
     assert np.any(after), "the controller stopped commanding"
     worst = float(np.max(np.abs(c["setpoint_v"][after])))
     assert worst < 1e-3, f"after the silence the valves were driven again ({worst:.2f} V)"
+
+
+def _driven(run: Run, t0: float, t1: float) -> float:
+    """The largest |setpoint| the rig received between t0 and t1 after the first command."""
+    c = run.record.commands
+    t = run.record.since_first_command(c["t_s"])
+    window = (t >= t0) & (t <= t1)
+    assert np.any(window), f"no command between {t0} and {t1} s"
+    return float(np.max(np.abs(c["setpoint_v"][window])))
+
+
+def test_a_reset_from_the_rig_resumes_the_profile(tmp_path: Path) -> None:
+    # samples silent 0.5-0.8 s: FAULT_STALE (latched, the profile's time stops at
+    # ~0.6 s); samples back, nothing moves; RESET on the rig's panel at 1.5 s:
+    # the profile goes on from where it stopped, its step (at 1.0 s of profile
+    # time) comes 0.9 s late (the rod crosses 50 mm at ~2.4 s without a fault,
+    # the tracking differentiator's rise), and settles
+    run = run_pair(tmp_path, "status", duration_s=6.0,
+                   sig=status_signals(reset="RIG_CMD.RESET"),
+                   rig_args=("--silence-at-s", "0.5", "--silence-for-s", "0.3",
+                             "--reset-at-s", "1.5"))
+    assert run.rc == 1, f"a run with a fault must not exit 0, reset or not: {run.stderr}"
+    assert "reset" in run.stderr.strip().splitlines()[-1], run.stderr[-1000:]
+    m = run.metrics
+    assert m is not None and m["completed"] is True and m["fault_bits"] == 0, m
+    assert m["faults_seen_bits"] & 1 and len(m["resets"]) == 1, m
+    reset = m["resets"][0]
+    assert "samples stale" in reset["what"] and "RIG_CMD.RESET" in reset["source"], reset
+    worst = _driven(run, 0.85, 1.45)
+    assert worst < 1e-3, f"driven at {worst:.2f} V with the fault latched, before the reset"
+    rec = run.record
+    t = rec.since_first_command(rec.ticks["t_s"])
+    y1 = rec.ticks["y1_m"]
+    assert float(np.max(np.abs(y1[t <= 1.5]))) < 2e-3, "the rod moved before the reset"
+    crossed = float(t[np.argmax(y1 > STEP_M / 2)])
+    assert 2.9 < crossed < 3.8, f"the step came at {crossed:.2f} s, not ~0.9 s late"
+    last = float(rec.since_first_command(rec.commands["t_s"])[-1])
+    assert tracking_error_m(run, from_s=last - 1.2) <= TRACKING_TOL_M
+    hb = rec.controller_hb  # the rig heard ERROR (bit 1), then ACTIVE again
+    states = [CTRL_STATES[int(v)] for v in hb["state"]]
+    first_error = states.index("ERROR")
+    assert hb["fault"][first_error] == 1 and "ACTIVE" in states[first_error:], states
+
+
+def test_a_reset_is_refused_while_the_cause_lasts(tmp_path: Path) -> None:
+    # samples silent 0.5-2.0 s: RESET pressed at 1.0 s is refused (still stale);
+    # SIGUSR1 at 2.6 s, the samples back: accepted
+    run = run_pair(tmp_path, "status", duration_s=3.0,
+                   sig=status_signals(reset="RIG_CMD.RESET"),
+                   rig_args=("--silence-at-s", "0.5", "--silence-for-s", "1.5",
+                             "--reset-at-s", "1.0"),
+                   usr1_after_s=2.6)
+    assert "refused" in run.stderr and "position samples stale" in run.stderr, run.stderr
+    m = run.metrics
+    assert m is not None and len(m["resets"]) == 1, m
+    assert m["resets"][0]["source"] == "SIGUSR1", m["resets"]
+    assert _driven(run, 2.05, 2.5) < 1e-3, "driven after the samples came back, before a reset"
+    assert run.rc == 1
 
 
 def test_no_command_gap_at_the_normal_end(tmp_path: Path) -> None:

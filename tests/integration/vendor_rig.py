@@ -15,6 +15,10 @@ writes every variant, the files in ``vendor_dbc/`` are its output)::
                                           ENABLE (in "enable"), OPMODE [1|4] (in "opmode")
     0x281          HPU_STATUS             supply pressure (bar), pump running
     0x70A          VENDOR_HB              NMT_STATE, ERROR_CODE, HB_CNT
+    0x70B          CTRL_HB (in "status")  the controller's heartbeat as the rig wants it:
+                                          STATE (value table CTRL_STATES), FAULT (16 bit),
+                                          CNT (4 bit), NODE (4 bit, 5), CHK (XOR of bytes 0-3)
+    0x70C          RIG_CMD (in "status")  the operator panel: RESET (1 while pressed)
     0x191          REF_POS                REF_AX1, REF_AX2: a reference per axis, mm
                                           (in "reference"; sent with --reference-csv)
     "extras" adds what the controller must ignore: an extended-id message
@@ -81,7 +85,10 @@ NMT_OPERATIONAL, NMT_STOPPED = 0x05, 0x04
 ERR_ALIVE, ERR_WATCHDOG, ERR_HPU = 1, 2, 4
 
 VARIANTS = ("base", "mm", "percent", "big_endian", "enable", "counter4", "opmode", "extras",
-            "reference")
+            "status", "reference")
+#: "status": the controller's heartbeat in the rig's layout (CTRL_HB's STATE names).
+CTRL_STATES = {0: "OFF", 1: "BOOTING", 2: "STANDBY", 3: "ACTIVE", 4: "ERROR", 5: "HALTED"}
+CTRL_HB_TIMEOUT_S = 0.3
 
 
 # --------------------------------------------------------------------------- the DBC family
@@ -151,6 +158,15 @@ def dbc_text(variant: str) -> str:
                                  _Sig("ERROR_CODE", 8, 8, False, 1, 0, 0, 255),
                                  _Sig("HB_CNT", 16, 8, False, 1, 0, 0, 255)], "RIG_IO"),
     ]
+    if variant == "status":
+        messages.append((0x70B, "CTRL_HB", 5, [_Sig("STATE", 0, 8, False, 1, 0, 0, 7),
+                                              _Sig("FAULT", 8, 16, False, 1, 0, 0, 65535),
+                                              _Sig("CNT", 24, 4, False, 1, 0, 0, 15),
+                                              _Sig("NODE", 28, 4, False, 1, 0, 0, 15),
+                                              _Sig("CHK", 32, 8, False, 1, 0, 0, 255)],
+                         "CONTROLLER"))
+        messages.append((0x70C, "RIG_CMD", 1, [_Sig("RESET", 0, 1, False, 1, 0, 0, 1)],
+                         "RIG_IO"))
     if variant == "reference":
         messages.append((0x191, "REF_POS", 4,
                          [_Sig("REF_AX1", 0, 16, False, 0.005, 0.0, 0.0, 250.0, "mm"),
@@ -186,6 +202,9 @@ def dbc_text(variant: str) -> str:
         lines.append("VAL_ 514 OPMODE 1 \"HOLD\" 2 \"SETPOINT\" 3 \"JOG\" 4 \"SERVICE\" ;")
     lines.append("VAL_ 1802 NMT_STATE 0 \"BOOTUP\" 4 \"STOPPED\" 5 \"OPERATIONAL\" "
                  "127 \"PRE_OPERATIONAL\" ;")
+    if variant == "status":
+        lines.append("VAL_ 1803 STATE " + " ".join(f'{k} "{v}"' for k, v in CTRL_STATES.items())
+                     + " ;")
     if variant == "extras":
         lines.append("SIG_VALTYPE_ 656 OIL_TEMP : 1;")
     return "\n".join(lines) + "\n"
@@ -277,6 +296,10 @@ class Options:
     """Stop sending positions for this long, from this time after the first command."""
     hpu_trip_at_s: float = -1.0
     """Pump trips (latched) at this time after the first command."""
+    reset_at_s: float = -1.0
+    """The operator presses RESET (RIG_CMD, "status") for 50 ms at this time after
+    the first command; RIG_CMD goes out every 100 ms (RESET = 0), every 10 ms
+    while pressed."""
     seed: int = 0
     deadzones_v: tuple[float, float, float, float] | None = None
     """(b_r1, b_l1, b_r2, b_l2) instead of ``AXES``' break-points."""
@@ -315,6 +338,8 @@ class Record:
     the rig got the frame, ``stamp_s`` the frame's timestamp (the sender's wall
     clock where the transport keeps it, e.g. Zenoh with ``preserve_timestamps``)"""
     rejected: list[tuple[float, int, str]] = field(default_factory=list)
+    controller_hb: list[tuple[float, ...]] = field(default_factory=list)
+    """(t_s, state, fault, cnt, node, checksum_ok) of every CTRL_HB frame ("status")."""
     first_command_s: float = math.nan
     fault_events: list[tuple[float, str]] = field(default_factory=list)
 
@@ -323,6 +348,7 @@ TICK_COLUMNS = ("t_s", "y1_m", "y2_m", "v1_v", "v2_v", "error_code", "supply_bar
                 "enabled1", "enabled2")
 COMMAND_COLUMNS = ("t_s", "axis", "setpoint_v", "alive", "enable", "opmode", "accepted",
                    "stamp_s")
+CONTROLLER_HB_COLUMNS = ("t_s", "state", "fault", "cnt", "node", "checksum_ok")
 
 
 class VendorRig:
@@ -361,6 +387,10 @@ class VendorRig:
         self.reference = read_reference(opts.reference_csv) if opts.reference_csv else None
         self.position_unit = self.db.get_message_by_name("POS_AX1").get_signal_by_name(
             "POSITION").unit
+        names = {m.name for m in self.db.messages}
+        self._ctrl_hb_id = (self.db.get_message_by_name("CTRL_HB").frame_id
+                            if "CTRL_HB" in names else None)
+        self._has_rig_cmd = "RIG_CMD" in names
 
     def now(self) -> float:
         return time.monotonic() - self.t0
@@ -372,7 +402,21 @@ class VendorRig:
             self.rec.fault_events.append((self.now(), why))
         self.error_code |= bit
 
+    def _controller_hb(self, msg: can.Message, t: float) -> None:
+        data = bytes(msg.data)
+        ok = len(data) == 5 and data[4] == data[0] ^ data[1] ^ data[2] ^ data[3]
+        try:
+            d = self.db.decode_message(msg.arbitration_id, data, decode_choices=False)
+        except Exception as exc:  # a frame the DBC does not describe
+            self.rec.rejected.append((t, 0, f"CTRL_HB decode: {exc}"))
+            return
+        self.rec.controller_hb.append((t, int(d["STATE"]), int(d["FAULT"]), int(d["CNT"]),
+                                       int(d["NODE"]), int(ok)))
+
     def handle(self, msg: can.Message, t: float) -> None:
+        if msg.arbitration_id == self._ctrl_hb_id and not msg.is_extended_id:
+            self._controller_hb(msg, t)
+            return
         axis = self._cmd_ids.get(msg.arbitration_id)
         if axis is None or msg.is_extended_id:
             return
@@ -450,6 +494,10 @@ class VendorRig:
                                    "REF_AX2": float(np.interp(at, t_ref, r2)) * 1e3})
         if k % round(STATUS_PERIOD_S / TICK_S) == 0:
             self._status()
+        if self._has_rig_cmd:
+            pressed = 0.0 <= o.reset_at_s <= rel < o.reset_at_s + 0.05
+            if (pressed and k % 10 == 0) or k % round(STATUS_PERIOD_S / TICK_S) == 0:
+                self._send("RIG_CMD", {"RESET": int(pressed)})
 
     def _send(self, name: str, values: dict[str, float | int]) -> None:
         m = self.db.get_message_by_name(name)
@@ -515,7 +563,9 @@ class VendorRig:
         folder = Path(out)
         folder.mkdir(parents=True, exist_ok=True)
         for name, cols, rows in (("ticks.csv", TICK_COLUMNS, self.rec.ticks),
-                                 ("commands.csv", COMMAND_COLUMNS, self.rec.commands)):
+                                 ("commands.csv", COMMAND_COLUMNS, self.rec.commands),
+                                 ("controller_hb.csv", CONTROLLER_HB_COLUMNS,
+                                  self.rec.controller_hb)):
             with (folder / name).open("w", newline="") as fh:
                 w = csv.writer(fh)
                 w.writerow(cols)
@@ -530,6 +580,7 @@ class Recorded:
     ticks: dict[str, np.ndarray]
     commands: dict[str, np.ndarray]
     summary: dict[str, Any]
+    controller_hb: dict[str, np.ndarray] = field(default_factory=dict)
 
     def command_times(self, axis: int, column: str = "t_s") -> np.ndarray:
         return self.commands[column][self.commands["axis"] == axis]
@@ -549,7 +600,8 @@ def read_record(out: str | Path) -> Recorded:
     folder = Path(out)
     return Recorded(_columns(folder / "ticks.csv", TICK_COLUMNS),
                     _columns(folder / "commands.csv", COMMAND_COLUMNS),
-                    json.loads((folder / "summary.json").read_text()))
+                    json.loads((folder / "summary.json").read_text()),
+                    _columns(folder / "controller_hb.csv", CONTROLLER_HB_COLUMNS))
 
 
 # --------------------------------------------------------------------------- command line
@@ -567,6 +619,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--silence-at-s", type=float, default=-1.0)
     p.add_argument("--silence-for-s", type=float, default=0.0)
     p.add_argument("--hpu-trip-at-s", type=float, default=-1.0)
+    p.add_argument("--reset-at-s", type=float, default=-1.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--deadzones", type=float, nargs=4, metavar=("BR1", "BL1", "BR2", "BL2"))
     p.add_argument("--reference-csv", default="", help="send this profile as REF_POS (mm)")
@@ -581,7 +634,7 @@ def main(argv: list[str] | None = None) -> int:
     opts = Options(dbc=a.dbc, bus_kwargs=json.loads(a.bus_kwargs), out=a.out,
                    cycle_ms=a.cycle_ms, start_mm=tuple(a.start_mm), max_s=a.max_s,
                    silence_at_s=a.silence_at_s, silence_for_s=a.silence_for_s,
-                   hpu_trip_at_s=a.hpu_trip_at_s, seed=a.seed,
+                   hpu_trip_at_s=a.hpu_trip_at_s, reset_at_s=a.reset_at_s, seed=a.seed,
                    deadzones_v=tuple(a.deadzones) if a.deadzones else None,
                    reference_csv=a.reference_csv, reference_stop_at_s=a.reference_stop_at_s)
     stop = threading.Event()

@@ -158,7 +158,7 @@ def test_every_fault_bit_is_in_the_dbc_comment() -> None:
         "FAULT_CODE").comment
     for bit in FAULT_NAMES:
         assert f" {bit} " in comment, bit
-    assert "256 reference stale" in comment and "512 reference out of range" in comment
+    assert "256 reference stale" in comment and "1024 reference out of range" in comment
 
 
 def test_the_first_reference_is_the_approach_target_whatever_its_age(tmp_path: Path) -> None:
@@ -192,4 +192,31 @@ def test_the_approach_drives_to_the_profile_files_start(tmp_path: Path) -> None:
     assert a.periods == math.ceil((0.060 - 300 * 0.2 / 4095) / 0.02 / T)  # the longer way
     assert s.core.n == a.periods + 400  # then the file's 2 s
     assert "to r(0) = 60.0 / 50.0 mm" in s.log.getvalue()  # type: ignore[attr-defined]
+    s.trace.close()
+
+
+def test_a_reset_waits_for_a_fresh_reference_then_approaches_it(tmp_path: Path) -> None:
+    s = session(tmp_path, PER_AXIS)
+    feed(s, time.time(), y_m=0.05, ref_mm=(50.0, 50.0))
+    s.period(0, time.monotonic(), None)
+    time.sleep(0.025)  # the reference goes stale
+    k = 1
+    while not s.fault_bits and k < 40:
+        feed(s, time.time(), y_m=0.05)
+        s.period(k, time.monotonic(), None)
+        k += 1
+    assert s.fault_bits == FAULT_REFERENCE_STALE
+    s.request_reset("test")
+    feed(s, time.time(), y_m=0.05)
+    s.period(k, time.monotonic(), None)  # still stale: refused
+    assert s.fault_bits == FAULT_REFERENCE_STALE
+    assert "refused" in s.log.getvalue() and "reference stale" in \
+        s.log.getvalue()  # type: ignore[attr-defined]
+    s.request_reset("test")
+    feed(s, time.time(), y_m=0.05, ref_mm=(70.0, 60.0))  # the source is back
+    s.period(k + 1, time.monotonic(), None)
+    assert s.fault_bits == 0 and s.resets and s.resets[-1]["bits"] == FAULT_REFERENCE_STALE
+    seg = s.core._segments[-1]  # the approach after the reset: to the reference now
+    assert seg[1] is not None and seg[1].target_m == pytest.approx(0.070)
+    assert seg[1].target2_m == pytest.approx(0.060)
     s.trace.close()
