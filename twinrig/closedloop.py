@@ -136,9 +136,8 @@ def run(
     applies a fault scenario's. ``period_s``: the control period (whole ms,
     1..20 ms), which the models (and ``spec.law``, if given) are discrete at."""
     core = ControllerCore(spec, theta1, theta2, period_s)
-    r0 = core.traj(0.0)
-    station = Station(spec.station, plant=spec.plant, seed=spec.seed, start_pos_m=(r0, r0),
-                      pressurised=True)
+    station = Station(spec.station, plant=spec.plant, seed=spec.seed,
+                      start_pos_m=core.start_reference(), pressurised=True)
     faults = None
     if plant_faults:
         faults = ProcessFaults("emulator", RunClock(lambda: station.t_s),

@@ -10,7 +10,11 @@ T is ``[timing] period_s`` (whole milliseconds within 1..20 ms, the paper's
 which is the order of `twinrig.closedloop.run` (read counts at the period
 start -> law -> write codes -> the plant runs T). What is counted in periods
 follows T: the heartbeat every ``timing.heartbeat_s``, CTRL_STATUS every
-10 ms, the stale fault after 100 ms of stale periods, the stop hold.
+10 ms, the stale fault after 100 ms of stale periods, the stop hold. r is the
+scenario's: a Section 5 trajectory, a profile file's, or the latest frame of
+the bus reference (:mod:`.session`); per axis where the file or the map gives
+two. Before the bus is opened, a profile the run would trip on is refused
+(:func:`controller.process.core.reference_problems`: one line, exit 2).
 
 Clocks:
 
@@ -47,8 +51,9 @@ models in the deployment's config.
 Safety chain (each period, both clocks; ``fault_bits``: 1 ``FAULT_STALE``,
 2 ``FAULT_DECODE``, 4 ``FAULT_POSITION``, 8 ``FAULT_LAW``, 16
 ``FAULT_OWN_IDS``, 32 / 64 ``FAULT_FOLLOWING_AX1`` / ``_AX2``, 128
-``FAULT_SYNC``, 512 ``FAULT_RIG`` (the rig's own heartbeat, mapped in its
-layout, says it may not be driven, or is silent), in HB_CONTROLLER's
+``FAULT_SYNC``, 256 ``FAULT_REFERENCE_STALE`` (scenario bus), 512
+``FAULT_RIG`` (the rig's own heartbeat, mapped in its layout, says it may not
+be driven, or is silent), 1024 ``FAULT_REFERENCE_RANGE``, in HB_CONTROLLER's
 FAULT_CODE). Every fault latches: 0 V on both axes from the period it is
 found in, whatever comes back (samples from a restarted emulator, frames that
 decode again), and the profile's time stops, until an operator's reset
@@ -141,6 +146,7 @@ if TYPE_CHECKING:
     pass
 
 
+from controller.process.core import reference_problems
 from controller.process.session import RESEND_AFTER_S, Session
 from runtime.clock import bus_thread_priority
 from runtime.faults import bus_report, load_for
@@ -318,6 +324,9 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
     if not (c.theta1 and c.theta2) and not c.identify_axis:
         raise UserError("the controller needs the identified models: set controller.theta1/2 "
                         "in the config, pass --ident FILE, or identify first (--identify-axis)")
+    problems = reference_problems(cfg)  # before the bus: nothing is ever commanded
+    if problems:
+        raise UserError("\n".join(problems))
     out_dir = prepare_dir(c.out)
     stop = stop or threading.Event()
 
