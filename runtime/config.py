@@ -4,7 +4,8 @@ Layout (every table and key optional; see ``config/local.toml``)::
 
     [bus]        dbc, transport (what `twinrig experiment` uses), channel, crc_check
     [emulator]   transport URL, plant, seed, clock, start_mm, pressurised,
-                 command_timeout_s, io_timeout_s, adc_schedule, commands_act, trace
+                 command_timeout_s, io_timeout_s, adc_schedule, commands_act, trace,
+                 sample_cycle_s
     [controller] transport URL, clock, scenario, sync, params, inverse, out,
                  duration_s, theta1, theta2, start, supervisor_timeout_s,
                  pid_gains, mradic_update, hold_band_v, stroke_m,
@@ -138,6 +139,11 @@ class EmulatorConfig:
     replay: str = ""
     """A lockstep recording (.log/.blf) to answer from instead of the physics
     (emulator.process.replay: the recorded plant, for controller regression runs)."""
+    sample_cycle_s: float = 0.0
+    """A vendor DBC (``[bus] dbc`` other than twinrig's): the positions (and the
+    mapped pressures) go out every this long, a whole number of 1 ms ticks up to
+    0.1 s; 0: the position message's cycle time in the DBC (``GenMsgCycleTime``),
+    else 5 ms. twinrig's DBC: ``adc_schedule``."""
 
 
 @dataclass(frozen=True)
@@ -316,9 +322,12 @@ _SECTIONS: Mapping[str, type] = {"bus": BusConfig, "emulator": EmulatorConfig,
 
 
 def load_config(path: str | Path | None = None,
-                overrides: Mapping[str, Any] | None = None) -> Config:
+                overrides: Mapping[str, Any] | None = None, *,
+                process: str | None = None) -> Config:
     """Read ``path`` (TOML) if given, apply ``overrides``, validate everything: all
-    the mistakes found, one line each, in one :class:`ConfigError`."""
+    the mistakes found, one line each, in one :class:`ConfigError`. ``process =
+    "emulator"``: checked for `twinrig emulator` (its clock, the messages it sends
+    on a vendor DBC) instead of the controller's clock."""
     source = "defaults"
     raw: dict[str, Any] = {}
     base_dir = Path.cwd()
@@ -352,10 +361,15 @@ def load_config(path: str | Path | None = None,
     cfg = Config(source=source, **sections)
     if overrides:
         cfg = apply_overrides(cfg, overrides)
-    _validate(cfg, errs)
+    _validate(cfg, errs, process)
     if errs:
         raise ConfigError("\n".join(errs))
     return cfg
+
+
+def vendor_dbc(cfg: Config) -> bool:
+    """The deployment speaks a DBC other than twinrig's (through the signal map)."""
+    return not _same_file(cfg.bus.dbc, DBC_PATH)
 
 
 def _same_file(a: str | Path, b: str | Path) -> bool:
@@ -532,7 +546,7 @@ def validate(cfg: Config) -> None:
         raise ConfigError("\n".join(errs))
 
 
-def _validate(cfg: Config, errs: list[str]) -> None:
+def _validate(cfg: Config, errs: list[str], process: str | None = None) -> None:
     src = cfg.source
     t = cfg.timing
     if t.period_s != PERIOD_S:
@@ -586,7 +600,7 @@ def _validate(cfg: Config, errs: list[str]) -> None:
         errs.append(f"{src}: [controller] give both theta1 and theta2, or neither")
     _check_transport(src, "emulator", e.transport, errs)
     _check_transport(src, "controller", c.transport, errs)
-    _check_signals(cfg, errs)
+    _check_signals(cfg, errs, process)
 
 
 def _check_transport(src: str, section: str, url: str, errs: list[str]) -> None:
@@ -597,7 +611,7 @@ def _check_transport(src: str, section: str, url: str, errs: list[str]) -> None:
         errs.append(f"{src}: [{section}] transport: {exc}")
 
 
-def _check_signals(cfg: Config, errs: list[str]) -> None:
+def _check_signals(cfg: Config, errs: list[str], process: str | None = None) -> None:
     src = cfg.source
     try:
         codec = cfg.codec()
@@ -610,7 +624,10 @@ def _check_signals(cfg: Config, errs: list[str]) -> None:
         return
     sm = cfg.signals
     names = set(codec.message_names)
-    if cfg.controller.clock == "lockstep":  # (only once the DBC loads: its roles' defaults)
+    emulator = process == "emulator"
+    if emulator:
+        _check_emulator_side(cfg, codec, errs)
+    elif cfg.controller.clock == "lockstep":  # (only once the DBC loads: its roles' defaults)
         missing = [r for r in ("tick", "position_tick_ax1", "position_tick_ax2")
                    if not getattr(sm, r)]
         if missing:
@@ -662,7 +679,30 @@ def _check_signals(cfg: Config, errs: list[str]) -> None:
     if not sm.command_full_scale_v > 0.0:
         errs.append(f"{src}: [signals] command_full_scale_v must be > 0 V, "
                     f"got {sm.command_full_scale_v}")
-    resolve(sm, codec, errs, src)
+    resolve(sm, codec, errs, src, emulator=emulator and vendor_dbc(cfg))
+
+
+def _check_emulator_side(cfg: Config, codec: Codec, errs: list[str]) -> None:
+    """`twinrig emulator` on a vendor DBC: its clock and sample cycle (the messages
+    it sends are checked by ``resolve``)."""
+    src, e, sm = cfg.source, cfg.emulator, cfg.signals
+    c = e.sample_cycle_s
+    if c != 0.0 and not (0.001 - 1e-12 <= c <= 0.1 + 1e-12 and abs(c * 1e3 - round(c * 1e3))
+                         < 1e-6):
+        errs.append(f"{src}: [emulator] sample_cycle_s must be a whole number of ms within "
+                    f"0.001..0.1 s (0: the DBC's cycle time, else 5 ms), got {c}")
+    if not vendor_dbc(cfg):
+        return
+    if e.clock == "lockstep":
+        missing = [r for r in ("tick", "position_tick_ax1", "position_tick_ax2")
+                   if not getattr(sm, r)]
+        if missing:
+            errs.append(f"{src}: [emulator] clock = \"lockstep\" needs twinrig's TICK frames: "
+                        f"a vendor DBC runs realtime only, unless [signals] "
+                        f"{', '.join(missing)} are mapped")
+    if e.replay:
+        errs.append(f"{src}: [emulator] replay answers with twinrig's frames: it needs "
+                    f"twinrig's DBC, not {cfg.bus.dbc}")
 
 
 #: The signals the controller reads or writes in a message role (twinrig.dbc's layout).

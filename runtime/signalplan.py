@@ -22,6 +22,14 @@ Two things the 5 ms path must not decide per frame:
   signal that echoes the period's tick (wrapping within its range); the
   codec's own ``CRC8`` is filled by the codec.
 
+- **Sample extras** (the emulator presenting the rig through a vendor DBC): the
+  other signals of the messages that carry the positions and pressures, in
+  the same table: a constant, ``"alive"`` (+1 per frame of that message) or a
+  checksum; required only of the emulator (``resolve(..., emulator=True)``),
+  checked whenever given. The same :class:`Extra` the controller fills is
+  what the emulator verifies on the commands it receives (:func:`count_raw`,
+  :func:`alive_step`, :func:`checksum_ok`).
+
 :func:`resolve` appends one line per mistake to ``errors`` (all of them, not
 the first) and returns what it could work out.
 """
@@ -30,7 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from bus.codec import CRC_SIGNAL, Codec
@@ -63,6 +71,11 @@ VALUE_ROLES: Mapping[str, str] = {
     "command_ax1": "voltage", "command_ax2": "voltage",
 }
 EXTRA_KINDS = ("enable", "alive", "checksum:<kind>")
+SAMPLE_KINDS = ("alive", "checksum:<kind>")
+#: The roles whose messages the emulator sends (a vendor DBC's sample messages).
+SAMPLE_ROLES = ("position_ax1", "position_ax2", "position_tick_ax1", "position_tick_ax2",
+                "p1_ax1", "p2_ax1", "p1_ax2", "p2_ax2", "pressure_tick_ax1",
+                "pressure_tick_ax2")
 
 
 @dataclass(frozen=True)
@@ -84,6 +97,28 @@ class Plan:
     """Value role -> physical to SI (only mapped roles)."""
     extras: Mapping[int, tuple[Extra, ...]]
     """Command axis (1, 2) -> its message's other signals."""
+    samples: Mapping[str, tuple[Extra, ...]] = field(default_factory=dict)
+    """Sample message (positions, pressures) -> its declared other signals."""
+
+
+def count_raw(e: Extra, n: int) -> int:
+    """The ``n``-th value of an ``"alive"`` or ``"tick"`` signal: wraps within its window."""
+    return e.lo + n % (e.hi - e.lo + 1)
+
+
+def alive_step(e: Extra, before: int, now: int) -> int:
+    """How far an alive counter moved from ``before`` to ``now`` (0: it stood still),
+    modulo its window."""
+    return (now - before) % (e.hi - e.lo + 1)
+
+
+def checksum_byte(e: Extra, frame_id: int, data: bytes | bytearray) -> int:
+    """The byte a ``"checksum:<kind>"`` signal carries for ``data`` (its own byte left out)."""
+    return CHECKSUMS[e.checksum](frame_id, bytes(data[:e.byte]) + bytes(data[e.byte + 1:]))
+
+
+def checksum_ok(e: Extra, frame_id: int, data: bytes | bytearray) -> bool:
+    return len(data) > e.byte and data[e.byte] == checksum_byte(e, frame_id, data)
 
 
 def raw_window(sc: SignalScaling) -> tuple[int, int]:
@@ -95,9 +130,12 @@ def raw_window(sc: SignalScaling) -> tuple[int, int]:
     return max(lo_raw, sc.raw_min), min(hi_raw, sc.raw_max)
 
 
-def resolve(sm: SignalMap, codec: Codec, errors: list[str], src: str) -> Plan:
+def resolve(sm: SignalMap, codec: Codec, errors: list[str], src: str, *,
+            emulator: bool = False) -> Plan:
     """Units and extras of ``sm`` on ``codec``'s DBC; mistakes appended to ``errors``
-    (the roles' own names were checked before: unmapped or unknown ones are skipped)."""
+    (the roles' own names were checked before: unmapped or unknown ones are skipped).
+    ``emulator``: the emulator sends the sample messages, so every other signal of
+    them needs a declared value too."""
     where = f"{src}: [signals]"
     stated = {role: Linear(scale, offset) for role, scale, offset in sm.scaling}
     scalings: dict[str, Linear] = {}
@@ -120,7 +158,12 @@ def resolve(sm: SignalMap, codec: Codec, errors: list[str], src: str) -> Plan:
         if role not in VALUE_ROLES:
             errors.append(f"{where} {role}: scale/offset only apply to "
                           f"{', '.join(VALUE_ROLES)}")
-    return Plan(scalings, _extras(sm, codec, errors, where))
+    declared: dict[str, Any] = dict(sm.extras)
+    used: set[str] = set()
+    commands = _extras(sm, codec, errors, where, declared, used)
+    samples = _sample_extras(sm, codec, errors, where, declared, used, emulator)
+    _unused(sm, declared, used, set(samples), errors, where)
+    return Plan(scalings, commands, samples)
 
 
 def _mapped(sm: SignalMap, role: str, codec: Codec) -> tuple[str, str] | None:
@@ -131,10 +174,8 @@ def _mapped(sm: SignalMap, role: str, codec: Codec) -> tuple[str, str] | None:
     return split
 
 
-def _extras(sm: SignalMap, codec: Codec, errors: list[str],
-            where: str) -> dict[int, tuple[Extra, ...]]:
-    declared: dict[str, Any] = dict(sm.extras)
-    used: set[str] = set()
+def _extras(sm: SignalMap, codec: Codec, errors: list[str], where: str,
+            declared: dict[str, Any], used: set[str]) -> dict[int, tuple[Extra, ...]]:
     out: dict[int, tuple[Extra, ...]] = {}
     undeclared: dict[str, list[str]] = {}  # one line per signal name, both axes
     for axis in (1, 2):
@@ -175,19 +216,69 @@ def _extras(sm: SignalMap, codec: Codec, errors: list[str],
         errors.append(f"{where} extras: {', '.join(where_all)} has no declared value: give "
                       f"it one in [signals.extras] ({sig} = a constant, "
                       f"{', '.join(repr(k) for k in EXTRA_KINDS)})")
+    return out
+
+
+def _sample_extras(sm: SignalMap, codec: Codec, errors: list[str], where: str,
+                   declared: dict[str, Any], used: set[str],
+                   required: bool) -> dict[str, tuple[Extra, ...]]:
+    """The other signals of the messages the emulator sends (positions, pressures)."""
+    roles: dict[str, set[str]] = {}  # message -> its signals that roles carry
+    for role in SAMPLE_ROLES:
+        split = _mapped(sm, role, codec)
+        if split is not None:
+            roles.setdefault(split[0], set()).add(split[1])
+    out: dict[str, tuple[Extra, ...]] = {}
+    undeclared: dict[str, list[str]] = {}
+    for name, carried in roles.items():
+        extras: list[Extra] = []
+        for sig in codec.signal_names(name):
+            if sig in carried:
+                continue
+            key = f"{name}.{sig}"
+            if key not in declared and sig not in declared:
+                undeclared.setdefault(sig, []).append(key)
+                continue
+            if key not in declared:
+                key = sig
+            used.add(key)
+            value = declared[key]
+            here = f"{where} extras: {key}"
+            if value in ("enable", "tick"):
+                line = (f"{here}: {value!r} is for a command message; the rig sends {sig} "
+                        f"(a constant, {', '.join(map(repr, SAMPLE_KINDS))})")
+                if line not in errors:  # (a bare key: one line for every message)
+                    errors.append(line)
+                continue
+            extra = _extra(codec, name, sig, value, errors, here)
+            if extra is not None:
+                extras.append(extra)
+        if len([e for e in extras if e.kind == "checksum"]) > 1:
+            errors.append(f"{where} extras: {name} has more than one checksum")
+        out[name] = tuple(extras)
+    if required:
+        for sig, keys in undeclared.items():
+            errors.append(f"{where} extras: {', '.join(keys)} has no declared value: the "
+                          f"emulator sends it; give it one in [signals.extras] ({sig} = a "
+                          f"constant, {', '.join(repr(k) for k in SAMPLE_KINDS)})")
+    return out
+
+
+def _unused(sm: SignalMap, declared: dict[str, Any], used: set[str], samples: set[str],
+            errors: list[str], where: str) -> None:
     commands = {s[0] for s in (sm.split("command_ax1"), sm.split("command_ax2")) if s}
     for key in declared:
         if key in used:
             continue
         msg, dot, sig = key.rpartition(".")
-        if dot and msg not in commands:
+        if dot and msg not in commands | samples:
             errors.append(f"{where} extras: {key}: {msg} is not a mapped command message "
-                          f"({', '.join(sorted(commands))})")
+                          f"({', '.join(sorted(commands))}) or sample message "
+                          f"({', '.join(sorted(samples))})")
         else:
             errors.append(f"{where} extras: {key}: no mapped command message has a signal "
                           f"{sig!r} to fill (or it is the command, command_seq or "
                           f"command_tick)")
-    return out
 
 
 def _extra(codec: Codec, name: str, sig: str, value: Any, all_errors: list[str],

@@ -94,8 +94,14 @@ class EmulatorCore:
 
     def __init__(self, cfg: Config, log: TextIO = sys.stderr,
                  faults: ProcessFaults | None = None, want_truth: bool = False,
-                 station: Station | None = None) -> None:
+                 station: Station | None = None, sample_cycle_ticks: int = 0,
+                 pressures: bool = True) -> None:
         self.cfg = cfg
+        self.sample_cycle_ticks = sample_cycle_ticks
+        """Realtime: > 0 (a vendor DBC's I/O module): positions and pressures every this
+        many ticks, no PLC inputs; 0: twinrig's schedule (``adc_schedule``)."""
+        self.pressures = pressures
+        """Realtime, ``sample_cycle_ticks``: the pressures go out too (they are mapped)."""
         self.faults = faults
         self._plant_active: tuple[str, ...] = ()
         self.log = log
@@ -268,6 +274,11 @@ class EmulatorCore:
         self.stats.ticks += n_ticks
         self._watchdog()
         self._io_watchdog()
+        cycle = self.sample_cycle_ticks
+        if cycle:  # an I/O module's fixed cycle (a vendor DBC)
+            if st.ticks // cycle != (st.ticks - n_ticks) // cycle:
+                self.emit_burst(self._adc_frames(positions=True, pressures=self.pressures))
+            return
         burst: list[Frame] = [*self._positions()] if self._positions_due(st.ticks) else []
         if st.ticks % TICKS_PER_PERIOD == 0:
             burst += self._pressures()

@@ -72,7 +72,7 @@ from bus.messages import Frame, Heartbeat, Process, ProcessState
 from bus.send import send_all, send_now
 from bus.transport import open_bus
 from emulator.fault_schedule import PlantFaultSchedule
-from emulator.process.bus_side import decode, encode
+from emulator.process.bus_side import TwinrigSide, VendorSide
 from emulator.process.core import (
     MAX_CATCH_UP_TICKS,
     PLANT_COLUMNS,
@@ -84,7 +84,7 @@ from emulator.process.replay import ReplayError, load_recorded_plant
 from emulator.station import Station
 from runtime.clock import GcWatch, PeriodicTimer, Stopwatch, bus_thread_priority
 from runtime.common import CsvStream
-from runtime.config import Config
+from runtime.config import Config, vendor_dbc
 from runtime.faults import bus_report, load_for
 from runtime.output import UserError
 from runtime.stats import Percentiles
@@ -96,12 +96,22 @@ if TYPE_CHECKING:
 class EmulatorNode(EmulatorCore):
     """The core on a bus: frames in are decoded by the bus side and handed to the
     core; what the core emits is encoded and sent at once; truth rows go to the
-    trace file. Driven by :func:`run_lockstep` or :func:`run_realtime`."""
+    trace file. Driven by :func:`run_lockstep` or :func:`run_realtime`. The bus
+    side is twinrig's DBC, or a vendor DBC through the signal map
+    (:class:`~emulator.process.bus_side.VendorSide`)."""
 
     def __init__(self, cfg: Config, bus: can.BusABC, codec: Codec,
                  log: TextIO = sys.stderr, faults: ProcessFaults | None = None) -> None:
         trace = cfg.emulator.trace
-        super().__init__(cfg, log, faults, want_truth=bool(trace))
+        self.side: TwinrigSide | VendorSide
+        if vendor_dbc(cfg):
+            self.side = VendorSide(cfg, codec, log, lockstep=cfg.emulator.clock == "lockstep")
+            super().__init__(cfg, log, faults, want_truth=bool(trace),
+                             sample_cycle_ticks=self.side.sample_cycle_ticks(),
+                             pressures=self.side.has_pressures)
+        else:
+            self.side = TwinrigSide(codec)
+            super().__init__(cfg, log, faults, want_truth=bool(trace))
         self.bus = bus
         self.codec = codec
         self.trace = CsvStream(Path(trace), TRUTH_COLUMNS, cfg.timing.trace_flush_s) \
@@ -111,7 +121,7 @@ class EmulatorNode(EmulatorCore):
             if plant else None
 
     def handle(self, msg: can.Message) -> None:
-        rec = decode(self.codec, msg)
+        rec = self.side.decode(msg)
         if rec is None:
             self.stats.rejected += 1
             return
@@ -120,13 +130,16 @@ class EmulatorNode(EmulatorCore):
 
     def emit_one(self, frame: Frame) -> None:
         try:
-            self.bus.send(frame.to_message(self.codec))
-            self.stats.frames_out += 1
+            for msg in self.side.encode([frame]):
+                self.bus.send(msg)
+                self.stats.frames_out += 1
         except can.CanError as exc:
             self.log.write(f"emulator: send {frame.message_name}: {exc}\n")
 
     def emit_burst(self, frames: Sequence[Frame]) -> None:
-        msgs = encode(self.codec, frames)
+        msgs = self.side.encode(frames)
+        if not msgs:
+            return
         try:
             send_all(self.bus, msgs)  # one burst where the transport has them
             self.stats.frames_out += len(msgs)
@@ -323,7 +336,8 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
     try:
         node.heartbeat()
         out.write(f"READY emulator clock={cfg.emulator.clock} plant={cfg.emulator.plant} "
-                  f"seed={cfg.emulator.seed} transport={cfg.emulator.transport}\n")
+                  f"seed={cfg.emulator.seed} transport={cfg.emulator.transport}"
+                  f"{f' dbc={cfg.bus.dbc}' if isinstance(node.side, VendorSide) else ''}\n")
         out.flush()
         if ready is not None:
             ready.set()
@@ -356,7 +370,8 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
               f"{_us('tick_lateness', s.lateness_s)} gc_collections={gc_watch.collections}"
               f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}"
               f" wall_ms={round(wall_s * 1e3)} cpu_ms={round(cpu_s * 1e3)}"
-              f" loop_cpu_ms={round(loop_cpu_s * 1e3)}{counts}\n")
+              f" loop_cpu_ms={round(loop_cpu_s * 1e3)}{counts}"
+              f"{''.join(f' {k}={v}' for k, v in node.side.counters().items())}\n")
     out.flush()
     return s
 

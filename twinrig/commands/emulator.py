@@ -42,4 +42,4 @@ def run(args: argparse.Namespace) -> int:
         "emulator.start_mm": args.start_mm,
         "emulator.command_timeout_s": args.command_timeout, "emulator.trace": args.trace,
         "emulator.replay": args.replay}
-    return driver.main(load_config(args.config, o))
+    return driver.main(load_config(args.config, o, process="emulator"))
