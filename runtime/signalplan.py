@@ -224,10 +224,15 @@ def _sample_extras(sm: SignalMap, codec: Codec, errors: list[str], where: str,
                    required: bool) -> dict[str, tuple[Extra, ...]]:
     """The other signals of the messages the emulator sends (positions, pressures)."""
     roles: dict[str, set[str]] = {}  # message -> its signals that roles carry
+    broken: set[str] = set()  # a role names a signal it lacks (said already): no follow-ups
     for role in SAMPLE_ROLES:
         split = _mapped(sm, role, codec)
         if split is not None:
             roles.setdefault(split[0], set()).add(split[1])
+        elif (named := sm.split(role)) is not None:
+            broken.add(named[0])
+    for name in broken:
+        roles.pop(name, None)
     out: dict[str, tuple[Extra, ...]] = {}
     undeclared: dict[str, list[str]] = {}
     for name, carried in roles.items():

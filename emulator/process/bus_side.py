@@ -80,6 +80,11 @@ class TwinrigSide:
     def counters(self) -> dict[str, int]:
         return {}
 
+    def ignored(self, msg: can.Message) -> bool:
+        """``msg`` was not refused but not meant for the emulator (never here: twinrig's
+        DBC is the whole bus contract)."""
+        return False
+
 
 # --------------------------------------------------------------------------- vendor DBC
 
@@ -387,3 +392,10 @@ class VendorSide:
 
     def counters(self) -> dict[str, int]:
         return dict(vars(self.counts))
+
+    def ignored(self, msg: can.Message) -> bool:
+        """``msg`` is another node's traffic (an id the emulator does not read), not a
+        refused frame."""
+        return msg.is_extended_id or (
+            msg.arbitration_id not in self._commands and msg.arbitration_id not in (
+                self._controller_hb, None if self._tick is None else self._tick[0]))

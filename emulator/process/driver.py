@@ -44,6 +44,15 @@ loop records next to its measurements). The plant log (``[emulator]
 plant_log``) has one row after every advance, commands or not: what the
 plant did through outages and after the safe state.
 
+A vendor DBC (``[bus] dbc`` other than twinrig's; the bus side
+:class:`~emulator.process.bus_side.VendorSide`): the rig as I/O modules with
+their own DBC. Positions (and pressures, where mapped) go out every
+``[emulator] sample_cycle_s`` in the DBC's units and layout; PLC and
+heartbeat frames only where their roles are mapped; the commands are
+checked (checksum, alive counter, constants, enable) and an ignored one
+ends, as a missing one does, at the amplifier watchdog. Lockstep needs the
+tick roles mapped (``load_config(process="emulator")`` says so).
+
 Fault injection (a ``[faults]`` table in the config, written by `twinrig
 faults`; :mod:`runtime.faults`): the bus is wrapped in
 :class:`bus.faults.FaultyBus`; run time is anchored at the first command of
@@ -123,7 +132,8 @@ class EmulatorNode(EmulatorCore):
     def handle(self, msg: can.Message) -> None:
         rec = self.side.decode(msg)
         if rec is None:
-            self.stats.rejected += 1
+            if not self.side.ignored(msg):  # (another node's frame is not a rejected one)
+                self.stats.rejected += 1
             return
         self.stats.frames_in += 1
         self.on_frame(rec)
