@@ -5,8 +5,10 @@ numpy; nothing of twinrig) closes its loop on it.
 
 Each run writes the DBC and a deployment config as a user would, starts the
 emulator and the user's controller as two processes on Zenoh (loopback,
-explicit endpoints, realtime: a vendor DBC has no lockstep tick), and judges
-by what the user's controller read off the bus, in its own units.
+explicit endpoints, realtime: the user's DBC has no lockstep tick), and
+judges by what the user's controller read off the bus, in its own units.
+Last, the same deployment file on both ends in lockstep (the tick roles
+mapped): `twinrig controller` against `twinrig emulator` through a vendor DBC.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ import pytest
 from emulator.params import RigParams
 from tests.integration.runtime_helpers import ROOT, free_port, read_until, reaped, twinrig
 from tests.integration.vendor_controller import dbc_text, read_periods
+from tests.unit.emulator.test_vendor_bus_side import DBC as UNIT_DBC
+from tests.unit.emulator.test_vendor_bus_side import SIGNALS as UNIT_SIGNALS
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -271,3 +275,49 @@ def test_mistakes_are_one_line_at_load(tmp_path: Path, case: str, needle: str) -
     lines = out.stderr.strip().splitlines()
     assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
     assert len(lines) == 1 and needle in lines[0], out.stderr
+
+
+# --------------------------------------------------------------------------- one file, both ends
+
+
+def test_lockstep_both_ends_through_the_vendor_dbc(tmp_path: Path) -> None:
+    """With the tick roles mapped a vendor DBC runs lockstep: `twinrig controller` and
+    `twinrig emulator` on the same deployment file (mm, mV, a 4-bit alive counter, a
+    constant, a CRC, an 8-bit tick that wraps twice in the run)."""
+    (tmp_path / "rig.dbc").write_text(UNIT_DBC)
+    port = free_port()
+    theta1 = [-1.118, 0.1751, -0.1332, 0.0761, 4.437e-05, 1.81e-05, 1.099e-06, -6.873e-07]
+    theta2 = [-1.003, 0.03041, -0.01021, -0.0172, 5.795e-05, 1.504e-06, -1.342e-05, 3.025e-05]
+    tables: dict[str, dict[str, Any]] = {
+        "bus": {"dbc": "rig.dbc"},
+        "emulator": {"clock": "lockstep", "start_mm": 0.0,
+                     "transport": f"zenoh:v?listen=tcp/127.0.0.1:{port}"},
+        "controller": {"clock": "lockstep", "scenario": "step", "duration_s": 3.0,
+                       "transport": f"zenoh:v?connect=tcp/127.0.0.1:{port}",
+                       "out": str(tmp_path / "ctl"), "plots": False,
+                       "theta1": theta1, "theta2": theta2},
+        "signals": {**UNIT_SIGNALS, "tick": "SYNC.COUNT", "emulator_heartbeat": ""},
+    }
+    lines = []
+    for name, table in tables.items():
+        lines += [f"[{name}]", *(f"{k} = {_toml(v)}" for k, v in table.items())]
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text("\n".join(lines) + "\n")
+    emu = twinrig("emulator", "--config", str(cfg))
+    with reaped(emu):
+        read_until(emu, "READY emulator", 60)
+        ctl = twinrig("controller", "--config", str(cfg))
+        with reaped(ctl):
+            assert ctl.wait(60) == 0, ctl.stderr.read() if ctl.stderr else ""
+        emu.send_signal(signal.SIGINT)
+        line = read_until(emu, "STOPPED emulator", 20)
+        assert emu.wait(20) == 0
+    s = dict(item.partition("=")[::2] for item in line.split()[2:])
+    assert s["periods"] == "600" and s["rejected"] == "0", s
+    assert all(s[k] == "0" for k in ("refused_checksum", "refused_alive", "refused_constant")), s
+    m = json.loads((tmp_path / "ctl" / "metrics.json").read_text())
+    assert m["completed"] is True and m["clock"] == "lockstep", m
+    worst = max(m["tracking_error"][a]["max_abs_m"] for a in ("axis1", "axis2"))
+    assert worst <= 1.5e-3, m["tracking_error"]
+    print(f"lockstep through the vendor DBC: tracking max {worst * 1e3:.2f} mm, sync max "
+          f"{m['sync_error']['max_abs_m'] * 1e3:.2f} mm")
