@@ -47,6 +47,7 @@ from bus.messages import (
 from emulator.daq import dac_code, position_from_counts, pressure_from_counts
 from runtime.config import Config
 from runtime.signalplan import (
+    SAMPLE_ROLES,
     Extra,
     alive_step,
     checksum_byte,
@@ -184,7 +185,8 @@ class VendorSide:
         self._samples = self._sample_plans(plan.scalings, plan.samples)
         self._si: dict[str, float] = {}  # role -> its newest SI value
         self._echo: dict[str, int] = {}  # tick role -> the newest tick echoed
-        self.has_pressures = any(f.role.startswith("p") for s in self._samples for f in s.fields)
+        self.has_pressures = any(f.role.startswith(("p1_", "p2_"))
+                                 for s in self._samples for f in s.fields)
         self._hb = self._heartbeat_plan()
 
     # ------------------------------------------------------------------ in
@@ -301,9 +303,7 @@ class VendorSide:
                       extras: Mapping[str, tuple[Extra, ...]]) -> list[_Sample]:
         sm, codec = self.cfg.signals, self.codec
         by_msg: dict[str, list[_Field]] = {}
-        for role in ("position_ax1", "position_ax2", "position_tick_ax1", "position_tick_ax2",
-                     "p1_ax1", "p2_ax1", "p1_ax2", "p2_ax2", "pressure_tick_ax1",
-                     "pressure_tick_ax2"):
+        for role in SAMPLE_ROLES:
             split = sm.split(role)
             if split is None:
                 continue

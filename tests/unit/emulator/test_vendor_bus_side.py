@@ -240,3 +240,13 @@ def test_the_controller_reads_the_same_file(tmp_path: Path) -> None:
     config(tmp_path)
     cfg = load_config(tmp_path / "rig.toml", {"controller.clock": "realtime"})
     assert cfg.signals.extras == config(tmp_path).signals.extras
+
+
+def test_pressures_go_out_only_where_mapped(tmp_path: Path) -> None:
+    extras = {k: v for k, v in SIGNALS["extras"].items() if k != "PRESS_AX1.CHK"}
+    cfg = config(tmp_path, p1_ax1=None, p2_ax1=None, extras=extras)
+    side = VendorSide(cfg, cfg.codec(), io.StringIO())
+    assert not side.has_pressures
+    assert side.encode([AdcPressures(1, 1500, 900, 0, 77)]) == []
+    cfg = config(tmp_path)
+    assert VendorSide(cfg, cfg.codec(), io.StringIO()).has_pressures
