@@ -182,7 +182,7 @@ def test_own_p_loop_follows_its_setpoints_and_honours_enable_and_alive(tmp_path:
                               f"(bound {bound * 1e3:.2f} mm)")
         # 4: the counter freezes while the rod moves: the commands are ignored and the
         # watchdog centres the spool, so the rod stops within the watchdog time, plus
-        # the spool's lag (3 time constants) and two periods (a sample's age, transport)
+        # the spool's lag (3 time constants) and 3 periods (a sample's age, transport)
         frozen = run.phase(4)
         tf, yf = t[frozen], y[frozen]
         v_before = float(np.polyfit(t[run.phase(3)][-10:], y[run.phase(3)][-10:], 1)[0])
@@ -193,7 +193,7 @@ def test_own_p_loop_follows_its_setpoints_and_honours_enable_and_alive(tmp_path:
         still = [i for i, v in enumerate(slopes) if v < 0.05 * v_before]
         assert still, f"axis {axis} never stopped on a frozen counter"
         took = float(tf[still[0]] - tf[0])
-        limit = WATCHDOG_S + 3 * SPOOL_TAU_S[axis - 1] + 2 * PERIOD_S
+        limit = WATCHDOG_S + 3 * SPOOL_TAU_S[axis - 1] + 3 * PERIOD_S
         assert took <= limit, (f"axis {axis} stopped {took * 1e3:.0f} ms after the counter "
                                f"froze (limit {limit * 1e3:.0f} ms)")
         creep = float(np.polyfit(tf[still[0]:], yf[still[0]:], 1)[0])

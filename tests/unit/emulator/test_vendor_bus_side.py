@@ -86,11 +86,12 @@ def _toml(value: Any) -> str:
     return json.dumps(value)
 
 
-def config(tmp_path: Path, clock: str = "realtime", dbc: str = DBC, **changes: Any) -> Config:
+def config(tmp_path: Path, clock: str = "realtime", dbc: str = DBC, cycle_s: float = 0.0,
+           **changes: Any) -> Config:
     (tmp_path / "rig.dbc").write_text(dbc)
     sig = {**SIGNALS, **changes}
     lines = ["[bus]", 'dbc = "rig.dbc"', "[emulator]", f"clock = {json.dumps(clock)}",
-             "plant = \"arx\"", "[signals]",
+             "plant = \"arx\"", f"sample_cycle_s = {cycle_s}", "[signals]",
              *(f"{k} = {_toml(v)}" for k, v in sig.items() if v is not None)]
     (tmp_path / "rig.toml").write_text("\n".join(lines) + "\n")
     return load_config(tmp_path / "rig.toml", process="emulator")
@@ -250,3 +251,16 @@ def test_pressures_go_out_only_where_mapped(tmp_path: Path) -> None:
     assert side.encode([AdcPressures(1, 1500, 900, 0, 77)]) == []
     cfg = config(tmp_path)
     assert VendorSide(cfg, cfg.codec(), io.StringIO()).has_pressures
+
+
+def test_the_sample_cycle(tmp_path: Path) -> None:
+    cfg = config(tmp_path)
+    assert VendorSide(cfg, cfg.codec(), io.StringIO()).sample_cycle_ticks() == 5
+    cfg = config(tmp_path, cycle_s=0.002)
+    assert VendorSide(cfg, cfg.codec(), io.StringIO()).sample_cycle_ticks() == 2
+    text = DBC + 'BA_DEF_ BO_ "GenMsgCycleTime" INT 0 10000;\nBA_ "GenMsgCycleTime" BO_ 385 10;\n'
+    cfg = config(tmp_path, dbc=text)
+    assert VendorSide(cfg, cfg.codec(), io.StringIO()).sample_cycle_ticks() == 10
+    with pytest.raises(ConfigError) as exc:
+        config(tmp_path, cycle_s=0.0025)
+    assert str(exc.value).count("\n") == 0 and "sample_cycle_s must be a whole" in str(exc.value)
