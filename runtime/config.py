@@ -683,8 +683,8 @@ def _check_signals(cfg: Config, errs: list[str], process: str | None = None) -> 
 
 
 def _check_emulator_side(cfg: Config, codec: Codec, errs: list[str]) -> None:
-    """`twinrig emulator` on a vendor DBC: its clock and sample cycle (the messages
-    it sends are checked by ``resolve``)."""
+    """`twinrig emulator`: its sample cycle; on a vendor DBC its clock and replay (the
+    messages it sends there are checked by ``resolve``)."""
     src, e, sm = cfg.source, cfg.emulator, cfg.signals
     c = e.sample_cycle_s
     if c != 0.0 and not (0.001 - 1e-12 <= c <= 0.1 + 1e-12 and abs(c * 1e3 - round(c * 1e3))
