@@ -57,6 +57,7 @@ def integer(name: str, lo: int, hi: int, span: str | None = None) -> Callable[[s
 seed = integer("seed", 0, 2**32 - 1, "0..2^32-1")
 jobs = integer("jobs", 1, 64)
 port = integer("port", 1, 65535)
+port_or_any = integer("port", 0, 65535)  # 0: any free port
 
 
 def number(lo: float, hi: float, what: str) -> Callable[[str], float]:

@@ -21,6 +21,7 @@ from twinrig.commands import (
     emulator,
     experiment,
     faults,
+    hmi,
     identify,
     paper,
     plant,
@@ -39,6 +40,7 @@ COMMANDS: dict[str, ModuleType] = {
     "controller": controller,
     "experiment": experiment,
     "supervisor": supervisor,
+    "hmi": hmi,
     "faults": faults,
     "study": study,
 }

@@ -36,6 +36,7 @@ from bus.messages import (
 from supervisor.inputs import SupervisorInputs
 from supervisor.interlocks import ALARM_NAMES
 from supervisor.plausibility import SensorWatch
+from supervisor.process.bus_watch import BusWatch
 from supervisor.process.config import SupervisorProcessConfig
 from supervisor.state_machine import (
     Command,
@@ -85,6 +86,9 @@ class BusSupervisor:
         self._reading_t = {1: -math.inf, 2: -math.inf}
         self.watch = {a: SensorWatch(cfg.sequence.plausibility) for a in (1, 2)}
         self._axis = {1: AxisTelemetry(), 2: AxisTelemetry()}
+        self.valve_v: dict[int, float] = {1: NAN, 2: NAN}  # the newest command seen per axis
+        #: The control loop's timing as seen from here (for the HMI; None = not watched).
+        self.bus_watch = BusWatch(cfg.controller_period_s) if cfg.hmi.enabled else None
         self.frames_in = 0
         self.rejected = 0  # unknown or malformed (the codec's stats say which)
         self.superseded = 0  # a newer valid frame of the same id came in the same scan
@@ -94,6 +98,8 @@ class BusSupervisor:
         # read once a scan, the newest valid frame: each only sets the latest value
         self._latest_ids = {ids[n] for n in _LATEST if n in ids}
         self._ignored_ids = {ids[n] for n in _IGNORED if n in ids}
+        self._cmd_id = ids.get("DAC_CMD_AX1")
+        self._sample_id = ids.get("ADC_AX1")
         self.inputs = SupervisorInputs()
         self._last_do: PlcOutputs | None = None
         self._t_hb = -math.inf
@@ -114,6 +120,7 @@ class BusSupervisor:
             frames.append(msg)
         if not frames:
             return
+        decoded = self._watch(frames) if self.bus_watch is not None else {}
         chosen: dict[int, tuple[int, Decoded]] = {}  # id -> (index, its decoding)
         skip: set[int] = set()
         for i in range(len(frames) - 1, -1, -1):
@@ -129,7 +136,7 @@ class BusSupervisor:
                 if fid in chosen:
                     self.superseded += 1
                     continue
-                d = self.codec.try_decode(msg)
+                d = decoded[i] if i in decoded else self.codec.try_decode(msg)
                 if d is None:
                     self.rejected += 1
                 else:
@@ -140,6 +147,26 @@ class BusSupervisor:
                 self._apply(newest[i], self._clock())
             elif i not in skip:
                 self.handle(msg, self._clock())
+
+    def _watch(self, frames: Sequence[can.Message]) -> dict[int, Decoded | None]:
+        """Every frame to the bus watch; axis 1's commands and samples with their TICK_LO
+        (decoded here, once: the scan reuses the newest, returned by index)."""
+        watch = self.bus_watch
+        assert watch is not None
+        decoded: dict[int, Decoded | None] = {}
+        for i, msg in enumerate(frames):
+            watch.frame(msg, msg.timestamp)
+            fid = msg.arbitration_id
+            if (fid == self._cmd_id or fid == self._sample_id) and not msg.is_extended_id:
+                d = decoded[i] = self.codec.try_decode(msg)
+                if d is None:
+                    continue
+                tick = int(d.raw["TICK_LO"])
+                if fid == self._cmd_id:
+                    watch.command(tick, msg.timestamp)
+                else:
+                    watch.sample(tick, msg.timestamp)
+        return decoded
 
     def handle(self, msg: can.Message, t_s: float) -> None:
         d = self.codec.try_decode(msg)
@@ -180,7 +207,8 @@ class BusSupervisor:
             self._axis[rec.axis] = dataclasses.replace(
                 ax, p1_pa=float(d.values["P1_COUNTS"]), p2_pa=float(d.values["P2_COUNTS"]))
         elif isinstance(rec, DacCommand):
-            self.watch[rec.axis].command(t_s, float(d.values["DAC_CODE"]))
+            self.valve_v[rec.axis] = float(d.values["DAC_CODE"])
+            self.watch[rec.axis].command(t_s, self.valve_v[rec.axis])
         elif isinstance(rec, DeadZoneEstimate):
             self._axis[rec.axis] = dataclasses.replace(self._axis[rec.axis], deadzone=rec.theta)
 
@@ -247,6 +275,8 @@ class BusSupervisor:
         try:
             self._send(msg)
             self.frames_out += 1
+            if self.bus_watch is not None:
+                self.bus_watch.frame(msg, time.time())
         except can.CanError as exc:  # a full queue or a lost link: the next scan retries
             log.warning("supervisor: send failed: %s", exc)
 

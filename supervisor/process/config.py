@@ -13,6 +13,7 @@ from typing import Any
 from bus import DBC_PATH
 from paper.arx import PAPER_PERIOD_S
 from runtime.output import UserError, read_toml
+from supervisor.hmi.config import HmiConfig
 from supervisor.interlocks import InterlockParams
 from supervisor.opcua_server import OpcUaConfig
 from supervisor.plausibility import PlausibilityParams
@@ -41,6 +42,8 @@ class SupervisorProcessConfig:
     opcua_enabled: bool = True
     sequence: SupervisorParams = field(default_factory=SupervisorParams)
     opcua: OpcUaConfig = field(default_factory=OpcUaConfig)
+    hmi: HmiConfig = field(default_factory=HmiConfig)
+    """The web HMI (``[supervisor.hmi]``; off unless loaded from a file or asked for)."""
     auto: str = ""
     events: str = ""
     source: str = "defaults"
@@ -57,7 +60,7 @@ class SupervisorProcessConfig:
 
 
 _TOP_KEYS = {"transport", "dbc", "heartbeat_s", "do_every_scans", "opcua_enabled", "opcua",
-             "interlocks", "plausibility", "auto", "events", "rt_priority"}
+             "interlocks", "plausibility", "auto", "events", "rt_priority", "hmi"}
 _SEQ_KEYS = ({f.name for f in dataclasses.fields(SupervisorParams)}
              - {"interlocks", "plausibility", "profiles"})
 
@@ -66,7 +69,7 @@ def load_process_config(path: str | Path | None = None,
                         overrides: Mapping[str, Any] | None = None) -> SupervisorProcessConfig:
     """The ``[supervisor]`` table of ``path`` (if given) with ``overrides`` (``None`` = not
     given) on top: ``transport``, ``opcua_port``, ``opcua_host``, ``opcua_enabled``,
-    ``auto``, ``events``."""
+    ``auto``, ``events``, ``hmi_port``, ``hmi_enabled``."""
     source = "defaults"
     table: dict[str, Any] = {}
     timing: dict[str, Any] = {}
@@ -92,6 +95,11 @@ def load_process_config(path: str | Path | None = None,
             opcua_table["host"] = ov["opcua_host"]
         if "opcua_enabled" in ov:
             opcua_enabled = ov["opcua_enabled"]
+        hmi_table = dict(table.get("hmi", {}))
+        if "hmi_port" in ov:
+            hmi_table["port"] = ov["hmi_port"]
+        if "hmi_enabled" in ov:
+            hmi_table["enabled"] = ov["hmi_enabled"]
         if not isinstance(opcua_enabled, bool):
             raise ValueError(f"opcua_enabled must be true or false, got {opcua_enabled!r}")
         interlocks = InterlockParams(**table.get("interlocks", {}))
@@ -133,6 +141,7 @@ def load_process_config(path: str | Path | None = None,
             opcua_enabled=opcua_enabled,
             sequence=seq,
             opcua=OpcUaConfig.from_mapping(opcua_table),
+            hmi=HmiConfig.from_mapping(hmi_table, base),
             auto=auto.partition(":")[0], events=events, source=source,
             rt_priority=rt,
         )

@@ -81,6 +81,7 @@ from supervisor.inputs import SupervisorInputs
 from supervisor.opcua_server import SupervisorOpcServer
 from supervisor.process.bus_side import BusSupervisor
 from supervisor.process.config import SupervisorProcessConfig
+from supervisor.process.hmi_link import HmiError, HmiLink, Reference, sampler
 from supervisor.process.scan_loop import ScanLoop
 from supervisor.state_machine import (
     Command,
@@ -165,10 +166,15 @@ class ScanTarget(Protocol):
 
 
 async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
-                       stop: asyncio.Event, ready: Callable[..., None] | None) -> None:
-    """Scan ``target`` (and serve OPC UA if enabled) until ``stop`` is set; ``ready`` is
-    called once scanning has begun (``ScanLoop.submit`` takes commands)."""
+                       stop: asyncio.Event, ready: Callable[..., None] | None,
+                       reference: Reference | None = None,
+                       hmi_ready: Callable[[str], None] | None = None) -> None:
+    """Scan ``target`` (and serve OPC UA and the HMI if enabled) until ``stop`` is set;
+    ``ready`` is called once scanning has begun (``ScanLoop.submit`` takes commands),
+    ``hmi_ready`` before it with the HMI's URL; ``reference`` gives the HMI the
+    profiles' reference positions."""
     server: SupervisorOpcServer | None = None
+    hmi: HmiLink | None = None
     loop: ScanLoop
 
     async def publish(out: SupervisorOutputs) -> None:
@@ -180,6 +186,8 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
     async def publish_and_log(out: SupervisorOutputs) -> None:
         if events is not None:
             events.on_scan(out)
+        if hmi is not None:
+            hmi.on_scan(out)
         await publish(out)
 
     loop = ScanLoop(target.scan, cfg.sequence.scan_s, speed=1.0, on_scan=publish_and_log)
@@ -188,6 +196,19 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
             cfg.opcua, loop.submit, profiles=tuple(p.name for p in cfg.sequence.profiles),
             sync_error_limit_m=cfg.sequence.interlocks.sync_error_limit_m)
         await server.start()
+    if cfg.hmi.enabled:
+        profiles = tuple(p.name for p in cfg.sequence.profiles)
+        hmi = HmiLink(cfg.hmi, cfg.opcua.users, profiles, loop.submit,
+                      sampler(target, loop.timing, reference), title=cfg.source)
+        try:
+            url = await hmi.start()
+        except (HmiError, OSError) as exc:
+            if server is not None:
+                await server.stop()
+            raise UserError(f"supervisor: HMI: {exc}") from None
+        log.info("supervisor: operator station (HMI) on %s", url)
+        if hmi_ready is not None:
+            hmi_ready(url)
     operator: asyncio.Task[str] | None = None
     try:
         task = asyncio.create_task(loop.run(stop))
@@ -200,6 +221,8 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
     finally:
         if operator is not None:
             operator.cancel()
+        if hmi is not None:
+            await hmi.stop()
         if server is not None:
             await server.stop()
         if events is not None:
@@ -208,7 +231,9 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
 
 async def serve(cfg: SupervisorProcessConfig, bus: can.BusABC, stop: asyncio.Event,
                 ready: Callable[[BusSupervisor, ScanLoop, SupervisorOpcServer | None], None]
-                | None = None, run_clock: RunClock | None = None) -> BusSupervisor:
+                | None = None, run_clock: RunClock | None = None,
+                reference: Reference | None = None,
+                hmi_ready: Callable[[str], None] | None = None) -> BusSupervisor:
     """Scan on ``bus`` (and serve OPC UA if enabled) until ``stop`` is set; ``ready`` is
     called once scanning has begun (``ScanLoop.submit`` takes commands). ``run_clock``
     (a fault run's) anchors on the controller's first status: run time 0 is the
@@ -225,7 +250,7 @@ async def serve(cfg: SupervisorProcessConfig, bus: can.BusABC, stop: asyncio.Eve
 
         node.on_run_tick = anchor
     try:
-        await _serve_scans(cfg, node, stop, ready)
+        await _serve_scans(cfg, node, stop, ready, reference, hmi_ready)
     finally:
         # leave the rig safe: one last image with everything off
         node._emit(PlcOutputs(scan_cnt=(node.machine.scan_cnt + 1) & 0xFF)
@@ -234,10 +259,12 @@ async def serve(cfg: SupervisorProcessConfig, bus: can.BusABC, stop: asyncio.Eve
 
 
 def main(cfg: SupervisorProcessConfig, *,
-         station: Callable[[SupervisorStateMachine], ScanTarget] | None = None) -> int:
-    """Run until SIGINT/SIGTERM. Setup errors (bus, OPC UA port) -> UserError.
+         station: Callable[[SupervisorStateMachine], ScanTarget] | None = None,
+         reference: Reference | None = None) -> int:
+    """Run until SIGINT/SIGTERM. Setup errors (bus, OPC UA port, HMI) -> UserError.
     ``station``: no bus, the sequence scans what it builds around the machine
-    (an in-process station), in real time."""
+    (an in-process station), in real time. ``reference``: the profiles' reference
+    positions, for the HMI's trend."""
 
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
     logging.getLogger("asyncua").setLevel(logging.ERROR)
@@ -254,17 +281,21 @@ def main(cfg: SupervisorProcessConfig, *,
                             "rig with people near it)", ", ".join(cfg.sequence.bypass))
             where = f"OPC UA on {server.endpoint}" if server is not None else "no OPC UA"
             on = "an in-process station" if bus is None else cfg.transport
-            print(f"READY supervisor scan={cfg.sequence.scan_s * 1e3:.0f}ms on={on} {where}",
-                  flush=True)
+            station_url = f" hmi={hmi_url[0]}" if hmi_url else ""
+            print(f"READY supervisor scan={cfg.sequence.scan_s * 1e3:.0f}ms on={on} {where}"
+                  f"{station_url}", flush=True)
+
+        hmi_url: list[str] = []
 
         try:
             if station is not None:
                 target = station(SupervisorStateMachine(cfg.sequence))
-                await _serve_scans(cfg, target, stop, ready)
+                await _serve_scans(cfg, target, stop, ready, reference, hmi_url.append)
                 return f"state={target.machine.state.name}"
             assert bus is not None
             node = await serve(cfg, bus, stop, ready,
-                               run_clock=None if faults is None else faults.clock)
+                               run_clock=None if faults is None else faults.clock,
+                               reference=reference, hmi_ready=hmi_url.append)
             if faults is not None:
                 faults.event("stop", **bus_report(node.codec, bus))
         except OSError as exc:

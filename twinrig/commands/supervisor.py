@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from twinrig.argtypes import port
+from twinrig.argtypes import port, port_or_any
 
 HELP = "PLC sequence, interlocks and OPC UA server (one process)"
 
@@ -16,6 +16,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--opcua-host", default=None, help="OPC UA bind address (default 127.0.0.1)")
     p.add_argument("--opcua-port", type=port, default=None, help="OPC UA port (default 4840)")
     p.add_argument("--no-opcua", action="store_true", help="scan without the OPC UA server")
+    p.add_argument("--hmi-port", type=port_or_any, default=None,
+                   help="web HMI port (default 8080, or a free one if taken; 0: any free port)")
+    p.add_argument("--no-hmi", action="store_true", help="scan without the web HMI")
     p.add_argument("--station", action="store_true",
                    help="no bus: supervise an in-process emulated station (a demo for OPC "
                         "clients; emulator and controller heartbeats are simulated)")
@@ -28,12 +31,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     # imported here: the supervisor loads asyncua (~0.9 s of start-up)
+    from controller.trajectories import by_name
     from supervisor.process import config, driver
     from twinrig.station_link import station_target
+
+    def reference(profile: str, t_s: float) -> float | None:
+        """The profile's reference position at ``t_s`` (Section 5's trajectories)."""
+        try:
+            return by_name(profile)(t_s)
+        except ValueError:  # a profile of the deployment's own, not one of Section 5
+            return None
 
     cfg = config.load_process_config(args.config, {
         "transport": args.transport, "opcua_host": args.opcua_host,
         "opcua_port": args.opcua_port, "opcua_enabled": False if args.no_opcua else None,
         "auto": args.auto, "events": args.events,
+        "hmi_port": args.hmi_port, "hmi_enabled": False if args.no_hmi else None,
     })
-    return driver.main(cfg, station=station_target if args.station else None)
+    return driver.main(cfg, station=station_target if args.station else None,
+                       reference=reference)

@@ -482,6 +482,9 @@ def _start_children(children: list[Child], cfg: Config, env: dict[str, str], log
         ch.wait_ready(timeout)
         assert ch.proc is not None
         log.write(f"[experiment] {ch.name} ready (pid {ch.proc.pid})\n")
+        url = (ch.line_values("READY supervisor") or {}).get("hmi")
+        if url:
+            log.write(f"[experiment] operator station: {url}\n")
         log.flush()
         if ch is children[0] and record is not None:
             recorder = _recorder(record, record_url)
