@@ -80,16 +80,17 @@ class AlarmLog:
     limit: int = 200
 
     def update(self, sample: Mapping[str, Any]) -> bool:
-        """The latched alarms of ``sample``; True if the log changed."""
-        latched = {(a["name"], round(a["t"], 3)): a for a in sample.get("alarms", ())}
+        """The latched alarms of ``sample``; True if the log changed. An alarm is one
+        entry from its latch to its clearing (its name leaves the latched list)."""
+        latched = {a["name"]: a for a in sample.get("alarms", ())}
         changed = False
-        open_ = {(e.name, round(e.t, 3)): e for e in self.entries if e.cleared is None}
-        for key, e in open_.items():
-            if key not in latched:
+        open_ = {e.name: e for e in self.entries if e.cleared is None}
+        for name, e in open_.items():
+            if name not in latched:
                 e.cleared = float(sample["t"])
                 changed = True
-        for key, a in latched.items():
-            if key not in open_:
+        for name, a in latched.items():
+            if name not in open_:
                 self.entries.append(AlarmEntry(a["name"], a["text"], a["reaction"], a["t"]))
                 changed = True
         del self.entries[:-self.limit]
@@ -98,7 +99,7 @@ class AlarmLog:
     def ack(self, name: str, t: float | None, user: str) -> bool:
         hit = False
         for e in self.entries:
-            if e.name == name and e.acked_by is None and (t is None or abs(e.t - t) < 1e-3):
+            if e.name == name and e.acked_by is None and (t is None or abs(e.t - t) < 0.5):
                 e.acked_by, e.acked_t = user, time.time()
                 hit = True
         return hit

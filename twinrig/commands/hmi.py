@@ -13,7 +13,7 @@ HELP = "the web HMI's page over a finished run's output folder (read-only)"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--run", required=True, metavar="OUT_DIR",
+    p.add_argument("--run", dest="run_dir", required=True, metavar="OUT_DIR",
                    help="a run's output folder (metrics.json, trace.csv, events)")
     p.add_argument("--host", default="127.0.0.1",
                    help="bind address (default 127.0.0.1; others need --tls-cert/--tls-key)")
@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
                         tls_cert=args.tls_cert, tls_key=args.tls_key)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    data = runview.load(args.run)
+    data = runview.load(args.run_dir)
 
     async def serve() -> None:
         stop = asyncio.Event()
@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
             loop.add_signal_handler(sig, stop.set)
 
         def ready(url: str) -> None:
-            print(f"READY hmi run={args.run} url={url}", flush=True)
+            print(f"READY hmi run={args.run_dir} url={url}", flush=True)
 
         try:
             await server.serve_run(data, cfg.host, cfg.port, port_given=cfg.port_given,

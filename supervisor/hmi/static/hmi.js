@@ -85,7 +85,8 @@
     $("lamp-estop").className = "lamp alarm" + (s.di && s.di.estop_pressed ? " on" : "");
     $("lamp-estopcmd").className = "lamp alarm" + (s.do && s.do.estop_cmd ? " on" : "");
   }
-  function pct(p) { return p ? `${ms(p.p50)} / ${ms(p.p99)} / ${ms(p.max)}` : "—"; }
+  const ms2 = (x) => (x == null ? "—" : (x * 1e3).toFixed(2));
+  function pct(p) { return p ? `${ms2(p.p50)} / ${ms2(p.p99)} / ${ms2(p.max)} ms` : "—"; }
   function showTiming(rows) {
     $("timing").innerHTML = rows.map(([k, v, warn]) => `<tr><td>${k}</td><td class="${warn ? "warn" : ""}">${v}</td></tr>`).join("");
   }
