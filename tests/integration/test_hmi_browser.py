@@ -162,7 +162,7 @@ def _operate(d: Any, url: str, shots: Path) -> None:
     wait_for(lambda: state() == "READY", 5, "amplifiers enabled")
     click("start-btn")
     wait_for(lambda: state() == "RUNNING", 5, "running the profile")
-    y1_before, ref_before = text("val-y1"), text("val-ref")
+    y1_before = text("val-y1")
     time.sleep(2.5)  # the sine (100 mm +- 50 mm, 8 s period) moves the rods
     y1_after, ref_after = text("val-y1"), text("val-ref")
     d.save_screenshot(str(shots / "hmi_running.png"))

@@ -1,0 +1,209 @@
+"""The web HMI's parts: its config, the bus watch, the sample, the HTTP API (urllib as the
+client), the run viewer's errors."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import subprocess
+import sys
+import urllib.error
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+
+from bus.load import frame_bits_worst_case
+from runtime.output import UserError
+from supervisor.hmi import feed, runview
+from supervisor.hmi.config import HmiConfig
+from supervisor.hmi.server import AlarmLog, Hmi, Users, listen
+from supervisor.inputs import SupervisorInputs
+from supervisor.opcua_server import OpcUser
+from supervisor.process.bus_watch import BusWatch
+from supervisor.process.config import SupervisorProcessConfig, load_process_config
+from supervisor.state_machine import SupervisorStateMachine
+from supervisor.telemetry import AxisTelemetry, Telemetry
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+# ---------------------------------------------------------------------------- config
+
+
+def test_hmi_is_on_from_a_file_off_in_code_and_plain_http_only_on_loopback(tmp_path: Path) -> None:
+    assert not SupervisorProcessConfig().hmi.enabled
+    default = load_process_config(None)
+    assert default.hmi.enabled and default.hmi.port == 8080 and not default.hmi.port_given
+    f = tmp_path / "s.toml"
+    f.write_text("[supervisor.hmi]\nport = 9123\n")
+    got = load_process_config(f).hmi
+    assert got.port == 9123 and got.port_given and got.scheme == "http"
+    assert not load_process_config(f, {"hmi_enabled": False}).hmi.enabled
+    for bad, match in (('host = "0.0.0.0"', "not loopback: plain HTTP is for loopback only"),
+                       ("colour = 1", "unknown keys in \\[supervisor.hmi\\]"),
+                       ("port = 70000", "port must be an integer 0..65535"),
+                       ('tls_cert = "c.pem"', "tls_cert and tls_key go together"),
+                       ("sample_s = 0.5", ">= 10 Hz")):
+        f.write_text(f"[supervisor.hmi]\n{bad}\n")
+        with pytest.raises(UserError, match=match) as exc:
+            load_process_config(f)
+        assert "\n" not in str(exc.value) and str(f) in str(exc.value)
+    assert HmiConfig(host="::1").host == "::1" and HmiConfig(host="localhost").tls is False
+
+
+# ---------------------------------------------------------------------------- bus watch
+
+
+def _msg(fid: int, t: float, dlc: int = 6) -> can.Message:
+    return can.Message(arbitration_id=fid, data=bytes(dlc), is_extended_id=False, timestamp=t)
+
+
+def test_bus_watch_round_trip_sensor_age_missed_periods_and_load() -> None:
+    w = BusWatch(0.005)
+    t = 100.0
+    ticks = [0, 1, 2, 4, 5]  # period 3 is missing
+    for k in ticks:
+        tc = t + 0.005 * k + 0.0007  # the command 0.7 ms after its period starts
+        w.command(k, tc)
+        w.sample(k, tc + 0.0012)  # its echo 1.2 ms later
+        w.frame(_msg(0x20, tc), tc)
+        w.frame(_msg(0x30, tc + 0.0012, 7), tc + 0.0012)
+    s = w.summary(t + 0.03)
+    assert s["missed_periods"] == 1
+    assert s["round_trip_s"]["p50"] == pytest.approx(0.0012)  # type: ignore[index]
+    assert s["sensor_age_s"]["p50"] == pytest.approx(0.005 - 0.0012)  # type: ignore[index]
+    assert s["sensor_age_s"]["max"] == pytest.approx(0.010 - 0.0012)  # type: ignore[index]
+    assert s["cadence_s"]["max"] == pytest.approx(0.0, abs=1e-9)  # type: ignore[index]
+    bits = 5 * (frame_bits_worst_case(6) + frame_bits_worst_case(7))
+    assert s["bus_load"] == pytest.approx(bits / 1e6)
+    assert w.load(t + 5.0) == 0.0  # a second later the window is empty
+    w.command(5, t + 1.0)  # a duplicate is not a period
+    assert w.missed == 1
+
+
+# ---------------------------------------------------------------------------- the sample
+
+
+def test_sample_has_no_nan_and_alarm_times_on_the_wall_clock() -> None:
+    from supervisor.state_machine import Command  # the operator's command, for an alarm
+
+    m = SupervisorStateMachine()
+    out = m.step(50.0, SupervisorInputs(), [Command.estop()])
+    tel = Telemetry(axis1=AxisTelemetry(pos_m=0.1, deadzone=(1.2, 3.96, 1.6, -5.28)))
+    s = feed.sample(out, SupervisorInputs(position_m=(0.1, None)), tel, wall_s=1000.0,
+                    mono_s=50.0, valve_v={1: 2.5, 2: math.nan}, bus={"x": math.inf},
+                    reference_m=0.1)
+    text = json.dumps(s, allow_nan=False)  # raises on NaN/inf
+    assert json.loads(text)["state"] == "ESTOP"
+    assert s["alarms"][0]["name"] == "ESTOP_COMMAND" and s["alarms"][0]["t"] == 1000.0
+    assert s["y2"] is None and s["v2"] is None and s["timing"]["bus"] == {"x": None}
+    assert s["dz1"] == pytest.approx([3.3, -3.3]) and s["dz2"] == [None, None]
+
+
+def test_alarm_log_keeps_one_entry_from_latch_to_clearing_and_who_acknowledged() -> None:
+    log = AlarmLog()
+    a = {"name": "ESTOP_COMMAND", "text": "e-stop", "reaction": "ESTOP"}
+    assert log.update({"t": 1.0, "alarms": [{**a, "t": 0.9}]})
+    assert not log.update({"t": 1.05, "alarms": [{**a, "t": 0.9004}]})  # jitter: same alarm
+    assert log.ack("ESTOP_COMMAND", 0.9, "op") and not log.ack("ESTOP_COMMAND", 0.9, "op2")
+    assert log.update({"t": 2.0, "alarms": []})
+    (e,) = log.as_json()
+    assert e["cleared"] == 2.0 and e["acked_by"] == "op"
+
+
+# ---------------------------------------------------------------------------- the API
+
+
+def _call(url: str, body: Any = None, *, cookie: str = "", origin: str = "",
+          ctype: str = "application/json") -> tuple[int, dict[str, Any], str]:
+    data = body if isinstance(body, bytes) else json.dumps(body).encode()
+    headers = {"Content-Type": ctype}
+    if cookie:
+        headers["Cookie"] = cookie
+    if origin:
+        headers["Origin"] = origin
+    req = urllib.request.Request(url, data, headers)
+    try:
+        with urllib.request.urlopen(req, timeout=5) as r:
+            return r.status, json.loads(r.read() or b"{}"), r.headers.get("Set-Cookie", "")
+    except urllib.error.HTTPError as exc:
+        return exc.code, {}, ""
+
+
+async def test_api_login_commands_and_refusals_with_an_independent_client() -> None:
+    sent: list[dict[str, Any]] = []
+    hmi: Hmi
+    user = OpcUser.with_password("op", "pw")
+
+    def send(msg: dict[str, Any]) -> None:  # the supervisor's end: answer at once
+        sent.append(msg)
+        asyncio.get_running_loop().call_soon(hmi.on_reply, {
+            "reply": msg["cmd"], "accepted": True, "reason": "e-stop", "state": "ESTOP"})
+
+    hmi = Hmi(mode="live", users=Users({user.name: user.password_sha256}), profiles=["sine"],
+              send=send)
+    runner, url = await listen(hmi.app(), "127.0.0.1", 0, port_given=False, tls=None)
+    try:
+        call = asyncio.to_thread
+        page = await call(urllib.request.urlopen, url, None, 5)
+        assert b"uPlot.iife.min.js" in page.read() and "default-src 'self'" in page.headers[
+            "Content-Security-Policy"]
+        assert (await call(_call, url + "api/command", {"kind": "estop"}))[0] == 401
+        assert (await call(_call, url + "api/login", {"user": "op", "password": "no"}))[0] == 401
+        assert (await call(_call, url + "api/login", {"user": "x", "password": "pw"}))[0] == 401
+        status, body, cookie = await call(_call, url + "api/login",
+                                          {"user": "op", "password": "pw"})
+        assert status == 200 and body == {"user": "op"}
+        assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
+        token = cookie.split(";")[0]
+        assert (await call(_call, url + "api/command", {"kind": "estop"},
+                           cookie=token, origin="http://evil.example"))[0] == 403
+        assert (await call(_call, url + "api/command", b"kind=estop", cookie=token,
+                           ctype="application/x-www-form-urlencoded"))[0] == 415
+        assert (await call(_call, url + "api/command", {"kind": "launch"}, cookie=token))[0] == 400
+        status, body, _ = await call(_call, url + "api/command", {"kind": "estop"},
+                                     cookie=token, origin=url.rstrip("/"))
+        assert status == 200 and body["accepted"] and body["state"] == "ESTOP"
+        assert sent == [{"cmd": 1, "kind": "estop", "profile": None, "user": "op"}]
+        assert (await call(_call, url + "api/logout", {}, cookie=token))[0] == 200
+        assert (await call(_call, url + "api/command", {"kind": "stop"}, cookie=token))[0] == 401
+    finally:
+        await runner.cleanup()
+
+
+async def test_a_named_port_that_is_taken_is_an_error_the_default_falls_back() -> None:
+    hmi = Hmi(mode="live", users=Users({}), profiles=[])
+    runner, url = await listen(hmi.app(), "127.0.0.1", 0, port_given=False, tls=None)
+    port = int(url.rsplit(":", 1)[1].strip("/"))
+    try:
+        with pytest.raises(OSError):
+            await listen(Hmi(mode="live", users=Users({}), profiles=[]).app(), "127.0.0.1",
+                         port, port_given=True, tls=None)
+        other, url2 = await listen(Hmi(mode="live", users=Users({}), profiles=[]).app(),
+                                   "127.0.0.1", port, port_given=False, tls=None)
+        assert url2 != url
+        await other.cleanup()
+    finally:
+        await runner.cleanup()
+
+
+# ---------------------------------------------------------------------------- run viewer
+
+
+def test_run_viewer_refuses_a_folder_that_is_not_a_run(tmp_path: Path) -> None:
+    with pytest.raises(UserError, match="not found"):
+        runview.load(tmp_path / "nope")
+    with pytest.raises(UserError, match=r"not a run's output folder \(no trace.csv or "
+                                        r"metrics.json\)"):
+        runview.load(tmp_path)
+    p = subprocess.run([sys.executable, "-m", "twinrig.cli", "hmi", "--run", str(tmp_path)],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "not a run's output" in p.stderr
+    p = subprocess.run([sys.executable, "-m", "twinrig.cli", "hmi", "--run", str(tmp_path),
+                        "--host", "192.0.2.1"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "not loopback" in p.stderr
