@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import signal
 import sys
 from collections.abc import Callable, Sequence
@@ -276,6 +277,7 @@ def main(cfg: SupervisorProcessConfig, *,
             aloop.add_signal_handler(sig, stop.set)
 
         def ready(node: object, loop: ScanLoop, server: SupervisorOpcServer | None) -> None:
+            loops.append(loop)
             if cfg.sequence.bypass:
                 log.warning("supervisor: INTERLOCKS BYPASSED: %s (a test's mutant: never on a "
                             "rig with people near it)", ", ".join(cfg.sequence.bypass))
@@ -305,6 +307,7 @@ def main(cfg: SupervisorProcessConfig, *,
                 f"rejected={node.rejected} superseded={node.superseded} "
                 f"ignored={node.ignored} frames_out={node.frames_out}")
 
+    loops: list[ScanLoop] = []  # the scan loop, for its lateness in the STOPPED line
     if station is not None:
         summary = asyncio.run(run(None))
     else:
@@ -330,6 +333,12 @@ def main(cfg: SupervisorProcessConfig, *,
             if faults is not None:
                 faults.close()
         wall_s, cpu_s = watch.elapsed()
+        if loops:  # the last 2000 scans (20 s)
+            tm = loops[0].timing()
+            summary += "".join(f" scan_{k}_us={round(v * 1e6)}" for k, v in (
+                ("p50", tm.scan_lateness_p50_s), ("p99", tm.scan_lateness_p99_s),
+                ("max", tm.scan_lateness_max_s)) if math.isfinite(v))
+            summary += f" missed_scans={tm.missed_scans}"
         summary += (f" gc_max_pause_us={round(gc_watch.max_pause_s * 1e6)}"
                     f" wall_ms={round(wall_s * 1e3)} cpu_ms={round(cpu_s * 1e3)}"
                     f" loop_cpu_ms={round(watch.thread_cpu_s() * 1e3)}")

@@ -206,10 +206,16 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
         states = [ev["state"] for ev in read_events(out_dir / "events_supervisor.jsonl")]
         m["supervisor"] = {"states": [s for i, s in enumerate(states)
                                       if i == 0 or s != states[i - 1]],
-                           **{k: supervisor_stats[k] for k in ("wall_ms", "cpu_ms", "loop_cpu_ms")
+                           **{k: supervisor_stats[k] for k in SUPERVISOR_STATS
                               if k in supervisor_stats}}
         write_json(out_dir / "metrics.json", m)
     return m
+
+
+#: The supervisor's STOPPED-line counters kept in metrics.json (scan lateness over its
+#: last 2000 scans, its longest GC pause).
+SUPERVISOR_STATS = ("wall_ms", "cpu_ms", "loop_cpu_ms", "scan_p50_us", "scan_p99_us",
+                    "scan_max_us", "missed_scans", "gc_max_pause_us")
 
 
 def run_duration_s(cfg: Config) -> float:

@@ -209,6 +209,7 @@
     for (const e of ev) for (const a of e.tripped || []) alarms.push({ name: a, text: "", reaction: e.state, t: e.t, cleared: null, acked_by: "—" });
     live = alarms; showAlarms(alarms);
     $("events-panel").classList.remove("hidden");
+    $("io-panel").classList.add("hidden");
     $("events").innerHTML = ev.map((e) => `<tr><td>${clock(e.t)}</td><td>${esc(e.state)}</td><td class="muted">${esc(e.phase || "")}</td><td>${esc((e.tripped || []).join(", "))}</td></tr>`).join("");
     $("conn").textContent = "finished run"; $("conn").className = "ok";
   }
