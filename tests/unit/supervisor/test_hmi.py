@@ -207,3 +207,60 @@ def test_run_viewer_refuses_a_folder_that_is_not_a_run(tmp_path: Path) -> None:
                         "--host", "192.0.2.1"], cwd=ROOT, capture_output=True, text=True,
                        timeout=60)
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "not loopback" in p.stderr
+
+
+# ---------------------------------------------------------------------------- the link
+
+
+async def test_link_feeds_the_child_server_and_submits_its_commands() -> None:
+    """The supervisor's end with a fake scan: samples reach a websocket client through the
+    child process, a logged-in command comes back to ``submit`` and its result to the
+    client; a port the config names that is taken is a one-line HmiError."""
+    import aiohttp  # the test's websocket client (urllib has none)
+
+    from supervisor.process.hmi_link import HmiError, HmiLink
+    from supervisor.state_machine import Command, CommandResult
+
+    machine = SupervisorStateMachine()
+    got: list[Command] = []
+
+    async def submit(cmd: Command) -> CommandResult:
+        got.append(cmd)
+        out = machine.step(1.0, SupervisorInputs(), [cmd])
+        return out.results[0]
+
+    def make(out: Any) -> dict[str, Any]:
+        return feed.sample(out, SupervisorInputs(position_m=(0.05, 0.06)), Telemetry(),
+                           wall_s=1000.0 + out.t_s, mono_s=out.t_s)
+
+    user = OpcUser.with_password("op", "pw")
+    link = HmiLink(HmiConfig(enabled=True, port=0, sample_s=0.01), (user,), ("sine",), submit,
+                   make)
+    url = await asyncio.wait_for(link.start(), 30)
+    try:
+        for k in range(5):
+            link.on_scan(machine.step(0.01 * k, SupervisorInputs(), []))
+            await asyncio.sleep(0.02)
+        jar = aiohttp.CookieJar(unsafe=True)  # cookies for an IP address host
+        async with aiohttp.ClientSession(cookie_jar=jar) as s:
+            async with s.ws_connect(url + "ws") as ws:
+                hist = json.loads((await ws.receive(timeout=5)).data)
+                assert hist["type"] == "history" and len(hist["samples"]) >= 3
+                assert hist["samples"][-1]["y2"] == 0.06
+                link.on_scan(machine.step(0.2, SupervisorInputs(), []))
+                live = json.loads((await ws.receive(timeout=5)).data)
+                assert live["type"] == "s" and live["s"]["state"] == "OFF"
+            r = await s.post(url + "api/login", json={"user": "op", "password": "pw"})
+            assert r.status == 200
+            r = await s.post(url + "api/command", json={"kind": "estop"})
+            body = await r.json()
+        assert got == [Command.estop()] and body["accepted"] and body["state"] == "ESTOP"
+        assert link.sent >= 6 and link.dropped == 0
+        port = int(url.rsplit(":", 1)[1].strip("/"))
+        taken = HmiLink(HmiConfig(enabled=True, port=port, port_given=True), (), (), submit,
+                        make)
+        with pytest.raises(HmiError, match=f"cannot serve the HMI on 127.0.0.1:{port}") as exc:
+            await asyncio.wait_for(taken.start(), 30)
+        assert "\n" not in str(exc.value)
+    finally:
+        await link.stop()
