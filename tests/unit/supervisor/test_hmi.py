@@ -264,3 +264,59 @@ async def test_link_feeds_the_child_server_and_submits_its_commands() -> None:
         assert "\n" not in str(exc.value)
     finally:
         await link.stop()
+
+
+async def test_https_with_a_configured_certificate(tmp_path: Path) -> None:
+    """HTTPS (what a non-loopback host needs) on loopback, with a certificate made here;
+    the client trusts only that certificate; the session cookie is Secure."""
+    import datetime
+    import ipaddress
+    import ssl
+
+    # cryptography (asyncua's dependency) makes the test's own self-signed certificate
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    from supervisor.hmi.server import ssl_context  # the server's TLS set-up
+
+    key = ec.generate_private_key(ec.SECP256R1())
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "twinrig hmi test")])
+    now = datetime.datetime.now(datetime.UTC)
+    cert = (x509.CertificateBuilder().subject_name(name).issuer_name(name)
+            .public_key(key.public_key()).serial_number(x509.random_serial_number())
+            .not_valid_before(now - datetime.timedelta(minutes=1))
+            .not_valid_after(now + datetime.timedelta(days=1))
+            .add_extension(x509.SubjectAlternativeName(
+                [x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False)
+            .sign(key, hashes.SHA256()))
+    cert_pem, key_pem = tmp_path / "hmi.crt", tmp_path / "hmi.key"
+    cert_pem.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    key_pem.write_bytes(key.private_bytes(serialization.Encoding.PEM,
+                                          serialization.PrivateFormat.PKCS8,
+                                          serialization.NoEncryption()))
+    cfg = HmiConfig(enabled=True, host="127.0.0.1", port=0, tls_cert=str(cert_pem),
+                    tls_key=str(key_pem))
+    assert cfg.scheme == "https"
+    user = OpcUser.with_password("op", "pw")
+    hmi = Hmi(mode="live", users=Users({"op": user.password_sha256}), profiles=[],
+              secure_cookie=True)
+    runner, url = await listen(hmi.app(), cfg.host, 0, port_given=False,
+                               tls=ssl_context(cfg.tls_cert, cfg.tls_key))
+    try:
+        assert url.startswith("https://127.0.0.1:")
+        trust = ssl.create_default_context(cafile=str(cert_pem))
+
+        def login() -> str:
+            req = urllib.request.Request(url + "api/login",
+                                         json.dumps({"user": "op", "password": "pw"}).encode(),
+                                         {"Content-Type": "application/json"})
+            with urllib.request.urlopen(req, timeout=5, context=trust) as r:
+                return str(r.headers.get("Set-Cookie", ""))
+
+        assert "Secure" in await asyncio.to_thread(login)
+        with pytest.raises(urllib.error.URLError, match="CERTIFICATE_VERIFY_FAILED"):
+            await asyncio.to_thread(urllib.request.urlopen, url, None, 5)  # untrusted
+    finally:
+        await runner.cleanup()
