@@ -7,8 +7,9 @@ URL, then, from the scan loop's ``on_scan``, writes one sample every
 change). Writing never blocks a scan: a pipe that the child does not empty
 (more than ``MAX_BUFFER`` bytes waiting) drops samples, counted. The child's
 commands are submitted to the scan loop like OPC UA's and answered with the
-scan's result. The child ends when its stdin closes (the supervisor stops or
-dies), and is killed if it does not within a second.
+scan's result. The child runs at normal priority, niced (not at the scan's
+SCHED_FIFO, which a fork would pass on). It ends when its stdin closes (the
+supervisor stops or dies), and is killed if it does not within a second.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import contextlib
 import json
 import logging
 import math
+import os
 import sys
 import time
 from collections.abc import Awaitable, Callable
@@ -65,7 +67,8 @@ class HmiLink:
         """Start the child and wait until it listens; its URL. HmiError if it cannot."""
         self._proc = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "supervisor.hmi.server",
-            stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE, limit=1 << 20)
+            stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE, limit=1 << 20,
+            preexec_fn=_normal_priority)
         assert self._proc.stdin is not None and self._proc.stdout is not None
         c = self.cfg
         self._write({"hello": {
@@ -129,6 +132,8 @@ class HmiLink:
                 reply = {"reply": msg["cmd"], "accepted": False, "reason": str(exc),
                          "state": None}
             self._write(reply)
+        log.warning("supervisor: the HMI server exited (code %s); scanning goes on without it",
+                    self._proc.returncode if self._proc is not None else None)
 
     async def stop(self) -> None:
         if self._reader is not None:
@@ -145,6 +150,15 @@ class HmiLink:
         except TimeoutError:
             proc.kill()
             await proc.wait()
+
+
+def _normal_priority() -> None:
+    """In the child, before it runs Python: the scan's SCHED_FIFO (inherited over fork)
+    off, and niced, so that the web server never competes with the realtime loops."""
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    with contextlib.suppress(OSError):
+        os.nice(5)
 
 
 def _command(msg: dict[str, Any]) -> Command:
