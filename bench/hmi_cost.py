@@ -7,7 +7,7 @@ metrics.json), the supervisor's scan lateness over its last 2000 scans, its
 missed scans and its longest GC pause (metrics.json's ``supervisor``), and the ratio
 with/without of the controller's p99 lateness.
 
-    python -m bench.hmi_cost [--seconds 30] [--out DIR]
+    python -m bench.hmi_cost [--seconds 30] [--out DIR] [--browser-first]
 
 Run under ``flock /tmp/twinrig-rt.lock`` next to other realtime work.
 """
@@ -82,14 +82,18 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--out", default=None)
+    ap.add_argument("--browser-first", action="store_true",
+                    help="the run with the browser first (to see the order's effect)")
     args = ap.parse_args(argv)
     out = Path(args.out or tempfile.mkdtemp(prefix="hmi-cost-"))
     out.mkdir(parents=True, exist_ok=True)
     ident = out / "ident.json"
     ident.write_text(json.dumps({"theta1": list(TABLE1_G1), "theta2": list(TABLE1_G2)}))
+    order = [("without", False), ("with", True)]
     runs = [one(out / name, args.seconds, browser, ident)
-            for name, browser in (("without", False), ("with", True))]
-    res = {"seconds": args.seconds, "runs": runs,
+            for name, browser in (order[::-1] if args.browser_first else order)]
+    runs.sort(key=lambda r: bool(r["browser"]))  # without, with
+    res = {"seconds": args.seconds, "browser_first": args.browser_first, "runs": runs,
            "lateness_p99_ratio": round(runs[1]["lateness_ms"]["p99"]
                                        / runs[0]["lateness_ms"]["p99"], 2),
            "when": time.strftime("%Y-%m-%d %H:%M:%S")}

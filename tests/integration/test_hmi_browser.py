@@ -171,6 +171,13 @@ def _operate(d: Any, url: str, shots: Path) -> None:
     assert abs(float(y1_after) - float(y1_before)) > 1.0  # mm: the rods move
     wait_for(lambda: text("timing").count("ms") > 6, 5, "timing health filled")
     assert "round trip" in text("timing") and "bus load" in text("timing")
+    # nothing from a CDN: every resource the page loaded came from this server
+    loaded = d.execute_script(
+        "return performance.getEntriesByType('resource').map(e => e.name)"
+        ".concat([location.href])")
+    assert loaded and all(u.startswith(url) or u.startswith(url.replace("http", "ws"))
+                          for u in loaded), loaded
+    assert any(u.endswith("/static/vendor/uPlot.iife.min.js") for u in loaded)
 
     click("estop-btn")
     wait_for(lambda: state() == "ESTOP", 3, "ESTOP after the button")

@@ -320,3 +320,36 @@ async def test_https_with_a_configured_certificate(tmp_path: Path) -> None:
             await asyncio.to_thread(urllib.request.urlopen, url, None, 5)  # untrusted
     finally:
         await runner.cleanup()
+
+
+def test_run_viewer_reads_a_runs_folder(tmp_path: Path) -> None:
+    import numpy as np
+
+    from runtime.output import write_csv, write_json  # how runs write their files
+
+    n = 400  # 2 s at 5 ms
+    t = np.arange(n) * 0.005
+    cols = {"t_s": t, "r_ref_m": 0.1 + 0 * t, "y1_m": 0.05 + t / 100, "y2_m": 0.05 + t / 200,
+            "sync_error_m": t / 200, "v1_v": 1 + 0 * t, "v2_v": np.full(n, np.nan),
+            "d1_mr": np.full(n, 1.2), "d1_mrbr": np.full(n, 3.96), "d1_ml": np.full(n, 1.6),
+            "d1_mlbl": np.full(n, -5.28), "tick": np.arange(n, dtype=float),
+            "stale": np.zeros(n)}
+    cols["stale"][-1] = 1.0  # a stale last row is not shown
+    write_csv(tmp_path / "trace.csv", cols)
+    write_json(tmp_path / "metrics.json", {"scenario": "step", "completed": False,
+                                           "timing": {"lateness_s": {"p50": 1e-4}}})
+    (tmp_path / "events_supervisor.jsonl").write_text(
+        '{"wall_s": 5.0, "state": "RUNNING", "tripped": [], "alarms": []}\n'
+        '{"wall_s": 6.0, "state": "ESTOP", "tripped": ["ESTOP_COMMAND"], '
+        '"alarms": ["ESTOP_COMMAND"]}\nnot json\n')
+    run = runview.load(tmp_path)
+    s = run["series"]
+    assert len(s["t"]) == 40 and s["t"][1] == pytest.approx(0.05)  # every 10th row: 20 Hz
+    assert s["t"][-1] <= t[-2] and s["v2"][0] is None
+    assert s["dzr1"][0] == pytest.approx(3.3) and s["dzl1"][0] == pytest.approx(-3.3)
+    assert "dzr2" not in s and "ps1" not in s
+    assert [e["state"] for e in run["events"]] == ["RUNNING", "ESTOP"]
+    assert run["events"][1]["tripped"] == ["ESTOP_COMMAND"]
+    assert run["metrics"] == {"scenario": "step", "completed": False,
+                              "timing": {"lateness_s": {"p50": 1e-4}}}
+    json.dumps(run, allow_nan=False)
