@@ -35,7 +35,7 @@
         scales: { x: { time: timeAxis } }, legend: { live: false },
         series: [{}].concat(ss.map(([, label, stroke, , dash]) => ({ label, stroke, width: 1.6, dash,
           spanGaps: false, value: (u, v) => fmt(v) }))),
-        axes: [{}, { size: 56 }],
+        axes: [{}, { size: 56, space: 18 }],
       };
       charts[id] = new uPlot(opts, [[]].concat(ss.map(() => [])), el);
     }
@@ -61,7 +61,18 @@
   }
 
   // ---- panels
+  const STEPS = ["OFF", "PUMP_STARTING", "PRESSURISED", "READY", "RUNNING", "STOPPING"];
+  $("steps").innerHTML = STEPS.map((n) => `<li data-step="${n}">${n.replace("_", " ").toLowerCase()}</li>`).join("");
+  function showStep(name) {
+    const at = STEPS.indexOf(name);
+    for (const li of $("steps").children) {
+      const i = STEPS.indexOf(li.dataset.step);
+      li.className = i === at ? "now" : at > 0 && i < at && name !== "STOPPING" ? "done" : "";
+    }
+    $("steps").classList.toggle("tripped", name === "FAULT" || name === "ESTOP");
+  }
   function setState(name, phase, profile, profileT) {
+    showStep(name);
     const el = $("state");
     el.textContent = name || "—"; el.className = "state " + (name || "");
     $("phase").textContent = phase || "—";
