@@ -146,8 +146,10 @@ def run_scenario(sc: Scenario, out_dir: Path, *, transport: str = "zenoh",
     tables: dict[str, dict[str, Any]] = {
         "faults": {"spec": str(spec_path.resolve()), "events_dir": str(out_dir.resolve())}}
     if sc.run.supervisor:
+        # unattended: no web HMI (its process would share the CPU the timing is judged on)
+        tables["supervisor"] = {"hmi": {"enabled": False}}
         if sc.bypass:  # a mutant: these interlocks off
-            tables["supervisor"] = {"bypass": list(sc.bypass)}
+            tables["supervisor"]["bypass"] = list(sc.bypass)
         cfg = supervised_config(cfg, out_dir, tables)
     else:
         cfg = write_run_config(cfg, out_dir / "run.toml", tables)
