@@ -13,6 +13,7 @@ go to the test's tmp folder (``*.png``).
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import signal
 import tempfile
@@ -169,8 +170,9 @@ def _operate(d: Any, url: str, shots: Path) -> None:
     assert ref_after not in ("—", "") and y1_after not in ("—", "")
     assert y1_after != y1_before, "the position on the page did not change"
     assert abs(float(y1_after) - float(y1_before)) > 1.0  # mm: the rods move
-    wait_for(lambda: text("timing").count("ms") > 6, 5, "timing health filled")
-    assert "round trip" in text("timing") and "bus load" in text("timing")
+    wait_for(lambda: re.search(r"round trip\s+\d+\.\d+ / \d+\.\d+ / \d+\.\d+ ms",
+                               text("timing")), 5, "timing health filled")
+    assert re.search(r"bus load \(1 s\)\s+\d+\.\d %", text("timing")), text("timing")
     # nothing from a CDN: every resource the page loaded came from this server
     loaded = d.execute_script(
         "return performance.getEntriesByType('resource').map(e => e.name)"
