@@ -333,8 +333,8 @@ def load_config(path: str | Path | None = None,
         if name in _FOREIGN_TABLES:  # another process's table, validated by that process
             continue
         if name not in _SECTIONS:
-            errs.append(f"{source}: unknown table [{name}] "
-                        f"(valid: {', '.join('[' + s + ']' for s in _SECTIONS)})")
+            valid = ", ".join(f"[{s}]" for s in (*_SECTIONS, *_FOREIGN_TABLES))
+            errs.append(f"{source}: unknown table [{name}] (valid: {valid})")
             continue
         if not isinstance(value, dict):
             errs.append(f"{source}: [{name}] must be a table")

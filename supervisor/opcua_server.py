@@ -51,22 +51,30 @@ returns that scan's result.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import dataclasses
 import hashlib
 import hmac
+import ipaddress
 import logging
 import math
 from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from asyncua import Node, Server, ua
+from asyncua.crypto.cert_gen import setup_self_signed_certificate
 from asyncua.crypto.permission_rules import (
     USER_TYPES,
     PermissionRuleset,
     User,
     UserRole,
 )
+from asyncua.crypto.truststore import TrustStore
+from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
 from asyncua.server.user_managers import UserManager
+from cryptography.x509.oid import ExtendedKeyUsageOID
 
 from supervisor.inputs import SupervisorInputs
 from supervisor.interlocks import ALARM_NAMES, BY_NAME, EVENTS_BY_NAME
@@ -105,6 +113,27 @@ class OpcUser:
         return hmac.compare_digest(digest, self.password_sha256.lower())
 
 
+#: The security policies the server can offer, by their config names.
+POLICIES: Mapping[str, ua.SecurityPolicyType] = {
+    "None": ua.SecurityPolicyType.NoSecurity,
+    "Basic256Sha256_Sign": ua.SecurityPolicyType.Basic256Sha256_Sign,
+    "Basic256Sha256_SignAndEncrypt": ua.SecurityPolicyType.Basic256Sha256_SignAndEncrypt,
+}
+APPLICATION_URI = "urn:twinrig:supervisor"
+#: File names of the server's own certificate and key when generated into ``pki_dir``.
+GENERATED_CERT, GENERATED_KEY = "server_cert.der", "server_key.pem"
+
+
+def is_loopback(host: str) -> bool:
+    """``127.0.0.0/8``, ``::1`` or ``localhost``: reachable from this machine only."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:  # a host name other than localhost: may resolve anywhere
+        return False
+
+
 @dataclass(frozen=True)
 class OpcUaConfig:
     host: str = "127.0.0.1"
@@ -112,46 +141,158 @@ class OpcUaConfig:
     users: tuple[OpcUser, ...] = ()
     anonymous_read: bool = True
     command_timeout_s: float = 2.0  # a method call waits this long for its scan
+    security: tuple[str, ...] = ("None",)
+    """Offered policies, names of :data:`POLICIES`. The Basic256Sha256 ones need the
+    server's certificate (``certificate`` + ``private_key``, or generated into
+    ``pki_dir``) and ``trusted_clients``."""
+    certificate: str = ""
+    private_key: str = ""
+    pki_dir: str = ""
+    """Where the server's certificate and key are generated on first start (and kept:
+    clients pin it), when ``certificate`` is not given."""
+    trusted_clients: str = ""
+    """A folder of trusted client certificates (.der / .pem); default ``<pki_dir>/trusted``.
+    A secure channel from a certificate not in it is refused."""
+    allow_none_remote: bool = False
+    """Offer SecurityPolicy None on a host other than loopback (explicitly, or never)."""
 
     def __post_init__(self) -> None:
-        if not self.host:
-            raise ValueError("OpcUaConfig.host must not be empty")
-        if not (isinstance(self.port, int) and 1 <= self.port <= 65535):
-            raise ValueError(f"OpcUaConfig.port must be an int in 1..65535, got {self.port!r}")
-        if not self.command_timeout_s > 0.0:
-            raise ValueError(f"OpcUaConfig.command_timeout_s must be > 0, "
-                             f"got {self.command_timeout_s!r}")
+        if self.__dict__.get("_unchecked"):
+            return
+        problems = self.problems()
+        if problems:
+            raise ValueError("; ".join(problems))
+
+    def problems(self) -> list[str]:
+        """Every mistake of the settings, one line each."""
+        out: list[str] = []
+        if not isinstance(self.host, str) or not self.host:
+            out.append("host must be a non-empty string")
+        if isinstance(self.port, bool) or not (isinstance(self.port, int)
+                                               and 1 <= self.port <= 65535):
+            out.append(f"port must be an int in 1..65535, got {self.port!r}")
+        if not (isinstance(self.command_timeout_s, (int, float))
+                and self.command_timeout_s > 0.0):
+            out.append(f"command_timeout_s must be > 0, got {self.command_timeout_s!r}")
         names = [u.name for u in self.users]
         if len(set(names)) != len(names):
-            raise ValueError(f"OpcUaConfig.users has duplicate names: {names!r}")
+            out.append(f"users has duplicate names: {names!r}")
+        for key in ("anonymous_read", "allow_none_remote"):
+            if not isinstance(getattr(self, key), bool):
+                out.append(f"{key} must be true or false, got {getattr(self, key)!r}")
+        bad = [p for p in self.security if p not in POLICIES]
+        if bad or not self.security:
+            out.append(f"security must list one or more of {', '.join(POLICIES)}, "
+                       f"got {list(self.security)!r}")
+        if self.secure:
+            if bool(self.certificate) != bool(self.private_key):
+                out.append("certificate and private_key go together (or neither: generated "
+                           "into pki_dir)")
+            if not self.certificate and not self.pki_dir:
+                out.append(f"security {self.secure_names()!r} needs the server's certificate: "
+                           "certificate + private_key, or pki_dir to generate it into")
+            if not self.trusted_folder:
+                out.append(f"security {self.secure_names()!r} needs trusted_clients (a folder "
+                           "of client certificates) or pki_dir (then <pki_dir>/trusted)")
+        if ("None" in self.security and isinstance(self.host, str) and self.host
+                and not is_loopback(self.host) and self.allow_none_remote is not True):
+            out.append(f"security \"None\" on host {self.host!r} (not loopback): anyone on "
+                       "that network reads the traffic and the passwords; offer "
+                       "Basic256Sha256_SignAndEncrypt, or set allow_none_remote = true")
+        return out
+
+    @property
+    def secure(self) -> bool:
+        return any(p != "None" for p in self.security)
+
+    def secure_names(self) -> list[str]:
+        return [p for p in self.security if p != "None"]
+
+    @property
+    def trusted_folder(self) -> str:
+        if self.trusted_clients:
+            return self.trusted_clients
+        return str(Path(self.pki_dir) / "trusted") if self.pki_dir else ""
 
     @property
     def endpoint(self) -> str:
         return f"opc.tcp://{self.host}:{self.port}"
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, Any]) -> OpcUaConfig:
-        """From a TOML table: host, port, anonymous_read, command_timeout_s and
-        ``[[users]]`` with ``name`` and ``password_sha256`` (or ``password``)."""
-        known = {"host", "port", "anonymous_read", "command_timeout_s", "users"}
+    def from_mapping(cls, table: Mapping[str, Any], base: Path | None = None) -> OpcUaConfig:
+        """From a TOML table: host, port, anonymous_read, command_timeout_s, security,
+        certificate, private_key, pki_dir, trusted_clients (paths relative to ``base``,
+        the config file's folder), allow_none_remote and ``[[users]]`` with ``name``
+        and ``password_sha256`` (or ``password``). Every mistake, one line each, in
+        one ValueError."""
+        errs: list[str] = []
+        known = {"host", "port", "anonymous_read", "command_timeout_s", "users", "security",
+                 "certificate", "private_key", "pki_dir", "trusted_clients",
+                 "allow_none_remote"}
         unknown = set(table) - known
         if unknown:
-            raise ValueError(f"unknown OPC UA config keys: {sorted(unknown)}")
+            errs.append(f"unknown OPC UA config keys: {sorted(unknown)} "
+                        f"(valid: {', '.join(sorted(known))})")
         users = []
-        for u in table.get("users", ()):
+        raw_users = table.get("users", ())
+        if not isinstance(raw_users, (list, tuple)):
+            errs.append("users must be a list of tables ([[supervisor.opcua.users]])")
+            raw_users = ()
+        for u in raw_users:
+            if not isinstance(u, Mapping):
+                errs.append(f"an OPC UA user must be a table, got {u!r}")
+                continue
             extra = set(u) - {"name", "password_sha256", "password"}
             if extra:
-                raise ValueError(f"unknown OPC UA user keys: {sorted(extra)}")
+                errs.append(f"unknown OPC UA user keys: {sorted(extra)}")
+                continue
             if ("password" in u) == ("password_sha256" in u):
-                raise ValueError(f"OPC UA user {u.get('name')!r} needs exactly one of "
-                                 "password_sha256 or password")
-            if "password" in u:
-                users.append(OpcUser.with_password(str(u["name"]), str(u["password"])))
+                errs.append(f"OPC UA user {u.get('name')!r} needs exactly one of "
+                            "password_sha256 or password")
+                continue
+            try:
+                if "password" in u:
+                    users.append(OpcUser.with_password(str(u.get("name", "")),
+                                                       str(u["password"])))
+                else:
+                    users.append(OpcUser(str(u.get("name", "")), str(u["password_sha256"])))
+            except ValueError as exc:
+                errs.append(str(exc))
+        kw: dict[str, Any] = {k: table[k] for k in ("host", "port", "anonymous_read",
+                                                    "command_timeout_s", "allow_none_remote")
+                              if k in table}
+        if "security" in table:
+            sec = table["security"]
+            sec = [sec] if isinstance(sec, str) else sec
+            if not (isinstance(sec, list) and all(isinstance(x, str) for x in sec)):
+                errs.append(f"security must be a list of policy names, got {sec!r}")
             else:
-                users.append(OpcUser(str(u["name"]), str(u["password_sha256"])))
-        kw = {k: table[k] for k in ("host", "port", "anonymous_read", "command_timeout_s")
-              if k in table}
+                kw["security"] = tuple(sec)
+        for key in ("certificate", "private_key", "pki_dir", "trusted_clients"):
+            if key in table:
+                v = table[key]
+                if not isinstance(v, str) or not v:
+                    errs.append(f"{key} must be a path, got {v!r}")
+                    continue
+                kw[key] = str((base or Path.cwd()) / v) if not Path(v).is_absolute() else v
+        # every field's checks (the dataclass's own raise would say only the first)
+        errs += _defaults_with(users=tuple(users), **kw).problems()
+        for path_key in ("certificate", "private_key"):
+            path = kw.get(path_key)
+            if path and not Path(path).is_file():
+                errs.append(f"{path_key} {path!r}: no such file")
+        if errs:
+            raise ValueError("\n".join(errs))
         return cls(users=tuple(users), **kw)
+
+
+def _defaults_with(**values: Any) -> OpcUaConfig:
+    """An unchecked :class:`OpcUaConfig` of ``values`` (for :meth:`OpcUaConfig.problems`)."""
+    probe = object.__new__(OpcUaConfig)
+    object.__setattr__(probe, "_unchecked", True)
+    for f in dataclasses.fields(OpcUaConfig):
+        object.__setattr__(probe, f.name, values.get(f.name, f.default))
+    return probe
 
 
 # ---------------------------------------------------------------------------- access
@@ -218,6 +359,8 @@ class SupervisorOpcServer:
         self._idx = 0
         self._nodes: dict[str, tuple[ua.NodeId, ua.VariantType]] = {}
         self._values: dict[str, object] = {}
+        self.certificate_path: Path | None = None
+        """The server's certificate file (secure policies): what a client pins."""
 
     @property
     def endpoint(self) -> str:
@@ -239,12 +382,16 @@ class SupervisorOpcServer:
         await self.stop()
 
     async def start(self) -> None:
-        server = Server(user_manager=_UserManager(self.config))
+        cfg = self.config
+        server = Server(user_manager=_UserManager(cfg))
         await server.init()
-        server.set_endpoint(self.config.endpoint)
+        server.set_endpoint(cfg.endpoint)
         server.set_server_name("twinrig supervisor")
-        server.set_security_policy([ua.SecurityPolicyType.NoSecurity],
+        await server.set_application_uri(APPLICATION_URI)
+        server.set_security_policy([POLICIES[p] for p in cfg.security],
                                    permission_ruleset=_OperatorRuleset())
+        if cfg.secure:
+            await self._secure(server)
         tokens: list[type] = [ua.UserNameIdentityToken]
         if self.config.anonymous_read:
             tokens.append(ua.AnonymousIdentityToken)
@@ -255,6 +402,35 @@ class SupervisorOpcServer:
         await server.start()
         self._server = server
         log.info("OPC UA server on %s", self.config.endpoint)
+
+    async def _secure(self, server: Server) -> None:
+        """The server's certificate (configured, or generated into ``pki_dir`` on first
+        start and kept) and the trust store every client certificate is checked against
+        at session creation (asyncua's CertificateValidator: time, URI, key usage,
+        trusted, not revoked)."""
+        cfg = self.config
+        if cfg.certificate:
+            cert, key = Path(cfg.certificate), Path(cfg.private_key)
+        else:
+            pki = Path(cfg.pki_dir)
+            pki.mkdir(parents=True, exist_ok=True)
+            cert, key = pki / GENERATED_CERT, pki / GENERATED_KEY
+            host = cfg.host if not is_loopback(cfg.host) else "localhost"
+            await setup_self_signed_certificate(
+                key, cert, APPLICATION_URI, host, [ExtendedKeyUsageOID.SERVER_AUTH],
+                {"commonName": "twinrig supervisor", "organizationName": "twinrig"})
+            with contextlib.suppress(OSError):
+                key.chmod(0o600)
+        await server.load_certificate(str(cert))
+        await server.load_private_key(str(key))
+        trusted = Path(cfg.trusted_folder)
+        trusted.mkdir(parents=True, exist_ok=True)
+        store = TrustStore([trusted], [])
+        await store.load()
+        server.set_certificate_validator(CertificateValidator(
+            CertificateValidatorOptions.TRUSTED_VALIDATION
+            | CertificateValidatorOptions.PEER_CLIENT, store))
+        self.certificate_path = cert
 
     async def stop(self) -> None:
         if self._server is not None:

@@ -23,6 +23,7 @@ from controller.run import summarise
 from controller.trajectories import by_name
 from paper.names import PARAM_SETS
 from runtime import plots
+from runtime.common import RuntimeFailure
 from runtime.config import load_config
 from runtime.output import prepare_dir, read_csv, write_csv, write_json
 from twinrig.closedloop import RunResult, RunSpec, run
@@ -33,7 +34,7 @@ from twinrig.identification import (
     true_delta_relative,
 )
 from twinrig.orchestration.children import transports
-from twinrig.orchestration.experiment import run_experiment
+from twinrig.orchestration.experiment import check_port_free, opcua_setting, run_experiment
 from twinrig.report import write_report
 
 Progress = Callable[[str], None]
@@ -276,6 +277,8 @@ def run_paper_bus(
     jobs: int | None = None,
     duration_s: float | None = None,
     launcher: str = "fork",
+    opcua_port: int | None = None,
+    opcua: bool | None = None,
 ) -> dict[str, Any]:
     """Section 5 over the bus: every run of :func:`paper_runs` (the same list as
     in-process, variants included: `twinrig experiment --pid-gains/--mradic-update/
@@ -305,6 +308,10 @@ def run_paper_bus(
     runs = paper_runs(param_sets)
     cfgs = [_bus_config(pr, plant, seed, transport, clock, th1, th2, duration_s) for pr in runs]
     transports(cfgs[0])  # a bad transport is one error before anything starts
+    if clock == "realtime":  # supervised: a taken OPC UA port too
+        served = opcua_setting(cfgs[0], opcua_port, opcua)
+        if served is not None:
+            check_port_free(served)
     workers = 1 if clock == "realtime" else max(1, min(jobs or os.cpu_count() or 1, len(runs)))
     progress(f"[paper] {len(runs)} runs over {transport} ({clock}), {workers} at a time")
     sim_s = 0.0
@@ -315,11 +322,15 @@ def run_paper_bus(
     order = sorted(range(len(runs)), key=lambda i: -_run_length_s(runs[i], duration_s))
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
         futures = {pool.submit(_bus_job, cfgs[i], out / runs[i].param_set / runs[i].name,
-                               launcher): i for i in order}
+                               launcher, opcua_port, opcua): i for i in order}
         for fut in as_completed(futures):
             i = futures[fut]
             pr = runs[i]
             metrics, wall = fut.result()
+            if not metrics["outcome"]["ok"]:  # no table of runs that did not happen
+                pool.shutdown(wait=True, cancel_futures=True)
+                raise RuntimeFailure(f"{pr.param_set}/{pr.name}: {metrics['outcome']['line']} "
+                                     f"(wrote {out / pr.param_set / pr.name}/)")
             metrics["sync_label"] = pr.label
             results[i] = metrics
             sim_s += metrics["duration_s"]
@@ -355,7 +366,8 @@ def _bus_config(pr: PaperRun, plant: str, seed: int, transport: str, clock: str,
     })
 
 
-def _bus_job(cfg: Any, folder: Path, launcher: str) -> tuple[dict[str, Any], float]:
+def _bus_job(cfg: Any, folder: Path, launcher: str, opcua_port: int | None = None,
+             opcua: bool | None = None) -> tuple[dict[str, Any], float]:
     """One run over the bus (in a worker process): its metrics and wall time."""
 
     t0 = time.perf_counter()
@@ -363,7 +375,8 @@ def _bus_job(cfg: Any, folder: Path, launcher: str) -> tuple[dict[str, Any], flo
     with (folder / "experiment.log").open("w") as log:
         # realtime runs go through the supervisor's sequence, as `twinrig experiment` does
         m = run_experiment(cfg, folder, log=log,
-                           supervisor=cfg.controller.clock == "realtime", launcher=launcher)
+                           supervisor=cfg.controller.clock == "realtime", launcher=launcher,
+                           opcua_port=opcua_port, opcua=opcua)
     return m, time.perf_counter() - t0
 
 

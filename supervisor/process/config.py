@@ -66,84 +66,144 @@ def load_process_config(path: str | Path | None = None,
                         overrides: Mapping[str, Any] | None = None) -> SupervisorProcessConfig:
     """The ``[supervisor]`` table of ``path`` (if given) with ``overrides`` (``None`` = not
     given) on top: ``transport``, ``opcua_port``, ``opcua_host``, ``opcua_enabled``,
-    ``auto``, ``events``."""
+    ``auto``, ``events``. Every mistake, one line each, in one
+    :class:`SupervisorConfigError`."""
     source = "defaults"
-    table: dict[str, Any] = {}
-    timing: dict[str, Any] = {}
-    bus_table: dict[str, Any] = {}
+    doc: dict[str, Any] = {}
     base = Path.cwd()
     if path is not None:
         source = str(path)
         doc = read_toml(path, "config file", SupervisorConfigError)
-        table = dict(doc.get("supervisor", {}))
-        timing = dict(doc.get("timing", {})) if isinstance(doc.get("timing"), dict) else {}
-        bus_table = dict(doc.get("bus", {})) if isinstance(doc.get("bus"), dict) else {}
         base = Path(path).resolve().parent
-    try:
-        unknown = set(table) - _TOP_KEYS - _SEQ_KEYS
+    errs: list[str] = []
+    cfg = _from_tables(doc, overrides or {}, base, errs)
+    if errs or cfg is None:
+        raise SupervisorConfigError("\n".join(f"{source}: {e}" for e in errs))
+    return dataclasses.replace(cfg, source=source)
+
+
+def check_tables(doc: Mapping[str, Any], base: Path) -> list[str]:
+    """The mistakes of a deployment file's ``[supervisor]`` table (and the ``[bus]`` and
+    ``[timing]`` keys it reads), one line each: what `twinrig experiment` checks before
+    anything starts."""
+    errs: list[str] = []
+    _from_tables(doc, {}, base, errs)
+    return errs
+
+
+def _table(doc: Mapping[str, Any], name: str, where: str, errs: list[str],
+           of: type | None = None) -> dict[str, Any]:
+    """``doc[name]`` as a table (``{}`` if absent); with ``of`` (a dataclass), only its
+    fields: every other key is an error."""
+    value = doc.get(name, {})
+    if not isinstance(value, dict):
+        errs.append(f"{where} must be a table, got {value!r}")
+        return {}
+    if of is not None:
+        known = {f.name for f in dataclasses.fields(of)}
+        unknown = sorted(set(value) - known)
         if unknown:
-            raise ValueError(f"unknown keys in [supervisor]: {sorted(unknown)}")
-        opcua_table = dict(table.get("opcua", {}))
-        opcua_enabled = table.get("opcua_enabled", True)
-        ov = {k: v for k, v in (overrides or {}).items() if v is not None}
-        if "opcua_port" in ov:
-            opcua_table["port"] = ov["opcua_port"]
-        if "opcua_host" in ov:
-            opcua_table["host"] = ov["opcua_host"]
-        if "opcua_enabled" in ov:
-            opcua_enabled = ov["opcua_enabled"]
-        if not isinstance(opcua_enabled, bool):
-            raise ValueError(f"opcua_enabled must be true or false, got {opcua_enabled!r}")
-        interlocks = InterlockParams(**table.get("interlocks", {}))
-        plausibility = PlausibilityParams(**table.get("plausibility", {}))
-        seq_kw = {k: table[k] for k in _SEQ_KEYS if k in table}
-        if "bypass" in seq_kw:
-            bypass = seq_kw["bypass"]
-            if not (isinstance(bypass, list) and all(isinstance(n, str) for n in bypass)):
-                raise ValueError(f"bypass must be a list of interlock names, got {bypass!r}")
+            errs.append(f"{where} unknown keys {unknown} (valid: {', '.join(sorted(known))})")
+        return {k: v for k, v in value.items() if k in known}
+    return dict(value)
+
+
+def _from_tables(doc: Mapping[str, Any], overrides: Mapping[str, Any], base: Path,
+                 errs: list[str]) -> SupervisorProcessConfig | None:
+    table = _table(doc, "supervisor", "[supervisor]", errs)
+    timing = _table(doc, "timing", "[timing]", errs)
+    bus_table = _table(doc, "bus", "[bus]", errs)
+    ov = {k: v for k, v in overrides.items() if v is not None}
+
+    def attempt(where: str, make: Any, default: Any) -> Any:
+        try:
+            return make()
+        except (TypeError, ValueError) as exc:
+            errs.extend(f"{where} {line}" for line in str(exc).splitlines())
+            return default
+
+    unknown = set(table) - _TOP_KEYS - _SEQ_KEYS
+    if unknown:
+        errs.append(f"[supervisor] unknown keys {sorted(unknown)} "
+                    f"(valid: {', '.join(sorted(_TOP_KEYS | _SEQ_KEYS))})")
+    opcua_table = _table(table, "opcua", "[supervisor.opcua]", errs)
+    if "opcua_port" in ov:
+        opcua_table["port"] = ov["opcua_port"]
+    if "opcua_host" in ov:
+        opcua_table["host"] = ov["opcua_host"]
+    opcua_enabled = ov.get("opcua_enabled", table.get("opcua_enabled", True))
+    if not isinstance(opcua_enabled, bool):
+        errs.append(f"[supervisor] opcua_enabled must be true or false, got {opcua_enabled!r}")
+    opcua = attempt("[supervisor.opcua]", lambda: OpcUaConfig.from_mapping(opcua_table, base),
+                    OpcUaConfig())
+    interlocks = attempt("[supervisor.interlocks]", lambda: InterlockParams(
+        **_table(table, "interlocks", "[supervisor.interlocks]", errs, InterlockParams)),
+        InterlockParams())
+    plausibility = attempt("[supervisor.plausibility]", lambda: PlausibilityParams(
+        **_table(table, "plausibility", "[supervisor.plausibility]", errs,
+                 PlausibilityParams)),
+        PlausibilityParams())
+    seq_kw = {k: table[k] for k in _SEQ_KEYS if k in table}
+    if "bypass" in seq_kw:
+        bypass = seq_kw["bypass"]
+        if not (isinstance(bypass, list) and all(isinstance(n, str) for n in bypass)):
+            errs.append(f"[supervisor] bypass must be a list of interlock names, "
+                        f"got {bypass!r}")
+            del seq_kw["bypass"]
+        else:
             seq_kw["bypass"] = tuple(bypass)
-        seq = SupervisorParams(interlocks=interlocks, plausibility=plausibility, **seq_kw)
-        auto = str(ov.get("auto", table.get("auto", "")))
-        if auto:
-            seq = _with_auto_profile(seq, auto)
-        if "rt_priority" in table:
-            rt = _scan_priority(table["rt_priority"], "[supervisor]")
-        else:  # just below the control loops of the same deployment
-            loops = _scan_priority(timing.get("rt_priority", 20), "[timing]")
-            rt = 0 if loops == 0 else max(1, loops - 5)
-        events = str(ov.get("events", table.get("events", "")))
-        if events and not Path(events).is_absolute():
-            events = str((base if "events" not in ov else Path.cwd()) / events)
-        crc_check = bus_table.get("crc_check", True)
-        if not isinstance(crc_check, bool):
-            raise ValueError(f"[bus] crc_check must be true or false, got {crc_check!r}")
-        dbc = str(table.get("dbc", DBC_PATH))
-        if "dbc" in table and not Path(dbc).is_absolute():
-            dbc = str(base / dbc)
-        period = timing.get("period_s", PAPER_PERIOD_S)
-        if isinstance(period, bool) or not isinstance(period, (int, float)) or not period > 0:
-            raise ValueError(f"[timing] period_s must be a number > 0, got {period!r}")
-        return SupervisorProcessConfig(
-            controller_period_s=float(period),
-            transport=str(ov.get("transport", table.get("transport",
-                                                         SupervisorProcessConfig.transport))),
-            dbc=dbc, crc_check=crc_check,
-            heartbeat_s=float(table.get("heartbeat_s", 0.1)),
-            do_every_scans=int(table.get("do_every_scans", 2)),
-            opcua_enabled=opcua_enabled,
-            sequence=seq,
-            opcua=OpcUaConfig.from_mapping(opcua_table),
-            auto=auto.partition(":")[0], events=events, source=source,
-            rt_priority=rt,
-        )
-    except (TypeError, ValueError) as exc:
-        raise SupervisorConfigError(f"{source}: [supervisor]: {exc}") from None
+    seq = attempt("[supervisor]", lambda: SupervisorParams(
+        interlocks=interlocks, plausibility=plausibility, **seq_kw),
+        SupervisorParams(interlocks=interlocks, plausibility=plausibility))
+    auto = str(ov.get("auto", table.get("auto", "")))
+    if auto:
+        seq = attempt("[supervisor]", lambda: _with_auto_profile(seq, auto), seq)
+    rt = 0
+    if "rt_priority" in table:
+        rt = attempt("[supervisor]", lambda: _scan_priority(table["rt_priority"],
+                                                            "rt_priority"), 0)
+    else:  # just below the control loops of the same deployment
+        loops = attempt("[timing]", lambda: _scan_priority(timing.get("rt_priority", 20),
+                                                           "rt_priority"), 0)
+        rt = 0 if loops == 0 else max(1, loops - 5)
+    events = str(ov.get("events", table.get("events", "")))
+    if events and not Path(events).is_absolute():
+        events = str((base if "events" not in ov else Path.cwd()) / events)
+    crc_check = bus_table.get("crc_check", True)
+    if not isinstance(crc_check, bool):
+        errs.append(f"[bus] crc_check must be true or false, got {crc_check!r}")
+    dbc = str(table.get("dbc", DBC_PATH))
+    if "dbc" in table and not Path(dbc).is_absolute():
+        dbc = str(base / dbc)
+    period = timing.get("period_s", PAPER_PERIOD_S)
+    if isinstance(period, bool) or not isinstance(period, (int, float)) or not period > 0:
+        errs.append(f"[timing] period_s must be a number > 0, got {period!r}")
+    transport = str(ov.get("transport", table.get("transport",
+                                                  SupervisorProcessConfig.transport)))
+    numbers: dict[str, Any] = {}
+    for key, kind, default in (("heartbeat_s", float, 0.1), ("do_every_scans", int, 2)):
+        v = table.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or (
+                kind is int and not isinstance(v, int)):
+            errs.append(f"[supervisor] {key} must be a{'n integer' if kind is int else ' number'},"
+                        f" got {v!r}")
+            v = default
+        numbers[key] = kind(v)
+    if errs:
+        return None
+    cfg: SupervisorProcessConfig | None = attempt(
+        "[supervisor]", lambda: SupervisorProcessConfig(
+        controller_period_s=float(period), transport=transport, dbc=dbc,
+        crc_check=bool(crc_check), opcua_enabled=bool(opcua_enabled), sequence=seq,
+        opcua=opcua, auto=auto.partition(":")[0], events=events, rt_priority=rt,
+        **numbers), None)
+    return cfg
 
 
 def _scan_priority(value: Any, table: str) -> int:
     """A checked SCHED_FIFO priority (0 = normal priority)."""
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 99:
-        raise ValueError(f"{table} rt_priority must be an integer 0..99, got {value!r}")
+        raise ValueError(f"{table} must be an integer 0..99, got {value!r}")
     return int(value)
 
 

@@ -23,7 +23,8 @@ def _start(tmp_path: Path, launcher: str) -> tuple:
     ident = tmp_path / "ident.json"
     ident.write_text(json.dumps({"theta1": list(TABLE1_G1), "theta2": list(TABLE1_G2)}))
     p = twinrig("experiment", "sine", "--clock", "realtime", "--duration", "60",
-                "--ident", str(ident), "--out", str(tmp_path / "out"), "--launcher", launcher)
+                "--ident", str(ident), "--out", str(tmp_path / "out"), "--launcher", launcher,
+                "--no-opcua")
     pids = {}
     for _ in range(2):
         line = read_until(p, "[experiment]", 60, "stderr")

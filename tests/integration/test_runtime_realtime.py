@@ -36,7 +36,7 @@ def ident_file(tmp_path: Path) -> Path:
 def test_realtime_experiment_completes_and_reports_timing(tmp_path: Path) -> None:
     out = tmp_path / "rt"
     p = twinrig("experiment", "step", "--clock", "realtime", "--duration", "2",
-                "--out", str(out), "--record", str(tmp_path / "bus.log"))
+                "--out", str(out), "--record", str(tmp_path / "bus.log"), "--no-opcua")
     with reaped(p):
         _, err = p.communicate(timeout=50)
     assert p.returncode == 0, err

@@ -2,20 +2,64 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from asyncua import Client, ua
 
 from paper.arx import TABLE1_G1, TABLE1_G2
 from runtime.faults import read_events
 from runtime.output import read_csv
-from tests.integration.runtime_helpers import reaped, twinrig
+from tests.integration.runtime_helpers import free_port, reaped, twinrig
 from twinrig.orchestration.runconfig import dumps
 
 SEQUENCE = ["OFF", "PUMP_STARTING", "PRESSURISED", "READY", "RUNNING", "STOPPING", "OFF"]
+
+
+class Operator(threading.Thread):
+    """An OPC UA client of the test's own (asyncua): connects anonymously once the
+    run's supervisor serves, reads the sequence state and axis 1's position every
+    50 ms, tries a method (refused: anonymous), until the server goes away."""
+
+    def __init__(self, url: str) -> None:
+        super().__init__(daemon=True)
+        self.url = url
+        self.states: list[str] = []
+        self.positions: list[float] = []
+        self.call_refused: bool | None = None
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        asyncio.run(self._main())
+
+    async def _main(self) -> None:
+        deadline = time.monotonic() + 150.0
+        while not self.stop.is_set() and time.monotonic() < deadline:
+            try:
+                async with Client(self.url, timeout=2) as c:
+                    ns = await c.get_namespace_index("urn:twinrig:supervisor")
+                    state = c.get_node(f"ns={ns};s=Supervisor.StateName")
+                    pos = c.get_node(f"ns={ns};s=Axis1.Position_m")
+                    sup = c.get_node(f"ns={ns};s=Supervisor")
+                    try:
+                        await sup.call_method(ua.NodeId("Supervisor.EStop", ns))
+                        self.call_refused = False
+                    except ua.uaerrors.BadUserAccessDenied:
+                        self.call_refused = True
+                    while not self.stop.is_set():
+                        self.states.append(await state.read_value())
+                        self.positions.append(await pos.read_value())
+                        await asyncio.sleep(0.05)
+            except (OSError, TimeoutError, ua.UaError, asyncio.CancelledError):
+                if self.states:  # it served, and went away with the run
+                    return
+                await asyncio.sleep(0.2)
 
 
 @pytest.mark.timeout(180)
@@ -23,11 +67,24 @@ def test_realtime_experiment_is_sequenced_by_the_supervisor(tmp_path: Path) -> N
     ident = tmp_path / "ident.json"
     ident.write_text(json.dumps({"theta1": list(TABLE1_G1), "theta2": list(TABLE1_G2)}))
     out = tmp_path / "out"
+    port = free_port()
+    operator = Operator(f"opc.tcp://127.0.0.1:{port}")
+    operator.start()
     p = twinrig("experiment", "step", "--clock", "realtime", "--duration", "2",
-                "--ident", str(ident), "--out", str(out))
-    with reaped(p):
-        _, err = p.communicate(timeout=170)
+                "--ident", str(ident), "--out", str(out), "--opcua-port", str(port))
+    try:
+        with reaped(p):
+            _, err = p.communicate(timeout=170)
+    finally:
+        operator.stop.set()
+        operator.join(10)
     assert p.returncode == 0, err
+    assert f"OPC UA on opc.tcp://127.0.0.1:{port}" in err  # the URL, said at start
+    # the run served OPC UA as the config says (on by default): an operator saw it run
+    assert "RUNNING" in operator.states, operator.states
+    finite = [v for v in operator.positions if math.isfinite(v)]
+    assert len(set(finite)) > 3  # live values, not a snapshot
+    assert operator.call_refused is True  # and anonymous clients only read
     m = json.loads((out / "metrics.json").read_text())
     assert m["supervisor"]["states"] == SEQUENCE
     assert 0 < m["supervisor"]["cpu_ms"] < 4 * m["supervisor"]["wall_ms"]

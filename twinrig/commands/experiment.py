@@ -11,8 +11,9 @@ from typing import Any
 
 from paper.names import INVERSES, PARAM_SETS, PLANTS, SCENARIOS, SYNCS
 from runtime.common import LAUNCHERS
-from runtime.config import CLOCKS, Config, load_config
-from twinrig.argtypes import law_options, law_overrides, number, seed
+from runtime.config import CLOCKS, Config
+from twinrig.argtypes import law_options, law_overrides, number, port, seed
+from twinrig.orchestration.validate import load_run_config
 
 HELP = "one experiment across the processes, over the bus"
 
@@ -38,6 +39,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="sequence the run by the supervisor (pumps, pressure, amplifiers, "
                         "profile, stop) as an operator would; default: on for realtime "
                         "(lockstep starts the rig pressurised: the PLC scans on the wall clock)")
+    p.add_argument("--opcua", action=argparse.BooleanOptionalAction, default=None,
+                   help="serve OPC UA from the supervisor (default: as [supervisor] "
+                        "opcua_enabled says, on: 127.0.0.1:4840)")
+    p.add_argument("--opcua-port", type=port, default=None,
+                   help="OPC UA port of a supervised run (default [supervisor.opcua] port, "
+                        "4840)")
     p.add_argument("--record", default=None,
                    help="record the bus to this file (.blf or .log, candump format)")
     p.add_argument("--out", default=None, help="output folder (default out/<scenario>_<sync>_bus)")
@@ -62,7 +69,7 @@ def config(args: argparse.Namespace) -> Config:
     if args.ident:
         th1, th2 = load_thetas(args.ident)
         o["controller.theta1"], o["controller.theta2"] = list(th1), list(th2)
-    return load_config(args.config, o)
+    return load_run_config(args.config, o)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -75,4 +82,5 @@ def run(args: argparse.Namespace) -> int:
         supervised = cfg.controller.clock == "realtime"
     return orchestrate.main(cfg, args.out, clock_given=args.clock is not None,
                             record=args.record, identify=args.identify,
-                            supervisor=supervised, launcher=args.launcher)
+                            supervisor=supervised, launcher=args.launcher,
+                            opcua_port=args.opcua_port, opcua=args.opcua)

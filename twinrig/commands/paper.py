@@ -9,7 +9,7 @@ from pathlib import Path
 from paper.names import PLANTS
 from runtime.common import LAUNCHERS, RuntimeFailure
 from runtime.output import UserError
-from twinrig.argtypes import bounded, jobs, seed
+from twinrig.argtypes import bounded, jobs, port, seed
 
 HELP = "all of the paper's Section 5, the Figure 15 table, a report"
 
@@ -37,6 +37,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--study", action="store_true",
                    help="then the fair comparison (`twinrig study`, seeds 0-4, in-process) "
                    "into <out>/study, its tables and plots in the report (~1.5 min on 2 CPUs)")
+    p.add_argument("--opcua", action=argparse.BooleanOptionalAction, default=None,
+                   help="realtime: serve OPC UA from each run's supervisor (default on, "
+                   "127.0.0.1:4840)")
+    p.add_argument("--opcua-port", type=port, default=None,
+                   help="realtime: the OPC UA port (default 4840)")
     p.add_argument("--launcher", choices=LAUNCHERS, default="fork",
                    help="with a bus transport: each run's processes are forked from a warm "
                    "fork server (default; no start-up cost per run) or fresh interpreters")
@@ -59,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
             result = run_paper_bus(Path(args.out), plant=args.plant, seed=args.seed,
                                    param_sets=sets, transport=args.transport, clock=args.clock,
                                    jobs=args.jobs, duration_s=args.duration,
-                                   launcher=args.launcher)
+                                   launcher=args.launcher, opcua_port=args.opcua_port,
+                                   opcua=args.opcua)
         except RuntimeFailure as exc:
             sys.stderr.write(f"twinrig paper: error: {exc}\n")
             return 1

@@ -27,9 +27,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-import numpy as np
-
-from controller.metrics import error_metrics
 from paper.arx import TABLE1_G1, TABLE1_G2
 from runtime.common import RuntimeFailure
 from runtime.config import Config, load_config
@@ -39,7 +36,7 @@ from twinrig.faults.measure import Outcome, RunRecord, evaluate
 from twinrig.faults.spec import Scenario
 from twinrig.orchestration.children import transports
 from twinrig.orchestration.experiment import Action, run_processes, supervised_config
-from twinrig.orchestration.results import collect, join_truth
+from twinrig.orchestration.results import collect, partial_metrics
 from twinrig.orchestration.runconfig import write_run_config
 
 STALE = ("metrics.json", "trace.csv", "emulator_trace.csv", "plant_log.csv", "run.png",
@@ -223,30 +220,11 @@ def _reason(killed: list[dict[str, Any]]) -> str:
 def cut_short_metrics(cfg: Config, out_dir: Path, emulator_stats: dict[str, int],
                       killed: list[dict[str, Any]], codes: dict[str, int | None]
                       ) -> dict[str, Any]:
-    """metrics.json of a run whose controller left none: from its trace as far as
-    it got (flushed every 100 ms), the truth joined, ``cut_short`` and why."""
+    """metrics.json of a run whose controller left none
+    (:func:`twinrig.orchestration.results.partial_metrics`), the kill as its reason."""
 
-    c, e = cfg.controller, cfg.emulator
     reason = _reason(killed) if killed else f"controller exited with code {codes.get('controller')}"
-    m: dict[str, Any] = {"scenario": c.scenario, "sync": c.sync, "plant": e.plant,
-                         "transport": cfg.bus.transport, "clock": c.clock, "seed": e.seed,
-                         "completed": False, "cut_short": True, "cut_short_reason": reason,
-                         "emulator": emulator_stats}
-    trace_path = out_dir / "trace.csv"
-    try:
-        join_truth(trace_path, out_dir / "emulator_trace.csv")
-        trace = read_csv(trace_path)
-    except (OSError, ValueError, KeyError, StopIteration):
-        trace = {}
-    if trace and len(trace.get("t_s", ())):
-        held = trace["stale"] != 0.0
-        err = trace["sync_error_m"][~held & ~np.isnan(trace["sync_error_m"])]
-        m["duration_s"] = float(trace["t_s"][-1] + cfg.timing.period_s)
-        m["periods_recorded"] = len(trace["t_s"])
-        if len(err):
-            m["sync_error"] = error_metrics(err)
-    write_json(out_dir / "metrics.json", m)
-    return m
+    return partial_metrics(cfg, out_dir, emulator_stats, reason)
 
 
 def run_mutant(res: ScenarioResult, *, transport: str = "zenoh", config: str | None = None,

@@ -33,6 +33,17 @@ class Interrupted(Exception):
     """SIGINT/SIGTERM to the orchestrator."""
 
 
+class ChildFailure(RuntimeFailure):
+    """A run that could not go on (a child failed, died or never got going), after
+    every child was stopped: their exit codes and the emulator's counters."""
+
+    def __init__(self, message: str, codes: dict[str, int | None],
+                 emulator_stats: dict[str, int]) -> None:
+        super().__init__(message)
+        self.codes = codes
+        self.emulator_stats = emulator_stats
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))

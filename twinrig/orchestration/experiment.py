@@ -50,6 +50,7 @@ import contextlib
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -59,7 +60,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import FrameType
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from bus.transport import open_bus, open_recorder
 from bus.zenoh_bus import ZenohBus
@@ -68,27 +69,44 @@ from runtime.common import RuntimeFailure
 from runtime.config import Config, load_config
 from runtime.faults import faults_table, read_events
 from runtime.output import UserError, prepare_dir, write_json
-from twinrig.orchestration.children import Child, Interrupted, child_argv, thetas, transports
-from twinrig.orchestration.results import collect
-from twinrig.orchestration.runconfig import dumps, write_run_config
+from twinrig.orchestration.children import (
+    Child,
+    ChildFailure,
+    Interrupted,
+    child_argv,
+    thetas,
+    transports,
+)
+from twinrig.orchestration.results import collect, exit_text, judge, partial_metrics
+from twinrig.orchestration.runconfig import dumps, foreign_tables, write_run_config
+
+if TYPE_CHECKING:
+    from supervisor.opcua_server import OpcUaConfig
 
 # --------------------------------------------------------------------------- run
 
 
 def main(cfg: Config, out: str | None, clock_given: bool = False, *,
          record: str | None = None, identify: str = "inprocess",
-         log: TextIO = sys.stderr, supervisor: bool = False, launcher: str = "exec") -> int:
-    """`twinrig experiment`: run, print the one-line summary; 130 on Ctrl-C."""
+         log: TextIO = sys.stderr, supervisor: bool = False, launcher: str = "exec",
+         opcua_port: int | None = None, opcua: bool | None = None) -> int:
+    """`twinrig experiment`: run, print the one-line summary; 130 on Ctrl-C; 1 with one
+    line saying which and why when the run did not complete (a fault, an e-stop, a
+    child that died)."""
     c = cfg.controller
     out_dir = Path(out or f"out/experiment/{c.scenario}_{c.sync}")
     t0 = time.monotonic()
     try:
         m = run_experiment(cfg, out_dir, clock_given=clock_given, record=record,
                            identify=identify, log=log, supervisor=supervisor,
-                           launcher=launcher)
+                           launcher=launcher, opcua_port=opcua_port, opcua=opcua)
     except Interrupted:
         log.write("twinrig experiment: interrupted; stopped the controller and the emulator\n")
         return 130
+    verdict = m["outcome"]
+    if not verdict["ok"]:
+        log.write(f"twinrig experiment: error: {verdict['line']} (wrote {out_dir}/)\n")
+        return 1
     se = m["sync_error"]
     t = m["timing"]
     speed = f", {t['x_realtime']:.1f}x real time" if c.clock == "lockstep" and t["x_realtime"] \
@@ -136,7 +154,8 @@ SUPERVISOR_EXIT_S = 3.0  # after the run: STOP, pumps and amplifiers off, OFF, e
 def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
                    record: str | None = None, identify: str = "inprocess",
                    log: TextIO = sys.stderr, supervisor: bool = False,
-                   launcher: str = "exec") -> dict[str, Any]:
+                   launcher: str = "exec", opcua_port: int | None = None,
+                   opcua: bool | None = None) -> dict[str, Any]:
     """One experiment across the processes (see the module docstring); returns
     the completed metrics.json. Raises :class:`UserError` (bad settings),
     :class:`RuntimeFailure` (a child failed) or :class:`Interrupted`
@@ -153,8 +172,12 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
                         "the wall clock (a lockstep run starts the emulator pressurised, in "
                         "the state the sequence ends in)")
     transports(cfg)  # refuse a bad transport before anything starts
+    served = opcua_setting(cfg, opcua_port, opcua) if supervisor else None
+    if served is not None:
+        check_port_free(served)
     out_dir = prepare_dir(out_dir)
-    for stale in ("metrics.json", "trace.csv", "emulator_trace.csv", "run.png", "deadzone.png"):
+    for stale in ("metrics.json", "trace.csv", "emulator_trace.csv", "run.png", "deadzone.png",
+                  "events_supervisor.jsonl"):  # an event log appends: a past run's FAULT
         with contextlib.suppress(FileNotFoundError):
             (out_dir / stale).unlink()
     if record is not None and Path(record).suffix.lower() not in (".blf", ".log"):
@@ -168,23 +191,28 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
         if in_main else {}
     supervisor_stats: dict[str, int] = {}
     ident: dict[str, Any] | None
+    codes: dict[str, int | None] = {}
+    failure = ""
+    stats: dict[str, int] = {}
     try:
         if identify == "bus" and not (c.theta1 and c.theta2):
             ident_path, ident = identify_over_bus(cfg, out_dir, log)
         else:
             ident_path, ident = thetas(cfg, out_dir, log)
         if supervisor:
-            cfg = supervised_config(cfg, out_dir)
+            cfg = supervised_config(cfg, out_dir, opcua=served)
+            where = "" if served is None else f"; OPC UA on {served.endpoint}"
             log.write(f"[experiment] {c.scenario}/{c.sync}: realtime over {cfg.bus.transport}, "
-                      f"sequenced by the supervisor\n")
-            outcome = run_processes(cfg, out_dir, ident_path, log, supervisor=True,
-                                    record=record, launcher=launcher)
-            bad = {n: code for n, code in outcome.codes.items() if code not in (0, None)}
-            if bad:
-                name, code = next(iter(bad.items()))
-                raise RuntimeFailure(f"{name} exited with code {code}")
-            stats = outcome.emulator_stats
-            supervisor_stats = outcome.supervisor_stats
+                      f"sequenced by the supervisor{where}\n")
+            log.flush()
+            try:
+                outcome = run_processes(cfg, out_dir, ident_path, log, supervisor=True,
+                                        record=record, launcher=launcher)
+                codes = outcome.codes
+                stats = outcome.emulator_stats
+                supervisor_stats = outcome.supervisor_stats
+            except ChildFailure as exc:
+                failure, codes, stats = str(exc), exc.codes, exc.emulator_stats
         else:
             em_url, co_url = transports(cfg)
             emulator = Child("emulator", child_argv(cfg, "emulator", em_url, out_dir,
@@ -195,21 +223,95 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
                                out_dir / "controller.log", launcher)
             log.write(f"[experiment] {c.scenario}/{c.sync}: {c.clock} over "
                       f"{cfg.bus.transport}\n")
-            run_pair(cfg, emulator, controller, log, record=record, record_url=co_url)
+            try:
+                run_pair(cfg, emulator, controller, log, record=record, record_url=co_url)
+            except RuntimeFailure as exc:
+                failure = str(exc)
+            codes = {"emulator": emulator.poll(), "controller": controller.poll()}
             stats = emulator.stopped_line()
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
-    m = collect(cfg, out_dir, ident, stats)
-    if supervisor:
+    return finish(cfg, out_dir, ident, stats, codes, failure,
+                  supervisor_stats if supervisor else None)
 
-        states = [ev["state"] for ev in read_events(out_dir / "events_supervisor.jsonl")]
+
+def finish(cfg: Config, out_dir: Path, ident: dict[str, Any] | None, stats: dict[str, int],
+           codes: dict[str, int | None], failure: str,
+           supervisor_stats: dict[str, int] | None) -> dict[str, Any]:
+    """metrics.json in every case: completed from the controller's (the truth joined,
+    the plots) or, when it left none, from its trace as far as it got; then the
+    run's outcome (:func:`twinrig.orchestration.results.judge`): ``outcome``,
+    ``cut_short`` (and its reason, and which child) when it did not complete."""
+    reason = failure or "; ".join(f"{n} {exit_text(code)}" for n, code in codes.items()
+                                  if code not in (0, None)) or "the controller left no metrics"
+    m: dict[str, Any] | None = None
+    if (out_dir / "metrics.json").exists():
+        with contextlib.suppress(RuntimeFailure):
+            m = collect(cfg, out_dir, ident, stats)
+    if m is None:
+        m = partial_metrics(cfg, out_dir, stats, reason)
+        if ident is not None:
+            m["identified"] = ident
+    events: list[dict[str, Any]] | None = None
+    if supervisor_stats is not None:
+        events = read_events(out_dir / "events_supervisor.jsonl")
+        states = [ev["state"] for ev in events if "state" in ev]
         m["supervisor"] = {"states": [s for i, s in enumerate(states)
                                       if i == 0 or s != states[i - 1]],
                            **{k: supervisor_stats[k] for k in ("wall_ms", "cpu_ms", "loop_cpu_ms")
                               if k in supervisor_stats}}
-        write_json(out_dir / "metrics.json", m)
+    periods = round(run_duration_s(cfg) / cfg.timing.period_s)
+    verdict = judge(m, periods, codes, failure, events)
+    m["outcome"] = verdict
+    m["exit_codes"] = codes
+    if not verdict["ok"]:
+        m["completed"] = bool(m.get("completed")) and not m.get("cut_short")
+        m["cut_short"] = True
+        m["cut_short_reason"] = verdict["line"]
+        m["cut_short_child"] = verdict["child"]
+    write_json(out_dir / "metrics.json", m)
     return m
+
+
+def opcua_setting(cfg: Config, port: int | None = None,
+                  enabled: bool | None = None) -> OpcUaConfig | None:
+    """The OPC UA server of a supervised run, as the user's ``[supervisor]`` table
+    says (on by default: 127.0.0.1:4840) under the options given; ``None`` when
+    switched off."""
+    # imported here: the supervisor's config loads asyncua (~0.9 s), which only a
+    # supervised run needs
+    from supervisor.process.config import load_process_config
+
+    sup = load_process_config(None if cfg.source == "defaults" else cfg.source,
+                              {"opcua_port": port, "opcua_enabled": enabled})
+    return sup.opcua if sup.opcua_enabled else None
+
+
+def _opcua_paths(opcua: OpcUaConfig) -> dict[str, str]:
+    """The certificate settings as absolute paths (run.toml lives in the output folder)."""
+    return {k: str(Path(v).resolve()) for k in ("certificate", "private_key", "pki_dir",
+                                                "trusted_clients") if (v := getattr(opcua, k))}
+
+
+def check_port_free(opcua: OpcUaConfig) -> None:
+    """A taken OPC UA port is a one-line error before anything starts (the server
+    binds as asyncio does: SO_REUSEADDR, so only a listener conflicts)."""
+    try:
+        infos = socket.getaddrinfo(opcua.host, opcua.port, type=socket.SOCK_STREAM)
+    except OSError as exc:
+        raise UserError(f"[supervisor.opcua] host {opcua.host!r}: {exc.strerror or exc}") \
+            from None
+    for family, kind, proto, _, addr in infos[:1]:
+        with socket.socket(family, kind, proto) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(addr)
+            except OSError as exc:
+                raise UserError(
+                    f"OPC UA: cannot listen on {opcua.endpoint}: {exc.strerror or exc} "
+                    f"(another supervisor?); set [supervisor.opcua] port, --opcua-port, "
+                    f"or --no-opcua") from None
 
 
 def run_duration_s(cfg: Config) -> float:
@@ -220,17 +322,23 @@ def run_duration_s(cfg: Config) -> float:
 
 
 def supervised_config(cfg: Config, out_dir: Path,
-                      extra: dict[str, dict[str, Any]] | None = None) -> Config:
+                      extra: dict[str, dict[str, Any]] | None = None, *,
+                      opcua: OpcUaConfig | None = None) -> Config:
     """``<out>/run.toml``: the emulator depressurised, the controller gated by the
-    supervisor, the supervisor's operator script and event log (module docstring)."""
+    supervisor, the supervisor's operator script and event log (module docstring);
+    its OPC UA server on ``opcua``'s endpoint (``None``: off)."""
 
     run_s = run_duration_s(cfg)
     cfg = replace(cfg, emulator=replace(cfg.emulator, pressurised=False),
                   controller=replace(cfg.controller, start="supervisor"))
-    tables: dict[str, dict[str, Any]] = {
-        "supervisor": {"auto": f"{cfg.controller.scenario}:{run_s + SUPERVISOR_MARGIN_S:g}",
-                       "events": str((out_dir / "events_supervisor.jsonl").resolve()),
-                       "opcua_enabled": False}}
+    sup: dict[str, Any] = {"auto": f"{cfg.controller.scenario}:{run_s + SUPERVISOR_MARGIN_S:g}",
+                           "events": str((out_dir / "events_supervisor.jsonl").resolve()),
+                           "opcua_enabled": opcua is not None}
+    tables: dict[str, dict[str, Any]] = {"supervisor": sup}
+    if opcua is not None:  # the endpoint as checked (options over the file)
+        tables["supervisor"]["opcua"] = {**foreign_tables(cfg).get("supervisor", {})
+                                         .get("opcua", {}), "host": opcua.host,
+                                         "port": opcua.port, **_opcua_paths(opcua)}
     for name, t in (extra or {}).items():
         tables[name] = {**tables.get(name, {}), **t}
     return write_run_config(cfg, out_dir / "run.toml", tables)
@@ -265,9 +373,12 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
         try:
             recorder = _start_children(children, cfg, env, log, record, co_url)
             by_name = {ch.name: ch for ch in children}
+            start_wait = _StartWait(out_dir, children[2]) if supervisor else None
             while True:
                 if outcome.run0_wall_s is None:
                     outcome.run0_wall_s = _run_line(current)
+                    if outcome.run0_wall_s is None and start_wait is not None:
+                        start_wait.check()
                 run0 = outcome.run0_wall_s
                 now = time.time()
                 while pending and run0 is not None and now - run0 >= pending[0].at_s:
@@ -308,10 +419,15 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
                     # its run (or is stopped by the caller's timeout)
                     pass
                 time.sleep(0.02)
-        except (Interrupted, RuntimeFailure):
+        except Interrupted:
             for ch in reversed(children):
                 ch.stop()
             raise
+        except RuntimeFailure as exc:
+            for ch in reversed(children):
+                ch.stop()
+            codes = {ch.name: ch.poll() for ch in children}
+            raise ChildFailure(str(exc), codes, emulator.stopped_line()) from None
         _stop_the_rest(children, controller, current, outcome)
         outcome.emulator_stats = emulator.stopped_line()
         if supervisor:
@@ -325,6 +441,53 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
             if ch.poll() is None:
                 ch.stop(grace_s=1.0)
     return outcome
+
+
+#: How long a supervised run waits for the profile to start (the controller's ``RUN``
+#: line) once every child is ready: the supervisor's own start-up timeouts (pumps 2 s,
+#: pressure 5 s, amplifiers 0.1 s) and a margin. A FAULT or ESTOP before it ends the
+#: wait at once.
+START_TIMEOUT_S = 20.0
+
+
+class _StartWait:
+    """The wait for RUNNING, bounded: the supervisor's state from its event log (read
+    every 0.2 s); FAULT/ESTOP, a supervisor that exited, or :data:`START_TIMEOUT_S`
+    raise :class:`RuntimeFailure` with the reason (the caller stops every child)."""
+
+    def __init__(self, out_dir: Path, supervisor: Child) -> None:
+        self.path = out_dir / "events_supervisor.jsonl"
+        self.supervisor = supervisor
+        self.t0 = time.monotonic()
+        self.next_read = 0.0
+
+    def check(self) -> None:
+        now = time.monotonic()
+        if now < self.next_read:
+            return
+        self.next_read = now + 0.2
+        states = [ev for ev in read_events(self.path) if "state" in ev] \
+            if self.path.exists() else []
+        last = states[-1] if states else {}
+        state = last.get("state", "OFF")
+        if state in ("FAULT", "ESTOP"):
+            alarms = " ".join(last.get("alarms") or []) or "no alarm"
+            raise RuntimeFailure(f"supervisor {state} {alarms} before the profile started "
+                                 f"(in {state_text(states)}): stopped the run")
+        code = self.supervisor.poll()
+        if code is not None:
+            raise RuntimeFailure(f"supervisor exited ({exit_text(code)}) before the profile "
+                                 f"started{self.supervisor.last_words()}")
+        if now - self.t0 > START_TIMEOUT_S:
+            raise RuntimeFailure(f"the supervisor did not reach RUNNING within "
+                                 f"{START_TIMEOUT_S:g} s (state {state}, phase "
+                                 f"{last.get('phase') or '-'}): stopped the run")
+
+
+def state_text(states: list[dict[str, Any]]) -> str:
+    """The sequence as it went: ``OFF > PUMP_STARTING > FAULT``."""
+    names = [ev["state"] for ev in states]
+    return " > ".join(n for i, n in enumerate(names) if i == 0 or n != names[i - 1]) or "OFF"
 
 
 def _kill(victim: Child, a: Action, run0: float, outcome: RunOutcome, log: TextIO) -> None:

@@ -3,10 +3,15 @@ truth on the tick, metrics.json completed, the run and dead-zone plots."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import signal
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from controller.metrics import error_metrics
 from emulator.params import RigParams
 from runtime import plots
 from runtime.common import RuntimeFailure
@@ -98,3 +103,95 @@ def _csv_text(path: Path) -> tuple[list[str], list[list[str]]]:
     names = lines[0].split(",")
     width = len(names)
     return names, [r for r in (ln.split(",") for ln in lines[1:]) if len(r) == width]
+
+
+# --------------------------------------------------------------------------- outcome
+
+#: The supervisor's states a run must not end in.
+SAFE_STOP_STATES = ("FAULT", "ESTOP")
+
+
+def partial_metrics(cfg: Config, out: Path, emulator_stats: dict[str, int],
+                    reason: str) -> dict[str, Any]:
+    """metrics.json of a run whose controller left none (killed, or never ran): from
+    its trace as far as it got (flushed every 100 ms), the truth joined,
+    ``cut_short`` and ``reason``."""
+
+    c, e = cfg.controller, cfg.emulator
+    m: dict[str, Any] = {"scenario": c.scenario, "sync": c.sync, "plant": e.plant,
+                         "transport": cfg.bus.transport, "clock": c.clock, "seed": e.seed,
+                         "completed": False, "cut_short": True, "cut_short_reason": reason,
+                         "emulator": emulator_stats}
+    trace_path = out / "trace.csv"
+    try:
+        join_truth(trace_path, out / "emulator_trace.csv")
+        trace = read_csv(trace_path)
+    except (OSError, ValueError, KeyError, StopIteration):
+        trace = {}
+    if trace and len(trace.get("t_s", ())):
+        held = trace["stale"] != 0.0
+        err = trace["sync_error_m"][~held & ~np.isnan(trace["sync_error_m"])]
+        m["duration_s"] = float(trace["t_s"][-1] + cfg.timing.period_s)
+        m["periods_recorded"] = len(trace["t_s"])
+        if len(err):
+            m["sync_error"] = error_metrics(err)
+    write_json(out / "metrics.json", m)
+    return m
+
+
+def exit_text(code: int) -> str:
+    """``exit code 3`` or ``killed by SIGKILL``."""
+    if code < 0:
+        with contextlib.suppress(ValueError):
+            return f"killed by {signal.Signals(-code).name}"
+        return f"killed by signal {-code}"
+    return f"exit code {code}"
+
+
+def judge(m: dict[str, Any], periods: int, codes: dict[str, int | None],
+          failure: str = "", supervisor_events: list[dict[str, Any]] | None = None
+          ) -> dict[str, Any]:
+    """How the run ended, honestly: ``ok`` only when it completed, no child died or
+    failed and the supervisor (if any) did not end in FAULT or ESTOP. ``line`` says
+    which and why, e.g. ``incomplete at period 924 of 4000: supervisor FAULT
+    AMP_FEEDBACK_AX1``; ``child`` names the process at fault (if one is)."""
+
+    causes: list[tuple[str, str]] = []  # (child, why), the first is the reason
+    for name, code in codes.items():
+        if code is not None and code < 0 and code != -signal.SIGTERM:
+            causes.append((name, f"{name} {exit_text(code)}"))
+    fault = m.get("fault")
+    if fault:  # first: a supervisor's CONTROLLER_FAULT is this fault, seen from the PLC
+        causes.append(("controller", f"controller FAULT {', '.join(fault.get('names', []))}"))
+    states = [ev for ev in supervisor_events or () if "state" in ev]
+    if states and states[-1]["state"] in SAFE_STOP_STATES:
+        last = states[-1]
+        alarms = last.get("alarms") or [a for ev in states for a in ev.get("tripped", ())]
+        causes.append(("supervisor", f"supervisor {last['state']} "
+                                     f"{' '.join(dict.fromkeys(alarms)) or '(no alarm)'}"))
+    if failure:
+        causes.append(("", failure))
+    for name, code in codes.items():
+        if code is not None and code > 0 and not any(c == name for c, _ in causes):
+            causes.append((name, f"{name} {exit_text(code)}"))
+    completed = bool(m.get("completed")) and not m.get("cut_short")
+    t = m.get("timing") or {}
+    approach = (m.get("approach") or {}).get("periods", 0) or 0
+    total = periods + approach
+    if "ticks" in t:
+        done = min(int(t["ticks"]) + int(t.get("missed_periods", 0)), total)
+    else:
+        done = int(m.get("periods_recorded", 0))
+    if fault and isinstance(fault.get("period"), int):  # 0 V from there to the end
+        done = min(done, int(fault["period"]))
+    stop = m.get("stop_reason") or m.get("cut_short_reason") or "stopped"
+    why = causes[0][1] if causes else stop
+    if not completed:
+        line = f"incomplete at period {done} of {total}: {why}"
+    elif causes:
+        line = f"completed, then {why}"
+    else:
+        line = "completed"
+    return {"ok": completed and not causes, "line": line,
+            "child": causes[0][0] if causes else "", "periods_done": done,
+            "periods": total}
