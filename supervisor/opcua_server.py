@@ -304,11 +304,19 @@ class _UserManager(UserManager):
     def __init__(self, config: OpcUaConfig) -> None:
         self._users = {u.name: u for u in config.users}
         self._anonymous = config.anonymous_read
+        self._unsecured = "None" in config.security
 
     def get_user(self, iserver: object, username: str | None = None,
                  password: str | None = None, certificate: object = None) -> User | None:
         # asyncua passes the secure channel's client certificate whatever the token; X509
         # identity tokens are not offered, so no user name means an anonymous token.
+        if not certificate and not self._unsecured:  # None or b"": no client certificate
+            # an unsecured channel (asyncua opens one for discovery whatever the policies)
+            # gets no session when None is not offered: on it no permission ruleset
+            # applies, so an activated session could call every method
+            log.warning("OPC UA: refused a session on an unsecured channel (SecurityPolicy "
+                        "None is not offered)")
+            return None
         if username is None:
             return User(role=UserRole.Anonymous) if self._anonymous else None
         user = self._users.get(username or "")
@@ -338,6 +346,10 @@ class _OperatorRuleset(PermissionRuleset):
 
     def check_validity(self, user: User, action_type_id: ua.NodeId, body: object) -> bool:
         return action_type_id in self._allowed.get(user.role, frozenset())
+
+
+async def _refuse_every_certificate(cert: object, app: ua.ApplicationDescription) -> None:
+    raise ua.uaerrors.BadCertificateUntrusted
 
 
 # ---------------------------------------------------------------------------- server
@@ -425,11 +437,18 @@ class SupervisorOpcServer:
         await server.load_private_key(str(key))
         trusted = Path(cfg.trusted_folder)
         trusted.mkdir(parents=True, exist_ok=True)
-        store = TrustStore([trusted], [])
-        await store.load()
-        server.set_certificate_validator(CertificateValidator(
-            CertificateValidatorOptions.TRUSTED_VALIDATION
-            | CertificateValidatorOptions.PEER_CLIENT, store))
+        if not any(p.suffix.lower() in (".der", ".pem") for p in trusted.iterdir()):
+            # asyncua's TrustStore cannot be empty; no trusted client means none gets in
+            log.warning("OPC UA: no client certificates in %s: every secure client is "
+                        "refused until one is put there (and the supervisor restarted)",
+                        trusted)
+            server.set_certificate_validator(_refuse_every_certificate)
+        else:
+            store = TrustStore([trusted], [])
+            await store.load()
+            server.set_certificate_validator(CertificateValidator(
+                CertificateValidatorOptions.TRUSTED_VALIDATION
+                | CertificateValidatorOptions.PEER_CLIENT, store).validate)
         self.certificate_path = cert
 
     async def stop(self) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from pathlib import Path
 
 import pytest
 from asyncua import ua
@@ -85,3 +86,44 @@ def _req(name: str) -> ua.NodeId:
 )
 def test_ruleset(role: UserRole, request_name: str, allowed: bool) -> None:
     assert _OperatorRuleset().check_validity(User(role=role), _req(request_name), None) is allowed
+
+
+@pytest.mark.parametrize(("host", "loopback"), [
+    ("127.0.0.1", True), ("127.0.0.2", True), ("::1", True), ("localhost", True),
+    ("0.0.0.0", False), ("192.168.1.10", False), ("rig-pc", False), ("::", False)])
+def test_none_is_refused_off_loopback_unless_allowed(host: str, loopback: bool) -> None:
+    if loopback:
+        assert OpcUaConfig.from_mapping({"host": host}).security == ("None",)
+        return
+    with pytest.raises(ValueError, match="not loopback.*allow_none_remote"):
+        OpcUaConfig.from_mapping({"host": host})
+    allowed = OpcUaConfig.from_mapping({"host": host, "allow_none_remote": True})
+    assert allowed.security == ("None",) and allowed.host == host
+
+
+def test_secure_policies_need_a_certificate_and_trusted_clients(tmp_path: Path) -> None:
+    with pytest.raises(ValueError) as exc:
+        OpcUaConfig.from_mapping({"host": "0.0.0.0",
+                                  "security": ["Basic256Sha256_SignAndEncrypt"]})
+    lines = str(exc.value).splitlines()
+    assert len(lines) == 2 and "certificate" in lines[0] and "trusted_clients" in lines[1]
+    ok = OpcUaConfig.from_mapping({"host": "0.0.0.0", "pki_dir": "pki",
+                                   "security": ["Basic256Sha256_SignAndEncrypt",
+                                                "Basic256Sha256_Sign"]}, base=tmp_path)
+    assert ok.secure and ok.pki_dir == str(tmp_path / "pki")  # relative to the file
+    assert ok.trusted_folder == str(tmp_path / "pki" / "trusted")
+    with pytest.raises(ValueError, match="go together"):
+        OpcUaConfig.from_mapping({"security": ["Basic256Sha256_Sign"], "pki_dir": "p",
+                                  "certificate": str(tmp_path / "c.der")})
+
+
+def test_every_mistake_of_the_table_at_once(tmp_path: Path) -> None:
+    with pytest.raises(ValueError) as exc:
+        OpcUaConfig.from_mapping({"prot": 1, "port": 0, "security": ["Basic128"],
+                                  "certificate": str(tmp_path / "nope.der"),
+                                  "private_key": str(tmp_path / "nope.pem")})
+    text = str(exc.value)
+    for word in ("unknown OPC UA config keys", "port", "security must list",
+                 "certificate", "private_key"):
+        assert word in text, (word, text)
+    assert len(text.splitlines()) >= 5
