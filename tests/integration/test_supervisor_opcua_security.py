@@ -26,7 +26,6 @@ from supervisor.opcua_server import (
     GENERATED_CERT,
     NAMESPACE_URI,
     OpcUaConfig,
-    OpcUser,
     SupervisorOpcServer,
 )
 from supervisor.state_machine import Command, CommandResult

@@ -95,7 +95,7 @@ def test_none_is_refused_off_loopback_unless_allowed(host: str, loopback: bool) 
     if loopback:
         assert OpcUaConfig.from_mapping({"host": host}).security == ("None",)
         return
-    with pytest.raises(ValueError, match="not loopback.*allow_none_remote"):
+    with pytest.raises(ValueError, match=r"not loopback.*allow_none_remote"):
         OpcUaConfig.from_mapping({"host": host})
     allowed = OpcUaConfig.from_mapping({"host": host, "allow_none_remote": True})
     assert allowed.security == ("None",) and allowed.host == host
