@@ -76,9 +76,12 @@ def test_a_crashed_child_stops_the_other_and_fails_clearly(tmp_path: Path, victi
         assert p.returncode == 1
         last = err.strip().splitlines()[-1]
         assert last.startswith("twinrig experiment: error: ")
-        assert f"{victim} exited" in last and "code -9" in last, last
+        assert f"{victim} killed by SIGKILL" in last, last
         assert "Traceback" not in err
         assert _gone(pids), "no orphans"
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())  # written whatever died
+    assert m["cut_short"] is True and m["cut_short_child"] == victim
+    assert m["exit_codes"][victim] == -signal.SIGKILL
 
 
 @pytest.mark.timeout(90)

@@ -126,3 +126,30 @@ def test_run_config_writer_round_trips() -> None:
     doc = {"a": {"x": 1, "y": [1.5, 2.0], "s": 'q"uote', "b": True, "n": {"deep": "z"}},
            "t": {"rows": [{"k": 1}, {"k": 2}]}}
     assert tomllib.loads(dumps(doc)) == doc
+
+
+@pytest.mark.timeout(180)
+def test_a_run_starting_where_the_last_left_the_rods_approaches_first(tmp_path: Path) -> None:
+    """The slope starts at 20 mm; the rods are at 41.4 mm (where an e-stopped run left
+    them). The supervised run moves them to 20 mm first (the controller's approach,
+    planned at its period 0 = the supervisor's RUNNING), then runs the profile whole."""
+    ident = tmp_path / "ident.json"
+    ident.write_text(json.dumps({"theta1": list(TABLE1_G1), "theta2": list(TABLE1_G2)}))
+    out = tmp_path / "out"
+    p = twinrig("experiment", "slope", "--clock", "realtime", "--duration", "2",
+                "--start-mm", "41.4", "--ident", str(ident), "--out", str(out), "--no-opcua")
+    with reaped(p):
+        _, err = p.communicate(timeout=170)
+    assert p.returncode == 0, err
+    m = json.loads((out / "metrics.json").read_text())
+    a = m["approach"]
+    assert a["start_m"] == pytest.approx(0.0414, abs=0.0002) and a["target_m"] == 0.02
+    assert a["periods"] == math.ceil((a["start_m"] - 0.02) / 0.02 / 0.005 - 1e-9)
+    assert m["outcome"]["ok"] and m["outcome"]["periods"] == 400 + a["periods"]
+    trace = read_csv(out / "trace.csv")
+    moving = trace["t_s"] < 0.0
+    assert int(np.sum(moving)) == a["periods"]
+    # a ramp the law tracks, not a 21 mm step: the valves stay well inside +-10 V
+    for v in ("v1_v", "v2_v"):
+        assert np.nanmax(np.abs(trace[v][moving])) < 8.0, v
+    assert abs(trace["y1_m"][~moving][0] - 0.02) < 0.002  # the profile starts at r(0)

@@ -31,6 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="zenoh (default), socketcan:vcan0; virtual is one process only")
     p.add_argument("--clock", choices=CLOCKS, default=None)
     p.add_argument("--duration", type=number(0.005, 600.0, "duration"), default=None)
+    p.add_argument("--start-mm", type=number(0.0, 200.0, "start position"), default=None,
+                   help="where the emulated rods are at the start (default: the profile's "
+                        "start; elsewhere, the controller's approach move brings them there)")
     p.add_argument("--ident", default=None, help="identified models JSON (skip identification)")
     p.add_argument("--identify", choices=("inprocess", "bus"), default="inprocess",
                    help="identify the emulated rig in this process (default; same models) or "
@@ -83,4 +86,5 @@ def run(args: argparse.Namespace) -> int:
     return orchestrate.main(cfg, args.out, clock_given=args.clock is not None,
                             record=args.record, identify=args.identify,
                             supervisor=supervised, launcher=args.launcher,
-                            opcua_port=args.opcua_port, opcua=args.opcua)
+                            opcua_port=args.opcua_port, opcua=args.opcua,
+                            start_mm=args.start_mm)

@@ -207,7 +207,9 @@ def thetas(cfg: Config, out: Path, log: TextIO) -> tuple[Path, dict[str, Any] | 
 
 
 def child_argv(cfg: Config, which: str, url: str, out: Path, ident: Path | None,
-               identify_axis: int = 0) -> list[str]:
+               identify_axis: int = 0, start_mm: float | None = None) -> list[str]:
+    """The command line of a child; the emulator's rods start at ``start_mm`` (default:
+    the profile's r(0); identification: 10 mm)."""
     argv = [sys.executable, "-m", "twinrig.cli", which]
     if cfg.source != "defaults":
         argv += ["--config", cfg.source]
@@ -215,7 +217,8 @@ def child_argv(cfg: Config, which: str, url: str, out: Path, ident: Path | None,
     if which == "emulator":
 
         # identification starts at 10 mm, as twinrig.identification does
-        start_mm = 10.0 if identify_axis else by_name(c.scenario)(0.0) * 1000.0
+        if start_mm is None:
+            start_mm = 10.0 if identify_axis else by_name(c.scenario)(0.0) * 1000.0
         argv += ["--transport", url, "--plant", e.plant, "--seed", str(e.seed),
                  "--clock", c.clock, "--start-mm", repr(start_mm),
                  "--command-timeout", repr(e.command_timeout_s)]

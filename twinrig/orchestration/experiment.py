@@ -89,7 +89,8 @@ if TYPE_CHECKING:
 def main(cfg: Config, out: str | None, clock_given: bool = False, *,
          record: str | None = None, identify: str = "inprocess",
          log: TextIO = sys.stderr, supervisor: bool = False, launcher: str = "exec",
-         opcua_port: int | None = None, opcua: bool | None = None) -> int:
+         opcua_port: int | None = None, opcua: bool | None = None,
+         start_mm: float | None = None) -> int:
     """`twinrig experiment`: run, print the one-line summary; 130 on Ctrl-C; 1 with one
     line saying which and why when the run did not complete (a fault, an e-stop, a
     child that died)."""
@@ -99,7 +100,8 @@ def main(cfg: Config, out: str | None, clock_given: bool = False, *,
     try:
         m = run_experiment(cfg, out_dir, clock_given=clock_given, record=record,
                            identify=identify, log=log, supervisor=supervisor,
-                           launcher=launcher, opcua_port=opcua_port, opcua=opcua)
+                           launcher=launcher, opcua_port=opcua_port, opcua=opcua,
+                           start_mm=start_mm)
     except Interrupted:
         log.write("twinrig experiment: interrupted; stopped the controller and the emulator\n")
         return 130
@@ -155,7 +157,8 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
                    record: str | None = None, identify: str = "inprocess",
                    log: TextIO = sys.stderr, supervisor: bool = False,
                    launcher: str = "exec", opcua_port: int | None = None,
-                   opcua: bool | None = None) -> dict[str, Any]:
+                   opcua: bool | None = None, start_mm: float | None = None
+                   ) -> dict[str, Any]:
     """One experiment across the processes (see the module docstring); returns
     the completed metrics.json. Raises :class:`UserError` (bad settings),
     :class:`RuntimeFailure` (a child failed) or :class:`Interrupted`
@@ -207,7 +210,7 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
             log.flush()
             try:
                 outcome = run_processes(cfg, out_dir, ident_path, log, supervisor=True,
-                                        record=record, launcher=launcher)
+                                        record=record, launcher=launcher, start_mm=start_mm)
                 codes = outcome.codes
                 stats = outcome.emulator_stats
                 supervisor_stats = outcome.supervisor_stats
@@ -216,8 +219,8 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
         else:
             em_url, co_url = transports(cfg)
             emulator = Child("emulator", child_argv(cfg, "emulator", em_url, out_dir,
-                                                    ident_path), out_dir / "emulator.log",
-                             launcher)
+                                                    ident_path, start_mm=start_mm),
+                             out_dir / "emulator.log", launcher)
             controller = Child("controller",
                                child_argv(cfg, "controller", co_url, out_dir, ident_path),
                                out_dir / "controller.log", launcher)
@@ -328,7 +331,10 @@ def supervised_config(cfg: Config, out_dir: Path,
     supervisor, the supervisor's operator script and event log (module docstring);
     its OPC UA server on ``opcua``'s endpoint (``None``: off)."""
 
-    run_s = run_duration_s(cfg)
+    # the profile's time at the supervisor: the run, the longest approach move (a whole
+    # stroke) and a margin; the operator script stops when the controller says it is done
+    c = cfg.controller
+    run_s = run_duration_s(cfg) + c.stroke_m / c.approach_speed_m_s
     cfg = replace(cfg, emulator=replace(cfg.emulator, pressurised=False),
                   controller=replace(cfg.controller, start="supervisor"))
     sup: dict[str, Any] = {"auto": f"{cfg.controller.scenario}:{run_s + SUPERVISOR_MARGIN_S:g}",
@@ -346,7 +352,8 @@ def supervised_config(cfg: Config, out_dir: Path,
 
 def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
                   supervisor: bool = False, actions: Sequence[Action] = (),
-                  record: str | None = None, launcher: str = "exec") -> RunOutcome:
+                  record: str | None = None, launcher: str = "exec",
+                  start_mm: float | None = None) -> RunOutcome:
     """Emulator, controller (and supervisor): start in that order, each up to its
     READY line; perform ``actions`` on the run clock (period 0 = the controller's
     ``RUN`` line); until the controller (or its restart) exits; stop the rest.
@@ -355,7 +362,8 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
     em_url, co_url = transports(cfg)
     env = dict(os.environ)
     env["PYTHONUNBUFFERED"] = "1"
-    emulator = Child("emulator", child_argv(cfg, "emulator", em_url, out_dir, ident_path),
+    emulator = Child("emulator", child_argv(cfg, "emulator", em_url, out_dir, ident_path,
+                                            start_mm=start_mm),
                      out_dir / "emulator.log", launcher)
     controller = Child("controller", child_argv(cfg, "controller", co_url, out_dir, ident_path),
                        out_dir / "controller.log", launcher)
