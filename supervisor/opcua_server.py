@@ -4,9 +4,15 @@
 """The supervisor's OPC UA server (asyncua): the tags an operator reads, the commands it may call.
 
 Endpoint ``opc.tcp://127.0.0.1:4840`` by default: the server listens on the
-configured host only (loopback unless the config says otherwise), with the
-None security policy (a loopback-only default; a rig network would add a
-certificate and an encrypting policy, which asyncua supports).
+configured host only (loopback unless the config says otherwise). Security
+policies (``OpcUaConfig.security``): ``None`` (the loopback default; refused
+on any other host unless ``allow_none_remote``), ``Basic256Sha256_Sign`` and
+``Basic256Sha256_SignAndEncrypt``, with the server's certificate (configured,
+or generated into ``pki_dir`` on first start and kept) and a trusted-clients
+folder: a client certificate not in it is refused at session creation
+(asyncua's ``CertificateValidator``). asyncua opens an unsecured channel for
+discovery whatever the policies, and on it no permission ruleset applies; when
+``None`` is not offered a session on such a channel is refused at activation.
 
 Access, enforced per request by a permission ruleset (asyncua's
 ``PermissionRuleset``) on the role the user manager assigns at session

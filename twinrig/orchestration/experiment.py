@@ -24,8 +24,11 @@
    (``launcher="fork"``, :mod:`twinrig.orchestration.launch`): the same children,
    without ~1.5 s of start-up CPU each.
 4. Run until the controller exits. A child that exits early or fails stops
-   the other; the message names it, its exit code and its last log line;
-   the exit code is 1. Ctrl-C / SIGTERM: both children get SIGTERM (the
+   the other. The run's outcome (:func:`twinrig.orchestration.results.judge`)
+   is honest: exit code 1 and one line saying which and why ("incomplete at
+   period 924 of 4000: supervisor FAULT AMP_FEEDBACK_AX1") unless the run
+   completed, every child ended well and the supervisor did not end in FAULT
+   or ESTOP. Ctrl-C / SIGTERM: both children get SIGTERM (the
    controller commands 0 V and writes what it has), exit code 130.
    With ``supervisor`` (``--supervisor``; realtime only: the PLC scans on
    the wall clock), a third child, ``twinrig supervisor --auto``, sequences
@@ -36,12 +39,19 @@
    runs the profile, and stops once the controller is done. The run's whole
    config goes to ``<out>/run.toml`` (:mod:`twinrig.orchestration.runconfig`) and
    every child reads it; the supervisor's state changes and alarms go to
-   ``<out>/events_supervisor.jsonl``.
+   ``<out>/events_supervisor.jsonl``. Its OPC UA server is on as the user's
+   ``[supervisor]`` table says (default 127.0.0.1:4840; a taken port is refused
+   before anything starts). The wait for the profile's start is bounded: a
+   supervisor in FAULT or ESTOP before it, or not RUNNING within
+   :data:`START_TIMEOUT_S`, ends the run.
 5. Results in ``--out``: the controller's ``trace.csv`` with the emulator's
    truth columns joined on the tick (``y1_true_m``, pressures, valve inputs:
    the columns of `twinrig simulate`, in its order, then the runtime's),
    ``metrics.json`` (plant, seed, thetas, ``timing``, the emulator's
-   counters), ``run.png``, ``deadzone.png``, both logs.
+   counters, ``outcome``, ``exit_codes``; ``cut_short`` with its reason and
+   child when the run did not complete), written in every case: from the
+   controller's trace as far as it got when it left none (kill -9),
+   ``run.png``, ``deadzone.png``, the logs.
 """
 
 from __future__ import annotations
