@@ -260,8 +260,14 @@ def finish(cfg: Config, out_dir: Path, ident: dict[str, Any] | None, stats: dict
                                   if code not in (0, None)) or "the controller left no metrics"
     m: dict[str, Any] | None = None
     if (out_dir / "metrics.json").exists():
-        with contextlib.suppress(RuntimeFailure):
+        try:
             m = collect(cfg, out_dir, ident, stats)
+        except RuntimeFailure:  # unreadable: as if it left none
+            m = None
+        except (OSError, ValueError, KeyError) as exc:  # the join or a plot: its own stand
+            with contextlib.suppress(OSError, ValueError):
+                m = json.loads((out_dir / "metrics.json").read_text())
+                m["results_error"] = f"{type(exc).__name__}: {exc}"
     if m is None:
         m = partial_metrics(cfg, out_dir, stats, reason)
         if ident is not None:
