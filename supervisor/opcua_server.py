@@ -431,7 +431,8 @@ class SupervisorOpcServer:
             cert, key = Path(cfg.certificate), Path(cfg.private_key)
         else:
             pki = Path(cfg.pki_dir)
-            pki.mkdir(parents=True, exist_ok=True)
+            if not pki.exists():  # the key is written before it can be chmod'ed: a closed folder
+                pki.mkdir(parents=True, mode=0o700)
             cert, key = pki / GENERATED_CERT, pki / GENERATED_KEY
             host = cfg.host if not is_loopback(cfg.host) else "localhost"
             await setup_self_signed_certificate(
