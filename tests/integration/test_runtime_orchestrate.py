@@ -23,7 +23,8 @@ def _start(tmp_path: Path, launcher: str) -> tuple:
     ident = tmp_path / "ident.json"
     ident.write_text(json.dumps({"theta1": list(TABLE1_G1), "theta2": list(TABLE1_G2)}))
     p = twinrig("experiment", "sine", "--clock", "realtime", "--duration", "60",
-                "--ident", str(ident), "--out", str(tmp_path / "out"), "--launcher", launcher)
+                "--ident", str(ident), "--out", str(tmp_path / "out"), "--launcher", launcher,
+                "--no-opcua")
     pids = {}
     for _ in range(2):
         line = read_until(p, "[experiment]", 60, "stderr")
@@ -75,9 +76,12 @@ def test_a_crashed_child_stops_the_other_and_fails_clearly(tmp_path: Path, victi
         assert p.returncode == 1
         last = err.strip().splitlines()[-1]
         assert last.startswith("twinrig experiment: error: ")
-        assert f"{victim} exited" in last and "code -9" in last, last
+        assert f"{victim} killed by SIGKILL" in last, last
         assert "Traceback" not in err
         assert _gone(pids), "no orphans"
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())  # written whatever died
+    assert m["cut_short"] is True and m["cut_short_child"] == victim
+    assert m["exit_codes"][victim] == -signal.SIGKILL
 
 
 @pytest.mark.timeout(90)

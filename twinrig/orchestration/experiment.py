@@ -24,8 +24,11 @@
    (``launcher="fork"``, :mod:`twinrig.orchestration.launch`): the same children,
    without ~1.5 s of start-up CPU each.
 4. Run until the controller exits. A child that exits early or fails stops
-   the other; the message names it, its exit code and its last log line;
-   the exit code is 1. Ctrl-C / SIGTERM: both children get SIGTERM (the
+   the other. The run's outcome (:func:`twinrig.orchestration.results.judge`)
+   is honest: exit code 1 and one line saying which and why ("incomplete at
+   period 924 of 4000: supervisor FAULT AMP_FEEDBACK_AX1") unless the run
+   completed, every child ended well and the supervisor did not end in FAULT
+   or ESTOP. Ctrl-C / SIGTERM: both children get SIGTERM (the
    controller commands 0 V and writes what it has), exit code 130.
    With ``supervisor`` (``--supervisor``; realtime only: the PLC scans on
    the wall clock), a third child, ``twinrig supervisor --auto``, sequences
@@ -36,12 +39,19 @@
    runs the profile, and stops once the controller is done. The run's whole
    config goes to ``<out>/run.toml`` (:mod:`twinrig.orchestration.runconfig`) and
    every child reads it; the supervisor's state changes and alarms go to
-   ``<out>/events_supervisor.jsonl``.
+   ``<out>/events_supervisor.jsonl``. Its OPC UA server is on as the user's
+   ``[supervisor]`` table says (default 127.0.0.1:4840; a taken port is refused
+   before anything starts). The wait for the profile's start is bounded: a
+   supervisor in FAULT or ESTOP before it, or not RUNNING within
+   :data:`START_TIMEOUT_S`, ends the run.
 5. Results in ``--out``: the controller's ``trace.csv`` with the emulator's
    truth columns joined on the tick (``y1_true_m``, pressures, valve inputs:
    the columns of `twinrig simulate`, in its order, then the runtime's),
    ``metrics.json`` (plant, seed, thetas, ``timing``, the emulator's
-   counters), ``run.png``, ``deadzone.png``, both logs.
+   counters, ``outcome``, ``exit_codes``; ``cut_short`` with its reason and
+   child when the run did not complete), written in every case: from the
+   controller's trace as far as it got when it left none (kill -9),
+   ``run.png``, ``deadzone.png``, the logs.
 """
 
 from __future__ import annotations
@@ -50,6 +60,7 @@ import contextlib
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -59,7 +70,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import FrameType
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from bus.transport import open_bus, open_recorder
 from bus.zenoh_bus import ZenohBus
@@ -68,27 +79,46 @@ from runtime.common import RuntimeFailure
 from runtime.config import Config, load_config
 from runtime.faults import faults_table, read_events
 from runtime.output import UserError, prepare_dir, write_json
-from twinrig.orchestration.children import Child, Interrupted, child_argv, thetas, transports
-from twinrig.orchestration.results import collect
-from twinrig.orchestration.runconfig import dumps, write_run_config
+from twinrig.orchestration.children import (
+    Child,
+    ChildFailure,
+    Interrupted,
+    child_argv,
+    thetas,
+    transports,
+)
+from twinrig.orchestration.results import collect, exit_text, judge, partial_metrics
+from twinrig.orchestration.runconfig import dumps, foreign_tables, write_run_config
+
+if TYPE_CHECKING:
+    from supervisor.opcua_server import OpcUaConfig
 
 # --------------------------------------------------------------------------- run
 
 
 def main(cfg: Config, out: str | None, clock_given: bool = False, *,
          record: str | None = None, identify: str = "inprocess",
-         log: TextIO = sys.stderr, supervisor: bool = False, launcher: str = "exec") -> int:
-    """`twinrig experiment`: run, print the one-line summary; 130 on Ctrl-C."""
+         log: TextIO = sys.stderr, supervisor: bool = False, launcher: str = "exec",
+         opcua_port: int | None = None, opcua: bool | None = None,
+         start_mm: float | None = None) -> int:
+    """`twinrig experiment`: run, print the one-line summary; 130 on Ctrl-C; 1 with one
+    line saying which and why when the run did not complete (a fault, an e-stop, a
+    child that died)."""
     c = cfg.controller
     out_dir = Path(out or f"out/experiment/{c.scenario}_{c.sync}")
     t0 = time.monotonic()
     try:
         m = run_experiment(cfg, out_dir, clock_given=clock_given, record=record,
                            identify=identify, log=log, supervisor=supervisor,
-                           launcher=launcher)
+                           launcher=launcher, opcua_port=opcua_port, opcua=opcua,
+                           start_mm=start_mm)
     except Interrupted:
         log.write("twinrig experiment: interrupted; stopped the controller and the emulator\n")
         return 130
+    verdict = m["outcome"]
+    if not verdict["ok"]:
+        log.write(f"twinrig experiment: error: {verdict['line']} (wrote {out_dir}/)\n")
+        return 1
     se = m["sync_error"]
     t = m["timing"]
     speed = f", {t['x_realtime']:.1f}x real time" if c.clock == "lockstep" and t["x_realtime"] \
@@ -136,7 +166,9 @@ SUPERVISOR_EXIT_S = 3.0  # after the run: STOP, pumps and amplifiers off, OFF, e
 def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
                    record: str | None = None, identify: str = "inprocess",
                    log: TextIO = sys.stderr, supervisor: bool = False,
-                   launcher: str = "exec") -> dict[str, Any]:
+                   launcher: str = "exec", opcua_port: int | None = None,
+                   opcua: bool | None = None, start_mm: float | None = None
+                   ) -> dict[str, Any]:
     """One experiment across the processes (see the module docstring); returns
     the completed metrics.json. Raises :class:`UserError` (bad settings),
     :class:`RuntimeFailure` (a child failed) or :class:`Interrupted`
@@ -153,8 +185,12 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
                         "the wall clock (a lockstep run starts the emulator pressurised, in "
                         "the state the sequence ends in)")
     transports(cfg)  # refuse a bad transport before anything starts
+    served = opcua_setting(cfg, opcua_port, opcua) if supervisor else None
+    if served is not None:
+        check_port_free(served)
     out_dir = prepare_dir(out_dir)
-    for stale in ("metrics.json", "trace.csv", "emulator_trace.csv", "run.png", "deadzone.png"):
+    for stale in ("metrics.json", "trace.csv", "emulator_trace.csv", "run.png", "deadzone.png",
+                  "events_supervisor.jsonl"):  # an event log appends: a past run's FAULT
         with contextlib.suppress(FileNotFoundError):
             (out_dir / stale).unlink()
     if record is not None and Path(record).suffix.lower() not in (".blf", ".log"):
@@ -168,47 +204,92 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
         if in_main else {}
     supervisor_stats: dict[str, int] = {}
     ident: dict[str, Any] | None
+    codes: dict[str, int | None] = {}
+    failure = ""
+    stats: dict[str, int] = {}
     try:
         if identify == "bus" and not (c.theta1 and c.theta2):
             ident_path, ident = identify_over_bus(cfg, out_dir, log)
         else:
             ident_path, ident = thetas(cfg, out_dir, log)
         if supervisor:
-            cfg = supervised_config(cfg, out_dir)
+            cfg = supervised_config(cfg, out_dir, opcua=served)
+            where = "" if served is None else f"; OPC UA on {served.endpoint}"
             log.write(f"[experiment] {c.scenario}/{c.sync}: realtime over {cfg.bus.transport}, "
-                      f"sequenced by the supervisor\n")
-            outcome = run_processes(cfg, out_dir, ident_path, log, supervisor=True,
-                                    record=record, launcher=launcher)
-            bad = {n: code for n, code in outcome.codes.items() if code not in (0, None)}
-            if bad:
-                name, code = next(iter(bad.items()))
-                raise RuntimeFailure(f"{name} exited with code {code}")
-            stats = outcome.emulator_stats
-            supervisor_stats = outcome.supervisor_stats
+                      f"sequenced by the supervisor{where}\n")
+            log.flush()
+            try:
+                outcome = run_processes(cfg, out_dir, ident_path, log, supervisor=True,
+                                        record=record, launcher=launcher, start_mm=start_mm)
+                codes = outcome.codes
+                stats = outcome.emulator_stats
+                supervisor_stats = outcome.supervisor_stats
+            except ChildFailure as exc:
+                failure, codes, stats = str(exc), exc.codes, exc.emulator_stats
         else:
             em_url, co_url = transports(cfg)
             emulator = Child("emulator", child_argv(cfg, "emulator", em_url, out_dir,
-                                                    ident_path), out_dir / "emulator.log",
-                             launcher)
+                                                    ident_path, start_mm=start_mm),
+                             out_dir / "emulator.log", launcher)
             controller = Child("controller",
                                child_argv(cfg, "controller", co_url, out_dir, ident_path),
                                out_dir / "controller.log", launcher)
             log.write(f"[experiment] {c.scenario}/{c.sync}: {c.clock} over "
                       f"{cfg.bus.transport}\n")
-            run_pair(cfg, emulator, controller, log, record=record, record_url=co_url)
+            try:
+                run_pair(cfg, emulator, controller, log, record=record, record_url=co_url)
+            except RuntimeFailure as exc:
+                failure = str(exc)
+            codes = {"emulator": emulator.poll(), "controller": controller.poll()}
             stats = emulator.stopped_line()
     finally:
         for sig, h in old.items():
             signal.signal(sig, h)
-    m = collect(cfg, out_dir, ident, stats)
-    if supervisor:
+    return finish(cfg, out_dir, ident, stats, codes, failure,
+                  supervisor_stats if supervisor else None)
 
-        states = [ev["state"] for ev in read_events(out_dir / "events_supervisor.jsonl")]
+
+def finish(cfg: Config, out_dir: Path, ident: dict[str, Any] | None, stats: dict[str, int],
+           codes: dict[str, int | None], failure: str,
+           supervisor_stats: dict[str, int] | None) -> dict[str, Any]:
+    """metrics.json in every case: completed from the controller's (the truth joined,
+    the plots) or, when it left none, from its trace as far as it got; then the
+    run's outcome (:func:`twinrig.orchestration.results.judge`): ``outcome``,
+    ``cut_short`` (and its reason, and which child) when it did not complete."""
+    reason = failure or "; ".join(f"{n} {exit_text(code)}" for n, code in codes.items()
+                                  if code not in (0, None)) or "the controller left no metrics"
+    m: dict[str, Any] | None = None
+    if (out_dir / "metrics.json").exists():
+        try:
+            m = collect(cfg, out_dir, ident, stats)
+        except RuntimeFailure:  # unreadable: as if it left none
+            m = None
+        except (OSError, ValueError, KeyError) as exc:  # the join or a plot: its own stand
+            with contextlib.suppress(OSError, ValueError):
+                m = json.loads((out_dir / "metrics.json").read_text())
+                m["results_error"] = f"{type(exc).__name__}: {exc}"
+    if m is None:
+        m = partial_metrics(cfg, out_dir, stats, reason)
+        if ident is not None:
+            m["identified"] = ident
+    events: list[dict[str, Any]] | None = None
+    if supervisor_stats is not None:
+        events = read_events(out_dir / "events_supervisor.jsonl")
+        states = [ev["state"] for ev in events if "state" in ev]
         m["supervisor"] = {"states": [s for i, s in enumerate(states)
                                       if i == 0 or s != states[i - 1]],
                            **{k: supervisor_stats[k] for k in SUPERVISOR_STATS
                               if k in supervisor_stats}}
-        write_json(out_dir / "metrics.json", m)
+    periods = round(run_duration_s(cfg) / cfg.timing.period_s)
+    verdict = judge(m, periods, codes, failure, events)
+    m["outcome"] = verdict
+    m["exit_codes"] = codes
+    if not verdict["ok"]:
+        m["completed"] = bool(m.get("completed")) and not m.get("cut_short")
+        m["cut_short"] = True
+        m["cut_short_reason"] = verdict["line"]
+        m["cut_short_child"] = verdict["child"]
+    write_json(out_dir / "metrics.json", m)
     return m
 
 
@@ -216,6 +297,46 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
 #: last 2000 scans, its longest GC pause).
 SUPERVISOR_STATS = ("wall_ms", "cpu_ms", "loop_cpu_ms", "scan_p50_us", "scan_p99_us",
                     "scan_max_us", "missed_scans", "gc_max_pause_us")
+
+
+def opcua_setting(cfg: Config, port: int | None = None,
+                  enabled: bool | None = None) -> OpcUaConfig | None:
+    """The OPC UA server of a supervised run, as the user's ``[supervisor]`` table
+    says (on by default: 127.0.0.1:4840) under the options given; ``None`` when
+    switched off."""
+    # imported here: the supervisor's config loads asyncua (~0.9 s), which only a
+    # supervised run needs
+    from supervisor.process.config import load_process_config
+
+    sup = load_process_config(None if cfg.source == "defaults" else cfg.source,
+                              {"opcua_port": port, "opcua_enabled": enabled})
+    return sup.opcua if sup.opcua_enabled else None
+
+
+def _opcua_paths(opcua: OpcUaConfig) -> dict[str, str]:
+    """The certificate settings as absolute paths (run.toml lives in the output folder)."""
+    return {k: str(Path(v).resolve()) for k in ("certificate", "private_key", "pki_dir",
+                                                "trusted_clients") if (v := getattr(opcua, k))}
+
+
+def check_port_free(opcua: OpcUaConfig) -> None:
+    """A taken OPC UA port is a one-line error before anything starts (the server
+    binds as asyncio does: SO_REUSEADDR, so only a listener conflicts)."""
+    try:
+        infos = socket.getaddrinfo(opcua.host, opcua.port, type=socket.SOCK_STREAM)
+    except OSError as exc:
+        raise UserError(f"[supervisor.opcua] host {opcua.host!r}: {exc.strerror or exc}") \
+            from None
+    for family, kind, proto, _, addr in infos[:1]:
+        with socket.socket(family, kind, proto) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                s.bind(addr)
+            except OSError as exc:
+                raise UserError(
+                    f"OPC UA: cannot listen on {opcua.endpoint}: {exc.strerror or exc} "
+                    f"(another supervisor?); set [supervisor.opcua] port, --opcua-port, "
+                    f"or --no-opcua") from None
 
 
 def run_duration_s(cfg: Config) -> float:
@@ -226,17 +347,26 @@ def run_duration_s(cfg: Config) -> float:
 
 
 def supervised_config(cfg: Config, out_dir: Path,
-                      extra: dict[str, dict[str, Any]] | None = None) -> Config:
+                      extra: dict[str, dict[str, Any]] | None = None, *,
+                      opcua: OpcUaConfig | None = None) -> Config:
     """``<out>/run.toml``: the emulator depressurised, the controller gated by the
-    supervisor, the supervisor's operator script and event log (module docstring)."""
+    supervisor, the supervisor's operator script and event log (module docstring);
+    its OPC UA server on ``opcua``'s endpoint (``None``: off)."""
 
-    run_s = run_duration_s(cfg)
+    # the profile's time at the supervisor: the run, the longest approach move (a whole
+    # stroke) and a margin; the operator script stops when the controller says it is done
+    c = cfg.controller
+    run_s = run_duration_s(cfg) + c.stroke_m / c.approach_speed_m_s
     cfg = replace(cfg, emulator=replace(cfg.emulator, pressurised=False),
                   controller=replace(cfg.controller, start="supervisor"))
-    tables: dict[str, dict[str, Any]] = {
-        "supervisor": {"auto": f"{cfg.controller.scenario}:{run_s + SUPERVISOR_MARGIN_S:g}",
-                       "events": str((out_dir / "events_supervisor.jsonl").resolve()),
-                       "opcua_enabled": False}}
+    sup: dict[str, Any] = {"auto": f"{cfg.controller.scenario}:{run_s + SUPERVISOR_MARGIN_S:g}",
+                           "events": str((out_dir / "events_supervisor.jsonl").resolve()),
+                           "opcua_enabled": opcua is not None}
+    tables: dict[str, dict[str, Any]] = {"supervisor": sup}
+    if opcua is not None:  # the endpoint as checked (options over the file)
+        tables["supervisor"]["opcua"] = {**foreign_tables(cfg).get("supervisor", {})
+                                         .get("opcua", {}), "host": opcua.host,
+                                         "port": opcua.port, **_opcua_paths(opcua)}
     for name, t in (extra or {}).items():
         tables[name] = {**tables.get(name, {}), **t}
     return write_run_config(cfg, out_dir / "run.toml", tables)
@@ -244,7 +374,8 @@ def supervised_config(cfg: Config, out_dir: Path,
 
 def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
                   supervisor: bool = False, actions: Sequence[Action] = (),
-                  record: str | None = None, launcher: str = "exec") -> RunOutcome:
+                  record: str | None = None, launcher: str = "exec",
+                  start_mm: float | None = None) -> RunOutcome:
     """Emulator, controller (and supervisor): start in that order, each up to its
     READY line; perform ``actions`` on the run clock (period 0 = the controller's
     ``RUN`` line); until the controller (or its restart) exits; stop the rest.
@@ -253,7 +384,8 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
     em_url, co_url = transports(cfg)
     env = dict(os.environ)
     env["PYTHONUNBUFFERED"] = "1"
-    emulator = Child("emulator", child_argv(cfg, "emulator", em_url, out_dir, ident_path),
+    emulator = Child("emulator", child_argv(cfg, "emulator", em_url, out_dir, ident_path,
+                                            start_mm=start_mm),
                      out_dir / "emulator.log", launcher)
     controller = Child("controller", child_argv(cfg, "controller", co_url, out_dir, ident_path),
                        out_dir / "controller.log", launcher)
@@ -271,9 +403,12 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
         try:
             recorder = _start_children(children, cfg, env, log, record, co_url)
             by_name = {ch.name: ch for ch in children}
+            start_wait = _StartWait(out_dir, children[2]) if supervisor else None
             while True:
                 if outcome.run0_wall_s is None:
                     outcome.run0_wall_s = _run_line(current)
+                    if outcome.run0_wall_s is None and start_wait is not None:
+                        start_wait.check()
                 run0 = outcome.run0_wall_s
                 now = time.time()
                 while pending and run0 is not None and now - run0 >= pending[0].at_s:
@@ -314,10 +449,15 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
                     # its run (or is stopped by the caller's timeout)
                     pass
                 time.sleep(0.02)
-        except (Interrupted, RuntimeFailure):
+        except Interrupted:
             for ch in reversed(children):
                 ch.stop()
             raise
+        except RuntimeFailure as exc:
+            for ch in reversed(children):
+                ch.stop()
+            codes = {ch.name: ch.poll() for ch in children}
+            raise ChildFailure(str(exc), codes, emulator.stopped_line()) from None
         _stop_the_rest(children, controller, current, outcome)
         outcome.emulator_stats = emulator.stopped_line()
         if supervisor:
@@ -331,6 +471,53 @@ def run_processes(cfg: Config, out_dir: Path, ident_path: Path, log: TextIO, *,
             if ch.poll() is None:
                 ch.stop(grace_s=1.0)
     return outcome
+
+
+#: How long a supervised run waits for the profile to start (the controller's ``RUN``
+#: line) once every child is ready: the supervisor's own start-up timeouts (pumps 2 s,
+#: pressure 5 s, amplifiers 0.1 s) and a margin. A FAULT or ESTOP before it ends the
+#: wait at once.
+START_TIMEOUT_S = 20.0
+
+
+class _StartWait:
+    """The wait for RUNNING, bounded: the supervisor's state from its event log (read
+    every 0.2 s); FAULT/ESTOP, a supervisor that exited, or :data:`START_TIMEOUT_S`
+    raise :class:`RuntimeFailure` with the reason (the caller stops every child)."""
+
+    def __init__(self, out_dir: Path, supervisor: Child) -> None:
+        self.path = out_dir / "events_supervisor.jsonl"
+        self.supervisor = supervisor
+        self.t0 = time.monotonic()
+        self.next_read = 0.0
+
+    def check(self) -> None:
+        now = time.monotonic()
+        if now < self.next_read:
+            return
+        self.next_read = now + 0.2
+        states = [ev for ev in read_events(self.path) if "state" in ev] \
+            if self.path.exists() else []
+        last = states[-1] if states else {}
+        state = last.get("state", "OFF")
+        if state in ("FAULT", "ESTOP"):
+            alarms = " ".join(last.get("alarms") or []) or "no alarm"
+            raise RuntimeFailure(f"supervisor {state} {alarms} before the profile started "
+                                 f"(in {state_text(states)}): stopped the run")
+        code = self.supervisor.poll()
+        if code is not None:
+            raise RuntimeFailure(f"supervisor exited ({exit_text(code)}) before the profile "
+                                 f"started{self.supervisor.last_words()}")
+        if now - self.t0 > START_TIMEOUT_S:
+            raise RuntimeFailure(f"the supervisor did not reach RUNNING within "
+                                 f"{START_TIMEOUT_S:g} s (state {state}, phase "
+                                 f"{last.get('phase') or '-'}): stopped the run")
+
+
+def state_text(states: list[dict[str, Any]]) -> str:
+    """The sequence as it went: ``OFF > PUMP_STARTING > FAULT``."""
+    names = [ev["state"] for ev in states]
+    return " > ".join(n for i, n in enumerate(names) if i == 0 or n != names[i - 1]) or "OFF"
 
 
 def _kill(victim: Child, a: Action, run0: float, outcome: RunOutcome, log: TextIO) -> None:
