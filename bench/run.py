@@ -14,6 +14,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import statistics
 import subprocess
 import sys
@@ -408,6 +409,31 @@ def bench_fault_matrix() -> dict[str, Any]:
             "wall_s": wall, "matrix": str(out / "matrix.md")}
 
 
+def bench_hmi_cost() -> dict[str, Any]:
+    """The operator station's price (``bench.hmi_cost``): two 120 s supervised
+    realtime runs, 8 OPC UA sessions subscribed to every variable in both, the
+    second with headless Chromium on the HMI's page; the longest GC pause of any
+    realtime process (the target: <= 2 ms) and the controller's lateness ratio."""
+    # imported here: selenium (the dev extra) is needed by this bench only
+    from bench.hmi_cost import measure
+
+    if shutil.which("chromium") is None or shutil.which("chromedriver") is None:
+        return {"skipped": "no chromium/chromedriver (apt-get install chromium chromium-driver)"}
+    res = measure(seconds=120.0, opcua_sessions=8, out=Path("bench/results/hmi_cost"))
+    flat: dict[str, Any] = {"gc_max_pause_ms": res["gc_max_pause_ms"],
+                            "gc_under_2ms": res["gc_under_2ms"],
+                            "lateness_p99_ratio_with_browser": res["lateness_p99_ratio"]}
+    for r in res["runs"]:
+        tag = "with_browser" if r["browser"] else "without"
+        flat[f"{tag}_lateness_p99_ms"] = r["lateness_ms"]["p99"]
+        flat[f"{tag}_round_trip_p99_ms"] = r["round_trip_ms"]["p99"]
+        flat[f"{tag}_missed_periods"] = r["missed_periods"]
+        flat[f"{tag}_gc_max_ms"] = max(r["controller_gc_max_ms"], r["emulator_gc_max_ms"],
+                                       r["supervisor_gc_max_ms"])
+        flat[f"{tag}_opcua_connected"] = r["opcua_connected"]
+    return flat
+
+
 BENCHES: dict[str, Callable[[], dict[str, Any]]] = {
     "platform": bench_platform,
     "bus": bench_bus,
@@ -417,6 +443,7 @@ BENCHES: dict[str, Callable[[], dict[str, Any]]] = {
     "controller": bench_controller,
     "paper_suite": bench_paper_suite,
     "fault_matrix": bench_fault_matrix,
+    "hmi_cost": bench_hmi_cost,
 }
 
 
