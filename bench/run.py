@@ -38,7 +38,7 @@ from paper.arx import TABLE1_G1, TABLE1_G2
 from runtime.config import PERIOD_S
 from twinrig.closedloop import RunSpec, run
 from twinrig.identification import identify_axis
-from twinrig.orchestration.children import free_port
+from twinrig.orchestration.network import free_port
 
 
 def _best_cpu(fn: Callable[[], None], repeats: int = 3) -> float:

@@ -7,6 +7,7 @@ from collections.abc import Callable
 from typing import Any
 
 from paper.names import MRADIC_UPDATES, PID_GAINS
+from twinrig.orchestration.network import transport_option
 
 
 def axis(text: str) -> int:
@@ -100,3 +101,28 @@ def law_overrides(args: argparse.Namespace) -> dict[str, Any]:
     return {"controller.pid_gains": args.pid_gains,
             "controller.mradic_update": args.mradic_update,
             "controller.hold_band_v": args.hold_band}
+
+
+def endpoint(text: str) -> str:
+    """A Zenoh endpoint such as ``tcp/127.0.0.1:7450``."""
+    proto, slash, rest = text.partition("/")
+    host, colon, port_text = rest.rpartition(":")
+    if not slash or proto not in ("tcp", "udp", "tls", "quic") or not colon or not host:
+        raise argparse.ArgumentTypeError(
+            f"endpoint must look like tcp/127.0.0.1:7450, got {text!r}")
+    port(port_text)
+    return text
+
+
+def bus_options(p: argparse.ArgumentParser) -> None:
+    """``--channel`` and ``--listen``: fix the run's Zenoh bus (with ``--transport``)."""
+    p.add_argument("--channel", default=None,
+                   help="zenoh channel (key prefix) of the run's bus (default twinrig-<pid>)")
+    p.add_argument("--listen", type=endpoint, default=None, metavar="ENDPOINT",
+                   help="where the emulator listens, e.g. tcp/127.0.0.1:7460 (default: a free "
+                        "loopback port); the bus is printed and written to <out>/bus.json")
+
+
+def bus_transport(args: argparse.Namespace) -> str | None:
+    """``--transport`` with ``--channel`` / ``--listen`` folded in."""
+    return transport_option(args.transport, args.channel, args.listen)

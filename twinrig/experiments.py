@@ -24,7 +24,7 @@ from controller.trajectories import by_name
 from paper.names import PARAM_SETS
 from runtime import plots
 from runtime.config import load_config
-from runtime.output import prepare_dir, read_csv, write_csv, write_json
+from runtime.output import UserError, prepare_dir, read_csv, write_csv, write_json
 from twinrig.closedloop import RunResult, RunSpec, run
 from twinrig.identification import (
     Identified,
@@ -32,6 +32,7 @@ from twinrig.identification import (
     identify_both_closed,
     true_delta_relative,
 )
+from twinrig.orchestration import network
 from twinrig.orchestration.children import transports
 from twinrig.orchestration.experiment import run_experiment
 from twinrig.report import write_report
@@ -305,7 +306,16 @@ def run_paper_bus(
     runs = paper_runs(param_sets)
     cfgs = [_bus_config(pr, plant, seed, transport, clock, th1, th2, duration_s) for pr in runs]
     transports(cfgs[0])  # a bad transport is one error before anything starts
-    workers = 1 if clock == "realtime" else max(1, min(jobs or os.cpu_count() or 1, len(runs)))
+    # one at a time (realtime, or endpoints given): one bus for the whole suite
+    one_bus = clock == "realtime" or "?" in transport
+    if one_bus and clock != "realtime" and (jobs or 1) > 1:
+        raise UserError(f"--transport {transport!r} fixes the bus's endpoints: the runs go one "
+                        "at a time (--jobs 1)")
+    if one_bus:
+        fixed = network.fixed_transport(cfgs[0]).bus.transport
+        cfgs = [replace(c, bus=replace(c.bus, transport=fixed)) for c in cfgs]
+        progress(f"[bus] {network.describe(network.bus_kwargs(network.urls(cfgs[0])[1]))}")
+    workers = 1 if one_bus else max(1, min(jobs or os.cpu_count() or 1, len(runs)))
     progress(f"[paper] {len(runs)} runs over {transport} ({clock}), {workers} at a time")
     sim_s = 0.0
     results: dict[int, dict[str, Any]] = {}

@@ -12,7 +12,7 @@ from typing import Any
 from paper.names import INVERSES, PARAM_SETS, PLANTS, SCENARIOS, SYNCS
 from runtime.common import LAUNCHERS
 from runtime.config import CLOCKS, Config, load_config
-from twinrig.argtypes import law_options, law_overrides, number, seed
+from twinrig.argtypes import bus_options, bus_transport, law_options, law_overrides, number, seed
 
 HELP = "one experiment across the processes, over the bus"
 
@@ -27,7 +27,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant", choices=PLANTS, default=None)
     p.add_argument("--seed", type=seed, default=None)
     p.add_argument("--transport", default=None,
-                   help="zenoh (default), socketcan:vcan0; virtual is one process only")
+                   help="zenoh (default), zenoh:CHANNEL?mode=client&connect=tcp/HOST:7447 (through "
+                        "a router: `twinrig router`), socketcan:vcan0; virtual is one "
+                        "process only")
+    bus_options(p)
     p.add_argument("--clock", choices=CLOCKS, default=None)
     p.add_argument("--duration", type=number(0.005, 600.0, "duration"), default=None)
     p.add_argument("--ident", default=None, help="identified models JSON (skip identification)")
@@ -55,7 +58,7 @@ def config(args: argparse.Namespace) -> Config:
         "controller.scenario": args.scenario, "controller.sync": args.sync,
         "controller.params": args.params, "controller.inverse": args.inverse,
         "controller.duration_s": args.duration, "emulator.plant": args.plant,
-        "emulator.seed": args.seed, "bus.transport": args.transport,
+        "emulator.seed": args.seed, "bus.transport": bus_transport(args),
         **law_overrides(args)}
     if args.clock is not None:
         o["controller.clock"] = o["emulator.clock"] = args.clock

@@ -8,7 +8,10 @@ import sys
 import time
 from pathlib import Path
 
+from runtime.config import load_config
 from runtime.output import UserError
+from twinrig.argtypes import bus_options, bus_transport
+from twinrig.orchestration import network
 
 HELP = ("fault and latency injection scenarios (bus, plant, process) with "
         "expected outcomes; --matrix runs the shipped set")
@@ -24,6 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--list", action="store_true", help="list the shipped scenarios")
     p.add_argument("--transport", default="zenoh",
                    help="zenoh (default) or socketcan:<interface>")
+    bus_options(p)
     p.add_argument("--config", default=None, help="deployment TOML under the scenarios' [run]")
     p.add_argument("--ident", default=None,
                    help="identified models JSON (default: the paper's Table 1 models)")
@@ -71,6 +75,7 @@ def run(args: argparse.Namespace) -> int:
     if args.ident:
         thetas = load_thetas(args.ident)
     out = Path(args.out)
+    transport = fixed_bus(bus_transport(args) or "zenoh", args.config)
     results = []
     t0 = time.monotonic()
     print(table_header(), flush=True)
@@ -81,13 +86,13 @@ def run(args: argparse.Namespace) -> int:
         log_path = out / sc.name / "faults.log"
         log_path.parent.mkdir(parents=True, exist_ok=True)
         with log_path.open("w") as log:
-            res = run_scenario(sc, out / sc.name, transport=args.transport,
+            res = run_scenario(sc, out / sc.name, transport=transport,
                                config=args.config, thetas=thetas, log=log)
         results.append(res)
         print_row(res)
         if args.mutants and sc.mutant is not None:
             with (out / sc.name / "mutant.log").open("w") as log:
-                run_mutant(res, transport=args.transport, config=args.config, thetas=thetas,
+                run_mutant(res, transport=transport, config=args.config, thetas=thetas,
                            log=log)
             print(mutant_row(res), flush=True)
         if len(scenarios) > 1:
@@ -96,3 +101,13 @@ def run(args: argparse.Namespace) -> int:
         write_matrix(out, results)
     print_summary(results, time.monotonic() - t0, out)
     return 0 if all(r.passed for r in results) and mutants_ok(results) else 1
+
+
+def fixed_bus(transport: str, config: str | None) -> str:
+    """The transport with its endpoints fixed once for every scenario of this run,
+    announced once on stderr (and in each scenario's ``bus.json``)."""
+    cfg = network.fixed_transport(load_config(config, {"bus.transport": transport}))
+    kwargs = network.bus_kwargs(network.urls(cfg)[1])
+    sys.stderr.write(f"[bus] {network.describe(kwargs)}\n")
+    sys.stderr.flush()
+    return cfg.bus.transport

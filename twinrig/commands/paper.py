@@ -9,7 +9,7 @@ from pathlib import Path
 from paper.names import PLANTS
 from runtime.common import LAUNCHERS, RuntimeFailure
 from runtime.output import UserError
-from twinrig.argtypes import bounded, jobs, seed
+from twinrig.argtypes import bounded, bus_options, bus_transport, jobs, seed
 
 HELP = "all of the paper's Section 5, the Figure 15 table, a report"
 
@@ -24,6 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "emulator and a controller process over that bus; inprocess: the same runs in "
         "one process each, no bus",
     )
+    bus_options(p)
     p.add_argument("--clock", choices=("lockstep", "realtime"), default="lockstep",
                    help="with a bus transport (default lockstep: the in-process numbers, "
                    "bit for bit; realtime runs go one at a time)")
@@ -48,13 +49,17 @@ def run(args: argparse.Namespace) -> int:
     from twinrig.report import print_tables
 
     sets = ("tuned", "paper") if args.params == "both" else (args.params,)
+    if args.transport == "inprocess" and (args.channel or args.listen):
+        raise UserError("--channel and --listen are for a bus transport, not inprocess")
+    if args.transport != "inprocess":
+        args.transport = bus_transport(args)
     if args.transport == "inprocess":
         result = run_paper(Path(args.out), plant=args.plant, seed=args.seed, param_sets=sets,
                            jobs=args.jobs, duration_s=args.duration)
     else:
-        if args.transport.split(":")[0] not in ("zenoh", "socketcan") or "?" in args.transport:
-            raise UserError(f"--transport {args.transport!r}: use zenoh, socketcan:<interface> "
-                            "or inprocess")
+        if args.transport.split(":")[0].split("?")[0] not in ("zenoh", "socketcan"):
+            raise UserError(f"--transport {args.transport!r}: use zenoh[:CHANNEL][?...], "
+                            "socketcan:<interface> or inprocess")
         try:
             result = run_paper_bus(Path(args.out), plant=args.plant, seed=args.seed,
                                    param_sets=sets, transport=args.transport, clock=args.clock,

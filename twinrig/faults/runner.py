@@ -37,6 +37,7 @@ from runtime.faults import read_events
 from runtime.output import prepare_dir, read_csv, write_json
 from twinrig.faults.measure import Outcome, RunRecord, evaluate
 from twinrig.faults.spec import Scenario
+from twinrig.orchestration import network
 from twinrig.orchestration.children import transports
 from twinrig.orchestration.experiment import Action, run_processes, supervised_config
 from twinrig.orchestration.results import collect, join_truth
@@ -138,7 +139,9 @@ def run_scenario(sc: Scenario, out_dir: Path, *, transport: str = "zenoh",
     # the plant's own log, every advance, whatever the bus and the processes do
     cfg = dataclasses.replace(cfg, emulator=dataclasses.replace(
         cfg.emulator, plant_log=str((out_dir / "plant_log.csv").resolve())))
+    cfg = network.fixed_transport(cfg)  # one bus for the run (a restart finds it again)
     transports(cfg)  # a bad transport: one line, before anything starts
+    network.announce(cfg, out_dir, log)
     spec_path = out_dir / "faults.json"
     write_json(spec_path, sc.to_process_spec())
     ident_path = out_dir / "identify.json"

@@ -5,10 +5,8 @@ get. See :mod:`twinrig.orchestration.experiment`."""
 from __future__ import annotations
 
 import contextlib
-import os
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -23,7 +21,7 @@ from runtime.common import RuntimeFailure
 from runtime.config import Config
 from runtime.output import UserError, write_json
 from twinrig.identification import identify_both
-from twinrig.orchestration import launch
+from twinrig.orchestration import launch, network
 from twinrig.orchestration.launch import ForkedChild
 
 STOP_GRACE_S = 5.0
@@ -31,12 +29,6 @@ STOP_GRACE_S = 5.0
 
 class Interrupted(Exception):
     """SIGINT/SIGTERM to the orchestrator."""
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass
@@ -143,19 +135,11 @@ class Child:
 
 
 def transports(cfg: Config) -> tuple[str, str]:
-    """(emulator URL, controller URL) for the experiment's transport kind."""
+    """(emulator URL, the others' URL) for the experiment's transport
+    (:mod:`twinrig.orchestration.network`: a transport without fixed endpoints
+    gets a free loopback port here; fix it once with
+    :func:`~twinrig.orchestration.network.fixed_transport` to reuse them)."""
     kind = cfg.bus.transport.strip()
-    if kind.startswith("virtual"):
-        raise UserError("transport 'virtual' is python-can's in-process bus and cannot connect "
-                        "separate processes; use zenoh (default) or socketcan:vcan0")
-    if kind == "zenoh" or kind.startswith("zenoh:"):
-        if "?" in kind:
-            raise UserError("experiment --transport takes 'zenoh' (it picks the endpoints); "
-                            "for fixed endpoints run `twinrig emulator` and `twinrig controller`")
-        chan = kind.partition(":")[2] or f"{cfg.bus.channel}-{os.getpid()}"
-        port = free_port()
-        return (f"zenoh:{chan}?listen=tcp/127.0.0.1:{port}",
-                f"zenoh:{chan}?connect=tcp/127.0.0.1:{port}")
     if kind.startswith("socketcan:"):
 
         try:
@@ -163,7 +147,7 @@ def transports(cfg: Config) -> tuple[str, str]:
         except Exception as exc:
             raise UserError(socketcan_unavailable(kind, exc)) from None
         return kind, kind
-    raise UserError(f"unknown experiment transport {kind!r}: zenoh, socketcan:<ifname>")
+    return network.urls(network.fixed_transport(cfg))
 
 
 def socketcan_unavailable(url: str, exc: BaseException) -> str:

@@ -12,9 +12,13 @@
    ADC noise comes from its own stream in the Station).
 2. Transport: ``zenoh`` -> a free loopback port; the emulator listens on
    ``tcp/127.0.0.1:<port>``, the controller connects (peer mode, scouting
-   off, a channel of its own). ``socketcan:<if>`` -> both on that interface.
-   ``virtual`` is python-can's in-process bus and cannot join processes: it is
-   refused with a one-line error.
+   off, a channel of its own); ``listen=`` fixes the endpoint, ``mode=client
+   &connect=<router>`` puts every process behind a router
+   (:mod:`twinrig.orchestration.network`). ``socketcan:<if>`` -> both on that
+   interface. ``virtual`` is python-can's in-process bus and cannot join
+   processes: it is refused with a one-line error. The bus is fixed once per
+   run, printed on the log and written to ``<out>/bus.json`` (python-can
+   keyword arguments: what a CAN tool needs to attach).
 3. Children: ``python -m twinrig.cli emulator|controller ...`` in sessions of
    their own (a terminal's Ctrl-C reaches only the orchestrator, which stops
    them in order) and with ``PR_SET_PDEATHSIG`` = SIGTERM (if the orchestrator
@@ -68,6 +72,7 @@ from runtime.common import RuntimeFailure
 from runtime.config import Config, load_config
 from runtime.faults import faults_table, read_events
 from runtime.output import UserError, prepare_dir, write_json
+from twinrig.orchestration import network
 from twinrig.orchestration.children import Child, Interrupted, child_argv, thetas, transports
 from twinrig.orchestration.results import collect
 from twinrig.orchestration.runconfig import dumps, write_run_config
@@ -152,6 +157,7 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
         raise UserError("--supervisor needs --clock realtime: the supervisor's PLC scan runs on "
                         "the wall clock (a lockstep run starts the emulator pressurised, in "
                         "the state the sequence ends in)")
+    cfg = network.fixed_transport(cfg)  # one bus for the whole run: children, recorder
     transports(cfg)  # refuse a bad transport before anything starts
     out_dir = prepare_dir(out_dir)
     for stale in ("metrics.json", "trace.csv", "emulator_trace.csv", "run.png", "deadzone.png"):
@@ -159,6 +165,7 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
             (out_dir / stale).unlink()
     if record is not None and Path(record).suffix.lower() not in (".blf", ".log"):
         raise UserError(f"--record {record!r}: the file must end in .blf or .log")
+    network.announce(cfg, out_dir, log)
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         raise Interrupted(signal.Signals(signum).name)

@@ -14,6 +14,7 @@ from runtime.config import Config
 from runtime.output import read_csv, write_json
 from twinrig.closedloop import INPROCESS_COLUMNS, TRUTH_JOIN
 from twinrig.identification import true_delta_relative
+from twinrig.orchestration import network
 
 #: What the run and dead-zone plots read of the joined trace.
 PLOT_COLUMNS = ("t_s", "r_m", "r_ref_m", "y1_m", "y2_m", "track_error1_m", "track_error2_m",
@@ -34,7 +35,7 @@ def collect(cfg: Config, out: Path, ident: dict[str, Any] | None,
     e = cfg.emulator
     m["plant"] = e.plant
     m["seed"] = e.seed
-    m["transport"] = cfg.bus.transport
+    m["transport"] = network.kind(cfg.bus.transport)  # its endpoints: bus.json
     if ident is not None:
         m["identified"] = ident
     m["emulator"] = emulator_stats

@@ -233,7 +233,8 @@ def test_cli_exit_code_non_zero_for_an_invalid_scenario(
 
     monkeypatch.setattr(runner, "run_scenario", fake_run)
     args = argparse.Namespace(scenario=[str(path)], matrix=False, category=None, list=False,
-                              transport="zenoh", config=None, ident=None,
+                              transport="zenoh", channel=None, listen=None, config=None,
+                              ident=None,
                               out=str(tmp_path / "out"), mutants=False)
     assert faults_command.run(args) == code
     out = capsys.readouterr().out
