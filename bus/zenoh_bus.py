@@ -71,8 +71,9 @@ uses a loopback rendezvous: it tries to listen on ``tcp/127.0.0.1:7450``
 (the first bus on the machine gets it; for the others the failure is
 ignored), listens on an ephemeral loopback port as well, and connects to
 ``tcp/127.0.0.1:7450``; Zenoh's gossip (over those links, not multicast)
-completes the mesh. ``mode="client"`` connects to a router (``zenohd``,
-default ``tcp/127.0.0.1:7447``) for multi-host set-ups.
+completes the mesh. ``mode="client"`` connects to a router (``twinrig
+router``, :func:`open_router`, or ``zenohd``; default
+``tcp/127.0.0.1:7447``) for multi-host set-ups.
 
 Shutdown undeclares the subscriber, token and publishers before closing the
 session (the binding can hang on close with live subscribers), and runs in a
@@ -259,6 +260,21 @@ def _zenoh_config(mode: str, listen: list[str], connect: list[str],
     if not strict_listen:
         config.insert_json5("listen/exit_on_failure", "false")
     return config
+
+
+def open_router(listen: Sequence[str] = (ROUTER_ENDPOINT,)) -> zenoh.Session:
+    """A Zenoh router (the binding's ``router`` mode: what ``zenohd`` runs),
+    listening on ``listen`` only, multicast scouting off: buses in
+    ``mode="client"`` (or peers) connect to it and it routes their frames,
+    for processes on hosts apart. ``can.CanInitializationError`` with one
+    line when it cannot listen (port taken, address not on this host)."""
+    endpoints = _endpoints(list(listen)) or [ROUTER_ENDPOINT]
+    config = _zenoh_config("router", endpoints, [], strict_listen=True)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise can.CanInitializationError(
+            f"zenoh router (listen={endpoints}): {_one_line(exc)}") from exc
 
 
 class ZenohBus(can.BusABC):

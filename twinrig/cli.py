@@ -24,6 +24,7 @@ from twinrig.commands import (
     identify,
     paper,
     plant,
+    router,
     simulate,
     study,
     supervisor,
@@ -40,6 +41,7 @@ COMMANDS: dict[str, ModuleType] = {
     "experiment": experiment,
     "supervisor": supervisor,
     "faults": faults,
+    "router": router,
     "study": study,
 }
 
