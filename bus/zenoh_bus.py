@@ -132,9 +132,19 @@ CONNECT_RETRY_S: Final = 0.05
 BATCH_AGAIN_AFTER: Final = 8
 #: Seconds :meth:`ZenohBus.shutdown` waits for Zenoh's session to close (the
 #: default of ``close_timeout``); past it the session is abandoned, with a warning.
-CLOSE_TIMEOUT_S: Final = 5.0
+#: A close takes a few ms (7 ms at most in 20 on loopback); on a link that went
+#: silent it waits for the transmit queue to drain over TCP, which never
+#: comes: a process told to stop (SIGTERM) would hang there for minutes.
+CLOSE_TIMEOUT_S: Final = 0.4
 #: Seconds shutdown waits for the batch flusher thread before that.
 FLUSHER_JOIN_S: Final = 1.0
+#: Longest a ``put`` blocks on a full transmit queue (blocking congestion
+#: control) before Zenoh closes that link (its default: 5 s). A link that
+#: went silent (cable out, ``ip link set down``) fills the queue; the sender's
+#: thread, the main thread of a realtime loop, would sit in ``put`` and never
+#: see its stop flag, SIGTERM included. Past this bound the link closes, the
+#: put returns, and the bus reconnects when the peer is back.
+BLOCK_CLOSE_S: Final = 0.2
 _BUS_TOKEN = "_bus"
 _PROBE_KEY = "_probe"
 _BATCH_KEY = "_batch"
@@ -257,6 +267,8 @@ def _zenoh_config(mode: str, listen: list[str], connect: list[str],
     config.insert_json5("connect/retry", json.dumps({
         "period_init_ms": round(CONNECT_RETRY_S * 1e3), "period_max_ms": 1000,
         "period_increase_factor": 2}))
+    config.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
+                        str(round(BLOCK_CLOSE_S * 1e6)))  # microseconds
     if not strict_listen:
         config.insert_json5("listen/exit_on_failure", "false")
     return config

@@ -1,0 +1,156 @@
+"""Hosts apart on one machine: Linux network namespaces joined by veth links.
+
+:class:`Hosts` makes a hub namespace (the router's) and one namespace per
+other host, each joined to the hub by a veth pair on a /30 of its own
+(``10.203.<n>.0/30``: the hub is ``.1``, the host ``.2``), loopback up in
+each; nothing is routed out of them. :meth:`Hosts.spawn` starts a process
+inside a namespace (``ip netns exec``: the pid is the process's own), and
+:meth:`Hosts.close` kills what is still running, by pid, BEFORE it deletes
+the namespaces (a process in a deleted namespace keeps running, cut off).
+Needs root and ``ip netns``; :func:`unavailable` says why not, for a skip.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import signal
+import subprocess
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from tests.integration.runtime_helpers import ROOT
+
+SUBNET = "10.203"
+
+
+def _ip(*args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["ip", *args], capture_output=True, text=True, timeout=10,
+                          check=check)
+
+
+def unavailable() -> str | None:
+    """Why namespaces cannot be made here (a skip reason), or ``None``."""
+    if os.geteuid() != 0:
+        return "network namespaces need root"
+    if shutil.which("ip") is None:
+        return "no `ip` (iproute2)"
+    name = f"twr-probe-{os.getpid()}"
+    made = _ip("netns", "add", name, check=False)
+    if made.returncode != 0:
+        return f"`ip netns add` fails: {made.stderr.strip()}"
+    try:
+        pair = _ip("-n", name, "link", "add", "p0", "type", "veth", "peer", "name", "p1",
+                   check=False)
+        if pair.returncode != 0:
+            return f"no veth links: {pair.stderr.strip()}"
+    finally:
+        _ip("netns", "del", name, check=False)
+    return None
+
+
+def netem_unavailable() -> str | None:
+    """Why ``tc qdisc ... netem`` (delay, jitter) cannot be used here, or ``None``."""
+    if shutil.which("tc") is None:
+        return "no `tc` (iproute2)"
+    name = f"twr-netem-{os.getpid()}"
+    _ip("netns", "add", name)
+    try:
+        _ip("-n", name, "link", "set", "lo", "up")
+        r = subprocess.run(["ip", "netns", "exec", name, "tc", "qdisc", "add", "dev", "lo",
+                            "root", "netem", "delay", "1ms"], capture_output=True, text=True,
+                           timeout=10)
+        if r.returncode != 0:
+            return (f"this kernel has no sch_netem (tc netem: {r.stderr.strip()}); the delay "
+                    "and jitter cases need it (a User-Mode Linux guest or a stock kernel)")
+    finally:
+        _ip("netns", "del", name, check=False)
+    return None
+
+
+@dataclass
+class Hosts:
+    """A hub namespace and hosts linked to it (module docstring)."""
+
+    tag: str = field(default_factory=lambda: str(os.getpid()))
+    hub: str = ""
+    hosts: dict[str, str] = field(default_factory=dict)
+    links: dict[str, tuple[str, str]] = field(default_factory=dict)
+    """host -> (its veth in the hub, its veth in the host)"""
+    addrs: dict[str, str] = field(default_factory=dict)
+    """host -> the hub's address on that host's link"""
+    procs: list[subprocess.Popen[str]] = field(default_factory=list)
+    _made: list[str] = field(default_factory=list)
+
+    def make(self, names: Sequence[str]) -> None:
+        self.hub = self._netns("hub")
+        for n, name in enumerate(names, 1):
+            ns = self._netns(name)
+            self.hosts[name] = ns
+            hub_if, host_if = f"h{n}-{self.tag}"[:15], f"v{n}-{self.tag}"[:15]
+            _ip("-n", self.hub, "link", "add", hub_if, "type", "veth", "peer", "name", host_if,
+                "netns", ns)
+            _ip("-n", self.hub, "addr", "add", f"{SUBNET}.{n}.1/30", "dev", hub_if)
+            _ip("-n", ns, "addr", "add", f"{SUBNET}.{n}.2/30", "dev", host_if)
+            _ip("-n", self.hub, "link", "set", hub_if, "up")
+            _ip("-n", ns, "link", "set", host_if, "up")
+            self.links[name] = (hub_if, host_if)
+            self.addrs[name] = f"{SUBNET}.{n}.1"
+
+    def _netns(self, name: str) -> str:
+        ns = f"twr-{name}-{self.tag}"
+        _ip("netns", "add", ns)
+        self._made.append(ns)
+        _ip("-n", ns, "link", "set", "lo", "up")
+        return ns
+
+    def spawn(self, host: str, argv: Sequence[str], *, stdout: int | None = subprocess.PIPE,
+              stderr: int | None = subprocess.PIPE, log: Path | None = None) -> \
+            subprocess.Popen[str]:
+        """``argv`` in namespace ``host`` (``"hub"`` or a host name), in the
+        repository, in a session of its own; stderr to ``log`` if given."""
+        ns = self.hub if host == "hub" else self.hosts[host]
+        err = log.open("w") if log is not None else None
+        try:
+            p = subprocess.Popen(["ip", "netns", "exec", ns, *argv], cwd=ROOT, text=True,
+                                 stdout=stdout, stderr=err if err is not None else stderr,
+                                 start_new_session=True, env={**os.environ,
+                                                              "PYTHONUNBUFFERED": "1"})
+        finally:
+            if err is not None:
+                err.close()
+        self.procs.append(p)
+        return p
+
+    def link(self, host: str, up: bool) -> None:
+        """Take ``host``'s link down or up (at the host's end)."""
+        _ip("-n", self.hosts[host], "link", "set", self.links[host][1],
+            "up" if up else "down")
+
+    def close(self) -> None:
+        """Kill what runs (SIGKILL by pid, its session too), then delete the namespaces."""
+        for p in self.procs:
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                p.wait(5)
+            for fh in (p.stdout, p.stderr):
+                if fh is not None:
+                    fh.close()
+        for ns in reversed(self._made):
+            _ip("netns", "del", ns, check=False)
+        self._made.clear()
+
+    def delete(self, host: str) -> None:
+        """Remove ``host``'s namespace now (its link goes with it), processes or not."""
+        ns = self.hosts[host]
+        _ip("netns", "del", ns, check=False)
+        with contextlib.suppress(ValueError):
+            self._made.remove(ns)
+        deadline = time.monotonic() + 2.0
+        while Path(f"/run/netns/{ns}").exists() and time.monotonic() < deadline:
+            time.sleep(0.01)

@@ -1,0 +1,206 @@
+"""The rig across hosts: `twinrig router` in one network namespace, the
+emulator and the controller each in a namespace of its own, linked to the
+router's by veth pairs on private /30s (tests/integration/netns.py). Needs
+root and `ip netns` (skipped otherwise); realtime cases: run under
+``flock /tmp/twinrig-rt.lock``.
+
+* lockstep through the router across namespaces = the in-process run, bit for bit;
+* realtime: it runs and reports round trip and lateness;
+* the controller's link down for 300 ms: the emulator's amplifier watchdog
+  centres both valves within its bound (15 ms + a tick), the controller
+  faults on stale samples;
+* a process whose link is gone still stops on SIGTERM within a second, its
+  results written;
+* delay and jitter (tc netem): skipped where the kernel has no sch_netem.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from runtime.config import load_config
+from runtime.faults import read_events
+from runtime.output import read_csv
+from tests.integration.netns import Hosts, netem_unavailable, unavailable
+from tests.integration.runtime_helpers import read_until
+from tests.integration.test_network_router import DURATION_S, inprocess_cut
+from twinrig.identification import identify_both
+from twinrig.orchestration.children import child_argv
+
+pytestmark = pytest.mark.timeout(240)
+
+_WHY = unavailable()
+needs_netns = pytest.mark.skipif(_WHY is not None, reason=_WHY or "")
+PORT = 7447
+CHANNEL = "hosts"
+
+
+@pytest.fixture
+def hosts() -> Iterator[Hosts]:
+    """Namespaces hub (the router), emu, ctl; the router running in the hub,
+    listening on its address on each link. Everything removed at the end,
+    processes first (by pid), also when the test fails."""
+    h = Hosts()
+    try:
+        h.make(["emu", "ctl"])
+        router = h.spawn("hub", [sys.executable, "-m", "twinrig.cli", "router",
+                                 *(a for host in ("emu", "ctl")
+                                   for a in ("--listen", f"tcp/{h.addrs[host]}:{PORT}"))])
+        read_until(router, "READY router", 30)
+        yield h
+    finally:
+        h.close()
+
+
+def _url(h: Hosts, host: str) -> str:
+    return f"zenoh:{CHANNEL}?mode=client&connect=tcp/{h.addrs[host]}:{PORT}"
+
+
+def _run_files(tmp_path: Path, clock: str) -> tuple[Path, Path]:
+    """The identified models and a deployment file with an event log per process."""
+    ident = identify_both("physics", 0)
+    ident_path = tmp_path / "identify.json"
+    ident_path.write_text(json.dumps({f"axis{a}": ident[a].as_json() for a in (1, 2)}))
+    (tmp_path / "faults.json").write_text(json.dumps({"seed": 0}))
+    cfg_path = tmp_path / "run.toml"
+    cfg_path.write_text(f'[faults]\nspec = "faults.json"\nevents_dir = "{tmp_path}"\n'
+                        f'[emulator]\nclock = "{clock}"\n[controller]\nclock = "{clock}"\n')
+    return ident_path, cfg_path
+
+
+def _start(h: Hosts, tmp_path: Path, clock: str, duration_s: float) -> \
+        tuple[subprocess.Popen[str], subprocess.Popen[str]]:
+    """The emulator in ``emu``, then the controller in ``ctl``, as `twinrig
+    experiment` starts them (the same command lines), each up to READY."""
+    ident_path, cfg_path = _run_files(tmp_path, clock)
+    cfg = load_config(str(cfg_path), {"controller.scenario": "step",
+                                      "controller.duration_s": duration_s})
+    em_argv = child_argv(cfg, "emulator", _url(h, "emu"), tmp_path, ident_path)
+    co_argv = child_argv(cfg, "controller", _url(h, "ctl"), tmp_path, ident_path)
+    em = h.spawn("emu", em_argv, log=tmp_path / "emulator.log")
+    read_until(em, "READY emulator", 60)
+    co = h.spawn("ctl", co_argv, log=tmp_path / "controller.log")
+    read_until(co, "READY controller", 60)
+    return em, co
+
+
+def _stop(proc: subprocess.Popen[str], within_s: float) -> float:
+    t0 = time.monotonic()
+    os.kill(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(within_s)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"pid {proc.pid} still running {within_s} s after SIGTERM")
+    return time.monotonic() - t0
+
+
+@needs_netns
+def test_lockstep_across_namespaces_equals_the_inprocess_run(hosts: Hosts,
+                                                             tmp_path: Path) -> None:
+    em, co = _start(hosts, tmp_path, "lockstep", DURATION_S)
+    assert co.wait(150) == 0, (tmp_path / "controller.log").read_text()[-2000:]
+    _stop(em, 5.0)
+    assert em.returncode == 0
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    ref = inprocess_cut(DURATION_S)
+    assert m["timing"]["ticks"] == round(DURATION_S / 0.005)
+    for key in ("sync_error", "tracking_error", "deadzone_estimate"):
+        assert m[key] == ref.metrics[key], key
+    trace = read_csv(tmp_path / "trace.csv")
+    for col in ("y1_m", "y2_m", "v1_v", "v2_v", "u_e_v"):
+        assert (trace[col] == ref.trace[col]).all(), col
+
+
+@needs_netns
+def test_realtime_across_namespaces_reports_round_trip_and_lateness(
+        hosts: Hosts, tmp_path: Path) -> None:
+    em, co = _start(hosts, tmp_path, "realtime", 3.0)
+    assert co.wait(60) == 0, (tmp_path / "controller.log").read_text()[-2000:]
+    _stop(em, 2.0)
+    t = json.loads((tmp_path / "metrics.json").read_text())["timing"]
+    rt, late = t["round_trip_s"], t["lateness_s"]
+    print(f"\nacross namespaces through the router, realtime 3 s: {t['ticks']} periods, "
+          f"{t['missed_periods']} missed; round trip p50 {rt['p50'] * 1e3:.2f} ms, "
+          f"p99 {rt['p99'] * 1e3:.2f} ms; lateness p50 {late['p50'] * 1e6:.0f} us, "
+          f"p99 {late['p99'] * 1e6:.0f} us")
+    assert t["ticks"] == 600
+    # a round trip is two hops through the router: more than nothing, less than a period
+    assert 0.0 < rt["p50"] < 0.005
+    assert late["p50"] < 0.005
+
+
+@needs_netns
+def test_controller_link_down_300_ms_the_watchdog_centres_the_valves(
+        hosts: Hosts, tmp_path: Path) -> None:
+    em, co = _start(hosts, tmp_path, "realtime", 3.0)
+    time.sleep(1.5)
+    before = time.time()
+    hosts.link("ctl", up=False)
+    after = time.time()  # the link went down in [before, after]
+    time.sleep(0.3)
+    hosts.link("ctl", up=True)
+    co.wait(60)
+    _stop(em, 2.0)
+    trips = {int(ev["axis"]): float(ev["wall_s"])
+             for ev in reversed(read_events(tmp_path / "events_emulator.jsonl"))
+             if ev.get("event") == "command_timeout" and float(ev["wall_s"]) >= before}
+    assert set(trips) == {1, 2}, "both amplifiers' watchdogs tripped after the link went down"
+    # the last command came at most when the link went down; 15 ms without one
+    # and the next 1 ms tick centre the spool
+    bound_s = 0.015 + 0.001
+    print(f"\nlink down ({(after - before) * 1e3:.1f} ms to take it down): valves at 0 V "
+          f"{(trips[1] - before) * 1e3:.1f} / {(trips[2] - before) * 1e3:.1f} ms after")
+    for axis in (1, 2):
+        assert before <= trips[axis] <= after + bound_s, (axis, trips[axis] - before)
+    faults = [ev for ev in read_events(tmp_path / "events_controller.jsonl")
+              if ev.get("event") == "fault"]
+    assert faults, "the controller faulted on stale samples (recovery needs a reset)"
+
+
+@needs_netns
+@pytest.mark.parametrize("who", ["emulator", "controller"])
+def test_a_process_whose_link_is_gone_stops_on_sigterm_within_a_second(
+        hosts: Hosts, tmp_path: Path, who: str) -> None:
+    em, co = _start(hosts, tmp_path, "realtime", 30.0)
+    time.sleep(1.0)
+    hosts.link("emu" if who == "emulator" else "ctl", up=False)
+    time.sleep(1.5)  # its sends pile up on a link that no longer answers
+    victim = em if who == "emulator" else co
+    took = _stop(victim, 1.0)
+    print(f"\n{who} with its link down: stopped {took * 1e3:.0f} ms after SIGTERM")
+    assert victim.returncode == 0 or (who == "controller" and victim.returncode == 1)
+    if who == "emulator":
+        assert read_csv(tmp_path / "emulator_trace.csv")["t_s"].size > 0
+    else:
+        m = json.loads((tmp_path / "metrics.json").read_text())
+        assert m["timing"]["ticks"] > 0
+
+
+@needs_netns
+def test_half_a_millisecond_each_way_on_every_link(hosts: Hosts, tmp_path: Path) -> None:
+    """netem delay 0.5 ms on both ends of both links: a round trip crosses four
+    delayed hops, +2 ms; the 5 ms loop still runs."""
+    why = netem_unavailable()
+    if why is not None:
+        pytest.skip(why)
+    for host in ("emu", "ctl"):
+        hub_if, host_if = hosts.links[host]
+        for ns, dev in ((hosts.hub, hub_if), (hosts.hosts[host], host_if)):
+            subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", dev, "root",
+                            "netem", "delay", "0.5ms"], check=True, timeout=10)
+    em, co = _start(hosts, tmp_path, "realtime", 3.0)
+    assert co.wait(60) == 0, (tmp_path / "controller.log").read_text()[-2000:]
+    _stop(em, 2.0)
+    t = json.loads((tmp_path / "metrics.json").read_text())["timing"]
+    print(f"\n0.5 ms per hop: round trip p50 {t['round_trip_s']['p50'] * 1e3:.2f} ms, "
+          f"p99 {t['round_trip_s']['p99'] * 1e3:.2f} ms")
+    assert t["ticks"] == 600 and t["round_trip_s"]["p50"] >= 0.002
