@@ -408,10 +408,44 @@ def bench_fault_matrix() -> dict[str, Any]:
             "wall_s": wall, "matrix": str(out / "matrix.md")}
 
 
+def bench_router(duration_s: float = 10.0) -> dict[str, Any]:
+    """Round trip peer to peer against through `twinrig router`, on loopback: the
+    same realtime step experiment (emulator and controller, no supervisor) with
+    the controller connecting to the emulator, then with both as the router's
+    clients (two hops each way)."""
+
+    out: dict[str, Any] = {"duration_s": duration_s}
+    port = free_port()
+    router = subprocess.Popen([sys.executable, "-m", "twinrig.cli", "router", "--port",
+                               str(port)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert router.stdout is not None
+        if not router.stdout.readline().startswith("READY router"):
+            raise RuntimeError("twinrig router did not start")
+        for name, transport in (("peer_to_peer", "zenoh"),
+                                ("router", f"zenoh:bench-router?mode=client&connect="
+                                           f"tcp/127.0.0.1:{port}")):
+            with tempfile.TemporaryDirectory() as tmp:
+                subprocess.run([sys.executable, "-m", "twinrig.cli", "experiment", "step",
+                                "--clock", "realtime", "--no-supervisor", "--duration",
+                                str(duration_s), "--transport", transport, "--out", tmp],
+                               check=True, capture_output=True, timeout=300)
+                t = json.loads((Path(tmp) / "metrics.json").read_text())["timing"]
+            out[f"{name}.round_trip_p50_ms"] = t["round_trip_s"]["p50"] * 1e3
+            out[f"{name}.round_trip_p99_ms"] = t["round_trip_s"]["p99"] * 1e3
+            out[f"{name}.lateness_p99_us"] = t["lateness_s"]["p99"] * 1e6
+            out[f"{name}.missed_periods"] = t["missed_periods"]
+    finally:
+        router.terminate()
+        router.wait(10)
+    return out
+
+
 BENCHES: dict[str, Callable[[], dict[str, Any]]] = {
     "platform": bench_platform,
     "bus": bench_bus,
     "zenoh_bursts": bench_zenoh_bursts,
+    "router": bench_router,
     "paper_bus": bench_paper_bus,
     "physics": bench_physics,
     "controller": bench_controller,
