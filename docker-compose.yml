@@ -3,9 +3,9 @@
 # router (the multi-host layout; locally, `twinrig experiment` needs no
 # router). Run: docker compose up --build. Settings: config/compose.toml.
 # The supervisor owns the rig: operate it over OPC UA on 127.0.0.1:4840.
-#
-# Kept to a strict YAML subset (block mappings, JSON-style lists and quoted
-# strings) so the test suite can check it without a YAML library.
+# Without the zenohd image, `twinrig router` is the same router (README,
+# "Across hosts"). The tests validate this file against the Compose
+# Specification's JSON schema.
 
 name: "twinrig"
 

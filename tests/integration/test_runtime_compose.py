@@ -1,8 +1,9 @@
 """docker-compose.yml and the Dockerfile, checked statically (no Docker engine here).
 
-PyYAML is not a dependency, so the compose file keeps to a strict subset that
-:func:`read_compose` parses: block mappings by indentation, scalars (plain or
-JSON double-quoted), JSON flow lists, comments. Anything else fails the test.
+The compose file is read as compose reads it, with a YAML library, and
+validated against the Compose Specification's JSON schema (vendored from
+the compose-spec project in ``compose_spec/``, Apache-2.0, its LICENSE
+beside it); then each service's command is checked against the CLI.
 """
 
 from __future__ import annotations
@@ -13,50 +14,33 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import jsonschema
 import pytest
+import yaml
 
 from runtime.config import load_config
 from twinrig.cli import build_parser
 
 pytestmark = pytest.mark.timeout(30)
 ROOT = Path(__file__).resolve().parents[2]
-_KEY = re.compile(r"^([A-Za-z_][A-Za-z0-9_.-]*):(?: (.*))?$")
+SCHEMA = Path(__file__).parent / "compose_spec" / "compose-spec.json"
 
 
-def _scalar(text: str, where: str) -> Any:
-    if text.startswith(("[", '"')):
-        return json.loads(text)
-    if text[:1] in "&*!|>{'" or text.startswith("- "):
-        raise ValueError(f"{where}: outside the strict subset: {text!r}")
-    return text
+def compose_errors(doc: Any) -> list[str]:
+    """Every way ``doc`` breaks the Compose Specification, one line each."""
+    schema = json.loads(SCHEMA.read_text())
+    validator = jsonschema.Draft7Validator(schema)
+    return sorted(f"{'/'.join(str(p) for p in e.absolute_path) or '<root>'}: {e.message}"
+                  for e in validator.iter_errors(doc))
 
 
 def read_compose(path: Path) -> dict[str, Any]:
-    root: dict[str, Any] = {}
-    stack: list[tuple[int, dict[str, Any]]] = [(-1, root)]
-    for n, raw in enumerate(path.read_text().splitlines(), 1):
-        where = f"{path.name}:{n}"
-        if "\t" in raw:
-            raise ValueError(f"{where}: tab")
-        line = raw.split(" #", 1)[0].rstrip() if not raw.lstrip().startswith("#") else ""
-        if not line.strip():
-            continue
-        indent = len(line) - len(line.lstrip(" "))
-        m = _KEY.match(line.strip())
-        if m is None:
-            raise ValueError(f"{where}: not 'key: value': {line!r}")
-        while indent <= stack[-1][0]:
-            stack.pop()
-        parent = stack[-1][1]
-        key, value = m.group(1), m.group(2)
-        if key in parent:
-            raise ValueError(f"{where}: duplicate key {key!r}")
-        if value is None:
-            parent[key] = {}
-            stack.append((indent, parent[key]))
-        else:
-            parent[key] = _scalar(value, where)
-    return root
+    doc = yaml.safe_load(path.read_text())
+    errors = compose_errors(doc)
+    if errors:
+        raise ValueError(f"{path.name} is not a valid compose file: " + "; ".join(errors))
+    assert isinstance(doc, dict)
+    return doc
 
 
 @pytest.fixture(scope="module")
@@ -118,9 +102,24 @@ def test_dockerfile_builds_what_the_compose_file_runs() -> None:
     assert cmd is not None and json.loads(cmd.group(1))[0] == "twinrig"
 
 
-def test_reader_rejects_what_it_does_not_understand(tmp_path: Path) -> None:
-    for text in ("a:\n  b: &anchor 1\n", "a: |\n  text\n", "a:\n\tb: 1\n", "- x\n", "a: 1\na: 2\n"):
-        path = tmp_path / "c.yml"
-        path.write_text(text)
-        with pytest.raises(ValueError):
-            read_compose(path)
+@pytest.mark.parametrize(("text", "why"), [
+    ("services:\n  a:\n    image: x\n    comand: [\"twinrig\"]\n", "comand"),
+    ("services:\n  a:\n    image: x\n    ports: {a: 1}\n", "ports"),
+    ("services:\n  a:\n    image: x\n    stop_grace_period: [1]\n", "stop_grace_period"),
+    ("servics: {}\n", "servics"),
+])
+def test_the_schema_catches_what_compose_would_refuse(tmp_path: Path, text: str,
+                                                      why: str) -> None:
+    path = tmp_path / "docker-compose.yml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=why):
+        read_compose(path)
+
+
+def test_anchors_and_block_strings_are_fine_yaml(tmp_path: Path) -> None:
+    path = tmp_path / "docker-compose.yml"
+    path.write_text("x-common: &common\n  image: twinrig:latest\nservices:\n"
+                    "  emulator:\n    <<: *common\n    command: >\n      twinrig emulator\n")
+    doc = read_compose(path)
+    assert doc["services"]["emulator"] == {"image": "twinrig:latest",
+                                           "command": "twinrig emulator\n"}
