@@ -293,6 +293,11 @@ def run_paper_bus(
     worker forks its runs' processes from a warm fork server (``"fork"``,
     :mod:`twinrig.orchestration.launch`) or starts fresh interpreters (``"exec"``)."""
 
+    # one at a time (realtime, or endpoints given): one bus for the whole suite
+    one_bus = clock == "realtime" or "?" in transport
+    if one_bus and clock != "realtime" and (jobs or 1) > 1:
+        raise UserError(f"--transport {transport!r} fixes the bus's endpoints: the runs go one "
+                        "at a time (--jobs 1)")
     out = prepare_dir(out)
     t0 = time.perf_counter()
     progress(f"[paper] identifying both axes (FFRLS, 7 V step, {plant} plant)")
@@ -306,11 +311,6 @@ def run_paper_bus(
     runs = paper_runs(param_sets)
     cfgs = [_bus_config(pr, plant, seed, transport, clock, th1, th2, duration_s) for pr in runs]
     transports(cfgs[0])  # a bad transport is one error before anything starts
-    # one at a time (realtime, or endpoints given): one bus for the whole suite
-    one_bus = clock == "realtime" or "?" in transport
-    if one_bus and clock != "realtime" and (jobs or 1) > 1:
-        raise UserError(f"--transport {transport!r} fixes the bus's endpoints: the runs go one "
-                        "at a time (--jobs 1)")
     if one_bus:
         fixed = network.fixed_transport(cfgs[0]).bus.transport
         cfgs = [replace(c, bus=replace(c.bus, transport=fixed)) for c in cfgs]

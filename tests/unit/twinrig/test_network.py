@@ -120,3 +120,40 @@ def test_the_printed_logger_command_parses_in_python_can() -> None:
 def test_metrics_name_the_kind_only() -> None:
     assert network.kind("zenoh:c?listen=tcp/127.0.0.1:1") == "zenoh"
     assert network.kind("socketcan:vcan0") == "socketcan:vcan0"
+
+
+def test_faults_fix_one_bus_for_every_scenario_and_say_it_once(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import argparse
+    from typing import Any
+
+    from twinrig.commands import faults as faults_command
+    from twinrig.faults import runner
+    from twinrig.faults.runner import ScenarioResult
+
+    seen: list[str] = []
+
+    def fake_run(sc: Any, out_dir: Path, **kw: Any) -> ScenarioResult:
+        seen.append(kw["transport"])
+        return ScenarioResult(sc, out_dir, [])
+
+    monkeypatch.setattr(runner, "run_scenario", fake_run)
+    args = argparse.Namespace(scenario=["bus_drop_samples", "bus_silence_emulator"],
+                              matrix=False, category=None, list=False, transport="zenoh",
+                              channel="fx", listen="tcp/127.0.0.1:7461", config=None,
+                              ident=None, out=str(tmp_path / "out"), mutants=False)
+    faults_command.run(args)
+    err = capsys.readouterr().err
+    assert seen == ["zenoh:fx?listen=tcp/127.0.0.1:7461"] * 2
+    announced = [ln for ln in err.splitlines() if ln.startswith("[bus] ")]
+    assert len(announced) == 1
+    assert "--bus-kwargs connect=tcp/127.0.0.1:7461" in announced[0]
+
+
+def test_paper_refuses_fixed_endpoints_with_parallel_runs() -> None:
+    out = subprocess.run([sys.executable, "-m", "twinrig.cli", "paper", "--listen",
+                          "tcp/127.0.0.1:7462", "--jobs", "2", "--out", "/nonexistent/x"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert out.stderr.count("\n") == 1 and "--jobs 1" in out.stderr, out.stderr
