@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -68,6 +69,13 @@ def netem_unavailable() -> str | None:
                     "and jitter cases need it (a User-Mode Linux guest or a stock kernel)")
     finally:
         _ip("netns", "del", name, check=False)
+    return None
+
+
+def nft_unavailable() -> str | None:
+    """Why nftables cannot drop packets here, or ``None``."""
+    if shutil.which("nft") is None:
+        return "no `nft` (apt-get install nftables)"
     return None
 
 
@@ -129,6 +137,33 @@ class Hosts:
         """Take ``host``'s link down or up (at the host's end)."""
         _ip("-n", self.hosts[host], "link", "set", self.links[host][1],
             "up" if up else "down")
+
+    def drop(self, host: str, percent: int) -> None:
+        """Drop ``percent`` % of the packets ``host`` sends on its link, at random
+        (nftables in its namespace; the rule counts what it dropped)."""
+        dev = self.links[host][1]
+        ruleset = (f"table inet twr {{\n  chain out {{\n"
+                   f"    type filter hook output priority 0;\n"
+                   f"    oifname \"{dev}\" numgen random mod 100 < {percent} counter drop\n"
+                   f"  }}\n}}\n")
+        subprocess.run(["ip", "netns", "exec", self.hosts[host], "nft", "-f", "-"],
+                       input=ruleset, text=True, check=True, timeout=10, capture_output=True)
+
+    def dropped(self, host: str) -> int:
+        """Packets the :meth:`drop` rule dropped so far."""
+        out = subprocess.run(["ip", "netns", "exec", self.hosts[host], "nft", "list", "table",
+                              "inet", "twr"], capture_output=True, text=True, check=True,
+                             timeout=10).stdout
+        m = re.search(r"counter packets (\d+)", out)
+        return int(m.group(1)) if m else 0
+
+    def tcp_retransmits(self, host: str) -> int:
+        """TCP segments resent from ``host``'s namespace (its own /proc/net/snmp)."""
+        text = subprocess.run(["ip", "netns", "exec", self.hosts[host], "cat",
+                               "/proc/net/snmp"], capture_output=True, text=True, check=True,
+                              timeout=10).stdout
+        head, values = [ln.split() for ln in text.splitlines() if ln.startswith("Tcp:")][:2]
+        return int(values[head.index("RetransSegs")])
 
     def close(self) -> None:
         """Kill what runs (SIGKILL by pid, its session too), then delete the namespaces."""

@@ -30,11 +30,12 @@ import pytest
 from runtime.config import load_config
 from runtime.faults import read_events
 from runtime.output import read_csv
-from tests.integration.netns import Hosts, netem_unavailable, unavailable
+from tests.integration.netns import Hosts, netem_unavailable, nft_unavailable, unavailable
 from tests.integration.runtime_helpers import read_until
 from tests.integration.test_network_router import DURATION_S, inprocess_cut
 from twinrig.identification import identify_both
 from twinrig.orchestration.children import child_argv
+from twinrig.orchestration.experiment import supervised_config
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -51,9 +52,9 @@ def hosts() -> Iterator[Hosts]:
     processes first (by pid), also when the test fails."""
     h = Hosts()
     try:
-        h.make(["emu", "ctl"])
+        h.make(["emu", "ctl", "sup"])
         router = h.spawn("hub", [sys.executable, "-m", "twinrig.cli", "router",
-                                 *(a for host in ("emu", "ctl")
+                                 *(a for host in ("emu", "ctl", "sup")
                                    for a in ("--listen", f"tcp/{h.addrs[host]}:{PORT}"))])
         read_until(router, "READY router", 30)
         yield h
@@ -71,7 +72,7 @@ def _run_files(tmp_path: Path, clock: str) -> tuple[Path, Path]:
     ident_path = tmp_path / "identify.json"
     ident_path.write_text(json.dumps({f"axis{a}": ident[a].as_json() for a in (1, 2)}))
     (tmp_path / "faults.json").write_text(json.dumps({"seed": 0}))
-    cfg_path = tmp_path / "run.toml"
+    cfg_path = tmp_path / "deploy.toml"
     cfg_path.write_text(f'[faults]\nspec = "faults.json"\nevents_dir = "{tmp_path}"\n'
                         f'[emulator]\nclock = "{clock}"\n[controller]\nclock = "{clock}"\n')
     return ident_path, cfg_path
@@ -161,9 +162,9 @@ def test_controller_link_down_300_ms_the_watchdog_centres_the_valves(
           f"{(trips[1] - before) * 1e3:.1f} / {(trips[2] - before) * 1e3:.1f} ms after")
     for axis in (1, 2):
         assert before <= trips[axis] <= after + bound_s, (axis, trips[axis] - before)
-    faults = [ev for ev in read_events(tmp_path / "events_controller.jsonl")
-              if ev.get("event") == "fault"]
-    assert faults, "the controller faulted on stale samples (recovery needs a reset)"
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    # the controller latched "samples stale": 0 V until a reset, the run not completed
+    assert (m["completed"], m["fault"]["bits"]) == (False, 1), m["fault"]
 
 
 @needs_netns
@@ -204,3 +205,76 @@ def test_half_a_millisecond_each_way_on_every_link(hosts: Hosts, tmp_path: Path)
     print(f"\n0.5 ms per hop: round trip p50 {t['round_trip_s']['p50'] * 1e3:.2f} ms, "
           f"p99 {t['round_trip_s']['p99'] * 1e3:.2f} ms")
     assert t["ticks"] == 600 and t["round_trip_s"]["p50"] >= 0.002
+
+
+@needs_netns
+def test_one_percent_loss_on_the_emulators_link(hosts: Hosts, tmp_path: Path) -> None:
+    """nftables drops 1 % of the emulator's packets at random. Zenoh runs over
+    TCP: the kernel resends them, so no frame is lost, frames come late (a
+    resend waits 200 ms at least): the run completes, or the controller
+    faults on stale samples as its safety chain says, nothing else."""
+    why = nft_unavailable()
+    if why is not None:
+        pytest.skip(why)
+    hosts.drop("emu", 1)
+    resent0 = hosts.tcp_retransmits("emu")
+    em, co = _start(hosts, tmp_path, "realtime", 3.0)
+    code = co.wait(60)
+    _stop(em, 2.0)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    t = m["timing"]
+    dropped, resent = hosts.dropped("emu"), hosts.tcp_retransmits("emu") - resent0
+    print(f"\n1 % loss: {dropped} packets dropped, {resent} TCP segments resent; "
+          f"completed {m['completed']}, stop: {m['stop_reason']}; stale periods "
+          f"{t['stale_periods']}, sensor age p99 {t['sensor_age_s']['p99'] * 1e3:.2f} ms, "
+          f"round trip p99 {t['round_trip_s']['p99'] * 1e3:.2f} ms")
+    assert dropped > 0 and resent > 0
+    if m["completed"]:
+        assert code == 0 and m["fault_bits"] == 0
+    else:
+        assert code == 1 and m["fault"]["bits"] == 1, m["fault"]  # samples stale, only
+
+
+@needs_netns
+def test_controller_outage_trips_the_supervisors_heartbeat_interlock(
+        hosts: Hosts, tmp_path: Path) -> None:
+    """The supervisor in a namespace of its own sequences the rig (pumps,
+    pressure, amplifiers, profile); the controller's link down for 300 ms:
+    its heartbeat interlock trips and latches (recovery needs a reset)."""
+    ident_path, cfg_path = _run_files(tmp_path, "realtime")
+    cfg = load_config(str(cfg_path), {"controller.scenario": "step",
+                                      "controller.duration_s": 4.0})
+    cfg = supervised_config(cfg, tmp_path, {"faults": {"spec": str(tmp_path / "faults.json"),
+                                                       "events_dir": str(tmp_path)}})
+    em = hosts.spawn("emu", child_argv(cfg, "emulator", _url(hosts, "emu"), tmp_path,
+                                       ident_path), log=tmp_path / "emulator.log")
+    read_until(em, "READY emulator", 60)
+    co = hosts.spawn("ctl", child_argv(cfg, "controller", _url(hosts, "ctl"), tmp_path,
+                                       ident_path), log=tmp_path / "controller.log")
+    read_until(co, "READY controller", 60)
+    sup = hosts.spawn("sup", [sys.executable, "-m", "twinrig.cli", "supervisor", "--config",
+                              cfg.source, "--transport", _url(hosts, "sup")],
+                      log=tmp_path / "supervisor.log")
+    read_until(co, "RUN controller", 60)  # the sequence reached RUNNING, the profile runs
+    time.sleep(1.0)
+    before = time.time()
+    hosts.link("ctl", up=False)
+    after = time.time()
+    time.sleep(0.3)
+    hosts.link("ctl", up=True)
+    co.wait(60)
+    for p in (sup, em):
+        _stop(p, 3.0)
+    events = read_events(tmp_path / "events_supervisor.jsonl")
+    trips = [ev for ev in events if "HEARTBEAT_CONTROLLER" in ev.get("tripped", ())
+             and float(ev["wall_s"]) >= before]
+    assert trips, [ev.get("state") for ev in events][-10:]
+    print(f"\nsupervisor: HEARTBEAT_CONTROLLER tripped "
+          f"{(float(trips[0]['wall_s']) - before) * 1e3:.0f} ms after the link went down, "
+          f"state {trips[0]['state']}")
+    # the last heartbeat came before the link went down: 0.3 s without one (the
+    # interlock's timeout), within a few 10 ms scans
+    assert float(trips[0]["wall_s"]) <= after + 0.3 + 0.03
+    later = [ev["state"] for ev in events if float(ev["wall_s"]) > float(trips[0]["wall_s"])
+             and "state" in ev]
+    assert "RUNNING" not in later  # latched: no running again without a reset
