@@ -6,7 +6,8 @@ Transport URLs (``open_bus`` / ``parse_bus_url``)::
     zenoh:<channel>                         another channel (key prefix)
     zenoh:<channel>?listen=<ep>[,<ep>...]   listen on these endpoints
     zenoh:<channel>?connect=<ep>[,<ep>...]  connect to these endpoints
-    zenoh:<channel>?mode=client&connect=tcp/127.0.0.1:7447   through a zenohd router
+    zenoh:<channel>?mode=client&connect=tcp/127.0.0.1:7447   through a router
+    zenoh:<channel>?mode=client&connect=...&auth=<file>     user:password in <file>
     socketcan:<ifname>                      Linux SocketCAN, e.g. socketcan:vcan0, socketcan:can0
     virtual                                 python-can in-process bus, channel "twinrig"
     virtual:<channel>
@@ -47,12 +48,13 @@ from bus.zenoh_bus import DEFAULT_CHANNEL
 VALID_FORMS = (
     "zenoh",
     "zenoh:<channel>",
-    "zenoh:<channel>?listen=tcp/127.0.0.1:<port>&connect=tcp/127.0.0.1:<port>&mode=peer|client",
+    "zenoh:<channel>?listen=tcp/127.0.0.1:<port>&connect=tcp/127.0.0.1:<port>&mode=peer|client"
+    "&auth=<user:password file>",
     "socketcan:<ifname> (e.g. socketcan:vcan0, socketcan:can0)",
     "virtual",
     "virtual:<channel>",
 )
-_ZENOH_PARAMS = ("listen", "connect", "mode")
+_ZENOH_PARAMS = ("listen", "connect", "mode", "auth")
 _IFNAME = re.compile(r"^[A-Za-z0-9_.\-]{1,15}$")
 _CHANNEL = re.compile(r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$")
 
@@ -105,6 +107,8 @@ def parse_bus_url(url: str) -> BusSpec:
                 if value not in ("peer", "client"):
                     raise _invalid(url, f"mode must be peer or client, got {value!r}")
                 options["mode"] = value
+            elif key == "auth":
+                options["auth"] = value
             else:
                 endpoints = [e for e in value.split(",") if e]
                 if any("/" not in e for e in endpoints):

@@ -98,6 +98,7 @@ import time
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Final
 
 import can
@@ -254,10 +255,33 @@ def _one_line(exc: BaseException) -> str:
     return text[:cut].rstrip(". ") if cut > 0 else text
 
 
+def read_credentials(path: str) -> tuple[str, str]:
+    """``user:password`` (the first line of the file at ``path``): how a bus
+    authenticates to a router started with a dictionary (``twinrig router
+    --auth``); ``ValueError`` with one line otherwise."""
+    try:
+        line = next((ln.strip() for ln in Path(path).read_text().splitlines() if ln.strip()),
+                    "")
+    except OSError as exc:
+        raise ValueError(f"zenoh credentials {path!r}: {exc.strerror}") from None
+    user, colon, password = line.partition(":")
+    if not colon or not user or not password:
+        raise ValueError(f"zenoh credentials {path!r}: the first line must be user:password")
+    return user, password
+
+
 def _zenoh_config(mode: str, listen: list[str], connect: list[str],
-                  strict_listen: bool) -> zenoh.Config:
-    """The session's settings: multicast scouting always off, the given endpoints."""
+                  strict_listen: bool, credentials: tuple[str, str] | None = None,
+                  dictionary: str | None = None) -> zenoh.Config:
+    """The session's settings: multicast scouting always off, the given endpoints;
+    Zenoh's user/password authentication with ``credentials`` (this session's)
+    or ``dictionary`` (a router's file of the ``user:password`` it accepts)."""
     config = zenoh.Config()
+    if credentials is not None:
+        config.insert_json5("transport/auth/usrpwd/user", json.dumps(credentials[0]))
+        config.insert_json5("transport/auth/usrpwd/password", json.dumps(credentials[1]))
+    if dictionary is not None:
+        config.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(dictionary))
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", "false")
     config.insert_json5("listen/endpoints", json.dumps(listen))
@@ -274,14 +298,25 @@ def _zenoh_config(mode: str, listen: list[str], connect: list[str],
     return config
 
 
-def open_router(listen: Sequence[str] = (ROUTER_ENDPOINT,)) -> zenoh.Session:
+def open_router(listen: Sequence[str] = (ROUTER_ENDPOINT,),
+                auth: str | None = None) -> zenoh.Session:
     """A Zenoh router (the binding's ``router`` mode: what ``zenohd`` runs),
     listening on ``listen`` only, multicast scouting off: buses in
     ``mode="client"`` (or peers) connect to it and it routes their frames,
-    for processes on hosts apart. ``can.CanInitializationError`` with one
-    line when it cannot listen (port taken, address not on this host)."""
+    for processes on hosts apart. ``auth``: a file of ``user:password`` lines,
+    the only sessions it accepts (Zenoh's usrpwd authentication).
+    ``can.CanInitializationError`` with one line when it cannot listen (port
+    taken, address not on this host) or read ``auth``."""
     endpoints = _endpoints(list(listen)) or [ROUTER_ENDPOINT]
-    config = _zenoh_config("router", endpoints, [], strict_listen=True)
+    if auth is not None:
+        try:
+            lines = [ln for ln in Path(auth).read_text().splitlines() if ln.strip()]
+        except OSError as exc:
+            raise can.CanInitializationError(f"router --auth {auth!r}: {exc.strerror}") from None
+        if not lines or any(":" not in ln for ln in lines):
+            raise can.CanInitializationError(
+                f"router --auth {auth!r}: one user:password per line")
+    config = _zenoh_config("router", endpoints, [], strict_listen=True, dictionary=auth)
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
@@ -306,6 +341,8 @@ class ZenohBus(can.BusABC):
         :meth:`shutdown` returns within ``close_timeout + FLUSHER_JOIN_S``.
     :param batch: queue frames and send them as batches (module docstring);
         ``False``: one put per frame, at once.
+    :param auth: a file whose first line is ``user:password``: authenticate
+        to a router that asks for it (``twinrig router --auth``).
     """
 
     def __init__(
@@ -320,6 +357,7 @@ class ZenohBus(can.BusABC):
         preserve_timestamps: bool = False,
         close_timeout: float = CLOSE_TIMEOUT_S,
         batch: bool = True,
+        auth: str | None = None,
         **kwargs: object,
     ) -> None:
         channel = str(channel or DEFAULT_CHANNEL).strip("/")
@@ -369,13 +407,19 @@ class ZenohBus(can.BusABC):
             f"Zenoh CAN channel '{channel}' ({mode}, listen={listen_eps}, connect={connect_eps})"
         )
 
-        config = _zenoh_config(mode, listen_eps, connect_eps, strict_listen)
+        try:
+            credentials = read_credentials(auth) if auth is not None else None
+        except ValueError as exc:
+            raise can.CanInitializationError(str(exc)) from None
+        config = _zenoh_config(mode, listen_eps, connect_eps, strict_listen, credentials)
         try:
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
+            hint = " (refused: the router's --auth has another user:password?)" \
+                if credentials is not None else ""
             raise can.CanInitializationError(
                 f"zenoh bus '{channel}' ({mode}, listen={listen_eps}, connect={connect_eps}): "
-                f"{_one_line(exc)}"
+                f"{_one_line(exc)}{hint}"
             ) from exc
         self._declare(channel)
         self._batch_key = f"{channel}/{_BATCH_KEY}"

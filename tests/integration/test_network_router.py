@@ -12,8 +12,10 @@ import time
 from functools import cache
 from pathlib import Path
 
+import can
 import pytest
 
+from bus.transport import open_bus
 from controller.paramsets import law_base
 from runtime.output import read_csv
 from tests.integration.runtime_helpers import free_port, read_until, reaped, twinrig
@@ -83,3 +85,31 @@ def test_router_refuses_a_taken_port_in_one_line() -> None:
         assert second.returncode == 2
         assert err.count("\n") == 1 and "Address already in use" in err, err
         stop_within(first, 1.0)
+
+
+def test_a_router_with_auth_routes_only_for_its_users(tmp_path: Path) -> None:
+    """``twinrig router --auth``: buses with a user:password of its file exchange
+    frames through it; a wrong password is refused, in one line."""
+    users = tmp_path / "users"
+    users.write_text("emulator:pw-e\ncontroller:pw-c\n")
+    (tmp_path / "e").write_text("emulator:pw-e\n")
+    (tmp_path / "c").write_text("controller:pw-c\n")
+    (tmp_path / "bad").write_text("controller:guess\n")
+    port = free_port()
+    router = twinrig("router", "--port", str(port), "--auth", str(users))
+    with reaped(router):
+        read_until(router, "READY router", 30)
+        url = f"zenoh:auth?mode=client&connect=tcp/127.0.0.1:{port}&auth="
+        with open_bus(url + str(tmp_path / "e")) as em, open_bus(url + str(tmp_path / "c")) as co:
+            assert co.wait_for_peers(1, timeout=10)  # type: ignore[attr-defined]
+            em.send(can.Message(arbitration_id=0x30, data=b"\x07", is_extended_id=False))
+            msg = co.recv(5)
+            assert msg is not None and bytes(msg.data) == b"\x07"
+        with pytest.raises(can.CanInitializationError) as info:
+            open_bus(url + str(tmp_path / "bad"))
+        assert "\n" not in str(info.value) and "user:password" in str(info.value)
+        stop_within(router, 1.0)
+    bad_file = tmp_path / "nocolon"
+    bad_file.write_text("just-a-name\n")
+    with pytest.raises(can.CanInitializationError, match="user:password"):
+        open_bus(url + str(bad_file))

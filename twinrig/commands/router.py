@@ -30,6 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    metavar="ENDPOINT",
                    help="listen on this endpoint instead, e.g. tcp/10.0.0.1:7447 (repeatable; "
                         "an address other hosts reach: keep it on a private network)")
+    p.add_argument("--auth", default=None, metavar="FILE",
+                   help="accept only sessions with a user:password of this file (one per "
+                        "line; Zenoh's usrpwd authentication); clients give theirs with "
+                        "auth=FILE in their transport URL")
 
 
 def endpoints(args: argparse.Namespace) -> list[str]:
@@ -51,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        session = open_router(listen)
+        session = open_router(listen, args.auth)
         try:
             print(f"READY router zid={session.zid()} listen={','.join(listen)}", flush=True)
             while not stop.wait(0.2):  # the handler runs between waits

@@ -39,6 +39,11 @@ pytestmark = pytest.mark.timeout(30)
             "zenoh:rig?mode=client&connect=tcp/127.0.0.1:7447",
             BusSpec("zenoh", "rig", {"mode": "client", "connect": ["tcp/127.0.0.1:7447"]}),
         ),
+        (
+            "zenoh:rig?mode=client&connect=tcp/10.0.0.1:7447&auth=/etc/twinrig/zenoh.auth",
+            BusSpec("zenoh", "rig", {"mode": "client", "connect": ["tcp/10.0.0.1:7447"],
+                                     "auth": "/etc/twinrig/zenoh.auth"}),
+        ),
         ("socketcan:vcan0", BusSpec("socketcan", "vcan0")),
         ("socketcan:can0", BusSpec("socketcan", "can0")),
         ("virtual", BusSpec("virtual", "twinrig")),
