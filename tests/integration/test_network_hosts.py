@@ -57,6 +57,8 @@ def hosts() -> Iterator[Hosts]:
                                  *(a for host in ("emu", "ctl", "sup")
                                    for a in ("--listen", f"tcp/{h.addrs[host]}:{PORT}"))])
         read_until(router, "READY router", 30)
+        h.procs.remove(router)
+        h.procs.insert(0, router)  # hosts.procs[0]: the router
         yield h
     finally:
         h.close()
@@ -278,3 +280,19 @@ def test_controller_outage_trips_the_supervisors_heartbeat_interlock(
     later = [ev["state"] for ev in events if float(ev["wall_s"]) > float(trips[0]["wall_s"])
              and "state" in ev]
     assert "RUNNING" not in later  # latched: no running again without a reset
+
+
+@needs_netns
+def test_with_the_router_gone_both_stop_on_sigterm_within_a_second(
+        hosts: Hosts, tmp_path: Path) -> None:
+    em, co = _start(hosts, tmp_path, "realtime", 30.0)
+    time.sleep(1.0)
+    router = hosts.procs[0]
+    os.kill(router.pid, signal.SIGKILL)
+    router.wait(5)
+    time.sleep(1.0)
+    took = {name: _stop(p, 1.0) for name, p in (("emulator", em), ("controller", co))}
+    print(f"\nrouter killed: emulator stopped {took['emulator'] * 1e3:.0f} ms, controller "
+          f"{took['controller'] * 1e3:.0f} ms after SIGTERM")
+    assert read_csv(tmp_path / "emulator_trace.csv")["t_s"].size > 0
+    assert json.loads((tmp_path / "metrics.json").read_text())["timing"]["ticks"] > 0
