@@ -57,7 +57,8 @@ def test_reduced_bus_paper_equals_inprocess(tmp_path: Path) -> None:
 
 
 def test_paper_options_are_one_line_errors() -> None:
-    for argv in (["--transport", "zenoh?listen=tcp/127.0.0.1:1"], ["--duration", "0"],
+    for argv in (["--transport", "zenoh?listen=tcp/127.0.0.1:1", "--jobs", "2"],
+                 ["--listen", "tcp/127.0.0.1:1", "--jobs", "2"], ["--duration", "0"],
                  ["--jobs", "0"], ["--transport", "virtual"]):
         p = subprocess.run([sys.executable, "-m", "twinrig.cli", "paper", *argv, "--out",
                             "/tmp/unused-twinrig-paper"], cwd=ROOT, capture_output=True,
