@@ -6,6 +6,9 @@ off. Each process reaches it by its transport URL, e.g.
 ``zenoh:twinrig?mode=client&connect=tcp/HOST:7447`` (``[emulator]`` /
 ``[controller]`` / ``[supervisor]`` ``transport``, or ``--transport``).
 
+``--auth FILE`` admits only sessions with a ``user:password`` of that file
+(each process: ``auth=FILE`` in its URL, the file's first line its own).
+
 Prints ``READY router zid=<id> listen=<endpoints>`` once it listens; on
 SIGTERM or Ctrl-C it closes and prints ``STOPPED router``, exit 0."""
 
