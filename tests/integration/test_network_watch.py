@@ -19,18 +19,10 @@ import cantools
 import pytest
 
 from bus import DBC_PATH
-from tests.integration.runtime_helpers import ROOT, free_port, reaped, twinrig
+from tests.integration.runtime_helpers import ROOT, free_port, read_until, reaped, twinrig
 
 pytestmark = pytest.mark.timeout(180)
 
-
-
-def _wait_file(path: Path, proc: subprocess.Popen[str], timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not path.exists():
-        assert proc.poll() is None, f"exited with {proc.returncode} before writing {path}"
-        assert time.monotonic() < deadline, f"no {path} within {timeout_s} s"
-        time.sleep(0.05)
 
 
 def _can_tool(tool: str, kwargs: dict[str, object], *args: str) -> subprocess.Popen[str]:
@@ -47,26 +39,35 @@ def _can_tool(tool: str, kwargs: dict[str, object], *args: str) -> subprocess.Po
 
 
 def test_can_logger_attaches_to_an_experiment_and_cantools_decodes_it(tmp_path: Path) -> None:
+    """The logger joins before the run's first frame (CAN has no history: a
+    tool that joins late sees the rest), through a router whose bus the
+    experiment is told to use; what the experiment announces is what the
+    logger opened."""
     out = tmp_path / "exp"
     log_path = tmp_path / "watched.log"
-    exp = twinrig("experiment", "step", "--duration", "2", "--out", str(out))
-    logger: subprocess.Popen[str] | None = None
-    with reaped(exp):
-        _wait_file(out / "bus.json", exp, 60)
-        kwargs = json.loads((out / "bus.json").read_text())
-        assert kwargs["interface"] == "zenoh" and kwargs["channel"].startswith("twinrig-")
-        assert [e.rsplit(":", 1)[0] for e in kwargs["connect"]] == ["tcp/127.0.0.1"]
+    port = free_port()
+    router = twinrig("router", "--port", str(port))
+    with reaped(router):
+        read_until(router, "READY router", 30)
+        kwargs = {"interface": "zenoh", "channel": "watched", "mode": "client",
+                  "connect": [f"tcp/127.0.0.1:{port}"]}
         logger = _can_tool("logger", kwargs, "-f", str(log_path))
         with reaped(logger):
-            _, err = exp.communicate(timeout=150)
+            read_until(logger, "Connected to ZenohBus", 60)
+            exp = twinrig("experiment", "step", "--duration", "2", "--transport",
+                          f"zenoh:watched?mode=client&connect=tcp/127.0.0.1:{port}",
+                          "--out", str(out))
+            with reaped(exp):
+                _, err = exp.communicate(timeout=150)
             assert exp.returncode == 0, err
             time.sleep(0.3)
             os.kill(logger.pid, signal.SIGINT)  # can.logger closes its file on Ctrl-C
             logger.wait(10)
-    # the experiment said where its bus is, once, on stderr
+    # the experiment said where its bus is, once, on stderr and in bus.json
+    assert json.loads((out / "bus.json").read_text()) == kwargs
     announced = [ln for ln in err.splitlines() if ln.startswith("[bus] ")]
-    assert len(announced) == 1 and kwargs["channel"] in announced[0], err
-    assert f"--bus-kwargs connect={kwargs['connect'][0]}" in announced[0]
+    assert len(announced) == 1 and "'watched'" in announced[0], err
+    assert f"--bus-kwargs connect=tcp/127.0.0.1:{port} mode=client" in announced[0]
 
     db = cantools.database.load_file(str(DBC_PATH))
     with can.LogReader(log_path) as reader:
@@ -88,7 +89,7 @@ def test_can_logger_attaches_to_an_experiment_and_cantools_decodes_it(tmp_path: 
             col = "v1_v" if name.endswith("1") else "v2_v"
             assert abs(float(sig["DAC_CODE"]) - float(row[col])) <= 20.0 / 65536 + 1e-9
             checked += 1
-    assert checked >= 0.9 * 2 * len(rows), (checked, len(rows))
+    assert checked == 2 * len(rows), (checked, len(rows))  # every command, both axes
 
     # and can.player puts the recording back on a bus (another channel, ours)
     port = free_port()
