@@ -136,7 +136,7 @@ BATCH_AGAIN_AFTER: Final = 8
 #: A close takes a few ms (7 ms at most in 20 on loopback); on a link that went
 #: silent it waits for the transmit queue to drain over TCP, which never
 #: comes: a process told to stop (SIGTERM) would hang there for minutes.
-CLOSE_TIMEOUT_S: Final = 0.4
+CLOSE_TIMEOUT_S: Final = 0.25
 #: Seconds shutdown waits for the batch flusher thread before that.
 FLUSHER_JOIN_S: Final = 1.0
 #: Longest a ``put`` blocks on a full transmit queue (blocking congestion
