@@ -32,6 +32,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from asyncua import ua
+from asyncua.client.client import Client
+
 from paper.arx import TABLE1_G1, TABLE1_G2
 
 
@@ -84,8 +87,6 @@ class OpcUaSessions:
         self.changes += 1
 
     async def _variables(self, node: Any, out: list[Any], depth: int = 0) -> None:
-        from asyncua import ua  # the bench's client: asyncua is a dependency anyway
-
         for child in await node.get_children():
             cls = await child.read_node_class()
             if cls == ua.NodeClass.Variable:
@@ -94,8 +95,6 @@ class OpcUaSessions:
                 await self._variables(child, out, depth + 1)
 
     async def _session(self) -> None:
-        from asyncua.client.client import Client
-
         deadline = time.monotonic() + 30.0
         while True:  # the server comes up with the supervisor
             client = Client(self.url, timeout=5)

@@ -25,6 +25,7 @@ from twinrig.commands import (
     identify,
     paper,
     plant,
+    router,
     simulate,
     study,
     supervisor,
@@ -42,6 +43,7 @@ COMMANDS: dict[str, ModuleType] = {
     "supervisor": supervisor,
     "hmi": hmi,
     "faults": faults,
+    "router": router,
     "study": study,
 }
 

@@ -25,7 +25,7 @@ from paper.names import PARAM_SETS
 from runtime import plots
 from runtime.common import RuntimeFailure
 from runtime.config import load_config
-from runtime.output import prepare_dir, read_csv, write_csv, write_json
+from runtime.output import UserError, prepare_dir, read_csv, write_csv, write_json
 from twinrig.closedloop import RunResult, RunSpec, run
 from twinrig.identification import (
     Identified,
@@ -33,6 +33,7 @@ from twinrig.identification import (
     identify_both_closed,
     true_delta_relative,
 )
+from twinrig.orchestration import network
 from twinrig.orchestration.children import transports
 from twinrig.orchestration.experiment import check_port_free, opcua_setting, run_experiment
 from twinrig.report import write_report
@@ -295,6 +296,11 @@ def run_paper_bus(
     worker forks its runs' processes from a warm fork server (``"fork"``,
     :mod:`twinrig.orchestration.launch`) or starts fresh interpreters (``"exec"``)."""
 
+    # one at a time (realtime, or endpoints given): one bus for the whole suite
+    one_bus = clock == "realtime" or "?" in transport
+    if one_bus and clock != "realtime" and (jobs or 1) > 1:
+        raise UserError(f"--transport {transport!r} fixes the bus's endpoints: the runs go one "
+                        "at a time (--jobs 1)")
     out = prepare_dir(out)
     t0 = time.perf_counter()
     progress(f"[paper] identifying both axes (FFRLS, 7 V step, {plant} plant)")
@@ -312,7 +318,12 @@ def run_paper_bus(
         served = opcua_setting(cfgs[0], opcua_port, opcua)
         if served is not None:
             check_port_free(served)
-    workers = 1 if clock == "realtime" else max(1, min(jobs or os.cpu_count() or 1, len(runs)))
+    if one_bus:
+        fixed = network.fixed_transport(cfgs[0]).bus.transport
+        cfgs = [replace(c, bus=replace(c.bus, transport=fixed)) for c in cfgs]
+        progress(f"[bus] {network.describe(network.bus_kwargs(network.urls(cfgs[0])[1]))}")
+    workers = 1 if one_bus or clock == "realtime" else max(
+        1, min(jobs or os.cpu_count() or 1, len(runs)))
     progress(f"[paper] {len(runs)} runs over {transport} ({clock}), {workers} at a time")
     sim_s = 0.0
     results: dict[int, dict[str, Any]] = {}

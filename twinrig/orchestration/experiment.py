@@ -12,9 +12,13 @@
    ADC noise comes from its own stream in the Station).
 2. Transport: ``zenoh`` -> a free loopback port; the emulator listens on
    ``tcp/127.0.0.1:<port>``, the controller connects (peer mode, scouting
-   off, a channel of its own). ``socketcan:<if>`` -> both on that interface.
-   ``virtual`` is python-can's in-process bus and cannot join processes: it is
-   refused with a one-line error.
+   off, a channel of its own); ``listen=`` fixes the endpoint, ``mode=client
+   &connect=<router>`` puts every process behind a router
+   (:mod:`twinrig.orchestration.network`). ``socketcan:<if>`` -> both on that
+   interface. ``virtual`` is python-can's in-process bus and cannot join
+   processes: it is refused with a one-line error. The bus is fixed once per
+   run, printed on the log and written to ``<out>/bus.json`` (python-can
+   keyword arguments: what a CAN tool needs to attach).
 3. Children: ``python -m twinrig.cli emulator|controller ...`` in sessions of
    their own (a terminal's Ctrl-C reaches only the orchestrator, which stops
    them in order) and with ``PR_SET_PDEATHSIG`` = SIGTERM (if the orchestrator
@@ -79,6 +83,7 @@ from runtime.common import RuntimeFailure
 from runtime.config import Config, load_config
 from runtime.faults import faults_table, read_events
 from runtime.output import UserError, prepare_dir, write_json
+from twinrig.orchestration import network
 from twinrig.orchestration.children import (
     Child,
     ChildFailure,
@@ -184,6 +189,7 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
         raise UserError("--supervisor needs --clock realtime: the supervisor's PLC scan runs on "
                         "the wall clock (a lockstep run starts the emulator pressurised, in "
                         "the state the sequence ends in)")
+    cfg = network.fixed_transport(cfg)  # one bus for the whole run: children, recorder
     transports(cfg)  # refuse a bad transport before anything starts
     served = opcua_setting(cfg, opcua_port, opcua) if supervisor else None
     if served is not None:
@@ -195,6 +201,7 @@ def run_experiment(cfg: Config, out_dir: Path, *, clock_given: bool = True,
             (out_dir / stale).unlink()
     if record is not None and Path(record).suffix.lower() not in (".blf", ".log"):
         raise UserError(f"--record {record!r}: the file must end in .blf or .log")
+    network.announce(cfg, out_dir, log)
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         raise Interrupted(signal.Signals(signum).name)
