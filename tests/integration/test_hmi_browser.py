@@ -32,11 +32,13 @@ from tests.integration.runtime_helpers import free_port, read_until, reaped, twi
 CHROMIUM, DRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 try:
     from selenium import webdriver
+    from selenium.common.exceptions import StaleElementReferenceException
     from selenium.webdriver.chrome.service import Service
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import Select
 except ImportError:  # pragma: no cover - the dev extra installs it
     webdriver = None  # type: ignore[assignment]
+    StaleElementReferenceException = RuntimeError  # type: ignore[assignment,misc]
 
 pytestmark = [
     pytest.mark.skipif(webdriver is None, reason="selenium not installed (the dev extra)"),
@@ -67,9 +69,14 @@ def browser(tmp_path: Path) -> Iterator[Any]:
 
 
 def wait_for(pred: Callable[[], Any], timeout_s: float, what: str) -> Any:
+    """``pred()`` until truthy; an element the page re-rendered between finding and
+    reading it (the alarm list redraws on every change) is looked up again."""
     deadline = time.monotonic() + timeout_s
     while True:
-        got = pred()
+        try:
+            got = pred()
+        except StaleElementReferenceException:
+            got = None
         if got:
             return got
         if time.monotonic() > deadline:
