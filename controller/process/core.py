@@ -383,7 +383,13 @@ def reference_problems(cfg: Config) -> list[str]:
     spec = ControlSpec(c.scenario, sync=c.sync, inverse=c.inverse, param_set=c.params,
                        law=law, profile=c.profile)
     lp = law_params(spec, at1, at2)
-    top = min(velocity_gain(th, period_s) for th in (lp.theta1, lp.theta2)) * lp.v_limit_v
+    gains = [velocity_gain(th, period_s) for th in (lp.theta1, lp.theta2)]
+    bad = [f"theta{axis}" for axis, g in enumerate(gains, 1) if not g > 0.0]
+    if bad:  # b1..b4 summing to <= 0: a positive command would drive the rod back
+        return [f"{src}: [controller] {', '.join(bad)}: the identified model's velocity gain "
+                f"is not positive ({', '.join(f'{g * 1e3:.3g}' for g in gains)} (mm/s)/V): "
+                f"the valve's sign or the model is wrong; identify the axis again"]
+    top = min(gains) * lp.v_limit_v
     out: list[str] = []
     if c.approach_speed_m_s > top:
         out.append(f"{src}: [controller] approach_speed_m_s = {c.approach_speed_m_s:g} m/s is "

@@ -333,3 +333,15 @@ def test_a_nothing_to_reset_request_changes_nothing(tmp_path: Path) -> None:
     s.period(0, 0.0, None)
     assert not s.resets and "no fault to reset" in s.log.getvalue()  # type: ignore[attr-defined]
     s.trace.close()
+
+
+def test_a_model_with_a_negative_gain_is_one_line_before_the_run() -> None:
+    from controller.process.core import reference_problems
+
+    flipped = [*TABLE1_G1[:4], *(-b for b in TABLE1_G1[4:])]  # a valve wired the wrong way
+    cfg = load_config(None, {"controller.theta1": flipped, "controller.theta2": list(TABLE1_G2)})
+    lines = reference_problems(cfg)
+    assert len(lines) == 1 and "theta1" in lines[0] and "not positive" in lines[0], lines
+    ok = load_config(None, {"controller.theta1": list(TABLE1_G1),
+                            "controller.theta2": list(TABLE1_G2)})
+    assert reference_problems(ok) == []
