@@ -118,7 +118,9 @@ def test_positions_round_trip_through_cantools_in_any_unit(
         unit: tuple[str, float], raw: int) -> None:
     name, to_m = unit
     lo, hi = offset, offset + 0xFFFF * factor
-    pos = f'SG_ POSITION : 0|16@1+ ({factor:g},{offset:g}) [{lo:g}|{hi:g}] "{name}" CONTROLLER'
+    # the range as written must hold the top raw value: repr, not :g (six digits
+    # rounded -9.672325 down to -9.67232, outside the codec's window)
+    pos = f'SG_ POSITION : 0|16@1+ ({factor:g},{offset:g}) [{lo!r}|{hi!r}] "{name}" CONTROLLER'
     text = (VENDOR / "vendor_base.dbc").read_text().replace(
         'SG_ POSITION : 0|16@1+ (5e-06,0) [0|0.25] "m" CONTROLLER', pos)
     tmp = tmp_path_factory.mktemp("dbc")
