@@ -5,17 +5,15 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import can
 
 from bus.codec import Codec
-from bus.crc import CHECKSUMS
 from bus.decoded import Decoded
 from bus.messages import HOLD_TICK, ProcessState, SupervisorState, SyncMode
 from runtime.config import Config
-from runtime.signalplan import Extra, raw_window, resolve
+from runtime.signalplan import Extra, checksum_byte, count_raw, raw_window, resolve
 from runtime.units import Linear
 
 #: HB_SUPERVISOR STATE while the supervisor runs a profile.
@@ -44,7 +42,7 @@ class _CommandPlan:
     window: tuple[int, int, float, float]
     si: Linear | None  # None: the DBC's unit is V
     dynamic: tuple[Extra, ...]  # alive, tick, enable: filled per period
-    checksum: tuple[int, Callable[[int, bytes], int], int] | None  # byte, kind, frame id
+    checksum: tuple[Extra, int] | None  # the checksum signal, the frame id
 
 
 @dataclass
@@ -256,8 +254,7 @@ class ControllerIO:
                 name, template, sig, self._code_window(name, sig),
                 self._si.get(f"command_ax{axis}"),
                 tuple(e for e in extras if e.kind in ("alive", "tick", "enable")),
-                (checks[0].byte, CHECKSUMS[checks[0].checksum],
-                 codec.frame_id(name)) if checks else None)
+                (checks[0], codec.frame_id(name)) if checks else None)
         self._tick_plan: tuple[str, dict[str, int], str, int] | None = None
         split = sm.split("tick")
         if split is not None:
@@ -268,12 +265,18 @@ class ControllerIO:
                 template[per[1]] = round(self.cfg.timing.period_s * 1e6)
             self._tick_plan = (name, template, sig, codec.scaling(name, sig).raw_max)
         self._hb_template: dict[str, int] = {}
+        self._hb_dynamic: tuple[Extra, ...] = ()  # alive (its own and extras'), enable
+        self._hb_checksum: tuple[Extra, int] | None = None
         out = self.plan.heartbeat_out
         if out is not None:
             self._hb_template = dict.fromkeys(codec.signal_names(out.message), 0)
             for e in out.extras:
                 if e.kind == "constant":
                     self._hb_template[e.signal] = e.raw
+                elif e.kind == "checksum":
+                    self._hb_checksum = (e, codec.frame_id(out.message))
+            self._hb_dynamic = tuple(e for e in (out.alive, *out.extras)
+                                     if e is not None and e.kind in ("alive", "enable"))
 
     def _code_window(self, name: str, sig: str) -> tuple[int, int, float, float]:
         """(lowest code, highest code, factor, offset) of a command signal."""
@@ -292,13 +295,7 @@ class ControllerIO:
             if plan.si is not None:  # volts to the DBC's unit (a % of the full scale...)
                 volts = plan.si.from_si(0.0 if volts != volts else volts)
             raw[plan.signal] = _to_code(plan.window, volts)
-            for e in plan.dynamic:
-                if e.kind == "alive":
-                    raw[e.signal] = e.lo + seq % (e.hi - e.lo + 1)
-                elif e.kind == "tick":
-                    raw[e.signal] = e.lo + tick % (e.hi - e.lo + 1)
-                else:  # enable: lo/hi hold the raw of 0 and of 1
-                    raw[e.signal] = e.hi if on else e.lo
+            _fill(raw, plan.dynamic, seq, tick, on)
             out.append(_checked(self.codec.encode(plan.name, raw, scaling=False),
                                 plan.checksum))
         return out
@@ -342,17 +339,8 @@ class ControllerIO:
         raw[out.state] = out.states[state]
         if out.fault:
             raw[out.fault] = min(fault, out.fault_max)  # any fault reads non-zero
-        if out.alive is not None:
-            raw[out.alive.signal] = out.alive.lo + alive % (out.alive.hi - out.alive.lo + 1)
-        checksum = None
-        for e in out.extras:
-            if e.kind == "alive":
-                raw[e.signal] = e.lo + alive % (e.hi - e.lo + 1)
-            elif e.kind == "enable":
-                raw[e.signal] = e.hi if self.driving else e.lo
-            elif e.kind == "checksum":
-                checksum = (e.byte, CHECKSUMS[e.checksum], self.codec.frame_id(name))
-        return _checked(self.codec.encode(name, raw, scaling=False), checksum)
+        _fill(raw, self._hb_dynamic, alive, 0, self.driving)
+        return _checked(self.codec.encode(name, raw, scaling=False), self._hb_checksum)
 
     def status(self, sync: str, sync_err_m: float, tick: int) -> can.Message | None:
         name = self.cfg.signals.status
@@ -372,13 +360,24 @@ class ControllerIO:
                                                 strict=True)))
 
 
-def _checked(msg: can.Message,
-             checksum: tuple[int, Callable[[int, bytes], int], int] | None) -> can.Message:
-    """``msg`` with its declared checksum byte filled (byte, kind, frame id)."""
+def _fill(raw: dict[str, int], dynamic: tuple[Extra, ...], n: int, tick: int,
+          on: bool) -> None:
+    """The per-frame extras into ``raw``: an ``"alive"`` counter's ``n``-th value, the
+    tick echo, ``"enable"`` (``lo``/``hi``: the raw of 0 and of 1)."""
+    for e in dynamic:
+        if e.kind == "alive":
+            raw[e.signal] = count_raw(e, n)
+        elif e.kind == "tick":
+            raw[e.signal] = count_raw(e, tick)
+        else:
+            raw[e.signal] = e.hi if on else e.lo
+
+
+def _checked(msg: can.Message, checksum: tuple[Extra, int] | None) -> can.Message:
+    """``msg`` with its declared checksum byte filled (the signal, the frame id)."""
     if checksum is not None:
-        at, fn, frame_id = checksum
-        data = bytes(msg.data)
-        msg.data[at] = fn(frame_id, data[:at] + data[at + 1:])
+        e, frame_id = checksum
+        msg.data[e.byte] = checksum_byte(e, frame_id, msg.data)
     return msg
 
 
