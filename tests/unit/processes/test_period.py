@@ -7,7 +7,6 @@ from __future__ import annotations
 import io as text_io
 from pathlib import Path
 
-import can
 import pytest
 
 from bus.messages import NO_TICK, AdcPressures, AdcSample, DacCommand, Tick
@@ -17,21 +16,7 @@ from emulator.process.core import PHASED_TICKS, EmulatorCore, phased_ticks
 from emulator.station import IO_TICK_S
 from paper.arx import TABLE1_G1, TABLE1_G2, resample_arx
 from runtime.config import PLANT_TICK_S, load_config
-
-
-class BurstBus(can.BusABC):
-    def __init__(self) -> None:
-        self.bursts: list[list[can.Message]] = []
-        super().__init__(channel="bursts")
-
-    def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self.bursts.append([msg])
-
-    def send_many(self, msgs: list[can.Message]) -> None:
-        self.bursts.append(list(msgs))
-
-    def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
-        return None, False
+from tests.unit.processes.test_controller_checks import BurstBus
 
 
 def test_the_config_tick_is_the_stations() -> None:
