@@ -24,6 +24,7 @@ class Expectation:
     min: float | None = None
     equals: Any = None
     window_s: tuple[float, float] | None = None
+    #: an alarm name, or several joined by " or " (the first of them that latches)
     alarm: str | None = None
     axis: int | None = None
     #: a pressure threshold, bar (``supply_vented_ms``)
@@ -31,6 +32,10 @@ class Expectation:
     #: the scenario ran as intended (the fault was applied), not a pass criterion: unmet,
     #: the scenario is INVALID rather than failed
     precondition: bool = False
+
+    def alarms(self) -> tuple[str, ...]:
+        """The alarm names of ``alarm`` (one, or the several that race)."""
+        return tuple(self.alarm.split(" or ")) if self.alarm else ()
 
     def text(self) -> str:
         """What is expected, for the matrix (e.g. ``alarm_ms(HEARTBEAT_CONTROLLER) <= 500``)."""

@@ -185,12 +185,10 @@ def valves_centred_ms(r: RunRecord, e: Expectation) -> float | None:
 
 
 def alarm_ms(r: RunRecord, e: Expectation) -> float | None:
-    """First fault -> the supervisor first latched alarm ``alarm`` (negative: before it)."""
-    t0 = r.fault_wall_s
-    for ev in r.events.get("supervisor", []):
-        if e.alarm in ev.get("tripped", ()):
-            return None if t0 is None else 1e3 * (ev["wall_s"] - t0)
-    return None
+    """First fault -> the supervisor first latched alarm ``alarm`` (or the first of
+    several; negative: before it)."""
+    t0, t = r.fault_wall_s, _first_alarm_wall_s(r, e.alarms())
+    return None if t0 is None or t is None else 1e3 * (t - t0)
 
 
 def supervisor_state(r: RunRecord, e: Expectation) -> str | None:
@@ -364,11 +362,11 @@ def io_timeout_ms(r: RunRecord, e: Expectation) -> float | None:
     return _since_fault_ms([float(trips[0]["wall_s"])], t0)
 
 
-def _first_alarm_wall_s(r: RunRecord, alarm: str | None) -> float | None:
-    """Wall time of the supervisor's first latched alarm (``alarm``'s, when given)."""
+def _first_alarm_wall_s(r: RunRecord, alarms: tuple[str, ...]) -> float | None:
+    """Wall time of the supervisor's first latched alarm (of ``alarms``, when given)."""
     for ev in r.events.get("supervisor", []):
         tripped = ev.get("tripped", ())
-        if (alarm in tripped) if alarm else tripped:
+        if set(alarms).intersection(tripped) if alarms else tripped:
             return float(ev["wall_s"])
     return None
 
@@ -378,7 +376,7 @@ def plant_sync_error_at_trip_mm(r: RunRecord, e: Expectation) -> float | None:
     when given), mm: the plant log's last row at or before the alarm, the alarm's
     wall time on the plant log's run time (``t_run_s``) as in ``spools_centred_ms``."""
     p = _plant(r)
-    t_alarm = _first_alarm_wall_s(r, e.alarm)
+    t_alarm = _first_alarm_wall_s(r, e.alarms())
     if p is None or t_alarm is None or r.run0_wall_s is None:
         return None
     t = p["t_run_s"]
@@ -524,8 +522,9 @@ def check_expectation(where: str, e: Expectation) -> None:
         raise ScenarioError(f"{where}: alarm_ms needs alarm = \"<ALARM NAME>\"")
     if e.bar is not None and e.measure != "supply_vented_ms":
         raise ScenarioError(f"{where}: bar is a key of supply_vented_ms only")
-    if e.alarm is not None and e.alarm not in ALARM_NAMES:
-        raise ScenarioError(f"{where}: unknown alarm {e.alarm!r} (valid: "
+    bad = [a for a in e.alarms() if a not in ALARM_NAMES]
+    if bad:
+        raise ScenarioError(f"{where}: unknown alarm {bad[0]!r} (valid: "
                             f"{', '.join(ALARM_NAMES)})")
 
 

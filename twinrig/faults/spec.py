@@ -551,8 +551,10 @@ def _expect(where: str, e: Any) -> Expectation:
     if axis is not None and axis not in (1, 2):
         raise ScenarioError(f"{where}: axis must be 1 or 2, got {axis!r}")
     alarm = e.get("alarm")
-    if alarm is not None and not isinstance(alarm, str):
-        raise ScenarioError(f"{where}: alarm must be an alarm name")
+    if isinstance(alarm, list) and alarm and all(isinstance(a, str) for a in alarm):
+        alarm = " or ".join(alarm)   # the first of these latched (alarms that race)
+    elif alarm is not None and not isinstance(alarm, str):
+        raise ScenarioError(f"{where}: alarm must be an alarm name or a list of them")
     bar = _number(where, "bar", e["bar"], 0.0, 1000.0) if "bar" in e else None
     if bar is not None and bar <= 0.0:
         raise ScenarioError(f"{where}: bar must be > 0, got {bar!r}")

@@ -269,6 +269,17 @@ PARSE_ERRORS: list[tuple[str, dict[str, Any], tuple[str, ...]]] = [
         ("expect 1", "alarm", "'HEARTBEAT_PLC'", "HEARTBEAT_CONTROLLER"),
     ),
     (
+        "unknown alarm among several",
+        scenario(expect=[{"measure": "alarm_ms", "alarm": ["SYNC_ERROR", "SYNC_POS"],
+                          "max": 500.0}]),
+        ("expect 1", "alarm", "'SYNC_POS'"),
+    ),
+    (
+        "alarm a number",
+        scenario(expect=[{"measure": "alarm_ms", "alarm": 7, "max": 500.0}]),
+        ("expect 1", "alarm", "list"),
+    ),
+    (
         "window_s one number",
         scenario(expect=[{"measure": "sync_error_max_mm", "window_s": [1.0], "max": 1.0}]),
         ("expect 1", "window_s"),
@@ -985,6 +996,10 @@ def test_alarm_ms() -> None:
     assert not evaluate(r, Expectation("alarm_ms", alarm="HEARTBEAT_CONTROLLER", max=200.0)).passed
     missing = evaluate(r, Expectation("alarm_ms", alarm="HEARTBEAT_EMULATOR", max=1e9))
     assert missing.measured is None and not missing.passed
+    # alarms that race: the first of them that latched
+    either = Expectation("alarm_ms", alarm="CONTROLLER_FAULT or SYNC_ERROR", max=500.0)
+    assert evaluate(r, either).measured == pytest.approx(100.0)
+    assert either.text().startswith("alarm_ms(CONTROLLER_FAULT or SYNC_ERROR)")
 
 
 def test_trace_kept_ms() -> None:
