@@ -1,4 +1,5 @@
-"""Helpers for the runtime integration tests: free ports, children that never outlive a test."""
+"""Helpers for the runtime integration tests: free ports, children that never outlive a test,
+an emulator and a controller node served in this process."""
 
 from __future__ import annotations
 
@@ -9,9 +10,14 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
+
+from controller.process import driver as controller_driver
+from emulator.process import driver as emulator_driver
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -91,3 +97,21 @@ def reaped(*procs: subprocess.Popen[str]) -> Iterator[None]:
             for fh in (p.stdout, p.stderr):
                 if fh is not None:
                     fh.close()
+
+
+def serve_pair(cfg: Any, log_path: Path) -> dict[str, Any]:
+    """Emulator node in a thread, controller node in this one, on the config's bus; the
+    controller's metrics."""
+    stop, ready = threading.Event(), threading.Event()
+    with open(log_path, "w") as sink:
+        emu = threading.Thread(target=emulator_driver.serve, args=(cfg, stop),
+                               kwargs={"ready": ready, "out": sink, "log": sink}, daemon=True)
+        emu.start()
+        try:
+            assert ready.wait(30)
+            m: dict[str, Any] = controller_driver.serve(cfg, out=sink, log=sink)
+        finally:
+            stop.set()
+            emu.join(10)
+    assert not emu.is_alive()
+    return m

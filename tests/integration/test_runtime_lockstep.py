@@ -12,19 +12,16 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import threading
 from functools import cache
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
 from controller.paramsets import law_base
-from controller.process import driver as controller_driver
-from emulator.process import driver as emulator_driver
 from runtime.config import load_config
 from runtime.output import read_csv
+from tests.integration.runtime_helpers import serve_pair
 from twinrig.closedloop import INPROCESS_COLUMNS, RunResult, RunSpec, run
 from twinrig.identification import identify_both
 
@@ -66,22 +63,6 @@ def _experiment(transport: str, out: Path) -> None:
     proc = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=170)
     assert proc.returncode == 0, proc.stderr
 
-
-def _serve_pair(cfg: Any, log_path: Path) -> dict[str, Any]:
-    """Emulator node in a thread, controller node in this one, on the config's bus."""
-    stop, ready = threading.Event(), threading.Event()
-    with open(log_path, "w") as sink:
-        emu = threading.Thread(target=emulator_driver.serve, args=(cfg, stop),
-                               kwargs={"ready": ready, "out": sink, "log": sink}, daemon=True)
-        emu.start()
-        try:
-            assert ready.wait(30)
-            m: dict[str, Any] = controller_driver.serve(cfg, out=sink, log=sink)
-        finally:
-            stop.set()
-            emu.join(10)
-    assert not emu.is_alive()
-    return m
 
 
 @pytest.mark.timeout(300)
@@ -130,7 +111,7 @@ def test_lockstep_on_virtual_bus_in_threads_matches_inprocess(tmp_path: Path, sy
         "controller.scenario": "step", "controller.sync": sync, "controller.duration_s": 1.5,
         "controller.out": str(tmp_path / "ctl"), "controller.theta1": list(th1),
         "controller.theta2": list(th2)})
-    m = _serve_pair(cfg, tmp_path / "emu.out")
+    m = serve_pair(cfg, tmp_path / "emu.out")
     assert m["completed"] and m["timing"]["ticks"] == 300
     trace = read_csv(tmp_path / "ctl" / "trace.csv")
     ref = inprocess("step", sync)
@@ -155,7 +136,7 @@ def test_a_profile_file_over_the_bus_is_the_inprocess_run(tmp_path: Path) -> Non
         "controller.scenario": "file", "controller.profile": str(prof),
         "controller.out": str(tmp_path / "ctl"), "controller.theta1": list(th1),
         "controller.theta2": list(th2), "controller.plots": False})
-    m = _serve_pair(cfg, tmp_path / "emu.out")
+    m = serve_pair(cfg, tmp_path / "emu.out")
     assert m["completed"] and m["timing"]["ticks"] == 2200 and m["approach"]["periods"] == 0
     spec = RunSpec("file", sync="ladrc", law=law_base("tuned", th1, th2), param_set="tuned",
                    profile=str(prof))
@@ -183,7 +164,7 @@ def test_identification_over_the_bus_is_the_inprocess_one(tmp_path: Path, axis: 
         "emulator.transport": url, "emulator.start_mm": 10.0,
         "controller.transport": url, "controller.identify_axis": axis,
         "controller.out": str(tmp_path / "ctl")})
-    m = _serve_pair(cfg, tmp_path / "out.txt")
+    m = serve_pair(cfg, tmp_path / "out.txt")
     from twinrig.identification import identify_axis
 
     ref = identify_axis(axis, "physics", "step", seed=0)

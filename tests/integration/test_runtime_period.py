@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import threading
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -18,11 +17,10 @@ import pytest
 
 from controller.paramsets import law_base
 from controller.process import driver as controller_driver
-from emulator.process import driver as emulator_driver
 from paper.arx import TABLE1_G1, TABLE1_G2, resample_arx
 from runtime.config import load_config
 from runtime.output import read_csv
-from tests.integration.runtime_helpers import reaped, twinrig
+from tests.integration.runtime_helpers import reaped, serve_pair, twinrig
 from twinrig.closedloop import RunResult, RunSpec, run
 from twinrig.identification import identify_both
 
@@ -69,22 +67,6 @@ def test_the_step_at_another_period_tracks_as_well_as_at_5_ms(period_s: float) -
     assert got[1] < 1e-3  # the paper's band: about a millimetre at most
 
 
-def _serve_pair(cfg: Any, log_path: Path) -> dict[str, Any]:
-    """Emulator node in a thread, controller node in this one, on the config's bus."""
-    stop, ready = threading.Event(), threading.Event()
-    with open(log_path, "w") as sink:
-        emu = threading.Thread(target=emulator_driver.serve, args=(cfg, stop),
-                               kwargs={"ready": ready, "out": sink, "log": sink}, daemon=True)
-        emu.start()
-        try:
-            assert ready.wait(30)
-            m: dict[str, Any] = controller_driver.serve(cfg, out=sink, log=sink)
-        finally:
-            stop.set()
-            emu.join(10)
-    assert not emu.is_alive()
-    return m
-
 
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("period_s", [0.002, 0.010])
@@ -101,7 +83,7 @@ def test_lockstep_over_a_bus_at_another_period_is_the_inprocess_loop(
         "emulator.start_mm": 0.0, "controller.transport": url, "controller.clock": "lockstep",
         "controller.scenario": "step", "controller.sync": "ladrc",
         "controller.duration_s": 1.6, "controller.out": str(tmp_path / "ctl")})
-    m = _serve_pair(cfg, tmp_path / "pair.out")
+    m = serve_pair(cfg, tmp_path / "pair.out")
     n = round(1.6 / period_s)
     assert m["completed"] and m["timing"]["ticks"] == n and m["timing"]["period_s"] == period_s
     assert m["models"] == {"period_s": period_s, "identified_period_s": period_s,
@@ -191,7 +173,7 @@ def test_models_of_5_ms_resampled_for_a_10_ms_run_say_so(tmp_path: Path) -> None
         "controller.transport": url, "controller.clock": "lockstep",
         "controller.scenario": "step", "controller.duration_s": 1.0,
         "controller.out": str(tmp_path / "ctl")})
-    m = _serve_pair(cfg, tmp_path / "pair.out")
+    m = serve_pair(cfg, tmp_path / "pair.out")
     assert m["completed"] and m["timing"]["ticks"] == 100
     mo = m["models"]
     assert mo["resampled"] and (mo["period_s"], mo["identified_period_s"]) == (0.010, 0.005)
@@ -211,7 +193,7 @@ def test_identification_over_the_bus_at_2_ms_is_the_inprocess_one(tmp_path: Path
         "timing.period_s": 0.002, "emulator.transport": url, "emulator.start_mm": 10.0,
         "controller.transport": url, "controller.identify_axis": 1,
         "controller.out": str(tmp_path / "ctl")})
-    m = _serve_pair(cfg, tmp_path / "out.txt")
+    m = serve_pair(cfg, tmp_path / "out.txt")
     ref = identify_both("physics", 0, 0.002)[1]
     saved = json.loads((tmp_path / "ctl" / "identify.json").read_text())["axis1"]
     assert m["timing"]["ticks"] == 750 and saved["period_s"] == m["period_s"] == 0.002
