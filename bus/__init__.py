@@ -9,6 +9,8 @@
 - :mod:`bus.faults`     ``FaultyBus``: seeded, time-windowed faults around any bus
                         (drop, corrupt, duplicate, garbage, burst loss, delay, reorder,
                         freeze, silence)
+- :mod:`bus.canopen`    CANopen: the object dictionaries of the rig's devices (CiA 408
+                        valves, CiA 406 encoders, CiA 401 I/O) and their EDS files
 """
 
 from pathlib import Path

@@ -18,6 +18,10 @@ Layout (every table and key optional; see ``config/local.toml``)::
                  { signal, scale, offset }), command_full_scale_v;
                  [signals.extras]: the other command signals' values
                  (runtime.signalplan)
+    [canopen]    enabled, node ids (valve_ax1/2, encoder_ax1/2, io, master_id),
+                 heartbeat_ms, heartbeat_timeout_ms, sync_window_us, boot_timeout_s,
+                 encoder_noise_um; [canopen.master]: the controller's master
+                 (``CanopenConfig``)
     [supervisor] `twinrig supervisor`'s own table (skipped here, checked there)
 
 The law's comparison variants (what `twinrig paper` compares besides the
@@ -368,6 +372,50 @@ class SignalMap:
         return msg, sig
 
 
+@dataclass(frozen=True)
+class CanopenMasterConfig:
+    """``[canopen.master]``: the controller as the CANopen master (its own settings)."""
+
+
+#: The CANopen node-id keys of ``[canopen]``.
+CANOPEN_NODE_KEYS = ("valve_ax1", "valve_ax2", "encoder_ax1", "encoder_ax2", "io", "master_id")
+
+
+@dataclass(frozen=True)
+class CanopenConfig:
+    """``[canopen]``: the rig as CANopen devices (``bus.canopen.dictionary``) instead of
+    twinrig's DBC; the emulator serves them, the controller is their master."""
+
+    enabled: bool = False
+    """The emulator presents the CANopen devices (``twinrig emulator --profile canopen``),
+    the controller drives them as the master."""
+    valve_ax1: int = 0x11
+    valve_ax2: int = 0x12
+    encoder_ax1: int = 0x21
+    encoder_ax2: int = 0x22
+    io: int = 0x30
+    master_id: int = 0x01
+    """The controller's own node id (its heartbeat producer, 0x700 + id). (Not
+    ``master``: that name is the ``[canopen.master]`` table.)"""
+    heartbeat_ms: int = 50
+    """The devices' producer heartbeat time (0x1017)."""
+    heartbeat_timeout_ms: int = 150
+    """The master's consumer heartbeat time for each device (its 0x1016)."""
+    sync_window_us: int = 4000
+    """0x1007: the synchronous window after each SYNC (RPDOs within it)."""
+    boot_timeout_s: float = 3.0
+    """The master waits this long for every device's boot-up."""
+    encoder_noise_um: float = 0.5
+    """The emulated encoders' noise (standard deviation, um) before their 1 um
+    quantisation (0x6005.1); seeded by ``[emulator] seed``."""
+    master: CanopenMasterConfig = field(default_factory=CanopenMasterConfig,
+                                        metadata={"table": True})
+
+    def node_ids(self) -> dict[str, int]:
+        """Device name (``valve_ax1`` ...) -> node id, the master's excluded."""
+        return {k: getattr(self, k) for k in CANOPEN_NODE_KEYS if k != "master_id"}
+
+
 _SIGNAL_ROLES = ("position_ax1", "position_ax2", "position_tick_ax1", "position_tick_ax2",
                  "p1_ax1", "p2_ax1", "p1_ax2", "p2_ax2", "pressure_tick_ax1",
                  "pressure_tick_ax2", "command_ax1", "command_ax2", "tick", "tick_period_us",
@@ -384,6 +432,7 @@ class Config:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     signals: SignalMap = field(default_factory=SignalMap)
+    canopen: CanopenConfig = field(default_factory=CanopenConfig)
     source: str = "defaults"
 
     def codec(self) -> Codec:
@@ -397,7 +446,7 @@ _FOREIGN_TABLES = ("supervisor", "faults")
 
 _SECTIONS: Mapping[str, type] = {"bus": BusConfig, "emulator": EmulatorConfig,
                                  "controller": ControllerConfig, "timing": TimingConfig,
-                                 "signals": SignalMap}
+                                 "signals": SignalMap, "canopen": CanopenConfig}
 
 
 # --------------------------------------------------------------------------- loading
@@ -430,7 +479,9 @@ def load_config(path: str | Path | None = None,
         if not isinstance(value, dict):
             errs.append(f"{source}: [{name}] must be a table")
             continue
-        if name != "signals":  # after [bus]: its defaults depend on the DBC
+        if name == "canopen":
+            sections[name] = _canopen(source, value, errs)
+        elif name != "signals":  # after [bus]: its defaults depend on the DBC
             sections[name] = _section(source, name, _SECTIONS[name], value, errs)
     if "bus" in sections and "dbc" in raw.get("bus", {}):
         dbc = Path(sections["bus"].dbc)
@@ -527,6 +578,52 @@ def _signals(source: str, values: Mapping[str, Any], errs: list[str], *,
                if f.type in ("str", str) and f.name not in plain}
         section = replace(section, **off)
     return replace(section, scaling=tuple(scaling), extras=extras, layouts=tuple(layouts))
+
+
+def _canopen(source: str, values: Mapping[str, Any], errs: list[str]) -> CanopenConfig:
+    """``[canopen]`` and its ``[canopen.master]`` table."""
+    values = dict(values)
+    master = values.pop("master", {})
+    if not isinstance(master, dict):
+        errs.append(f"{source}: [canopen] master is the [canopen.master] table (the master's "
+                    f"node id is master_id), got {master!r}")
+        master = {}
+    section: CanopenConfig = _section(source, "canopen", CanopenConfig, values, errs)
+    return replace(section, master=_section(source, "canopen.master", CanopenMasterConfig,
+                                            master, errs))
+
+
+def _check_canopen(cfg: Config, errs: list[str]) -> None:
+    src, co = cfg.source, cfg.canopen
+    ids: dict[int, str] = {}
+    for key in CANOPEN_NODE_KEYS:
+        nid = getattr(co, key)
+        if not 1 <= nid <= 127:
+            errs.append(f"{src}: [canopen] {key} must be a node id within 1..127, got {nid}")
+        elif nid in ids:
+            errs.append(f"{src}: [canopen] {key} = {nid:#04x} is also {ids[nid]}'s node id")
+        else:
+            ids[nid] = key
+    for key, lo, hi in (("heartbeat_ms", 1, 0xFFFF), ("heartbeat_timeout_ms", 1, 0xFFFF),
+                        ("sync_window_us", 1, 0xFFFFFFFF)):
+        v = getattr(co, key)
+        if not lo <= v <= hi:
+            errs.append(f"{src}: [canopen] {key} must be within {lo}..{hi}, got {v}")
+    if co.heartbeat_timeout_ms <= co.heartbeat_ms:
+        errs.append(f"{src}: [canopen] heartbeat_timeout_ms ({co.heartbeat_timeout_ms}) must "
+                    f"exceed heartbeat_ms ({co.heartbeat_ms}): every heartbeat would be late")
+    if co.enabled and not period_error(cfg.timing.period_s) \
+            and not co.sync_window_us < cfg.timing.period_s * 1e6:
+        errs.append(f"{src}: [canopen] sync_window_us ({co.sync_window_us}) must be shorter "
+                    f"than the period ([timing] period_s {cfg.timing.period_s:g} s)")
+    if not co.boot_timeout_s > 0.0:
+        errs.append(f"{src}: [canopen] boot_timeout_s must be > 0, got {co.boot_timeout_s}")
+    if not co.encoder_noise_um >= 0.0:
+        errs.append(f"{src}: [canopen] encoder_noise_um must be >= 0, got "
+                    f"{co.encoder_noise_um}")
+    if co.enabled and vendor_dbc(cfg):
+        errs.append(f"{src}: [canopen] enabled = true replaces the DBC side: it does not go "
+                    f"with [bus] dbc = {cfg.bus.dbc!r}")
 
 
 def _checked(errs: list[str], where: str, hint: Any, value: Any) -> Any:
@@ -759,6 +856,7 @@ def _validate(cfg: Config, errs: list[str], process: str | None = None) -> None:
         _check_period_follows(cfg, errs)
     _check_transport(src, "emulator", e.transport, errs)
     _check_transport(src, "controller", c.transport, errs)
+    _check_canopen(cfg, errs)
     _check_signals(cfg, errs, process)
 
 
