@@ -86,6 +86,7 @@ from bus.send import send_all, send_now
 from bus.transport import open_bus
 from emulator.fault_schedule import PlantFaultSchedule
 from emulator.process.bus_side import TwinrigSide, VendorSide
+from emulator.process.canopen_side import CanopenSide
 from emulator.process.core import (
     MAX_CATCH_UP_TICKS,
     PLANT_COLUMNS,
@@ -116,8 +117,11 @@ class EmulatorNode(EmulatorCore):
     def __init__(self, cfg: Config, bus: can.BusABC, codec: Codec,
                  log: TextIO = sys.stderr, faults: ProcessFaults | None = None) -> None:
         trace = cfg.emulator.trace
-        self.side: TwinrigSide | VendorSide
-        if vendor_dbc(cfg):
+        self.side: TwinrigSide | VendorSide | CanopenSide
+        if cfg.canopen.enabled:
+            super().__init__(cfg, log, faults, want_truth=bool(trace))
+            self.side = CanopenSide(cfg, bus, self.station, log)
+        elif vendor_dbc(cfg):
             self.side = VendorSide(cfg, codec, log, lockstep=cfg.emulator.clock == "lockstep")
             super().__init__(cfg, log, faults, want_truth=bool(trace),
                              sample_cycle_ticks=self.side.sample_cycle_ticks(),
@@ -134,6 +138,13 @@ class EmulatorNode(EmulatorCore):
             if plant else None
 
     def handle(self, msg: can.Message) -> None:
+        if isinstance(self.side, CanopenSide):
+            # one frame may be many typed ones (a SYNC: commands, outputs, the tick),
+            # or none (SDO, NMT, RPDOs: the devices' own business)
+            self.stats.frames_in += 1
+            for frame in self.side.decode_all(msg):
+                self.on_frame(frame)
+            return
         rec = self.side.decode(msg)
         if rec is None:
             if not self.side.ignored(msg):  # (another node's frame is not a rejected one)
@@ -171,7 +182,15 @@ class EmulatorNode(EmulatorCore):
         if self.plant_log is not None:
             self.plant_log.write(row)
 
+    def poll(self, now: float) -> None:
+        """Wall-clock services of the bus side (the CANopen heartbeat consumers)."""
+        if isinstance(self.side, CanopenSide):
+            for frame in self.side.poll(now):
+                self.on_frame(frame)
+
     def close(self) -> None:
+        if isinstance(self.side, CanopenSide):
+            self.side.close()
         if self.trace is not None:
             self.trace.close()
         if self.plant_log is not None:
@@ -187,6 +206,7 @@ def run_lockstep(node: EmulatorNode, stop: threading.Event) -> None:
     while not stop.is_set():
         msg = bus.recv(timeout=0.05)
         now = time.monotonic()
+        node.poll(now)
         if msg is not None:
             node.handle(msg)
             while node.lockstep_ready():
@@ -243,6 +263,7 @@ def run_realtime(node: EmulatorNode, stop: threading.Event) -> None:
             ahead = 0
             if n > 0:
                 node.realtime_tick(n)
+            node.poll(exp.woke)
             if exp.index >= hb_due:
                 node.heartbeat()
                 hb_due = exp.index + ticks_per_hb
@@ -348,10 +369,13 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
     station_clock.append(node.station)
     gc_watch = GcWatch()
     try:
+        if isinstance(node.side, CanopenSide):
+            node.side.start()  # every node's boot-up, then its heartbeat
         node.heartbeat()
         out.write(f"READY emulator clock={cfg.emulator.clock} plant={cfg.emulator.plant} "
                   f"seed={cfg.emulator.seed} transport={cfg.emulator.transport}"
-                  f"{f' dbc={cfg.bus.dbc}' if isinstance(node.side, VendorSide) else ''}\n")
+                  f"{f' dbc={cfg.bus.dbc}' if isinstance(node.side, VendorSide) else ''}"
+                  f"{' profile=canopen' if isinstance(node.side, CanopenSide) else ''}\n")
         out.flush()
         if ready is not None:
             ready.set()

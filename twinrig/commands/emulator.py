@@ -27,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--command-timeout", type=number(0.001, 10.0, "command timeout"),
                    default=None, help="amplifier watchdog, s (default 0.015)")
     p.add_argument("--trace", default=None, help="truth trace CSV (one row per period)")
+    p.add_argument("--profile", choices=("dbc", "canopen"), default=None,
+                   help="the rig as twinrig's DBC (default) or as CANopen devices "
+                        "(CiA 408 valves, CiA 406 encoders, CiA 401 I/O: [canopen] enabled)")
     p.add_argument("--replay", default=None, metavar="RECORDING",
                    help="answer a lockstep controller from a recording (.log/.blf of "
                         "`twinrig experiment --record`) instead of the physics")
@@ -41,5 +44,6 @@ def run(args: argparse.Namespace) -> int:
         "emulator.seed": args.seed, "emulator.clock": args.clock,
         "emulator.start_mm": args.start_mm,
         "emulator.command_timeout_s": args.command_timeout, "emulator.trace": args.trace,
-        "emulator.replay": args.replay}
+        "emulator.replay": args.replay,
+        "canopen.enabled": None if args.profile is None else args.profile == "canopen"}
     return driver.main(load_config(args.config, o, process="emulator"))
