@@ -4,6 +4,7 @@ emulator serves, consistent as CiA 306 / CiA 301 ask."""
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
 import canopen
@@ -107,3 +108,13 @@ def test_build_refuses_a_bad_kind_or_node_id() -> None:
         d.build("pump", 1)
     with pytest.raises(ValueError, match=r"1\.\.127, got 128"):
         d.build("valve", 128)
+
+
+def test_the_eds_files_are_package_data() -> None:
+    """An installed wheel has them (pip wheel . lists bus/canopen/eds/*.eds)."""
+    root = Path(__file__).resolve().parents[3]
+    with open(root / "pyproject.toml", "rb") as fh:
+        data = tomllib.load(fh)["tool"]["setuptools"]["package-data"]
+    pkg = root / "bus" / "canopen"
+    shipped = {p for pattern in data.get("bus.canopen", []) for p in pkg.glob(pattern)}
+    assert {d.eds_path(k) for k in d.KINDS} <= shipped
