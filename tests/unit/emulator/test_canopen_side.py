@@ -23,7 +23,7 @@ from canopen.sdo import SdoAbortedError
 from bus.canopen import dictionary as cd
 from emulator.daq import dac_code
 from emulator.process.core import station_for
-from emulator.process.driver import EmulatorNode, run_lockstep
+from emulator.process.driver import EmulatorNode, run_lockstep, run_realtime
 from runtime.config import Config, load_config
 
 pytestmark = pytest.mark.timeout(30)
@@ -384,3 +384,55 @@ def test_lockstep_over_canopen_is_the_in_process_plant_run(make_rig: Any) -> Non
         for axis in (1, 2):
             assert abs(ref.truth(axis).pos_m * 1e6 - bus_um[k][axis - 1]) <= 0.5 + 1e-6, k
     assert bus_um[-1][0] > 35_000 and bus_um[-1][1] > 35_000  # both rods made the step
+
+
+def test_realtime_the_tpdos_carry_the_newest_sample_at_each_sync() -> None:
+    """Realtime: the plant on its 1 ms clock; a master's SYNC every 5 ms (canopen's
+    SyncProducer) is answered by the TPDOs at once; RPDOs sent on each answer (inside
+    the synchronous window) drive the valve; the encoder's TPDOs follow the rod."""
+    cfg = load_config(overrides={"canopen.enabled": True, "canopen.encoder_noise_um": 0.0,
+                                 "emulator.clock": "realtime",
+                                 "controller.clock": "realtime", "timing.rt_priority": 0})
+    channel = f"co-{uuid.uuid4().hex[:8]}"
+    net = canopen.Network()
+    net.NOTIFIER_CYCLE = 0.05
+    net.connect(interface="virtual", channel=channel)
+    v = net.add_node(VALVE1, str(cd.eds_path("valve")))
+    e = net.add_node(ENC1, str(cd.eds_path("encoder")))
+    bus = can.Bus(interface="virtual", channel=channel)
+    log = io.StringIO()
+    node = EmulatorNode(cfg, bus, cfg.codec(), log)
+    stop = threading.Event()
+    node.side.start()
+    th = threading.Thread(target=run_realtime, args=(node, stop), daemon=True)
+    th.start()
+    try:
+        v.rpdo.read()
+        e.tpdo.read()
+        v.nmt.state = e.nmt.state = "OPERATIONAL"
+        positions: list[tuple[float, int]] = []
+
+        def answer(pdo: Any) -> None:
+            positions.append((time.monotonic(), pdo["Position value"].raw))
+            rpdo = v.rpdo[1]
+            rpdo["Control word"].raw = ENABLE
+            rpdo["Spool position setpoint.Setpoint"].raw = 9000
+            rpdo.transmit()
+
+        time.sleep(0.05)
+        e.tpdo[1].add_callback(answer)
+        net.sync.start(0.005)
+        time.sleep(0.6)
+        net.sync.stop()
+        time.sleep(0.05)
+    finally:
+        stop.set()
+        th.join(5)
+        node.close()
+        net.disconnect()
+        bus.shutdown()
+    syncs = node.side.counts.syncs
+    assert syncs >= 60 and len(positions) == syncs  # every SYNC answered
+    # the rod ran out (how far depends on how the shared host kept the 1 ms clock)
+    assert positions[-1][1] - positions[0][1] > 1000  # um
+    assert all(b[1] >= a[1] for a, b in itertools.pairwise(positions[5:]))
