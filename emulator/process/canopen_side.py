@@ -31,7 +31,9 @@ LocalNode leaves out filled in by :class:`Device`:
   heartbeat older than the time is EMCY 0x8130 and the error behaviour of
   0x1029.1 (0: OPERATIONAL -> PRE-OPERATIONAL).
 - EMCY with the error register (0x1001) and the pre-defined error field
-  (0x1003, newest first), through canopen's ``EmcyProducer``.
+  (0x1003, newest first), through canopen's ``EmcyProducer``; in STOPPED
+  neither EMCY nor SDO (CiA 301: only NMT and heartbeats), which canopen's
+  SDO server would still answer.
 
 The devices (:class:`ValveDevice`, :class:`EncoderDevice`, :class:`IoDevice`):
 
@@ -172,6 +174,9 @@ class Device:
         # NMT commands are ours (NmtSlave only changes its state number on a reset)
         network.unsubscribe(NMT_COB_ID, self.node.nmt.on_command)
         network.subscribe(NMT_COB_ID, self._on_nmt)
+        # SDO is not served in STOPPED (CiA 301); canopen's server would answer
+        network.unsubscribe(self.node.sdo.rx_cobid, self.node.sdo.on_request)
+        network.subscribe(self.node.sdo.rx_cobid, self._on_sdo)
         self.node.add_write_callback(self._on_sdo_write)  # type: ignore[no-untyped-call]
         self.tpdos: list[_Pdo] = []
         self.rpdos: list[_Pdo] = []
@@ -224,6 +229,10 @@ class Device:
         self.node.nmt.send_command(NMT_PRE_OP)  # and starts its heartbeat (0x1017)
         self.sample()
         self._nmt_changed()
+
+    def _on_sdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if self.nmt != NmtState.STOPPED:
+            self.node.sdo.on_request(can_id, data, timestamp)
 
     def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) < 2:
@@ -452,10 +461,11 @@ class Device:
             self.put(0x1003, s, v)
         self.put(0x1003, 0, min(4, int(self.value(0x1003, 0)) + 1))
         self.put(0x1001, 0, self._error_register)
-        self.counts.emcys += 1
         self.log.write(f"emulator: CANopen {self.name}: EMCY {code:#06x}\n")
         self.log.flush()
-        self.node.emcy.send(code, self._error_register)
+        if self.nmt != NmtState.STOPPED:  # (no EMCY service in STOPPED)
+            self.counts.emcys += 1
+            self.node.emcy.send(code, self._error_register)
 
     def clear_error(self, code: int | None = None) -> None:
         """An error (or all of them) is gone; EMCY 0x0000 when none is left."""
@@ -464,8 +474,9 @@ class Device:
         if before and not self.errors:
             self._error_register = 0
             self.put(0x1001, 0, 0)
-            self.counts.emcys += 1
-            self.node.emcy.send(cd.EMCY_NO_ERROR, 0)
+            if self.nmt != NmtState.STOPPED:
+                self.counts.emcys += 1
+                self.node.emcy.send(cd.EMCY_NO_ERROR, 0)
 
     @property
     def _error_register(self) -> int:

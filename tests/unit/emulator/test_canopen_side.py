@@ -246,6 +246,13 @@ def test_tpdos_follow_the_plant_and_stop_with_nmt_stop(make_rig: Any) -> None:
     time.sleep(0.1)
     assert not [m for m in rig.sniff.since(t0) if 0x180 <= m.arbitration_id < 0x500]
     assert rig.nodes[ENC1].nmt.wait_for_heartbeat(1) == "STOPPED"
+    rig.nodes[ENC1].sdo.RESPONSE_TIMEOUT = 0.2
+    with pytest.raises(canopen.SdoCommunicationError):  # no SDO in STOPPED
+        rig.nodes[ENC1].sdo[0x1018][1].raw
+    rig.nodes[ENC1].nmt.state = "PRE-OPERATIONAL"
+    wait_for(lambda: rig.nmt(ENC1) == "PRE-OPERATIONAL")
+    assert rig.nodes[ENC1].sdo[0x1018][1].raw == cd.VENDOR_ID
+    assert rig.nodes[ENC1].nmt.wait_for_heartbeat(1) == "PRE-OPERATIONAL"
 
 
 def test_command_timeout_is_emcy_8250_and_fault_reset_clears_it(make_rig: Any) -> None:
