@@ -232,7 +232,7 @@ class Device:
 
     def _on_sdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.nmt != NmtState.STOPPED:
-            self.node.sdo.on_request(can_id, data, timestamp)
+            self.node.sdo.on_request(can_id, data, timestamp)  # type: ignore[no-untyped-call]
 
     def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) < 2:

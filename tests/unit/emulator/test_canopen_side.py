@@ -248,7 +248,7 @@ def test_tpdos_follow_the_plant_and_stop_with_nmt_stop(make_rig: Any) -> None:
     assert rig.nodes[ENC1].nmt.wait_for_heartbeat(1) == "STOPPED"
     rig.nodes[ENC1].sdo.RESPONSE_TIMEOUT = 0.2
     with pytest.raises(canopen.SdoCommunicationError):  # no SDO in STOPPED
-        rig.nodes[ENC1].sdo[0x1018][1].raw
+        rig.nodes[ENC1].sdo.upload(0x1018, 1)
     rig.nodes[ENC1].nmt.state = "PRE-OPERATIONAL"
     wait_for(lambda: rig.nmt(ENC1) == "PRE-OPERATIONAL")
     assert rig.nodes[ENC1].sdo[0x1018][1].raw == cd.VENDOR_ID
