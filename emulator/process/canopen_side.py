@@ -190,17 +190,26 @@ class Device:
         self._lockstep = cfg.emulator.clock == "lockstep"
         self._internal_write = False
         self._pdos_stale = False
+        self._consumed: dict[int, float] | None = None
+        self._values: dict[tuple[int, int], Any] = {}
 
     # ------------------------------------------------------------------ dictionary
 
     def value(self, index: int, sub: int = 0) -> Any:
-        var = _variable(self.od, index, sub)
-        return var.decode_raw(self.node.get_data(index, sub))
+        """An object's value (decoded once per write: the per-SYNC reads are cached)."""
+        key = (index, sub)
+        try:
+            return self._values[key]
+        except KeyError:
+            var = _variable(self.od, index, sub)
+            v = self._values[key] = var.decode_raw(self.node.get_data(index, sub))
+            return v
 
     def put(self, index: int, sub: int, value: Any) -> None:
         """A value the device itself sets (an input, its status): straight into the store."""
         var = _variable(self.od, index, sub)
         self.node.data_store.setdefault(index, {})[sub] = var.encode_raw(value)
+        self._values[(index, sub)] = value
 
     # ------------------------------------------------------------------ NMT
 
@@ -214,6 +223,7 @@ class Device:
 
     def _reset(self, *, communication_only: bool) -> None:
         store = self.node.data_store
+        self._values.clear()
         for index in list(store):
             if not communication_only or 0x1000 <= index < 0x2000:
                 del store[index]
@@ -222,6 +232,7 @@ class Device:
         self.rpdo_rx_t.clear()
         self._hb_seen.clear()
         self._hb_lost.clear()
+        self._consumed = None
         if not communication_only:
             self.reset_application()
         self._read_pdos()
@@ -300,6 +311,7 @@ class Device:
     def _on_sdo_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
         """canopen's write callback (SDO downloads and our RPDO actuation): the PDO
         parameters' rules, then the profile's reaction."""
+        self._values.pop((index, subindex), None)  # (stored after this callback)
         if self._internal_write:
             self.on_written(index, subindex, od.decode_raw(data))
             return
@@ -311,6 +323,7 @@ class Device:
         if index == 0x1016:
             self._hb_seen.clear()
             self._hb_lost.clear()
+            self._consumed = None  # (stored after this callback)
         self.on_written(index, subindex, od.decode_raw(data))
 
     def _check_pdo_write(self, index: int, sub: int, value: int) -> None:
@@ -407,15 +420,16 @@ class Device:
     # ------------------------------------------------------------------ heartbeat consumer
 
     def consumed(self) -> dict[int, float]:
-        """0x1016: producer id -> timeout, s (entries with a time)."""
-        out: dict[int, float] = {}
-        rec = self.od[0x1016]
-        assert isinstance(rec, ODRecord)
-        for s in range(1, int(self.value(0x1016, 0)) + 1):
-            e = int(self.value(0x1016, s))
-            if e & 0xFFFF and (e >> 16) & 0x7F:
-                out[(e >> 16) & 0x7F] = (e & 0xFFFF) * 1e-3
-        return out
+        """0x1016: producer id -> timeout, s (entries with a time); read from the
+        dictionary again after a write of 0x1016 or a reset."""
+        if self._consumed is None:
+            out: dict[int, float] = {}
+            for s in range(1, int(self.value(0x1016, 0)) + 1):
+                e = int(self.value(0x1016, s))
+                if e & 0xFFFF and (e >> 16) & 0x7F:
+                    out[(e >> 16) & 0x7F] = (e & 0xFFFF) * 1e-3
+            self._consumed = out
+        return self._consumed
 
     def on_heartbeat(self, producer: int, now: float) -> None:
         self._hb_seen[producer] = now
