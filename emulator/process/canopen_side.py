@@ -163,11 +163,9 @@ class Device:
         self.log = log
         self.counts = counters
         self.clock = clock  # device time, s (the plant's)
-        period_ms = cfg.timing.period_s * 1e3
         self.od = cd.build(self.kind, node_id, heartbeat_ms=co.heartbeat_ms,
                            sync_window_us=co.sync_window_us,
                            command_timeout_ms=round(cfg.emulator.command_timeout_s * 1e3))
-        self._period_ms = period_ms
         self.node = canopen.LocalNode(node_id, self.od)
         self.network = network
         network.add_node(self.node)  # canopen subscribes its SDO server and NmtSlave
@@ -215,7 +213,8 @@ class Device:
 
     @property
     def nmt(self) -> NmtState:
-        return NmtState(self.node.nmt._state)  # (NmtSlave keeps it; the heartbeat sends it)
+        """NmtSlave keeps the state (its heartbeat sends it)."""
+        return NmtState[self.node.nmt.state.replace("-", "_")]
 
     def boot(self) -> None:
         """Power on: the dictionary's defaults, boot-up, PRE-OPERATIONAL."""
@@ -313,7 +312,9 @@ class Device:
         parameters' rules, then the profile's reaction."""
         self._values.pop((index, subindex), None)  # (stored after this callback)
         if self._internal_write:
-            self.on_written(index, subindex, od.decode_raw(data))
+            value = od.decode_raw(data)
+            self._values[(index, subindex)] = value
+            self.on_written(index, subindex, value)
             return
         if 0x1400 <= index < 0x1C00:
             if self.nmt != NmtState.PRE_OPERATIONAL:
@@ -324,7 +325,9 @@ class Device:
             self._hb_seen.clear()
             self._hb_lost.clear()
             self._consumed = None  # (stored after this callback)
-        self.on_written(index, subindex, od.decode_raw(data))
+        value = od.decode_raw(data)
+        self._values[(index, subindex)] = value  # what LocalNode stores next
+        self.on_written(index, subindex, value)
 
     def _check_pdo_write(self, index: int, sub: int, value: int) -> None:
         mapping = 0x1600 <= index < 0x1800 or 0x1A00 <= index < 0x1C00
