@@ -248,9 +248,10 @@ def _communication(od: ObjectDictionary, kind: str, *, heartbeat_ms: int,
     """The CiA 301 objects every node has."""
     _add(od, _var("Device type", 0x1000, 0, U32, "ro", DEVICE_TYPES[kind]))
     _add(od, _var("Error register", 0x1001, 0, U8, "ro", 0, pdo=True))
-    _record(od, "Pre-defined error field", 0x1003,
-            [_var(f"Standard error field {n}", 0x1003, n, U32, "ro", 0) for n in range(1, 5)],
-            sub0_access="rw")
+    errors = _record(od, "Pre-defined error field", 0x1003,
+                     [_var(f"Standard error field {n}", 0x1003, n, U32, "ro", 0)
+                      for n in range(1, 5)], sub0_access="rw")
+    _put(errors[0], default=0, default_raw="0x0")  # sub 0: the number of errors logged
     _add(od, _var("COB-ID SYNC message", 0x1005, 0, U32, "rw", 0x80))
     _add(od, _var("Communication cycle period", 0x1006, 0, U32, "rw", 0, unit="us"))
     _add(od, _var("Synchronous window length", 0x1007, 0, U32, "rw", sync_window_us,

@@ -321,6 +321,11 @@ class Device:
                 raise SdoAbortedError(ABORT_DEVICE_STATE)
             self._check_pdo_write(index, subindex, int(od.decode_raw(data)))
             self._pdos_stale = True  # (stored after this callback: read on leaving PRE-OP)
+        if index == 0x1003:  # CiA 301: writing 0 to sub 0 clears the history, nothing else
+            if subindex != 0 or int(od.decode_raw(data)) != 0:
+                raise SdoAbortedError(ABORT_VALUE_RANGE)
+            for s in range(1, 5):
+                self.put(0x1003, s, 0)
         if index == 0x1016:
             self._hb_seen.clear()
             self._hb_lost.clear()

@@ -276,12 +276,18 @@ def test_command_timeout_is_emcy_8250_and_fault_reset_clears_it(make_rig: Any) -
     rig.sync(1)
     assert rig.node.station.valve_input_v(1) == 0.0
     assert v.sdo[0x1003][1].raw == cd.EMCY_RPDO_TIMEOUT and v.sdo[0x1001].raw
+    assert v.sdo[0x1003][0].raw == 1
     rig.command(VALVE1, ENABLE | cd.CW_FAULT_RESET, 0)  # fault reset (rising edge)
     rig.sync(1)
     wait_for(lambda: v.emcy.log and v.emcy.log[-1].code == cd.EMCY_NO_ERROR)
     assert not v.emcy.active
     assert v.sdo[0x6041].raw >> cd.SW_STATE_SHIFT == cd.ValveState.DISABLED
     assert v.sdo[0x1001].raw == 0
+    assert v.sdo[0x1003][1].raw == cd.EMCY_RPDO_TIMEOUT  # the history stays
+    with pytest.raises(SdoAbortedError):
+        v.sdo[0x1003][0].raw = 2
+    v.sdo[0x1003][0].raw = 0  # cleared by the master
+    assert v.sdo[0x1003][1].raw == 0
 
 
 def test_supply_pressure_low_is_emcy_3100(make_rig: Any) -> None:
