@@ -621,6 +621,9 @@ def _check_canopen(cfg: Config, errs: list[str]) -> None:
     if not co.encoder_noise_um >= 0.0:
         errs.append(f"{src}: [canopen] encoder_noise_um must be >= 0, got "
                     f"{co.encoder_noise_um}")
+    if co.enabled and cfg.emulator.replay:
+        errs.append(f"{src}: [canopen] enabled = true does not go with [emulator] replay (a "
+                    f"recording of twinrig's DBC)")
     if co.enabled and vendor_dbc(cfg):
         errs.append(f"{src}: [canopen] enabled = true replaces the DBC side: it does not go "
                     f"with [bus] dbc = {cfg.bus.dbc!r}")

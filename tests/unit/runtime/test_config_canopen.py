@@ -47,3 +47,16 @@ def test_master_is_the_masters_table_not_its_id(tmp_path: Path) -> None:
     p.write_text("[canopen]\nmaster = 1\n")
     with pytest.raises(ConfigError, match=r"master is the \[canopen.master\] table .*master_id"):
         load_config(p)
+
+
+def test_canopen_does_not_go_with_a_replay_or_a_vendor_dbc(tmp_path: Path) -> None:
+    p = tmp_path / "c.toml"
+    dbc = tmp_path / "rig.dbc"
+    dbc.write_text('VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_:\n')
+    p.write_text(f'[bus]\ndbc = "{dbc}"\n[canopen]\nenabled = true\n'
+                 '[emulator]\nreplay = "run.log"\n')
+    with pytest.raises(ConfigError) as exc:
+        load_config(p)
+    msg = str(exc.value)
+    assert "does not go with [emulator] replay" in msg
+    assert "replaces the DBC side: it does not go with [bus] dbc" in msg
