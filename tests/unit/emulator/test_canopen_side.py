@@ -17,7 +17,9 @@ from typing import Any
 
 import can
 import canopen
+import numpy as np
 import pytest
+import scipy.stats
 from canopen.sdo import SdoAbortedError
 
 from bus.canopen import dictionary as cd
@@ -449,3 +451,36 @@ def test_realtime_the_tpdos_carry_the_newest_sample_at_each_sync() -> None:
     # the rod ran out (how far depends on how the shared host kept the 1 ms clock)
     assert positions[-1][1] - positions[0][1] > 1000  # um
     assert all(b[1] >= a[1] for a, b in itertools.pairwise(positions[5:]))
+
+
+def test_encoder_out_of_range_is_emcy_ff01(make_rig: Any) -> None:
+    rig = make_rig()
+    e = rig.nodes[ENC1]
+    e.tpdo.read()
+    rig.start(ENC1)
+    rig.sync(1)
+    rig.node.station.set_position_fault(1, lambda t, y: 0.25)  # a wire break: 250 mm
+    tpdo = rig.sync(1)[0]
+    assert emcy(e, cd.EMCY_POSITION_RANGE).register & cd.ERR_MANUFACTURER
+    e.tpdo[1].data = tpdo.data
+    assert e.tpdo[1]["Position value"].raw == cd.ENCODER_MAX_NM // 1000  # clamped
+    assert e.sdo[0x6503].raw & 1
+    rig.node.station.set_position_fault(1, None)
+    rig.sync(1)
+    wait_for(lambda: e.emcy.log[-1].code == cd.EMCY_NO_ERROR)
+    assert e.sdo[0x6503].raw == 0
+
+
+def test_encoder_noise_is_seeded_gaussian_of_the_set_size(make_rig: Any) -> None:
+    positions = {}
+    for seed in (0, 0, 1):
+        rig = make_rig(**{"canopen.encoder_noise_um": 2.0, "emulator.seed": seed})
+        enc = rig.node.side.encoders[0]
+        truth = rig.node.station.truth(1).pos_m
+        draws = np.array([enc.position_m() - truth for _ in range(4000)])
+        positions.setdefault(seed, []).append(draws)
+    a, b = positions[0]
+    assert np.array_equal(a, b) and not np.array_equal(a, positions[1][0])
+    assert abs(a.mean()) < 4 * 2e-6 / np.sqrt(a.size)
+    assert a.std() == pytest.approx(2e-6, rel=0.05)
+    assert scipy.stats.kstest(a / 2e-6, "norm").pvalue > 0.01  # Gaussian (seeded: no flake)
