@@ -96,7 +96,6 @@ ABORT_DEVICE_STATE = 0x08000022
 ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_PDO_LENGTH = 0x06040042
 ABORT_VALUE_RANGE = 0x06090030
-ABORT_GENERAL = 0x08000000
 
 
 class NmtState(IntEnum):
@@ -841,13 +840,3 @@ class CanopenSide:
 
     def counters(self) -> dict[str, int]:
         return {f"canopen_{k}": v for k, v in vars(self.counts).items()}
-
-    def ignored(self, msg: can.Message) -> bool:
-        return True
-
-
-def nmt_states(side: CanopenSide) -> dict[str, str]:
-    """Device name -> its NMT state's name (for logs and tests)."""
-    names = ("valve_ax1", "valve_ax2", "encoder_ax1", "encoder_ax2", "io")
-    return {n: d.nmt.name for n, d in zip(names, side.devices, strict=True)}
-
