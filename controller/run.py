@@ -19,7 +19,7 @@ import numpy as np
 from controller.law import InverseMode, LawParams, SyncMode
 from controller.metrics import error_metrics
 from paper.arx import PAPER_PERIOD_S, Theta
-from paper.names import INVERSES, PLANTS, REFERENCES, SYNCS
+from paper.names import INVERSES, REFERENCES, SYNCS, plant_error
 
 
 @dataclass(frozen=True)
@@ -42,11 +42,13 @@ class ControlSpec:
         for name, value, allowed in (
             ("scenario", self.scenario, REFERENCES),
             ("sync", self.sync, SYNCS),
-            ("plant", self.plant, PLANTS),
             ("inverse", self.inverse, INVERSES),
         ):
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {value!r}")
+        bad_plant = plant_error(self.plant)
+        if bad_plant:
+            raise ValueError(bad_plant)
         if (self.scenario == "file") != bool(self.profile):
             raise ValueError(f"scenario {self.scenario!r} with profile {self.profile!r}: a "
                              f"profile file goes with scenario 'file' only, and it needs one")

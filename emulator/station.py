@@ -24,7 +24,8 @@ from emulator.daq import AdcSample, AxisDaq, DaqParams, dac_volts
 from emulator.params import RigParams
 from emulator.plc import AxisReading, Plc, PlcInputs, PlcOutputs, PlcParams, all_on
 from emulator.valve import Amplifier
-from paper.names import PLANTS
+from paper.names import fmu_path, plant_error
+from runtime.plant_fmu import FmuMap
 
 if TYPE_CHECKING:
     from emulator.model import AxisState, RigModel
@@ -39,6 +40,7 @@ class StationParams:
     plc: PlcParams = field(default_factory=PlcParams)
     command_timeout_s: float | None = 0.015  # amplifier watchdog (3 control periods)
     load_force_n: tuple[float, float] = (0.0, 0.0)  # external force per rod, + opposes extension
+    fmu: FmuMap = field(default_factory=FmuMap)  # an FMU plant's variables ([plant.fmu])
 
     def __post_init__(self) -> None:
         if self.command_timeout_s is not None and not self.command_timeout_s > 0.0:
@@ -57,18 +59,25 @@ class Station:
         start_pos_m: tuple[float, float] = (0.01, 0.01),
         pressurised: bool = False,
     ) -> None:
-        if plant not in PLANTS:
-            raise ValueError(f"plant must be one of {PLANTS}, got {plant!r}")
+        bad_plant = plant_error(plant)
+        if bad_plant:
+            raise ValueError(bad_plant)
         self.params = params or StationParams()
         self.plant = plant
-        # imported here: the physics loads numba (~0.2 s), which the arx plant and
-        # a controller-side import of StationParams (twinrig.closedloop.RunSpec)
-        # should not pay for
+        # imported here: the physics loads numba (~0.2 s), an FMU plant fmpy, which the
+        # arx plant and a controller-side import of StationParams
+        # (twinrig.closedloop.RunSpec) should not pay for
         self.rig: RigModel
+        fmu = fmu_path(plant)
         if plant == "physics":
             from emulator.rig import Rig  # numba, see above
 
             self.rig = Rig(self.params.rig, start_pos_m=start_pos_m, pressurised=pressurised)
+        elif fmu is not None:
+            from emulator.fmu_rig import FmuRig  # fmpy, see above
+
+            self.rig = FmuRig(fmu, self.params.fmu, self.params.rig, start_pos_m=start_pos_m,
+                              pressurised=pressurised)
         else:
             from emulator.arx_rig import ArxRig  # the ARX plant, see above
 

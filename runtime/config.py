@@ -18,6 +18,8 @@ Layout (every table and key optional; see ``config/local.toml``)::
                  { signal, scale, offset }), command_full_scale_v;
                  [signals.extras]: the other command signals' values
                  (runtime.signalplan)
+    [plant.fmu]  an FMU plant's variable map (``plant = "fmu:PATH.fmu"``,
+                 runtime.plant_fmu)
     [supervisor] `twinrig supervisor`'s own table (skipped here, checked there)
 
 The law's comparison variants (what `twinrig paper` compares besides the
@@ -86,11 +88,13 @@ from paper.names import (
     MRADIC_UPDATES,
     PARAM_SETS,
     PID_GAINS,
-    PLANTS,
     REFERENCES,
     SYNCS,
+    fmu_path,
+    plant_error,
 )
 from runtime.output import UserError, read_toml
+from runtime.plant_fmu import FmuMap, fmu_problems
 from runtime.profile import read_profile
 from runtime.signalplan import LAYOUT_ROLES, VALUE_ROLES, resolve
 
@@ -150,7 +154,9 @@ class BusConfig:
 @dataclass(frozen=True)
 class EmulatorConfig:
     transport: str = "zenoh:twinrig?listen=tcp/127.0.0.1:7450"
-    plant: str = field(default="physics", metadata=_choices(*PLANTS))
+    plant: str = "physics"
+    """physics, arx, or fmu:PATH.fmu (a co-simulation FMU; relative to the config
+    file; its variables: ``[plant.fmu]``)."""
     seed: int = 0
     clock: str = field(default="lockstep", metadata=_choices(*CLOCKS))
     start_mm: float = 10.0
@@ -384,6 +390,8 @@ class Config:
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     signals: SignalMap = field(default_factory=SignalMap)
+    fmu: FmuMap = field(default_factory=FmuMap)
+    """``[plant.fmu]``: an FMU plant's variables (runtime.plant_fmu)."""
     source: str = "defaults"
 
     def codec(self) -> Codec:
@@ -423,8 +431,11 @@ def load_config(path: str | Path | None = None,
     for name, value in raw.items():
         if name in _FOREIGN_TABLES:  # another process's table, validated by that process
             continue
+        if name == "plant":
+            sections.update(_plant_tables(source, value, errs))
+            continue
         if name not in _SECTIONS:
-            valid = ", ".join(f"[{s}]" for s in (*_SECTIONS, *_FOREIGN_TABLES))
+            valid = ", ".join(f"[{s}]" for s in (*_SECTIONS, "plant.fmu", *_FOREIGN_TABLES))
             errs.append(f"{source}: unknown table [{name}] (valid: {valid})")
             continue
         if not isinstance(value, dict):
@@ -441,6 +452,11 @@ def load_config(path: str | Path | None = None,
         if not prof.is_absolute():
             sections["controller"] = replace(sections["controller"],
                                              profile=str(base_dir / prof))
+    if "emulator" in sections:
+        fmu = fmu_path(sections["emulator"].plant)
+        if fmu and not Path(fmu).is_absolute():
+            sections["emulator"] = replace(sections["emulator"],
+                                           plant=f"fmu:{base_dir / fmu}")
     signals = raw.get("signals", {})
     own_dbc = _same_file(sections["bus"].dbc if "bus" in sections else DBC_PATH, DBC_PATH)
     if isinstance(signals, dict) and (signals or not own_dbc):
@@ -456,6 +472,19 @@ def load_config(path: str | Path | None = None,
     if errs:
         raise ConfigError("\n".join(errs))
     return cfg
+
+
+def _plant_tables(source: str, value: Any, errs: list[str]) -> dict[str, Any]:
+    """``[plant]``: its one table, ``[plant.fmu]`` (the FMU plant's variable map)."""
+    if not isinstance(value, dict) or set(value) - {"fmu"}:
+        extra = sorted(set(value) - {"fmu"}) if isinstance(value, dict) else []
+        errs.append(f"{source}: [plant] has one table, [plant.fmu]"
+                    f"{f', not {extra[0]}' if extra else ''}")
+        return {}
+    if not isinstance(value.get("fmu"), dict):
+        errs.append(f"{source}: [plant.fmu] must be a table")
+        return {}
+    return {"fmu": FmuMap.from_table(value["fmu"], source, errs)}
 
 
 def vendor_dbc(cfg: Config) -> bool:
@@ -719,6 +748,12 @@ def _validate(cfg: Config, errs: list[str], process: str | None = None) -> None:
         errs.append(f"{src}: [timing] rt_priority must be within 0..99 (0: off), "
                           f"got {t.rt_priority}")
     e, c = cfg.emulator, cfg.controller
+    bad_plant = plant_error(e.plant)
+    if bad_plant:
+        errs.append(f"{src}: [emulator] {bad_plant}")
+    elif fmu_path(e.plant):
+        errs.extend(line if line.startswith(f"{src}: ") else f"{src}: [emulator] plant: {line}"
+                    for line in fmu_problems(fmu_path(e.plant) or "", cfg.fmu, src))
     if not 0.0 <= e.start_mm <= 200.0:
         errs.append(f"{src}: [emulator] start_mm must be within 0..200, got {e.start_mm}")
     if not 0 <= e.seed < 2**32:

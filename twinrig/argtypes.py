@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
-from paper.names import MRADIC_UPDATES, PID_GAINS
+from paper.names import FMU_PLANT, MRADIC_UPDATES, PID_GAINS, PLANTS, fmu_path, plant_error
 from runtime.config import period_error
 from twinrig.orchestration.network import transport_option
 
@@ -33,6 +34,19 @@ def bounded(
         return v
 
     return parse
+
+
+def plant(text: str) -> str:
+    """A plant: physics, arx, or fmu:PATH.fmu (the path made absolute: the processes of
+    a run may start elsewhere; the file itself is checked with the config)."""
+    why = plant_error(text)
+    if why:
+        raise argparse.ArgumentTypeError(why)
+    path = fmu_path(text)
+    return text if path is None else f"{FMU_PLANT}{Path(path).resolve()}"
+
+
+PLANT_HELP = f"{', '.join(PLANTS)} or fmu:PATH.fmu (a co-simulation FMU, [plant.fmu] maps it)"
 
 
 def period(text: str) -> float:

@@ -20,6 +20,7 @@ from twinrig.commands import (
     controller,
     emulator,
     experiment,
+    export_fmu,
     faults,
     hmi,
     identify,
@@ -45,6 +46,7 @@ COMMANDS: dict[str, ModuleType] = {
     "faults": faults,
     "router": router,
     "study": study,
+    "export-fmu": export_fmu,
 }
 
 

@@ -89,7 +89,7 @@ def station_for(cfg: Config) -> Station:
     base = StationParams()
     # the I/O modules' communication watchdog: armed by the first PLC_DO (0: none)
     plc = replace(base.plc, io_timeout_s=e.io_timeout_s if e.io_timeout_s > 0.0 else None)
-    params = replace(base, command_timeout_s=e.command_timeout_s, plc=plc)
+    params = replace(base, command_timeout_s=e.command_timeout_s, plc=plc, fmu=cfg.fmu)
     return Station(params, plant=e.plant, seed=e.seed, start_pos_m=(start, start),
                    pressurised=e.pressurised)
 

@@ -8,9 +8,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from paper.names import PLANTS
 from runtime.config import CLOCKS, load_config
-from twinrig.argtypes import number, seed
+from twinrig.argtypes import PLANT_HELP, number, plant, seed
 
 HELP = "the emulated rig behind the bus (one process)"
 
@@ -19,7 +18,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="deployment TOML (e.g. config/local.toml)")
     p.add_argument("--transport", default=None,
                    help="bus URL: zenoh[:chan][?listen=..&connect=..], socketcan:vcan0")
-    p.add_argument("--plant", choices=PLANTS, default=None)
+    p.add_argument("--plant", type=plant, default=None, help=PLANT_HELP)
     p.add_argument("--seed", type=seed, default=None)
     p.add_argument("--clock", choices=CLOCKS, default=None)
     p.add_argument("--start-mm", type=number(0.0, 200.0, "start position"), default=None,

@@ -9,15 +9,17 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from paper.names import INVERSES, PARAM_SETS, PLANTS, SCENARIOS, SYNCS
+from paper.names import INVERSES, PARAM_SETS, SCENARIOS, SYNCS
 from runtime.common import LAUNCHERS
 from runtime.config import CLOCKS, Config
 from twinrig.argtypes import (
+    PLANT_HELP,
     bus_options,
     bus_transport,
     law_options,
     law_overrides,
     number,
+    plant,
     port,
     seed,
 )
@@ -33,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--params", choices=PARAM_SETS, default=None)
     p.add_argument("--inverse", choices=INVERSES, default=None)
     law_options(p)
-    p.add_argument("--plant", choices=PLANTS, default=None)
+    p.add_argument("--plant", type=plant, default=None, help=PLANT_HELP)
     p.add_argument("--seed", type=seed, default=None)
     p.add_argument("--transport", default=None,
                    help="zenoh (default), zenoh:CHANNEL?mode=client&connect=tcp/HOST:7447 (through "

@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from paper.names import INVERSES, PARAM_SETS, PLANTS, SCENARIOS, SYNCS
-from twinrig.argtypes import seed
+from paper.names import INVERSES, PARAM_SETS, SCENARIOS, SYNCS
+from runtime.config import load_config
+from twinrig.argtypes import PLANT_HELP, plant, seed
 
 HELP = "one closed-loop experiment in one process, no bus"
 
@@ -14,7 +15,10 @@ HELP = "one closed-loop experiment in one process, no bus"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", choices=SCENARIOS)
     p.add_argument("--sync", choices=SYNCS, default="ladrc")
-    p.add_argument("--plant", choices=PLANTS, default="physics")
+    p.add_argument("--plant", type=plant, default=None,
+                   help=PLANT_HELP + " (default: --config's, else physics)")
+    p.add_argument("--config", default=None,
+                   help="deployment TOML: its [emulator] plant and [plant.fmu] are used here")
     p.add_argument("--inverse", choices=INVERSES, default="adaptive")
     p.add_argument(
         "--params",
@@ -28,14 +32,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     # imported here: the closed loop loads numba and matplotlib (start-up cost)
+    from emulator.station import StationParams
     from twinrig.closedloop import RunSpec
     from twinrig.experiments import simulate, stderr_progress
 
+    cfg = load_config(args.config, {"emulator.plant": args.plant})  # (the FMU checked too)
     out = Path(args.out or f"out/{args.scenario}_{args.sync}")
     spec = RunSpec(
         args.scenario,
         sync=args.sync,
-        plant=args.plant,
+        plant=cfg.emulator.plant,
+        station=StationParams(fmu=cfg.fmu),
         seed=args.seed,
         inverse=args.inverse,
         param_set=args.params,
@@ -44,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     m = res.metrics
     se = m["sync_error"]
     print(
-        f"{args.scenario} / {args.sync} / {args.plant} / {args.params}: sync error "
+        f"{args.scenario} / {args.sync} / {spec.plant} / {args.params}: sync error "
         f"M_e {se['max_abs_m'] * 1e3:.3f} mm, mu_e {se['mean_abs_m'] * 1e3:.3f} mm, "
         f"sigma_e {se['std_abs_m'] * 1e3:.3f} mm; tracking M_e "
         f"{m['tracking_error']['axis1']['max_abs_m'] * 1e3:.3f} / "

@@ -17,6 +17,7 @@ from typing import Any, TextIO
 
 from bus.transport import open_bus
 from controller.trajectories import by_name
+from emulator.station import StationParams
 from runtime.common import RuntimeFailure
 from runtime.config import Config
 from runtime.output import UserError, write_json
@@ -185,7 +186,8 @@ def thetas(cfg: Config, out: Path, log: TextIO) -> tuple[Path, dict[str, Any] | 
 
     log.write(f"[experiment] identifying both axes (FFRLS, 7 V step, {cfg.emulator.plant} "
               f"plant, seed {cfg.emulator.seed})\n")
-    ident = identify_both(cfg.emulator.plant, cfg.emulator.seed, cfg.timing.period_s)
+    ident = identify_both(cfg.emulator.plant, cfg.emulator.seed, cfg.timing.period_s,
+                          station=StationParams(fmu=cfg.fmu))
     obj = {f"axis{a}": ident[a].as_json() for a in (1, 2)}
     write_json(path, obj)
     return path, obj
