@@ -73,6 +73,9 @@ def config_tables(cfg: Config) -> dict[str, dict[str, Any]]:
         if isinstance(section, SignalMap):  # roles with their own scaling, the extras
             out[f.name] = section.as_table()
             continue
+        if f.name == "fmu":  # the FMU plant's variable map is the table [plant.fmu]
+            out["plant"] = {"fmu": dict(section.items())}
+            continue
         out[f.name] = {g.name: _plain(getattr(section, g.name))
                        for g in dataclasses.fields(section)}
     return out
