@@ -22,8 +22,10 @@ then
 
 from __future__ import annotations
 
+import contextlib
 import math
 import shutil
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +42,14 @@ from runtime.plant_fmu import (
 
 STEP_S = 1.0e-3  # one doStep per emulator tick
 _SUPPLY_TAU_S = 0.2
+
+
+def _release(fmu: Any, folder: str) -> None:
+    try:
+        fmu.terminate()
+        fmu.freeInstance()  # (and unloads its library)
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 class FmuRig:
@@ -71,8 +81,9 @@ class FmuRig:
         self._dir = extract(self.path)
         slave_cls: Any = FMU3Slave if self.fmi3 else FMU2Slave
         self.t_s = 0.0
+        fmu = None
         try:
-            self.fmu = slave_cls(guid=md.guid, unzipDirectory=self._dir,
+            self.fmu = fmu = slave_cls(guid=md.guid, unzipDirectory=self._dir,
                                  modelIdentifier=md.coSimulation.modelIdentifier,
                                  instanceName="twinrig_plant")
             self.fmu.instantiate()
@@ -85,10 +96,16 @@ class FmuRig:
                 self.fmu.enterInitializationMode()
             self.fmu.exitInitializationMode()
         except Exception as exc:  # fmpy raises plain Exception / FMICallException
+            if fmu is not None and getattr(fmu, "dll", None) is not None:
+                with contextlib.suppress(Exception):
+                    fmu.freeLibrary()
             shutil.rmtree(self._dir, ignore_errors=True)
             reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise FmuPlantError(f"{self.path}: the FMU fails to instantiate or initialise "
                                 f"({reason})") from None
+        # the instance is freed (and its library unloaded) while Python still runs, at
+        # the latest when the interpreter exits: pythonfmu's slaves live in it
+        self._release = weakref.finalize(self, _release, self.fmu, self._dir)
         self._in: dict[str, Any] = {}
         self._dirty: set[str] = set()
         self._supply_on = [pressurised, pressurised]
@@ -186,15 +203,8 @@ class FmuRig:
                 (1.0 - math.exp(-dt_s / _SUPPLY_TAU_S))
 
     def close(self) -> None:
-        """End the FMU's instance and remove its extracted files."""
-        fmu = getattr(self, "fmu", None)
-        if fmu is not None:
-            self.fmu = None
-            try:
-                fmu.terminate()
-                fmu.freeInstance()
-            finally:
-                shutil.rmtree(self._dir, ignore_errors=True)
+        """End the FMU's instance, unload it, remove its extracted files (once)."""
+        self._release()
 
     # ---- outputs ----
     def _get(self, key: str) -> float:

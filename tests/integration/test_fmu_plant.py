@@ -74,6 +74,41 @@ class Integrator(Fmi2Slave):
         self.pos_b += self.k * self.u_right * step_size
         return True
 '''
+#: The same plant as an FMI 3 co-simulation FMU (pythonfmu3).
+INTEGRATOR3_SLAVE = '''
+from pythonfmu3 import Fmi3Causality, Fmi3Slave, Fmi3Variability, Float64
+
+
+class Integrator3(Fmi3Slave):
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.time = 0.0
+        self.k = 0.004
+        self.x0_a = 0.05
+        self.x0_b = 0.05
+        self.u_left = 0.0
+        self.u_right = 0.0
+        self.pos_a = 0.05
+        self.pos_b = 0.05
+        self.register_variable(Float64("time", causality=Fmi3Causality.independent,
+                                       variability=Fmi3Variability.continuous))
+        for name in ("k", "x0_a", "x0_b"):
+            self.register_variable(Float64(name, causality=Fmi3Causality.parameter,
+                                           variability=Fmi3Variability.fixed))
+        for name in ("u_left", "u_right"):
+            self.register_variable(Float64(name, causality=Fmi3Causality.input))
+        for name in ("pos_a", "pos_b"):
+            self.register_variable(Float64(name, causality=Fmi3Causality.output))
+
+    def exit_initialization_mode(self):
+        self.pos_a, self.pos_b = self.x0_a, self.x0_b
+
+    def do_step(self, current_time, step_size):
+        self.pos_a += self.k * self.u_left * step_size
+        self.pos_b += self.k * self.u_right * step_size
+        self.time = current_time + step_size
+        return True
+'''
 INTEGRATOR_MAP = {"v1": "u_left", "v2": "u_right", "x1": "pos_a", "x2": "pos_b",
                   "start1": "x0_a", "start2": "x0_b"}
 K_M_S_V = 0.004
@@ -93,6 +128,13 @@ def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     (src / "integrator.py").write_text(INTEGRATOR_SLAVE)
     integrator = Path(FmuBuilder.build_FMU(src / "integrator.py", dest=folder / "integrator.fmu"))
     t2 = time.perf_counter()
+    from pythonfmu3 import FmuBuilder as Fmu3Builder
+
+    src3 = folder / "src3"
+    src3.mkdir()
+    (src3 / "integrator3.py").write_text(INTEGRATOR3_SLAVE)
+    integrator3 = Path(Fmu3Builder.build_FMU(src3 / "integrator3.py",
+                                             dest=folder / "integrator3.fmu"))
     # a model-exchange-only description of the same integrator
     me = folder / "integrator_me.fmu"
     with zipfile.ZipFile(integrator) as zin, zipfile.ZipFile(me, "w") as zout:
@@ -107,7 +149,8 @@ def fmus(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     with zipfile.ZipFile(failing, "a") as z:
         z.writestr("resources/fail", "")
     sys.stderr.write(f"[fmu] build: twinrig plant {t1 - t0:.2f} s, integrator {t2 - t1:.2f} s\n")
-    return {"plant": plant, "integrator": integrator, "me": me, "failing": failing}
+    return {"plant": plant, "integrator": integrator, "integrator3": integrator3, "me": me,
+            "failing": failing}
 
 
 # ---- export-fmu: fmpy validates and simulates it -------------------------------------
@@ -283,11 +326,16 @@ def _config(tmp_path: Path, fmu: Path, table: dict[str, str], name: str = "rig.t
     return cfg
 
 
-def test_foreign_fmu_follows_the_analytic_solution(fmus: dict[str, Path], tmp_path: Path) -> None:
-    """The integrator mapped by [plant.fmu] (a relative path in the file): the station's
-    rods follow x(t) = x0 + k v t as scipy integrates it, through the DAC's volts."""
-    cfg = load_config(_config(tmp_path, fmus["integrator"], INTEGRATOR_MAP))
-    assert cfg.emulator.plant == f"fmu:{tmp_path / 'integrator.fmu'}"
+@pytest.mark.parametrize("which", ["integrator", "integrator3"])
+def test_foreign_fmu_follows_the_analytic_solution(fmus: dict[str, Path], tmp_path: Path,
+                                                   which: str) -> None:
+    """The integrator (FMI 2, and FMI 3) mapped by [plant.fmu] (a relative path in the
+    file): the station's rods follow x(t) = x0 + k v t as scipy integrates it, through
+    the DAC's volts."""
+    cfg = load_config(_config(tmp_path, fmus[which], INTEGRATOR_MAP))
+    assert cfg.emulator.plant == f"fmu:{tmp_path / fmus[which].name}"
+    assert read_model_description(str(fmus[which])).fmiVersion == \
+        ("3.0" if which == "integrator3" else "2.0")
     st = Station(StationParams(fmu=cfg.fmu), plant=cfg.emulator.plant,
                  start_pos_m=(0.02, 0.15), pressurised=True)
     volts = {1: 3.0, 2: -2.5}
@@ -325,7 +373,7 @@ def _errors(exc: pytest.ExceptionInfo[BaseException]) -> list[str]:
 
 def test_missing_variable_named_with_what_the_fmu_has(fmus: dict[str, Path],
                                                       tmp_path: Path) -> None:
-    bad = dict(INTEGRATOR_MAP, x2="pos_c", v2="")
+    bad = dict(INTEGRATOR_MAP, x2="pos_c", v2="", vel1="k")
     with pytest.raises(ConfigError) as exc:
         load_config(_config(tmp_path, fmus["integrator"], bad))
     lines = _errors(exc)
@@ -333,6 +381,8 @@ def test_missing_variable_named_with_what_the_fmu_has(fmus: dict[str, Path],
     miss = [line for line in lines if "x2" in line and "'pos_c'" in line]
     assert len(miss) == 1, lines
     assert "pos_a, pos_b" in miss[0]  # what it has
+    assert any("vel1" in line and "has 'k' as parameter, not output/local" in line
+               for line in lines), lines
     # the default map (twinrig's export's names) on a foreign FMU: every name, one line each
     with pytest.raises(FmuPlantError) as exc2:
         Station(plant=f"fmu:{fmus['integrator']}")
@@ -356,25 +406,36 @@ def test_fails_to_instantiate(fmus: dict[str, Path]) -> None:
     assert "fails to instantiate" in line
 
 
-def test_cli_one_line_errors(fmus: dict[str, Path], tmp_path: Path) -> None:
-    """`twinrig emulator` / `simulate` / `experiment`: a missing FMU, a bad map: exit 2,
-    one line each, no traceback."""
+def test_cli_one_line_errors(fmus: dict[str, Path], tmp_path: Path,
+                             capsys: pytest.CaptureFixture[str]) -> None:
+    """`twinrig emulator` / `simulate` / `experiment` / `export-fmu`: a missing FMU, a bad
+    map, a bad plant name, a bad folder: exit 2, one line each, no traceback (the first
+    as its own process)."""
+    from twinrig.cli import main
+
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    out = subprocess.run([sys.executable, "-m", "twinrig.cli", "emulator", "--plant",
+                          "fmu:nowhere.fmu"], cwd=tmp_path, env=env, capture_output=True,
+                         text=True, timeout=60)
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.strip().splitlines() == [
+        f"twinrig: error: defaults: [emulator] plant: FMU '{tmp_path / 'nowhere.fmu'}' not "
+        f"found"], out.stderr
     cases = [
-        (["emulator", "--plant", f"fmu:{tmp_path / 'nowhere.fmu'}"], "not found"),
         (["simulate", "step", "--plant", f"fmu:{tmp_path / 'nowhere.fmu'}"], "not found"),
         (["experiment", "step", "--plant", f"fmu:{fmus['integrator']}"], "'ax1.valve_v'"),
         (["simulate", "step", "--plant", "fmu:"], "fmu:PATH.fmu"),
         (["export-fmu", "--out", str(tmp_path / "no" / "x.fmu")], "does not exist"),
     ]
     for argv, what in cases:
-        out = subprocess.run([sys.executable, "-m", "twinrig.cli", *argv], cwd=tmp_path,
-                             env=env, capture_output=True, text=True, timeout=60)
-        assert out.returncode == 2, (argv, out.stderr)
-        assert "Traceback" not in out.stderr, out.stderr
-        assert what in out.stderr, (argv, out.stderr)
-        assert all(line.startswith(("twinrig", "usage")) for line in
-                   out.stderr.strip().splitlines()), out.stderr
+        try:
+            code = main(argv)
+        except SystemExit as exc:  # argparse's own exit for a bad --plant
+            code = exc.code  # type: ignore[assignment]
+        err = capsys.readouterr().err
+        assert code == 2, (argv, err)
+        assert "Traceback" not in err and what in err, (argv, err)
+        assert all(line.startswith("twinrig") for line in err.strip().splitlines()), err
 
 
 def test_export_cli(tmp_path: Path) -> None:
