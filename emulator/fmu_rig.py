@@ -84,8 +84,8 @@ class FmuRig:
         fmu = None
         try:
             self.fmu = fmu = slave_cls(guid=md.guid, unzipDirectory=self._dir,
-                                 modelIdentifier=md.coSimulation.modelIdentifier,
-                                 instanceName="twinrig_plant")
+                                       modelIdentifier=md.coSimulation.modelIdentifier,
+                                       instanceName="twinrig_plant")
             self.fmu.instantiate()
             if not self.fmi3:
                 self.fmu.setupExperiment(startTime=0.0)
@@ -96,8 +96,10 @@ class FmuRig:
                 self.fmu.enterInitializationMode()
             self.fmu.exitInitializationMode()
         except Exception as exc:  # fmpy raises plain Exception / FMICallException
-            if fmu is not None and getattr(fmu, "dll", None) is not None:
-                with contextlib.suppress(Exception):
+            with contextlib.suppress(Exception):  # (what is left of it)
+                if fmu is not None and getattr(fmu, "component", None):
+                    fmu.freeInstance()  # (and its library)
+                elif fmu is not None and getattr(fmu, "dll", None) is not None:
                     fmu.freeLibrary()
             shutil.rmtree(self._dir, ignore_errors=True)
             reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__

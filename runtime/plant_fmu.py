@@ -35,7 +35,7 @@ START_KEYS = ("start1", "start2", "pressurised")
 REQUIRED_KEYS = ("v1", "v2", "x1", "x2")
 #: Keys whose FMU variable may be a Boolean (the others are reals).
 BOOLEAN_KEYS = ("supply1", "supply2", "pressurised")
-_REAL_TYPES = ("Real", "Float64", "Float32")
+_REAL_TYPES = ("Real", "Float64")  # FMI 2 Real, FMI 3 Float64
 
 
 @dataclass(frozen=True)
