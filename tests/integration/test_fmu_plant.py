@@ -351,11 +351,10 @@ def test_foreign_fmu_follows_the_analytic_solution(fmus: dict[str, Path], tmp_pa
     applied = [dac_volts(dac_code(volts[a])) for a in (1, 2)]
     ref = solve_ivp(lambda _t, x: [K_M_S_V * applied[0], K_M_S_V * applied[1]], (0.0, 1.0),
                     [0.02, 0.15], t_eval=np.asarray(t), rtol=1e-10, atol=1e-12)
-    # the amplifier passes a command at the tick after it is written: the FMU's input
-    # lags the analytic one by at most one 1 ms tick
+    # the commands act from the tick they are written in: no lag, rounding only
     for i, a in enumerate((1, 2)):
         err = np.max(np.abs(np.asarray(pos[a]) - ref.y[i]))
-        assert err <= abs(K_M_S_V * applied[i]) * 1.0e-3 + 1e-12, (a, err)
+        assert err < 1e-12, (a, err)
         assert abs(pos[a][-1] - pos[a][0]) > 0.009
     s = st.truth(1)
     assert s.vel_m_s == pytest.approx(K_M_S_V * applied[0], rel=1e-9)  # from positions
