@@ -15,9 +15,9 @@ then
 - supply pressure (not mapped): a first-order lag (0.2 s) to the power
   unit's relief setting while its supply is on, as on the ``arx`` plant, so
   the PLC's pressure switch works;
-- the rig parameters of the emulator (``set_params``, plant faults that
-  change them) do not reach the FMU: its parameters are its own (their start
-  values, or the map's start parameters).
+- the rig parameters of the emulator (``set_params``) do not reach the FMU:
+  its parameters are its own (their start values, or the map's start
+  parameters); plant faults refuse an FMU plant (``PlantFault.plants``).
 """
 
 from __future__ import annotations
