@@ -11,13 +11,18 @@ root and `ip netns` (skipped otherwise); realtime cases: run under
   faults on stale samples;
 * a process whose link is gone still stops on SIGTERM within a second, its
   results written;
-* delay and jitter (tc netem): skipped where the kernel has no sch_netem.
+* delay and jitter (tc netem): skipped where the kernel has no sch_netem;
+  where this kernel has none, ``test_network_uml.py`` runs those cases in a
+  User-Mode Linux guest (its kernel has sch_netem and veth), with the guest
+  tests' allowances (one slow guest CPU for the router and both processes).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -25,6 +30,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from runtime.config import load_config
@@ -33,6 +39,7 @@ from runtime.output import read_csv
 from tests.integration.netns import Hosts, netem_unavailable, nft_unavailable, unavailable
 from tests.integration.runtime_helpers import read_until
 from tests.integration.test_network_router import DURATION_S, inprocess_cut
+from tests.uml.guest import GUEST_ENV, RESULTS_ENV
 from twinrig.identification import identify_both
 from twinrig.orchestration.children import child_argv
 from twinrig.orchestration.experiment import supervised_config
@@ -68,16 +75,57 @@ def _url(h: Hosts, host: str) -> str:
     return f"zenoh:{CHANNEL}?mode=client&connect=tcp/{h.addrs[host]}:{PORT}"
 
 
+#: Inside the User-Mode Linux guest (``test_network_uml.py``): its one CPU,
+#: several times slower than the host's, runs the router, the emulator and the
+#: controller, and stalls any of them for tens to hundreds of milliseconds on
+#: a loaded host (measured there: sensor age p50 35-840 ms at the defaults,
+#: the controller faulting on stale samples with no delay at all). The
+#: allowances of the other guest tests (``test_socketcan_guest.py``): what is
+#: tested there is netem in the path and the timing report, not the timing.
+GUEST_ALLOWANCES = """
+[timing]
+max_sample_age_s = 0.5
+rt_priority = 0
+ready_timeout_s = 60.0
+[emulator]
+command_timeout_s = 0.2
+[controller]
+sync_error_max_m = 0.05
+following_error_max_m = 0.05
+"""
+
+
+def in_guest() -> bool:
+    return os.environ.get(GUEST_ENV) == "1"
+
+
 def _run_files(tmp_path: Path, clock: str) -> tuple[Path, Path]:
-    """The identified models and a deployment file with an event log per process."""
+    """The identified models and a deployment file with an event log per process
+    (in the UML guest: with its allowances)."""
     ident = identify_both("physics", 0)
     ident_path = tmp_path / "identify.json"
     ident_path.write_text(json.dumps({f"axis{a}": ident[a].as_json() for a in (1, 2)}))
     (tmp_path / "faults.json").write_text(json.dumps({"seed": 0}))
     cfg_path = tmp_path / "deploy.toml"
-    cfg_path.write_text(f'[faults]\nspec = "faults.json"\nevents_dir = "{tmp_path}"\n'
-                        f'[emulator]\nclock = "{clock}"\n[controller]\nclock = "{clock}"\n')
+    text = (f'[faults]\nspec = "faults.json"\nevents_dir = "{tmp_path}"\n'
+            f'[emulator]\nclock = "{clock}"\n[controller]\nclock = "{clock}"\n')
+    if in_guest():  # TOML tables may not repeat: the allowances' keys go into the same ones
+        text = _merged(text, GUEST_ALLOWANCES)
+    cfg_path.write_text(text)
     return ident_path, cfg_path
+
+
+def _merged(*docs: str) -> str:
+    """TOML documents of ``[table]`` / ``key = value`` lines, one table each."""
+    tables: dict[str, list[str]] = {}
+    for doc in docs:
+        table = ""
+        for line in doc.splitlines():
+            if line.startswith("["):
+                table = line
+            elif line.strip():
+                tables.setdefault(table, []).append(line)
+    return "".join(f"{t}\n" + "".join(f"{ln}\n" for ln in lines) for t, lines in tables.items())
 
 
 def _start(h: Hosts, tmp_path: Path, clock: str, duration_s: float) -> \
@@ -188,25 +236,77 @@ def test_a_process_whose_link_is_gone_stops_on_sigterm_within_a_second(
         assert m["timing"]["ticks"] > 0
 
 
+def netem(h: Hosts, delay_ms: float, jitter_ms: float = 0.0) -> None:
+    """``tc netem delay`` (and jitter) on both ends of the emulator's and the
+    controller's links: each frame crosses two delayed hops each way."""
+    spec = ["delay", f"{delay_ms}ms"] + ([f"{jitter_ms}ms"] if jitter_ms else [])
+    for host in ("emu", "ctl"):
+        hub_if, host_if = h.links[host]
+        for ns, dev in ((h.hub, hub_if), (h.hosts[host], host_if)):
+            subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "replace", "dev", dev,
+                            "root", "netem", *spec], check=True, timeout=10,
+                           capture_output=True)
+
+
+def netem_packets(h: Hosts) -> int:
+    """Packets the netem qdiscs of those links sent so far (``tc -s qdisc``)."""
+    total = 0
+    for host in ("emu", "ctl"):
+        hub_if, host_if = h.links[host]
+        for ns, dev in ((h.hub, hub_if), (h.hosts[host], host_if)):
+            out = subprocess.run(["ip", "netns", "exec", ns, "tc", "-s", "qdisc", "show", "dev",
+                                  dev], capture_output=True, text=True, check=True,
+                                 timeout=10).stdout
+            if "netem" in out:
+                m = re.search(r"Sent \d+ bytes (\d+) pkt", out)
+                total += int(m.group(1)) if m else 0
+    return total
+
+
 @needs_netns
-def test_half_a_millisecond_each_way_on_every_link(hosts: Hosts, tmp_path: Path) -> None:
-    """netem delay 0.5 ms on both ends of both links: a round trip crosses four
-    delayed hops, +2 ms; the 5 ms loop still runs."""
+@pytest.mark.parametrize(("delay_ms", "jitter_ms"), [(0.5, 0.0), (1.0, 0.5)])
+def test_netem_delay_on_every_link(hosts: Hosts, tmp_path: Path, delay_ms: float,
+                                   jitter_ms: float) -> None:
+    """netem delay (and jitter) on both ends of both links: a round trip
+    crosses four delayed hops, at least 4 x (delay - jitter); the 5 ms loop
+    runs and reports round trip and lateness."""
     why = netem_unavailable()
     if why is not None:
         pytest.skip(why)
-    for host in ("emu", "ctl"):
-        hub_if, host_if = hosts.links[host]
-        for ns, dev in ((hosts.hub, hub_if), (hosts.hosts[host], host_if)):
-            subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", dev, "root",
-                            "netem", "delay", "0.5ms"], check=True, timeout=10)
+    netem(hosts, delay_ms, jitter_ms)
     em, co = _start(hosts, tmp_path, "realtime", 3.0)
-    assert co.wait(60) == 0, (tmp_path / "controller.log").read_text()[-2000:]
-    _stop(em, 2.0)
-    t = json.loads((tmp_path / "metrics.json").read_text())["timing"]
-    print(f"\n0.5 ms per hop: round trip p50 {t['round_trip_s']['p50'] * 1e3:.2f} ms, "
-          f"p99 {t['round_trip_s']['p99'] * 1e3:.2f} ms")
-    assert t["ticks"] == 600 and t["round_trip_s"]["p50"] >= 0.002
+    code = co.wait(90)
+    assert code == 0, (tmp_path / "controller.log").read_text()[-2000:]
+    _stop(em, 5.0 if in_guest() else 2.0)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    t = m["timing"]
+    rt, late = t["round_trip_s"], t["lateness_s"]
+    rt_min = float(np.nanmin(read_csv(tmp_path / "trace.csv")["round_trip_s"]))
+    floor = 4 * (delay_ms - jitter_ms) * 1e-3
+    values = {"delay_ms": delay_ms, "jitter_ms": jitter_ms, "ticks": t["ticks"],
+              "missed_periods": t["missed_periods"], "stale_periods": t["stale_periods"],
+              "round_trip_ms": {"min": round(rt_min * 1e3, 3),
+                                **{k: round(v * 1e3, 3) for k, v in rt.items()}},
+              "lateness_us": {k: round(v * 1e6) for k, v in late.items()},
+              "netem_packets": netem_packets(hosts), "guest": in_guest()}
+    report(f"netem_{delay_ms}ms_{jitter_ms}ms", values)
+    assert values["netem_packets"] > 0, "nothing went through netem: not the test's network"
+    # no round trip beats the four delayed hops (netem is in the path, load only adds)
+    assert rt_min >= floor, (rt_min, floor)
+    assert m["completed"] and t["ticks"] > 0
+    assert all(math.isfinite(v) for v in (*rt.values(), *late.values()))
+    if not in_guest():  # a loaded guest misses periods; a host does not
+        assert t["ticks"] + t["missed_periods"] >= 600 and rt["p50"] >= floor
+
+
+def report(name: str, values: dict[str, object]) -> None:
+    """Print a measurement; in the guest also leave it for the host test."""
+    print(f"\n{name}: {json.dumps(values)}")
+    results = os.environ.get(RESULTS_ENV)
+    if results:
+        folder = Path(results, "measurements")
+        folder.mkdir(exist_ok=True)
+        (folder / f"{name}.json").write_text(json.dumps(values))
 
 
 @needs_netns

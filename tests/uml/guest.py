@@ -251,11 +251,14 @@ def run_in_guest(
     writable: Sequence[Path] = (),
     timeout_s: float = 120.0,
     mem: str = "512M",
+    modules: Sequence[str] = (),
 ) -> GuestResult:
     """Boot a guest, run ``command`` in ``cwd`` with ``env`` added, power off.
 
     ``writable``: more host folders the guest may write to (besides
-    ``run_dir``), e.g. a numba cache kept between runs.
+    ``run_dir``), e.g. a numba cache kept between runs. ``modules``: guest
+    kernel modules to load besides the CAN ones (e.g. ``veth``, ``sch_netem``
+    for network namespaces with delay).
 
     Never raises for a guest-side failure: look at the result (or call
     :meth:`GuestResult.check`). Raises ``RuntimeError`` when UML is not
@@ -268,7 +271,8 @@ def run_in_guest(
         run_dir = Path(tempfile.mkdtemp(prefix="twinrig-uml-"))
     run_dir = run_dir.resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
-    for stale in ("stage", "exit_code", "output", "init.log", "failure", "command_started"):
+    for stale in ("stage", "exit_code", "output", "init.log", "failure", "command_started",
+                  "modules"):
         (run_dir / stale).unlink(missing_ok=True)
 
     guest_env = {GUEST_ENV: "1", RESULTS_ENV: str(run_dir), **(env or {})}
@@ -279,6 +283,7 @@ def run_in_guest(
         f"cd {shlex.quote(str(cwd))} && exec {shlex.join(command)}\n"
     )
     (run_dir / "ifaces").write_text(" ".join(ifaces) + "\n")
+    (run_dir / "modules").write_text(" ".join(modules) + "\n")
     extra = [Path(d).resolve() for d in writable]
     if any(c in str(d) for d in (run_dir, *extra) for c in " ,"):
         raise ValueError("guest folders must not contain spaces or commas (hostfs mount options)")

@@ -6,8 +6,9 @@
 #
 # The host's root file system is the guest's root, read-only (hostfs), so the
 # project and its .venv are visible at the same paths. RUN_DIR is this run's
-# writable host folder: it holds the request (env.sh, command.sh, ifaces, and
-# mounts: further host folders to mount writable) and receives the answer:
+# writable host folder: it holds the request (env.sh, command.sh, ifaces,
+# mounts: further host folders to mount writable, and modules: guest kernel
+# modules to load besides the CAN ones) and receives the answer:
 #     stage       the step the guest reached (boot, modules, vcan, command, done)
 #     init.log    this script's own output (mounts, modprobe, ip)
 #     output      the command's stdout and stderr
@@ -54,7 +55,9 @@ echo "guest_init: uptime $(cut -d' ' -f1 /proc/uptime) s, kernel $(uname -r)"
 echo modules > "$RUN/stage"
 mkdir -p /run/m/lib && ln -s /usr/lib/uml/modules /run/m/lib/modules \
     || fail "link the modules tree"
-for module in vcan can_raw can_gw; do
+extra=""
+[ -f "$RUN/modules" ] && extra=$(cat "$RUN/modules")
+for module in vcan can_raw can_gw $extra; do
     modprobe -d /run/m "$module" || fail "modprobe $module"
 done
 
