@@ -8,6 +8,7 @@ Transport URLs (``open_bus`` / ``parse_bus_url``)::
     zenoh:<channel>?connect=<ep>[,<ep>...]  connect to these endpoints
     zenoh:<channel>?mode=client&connect=tcp/127.0.0.1:7447   through a router
     zenoh:<channel>?mode=client&connect=...&auth=<file>     user:password in <file>
+    zenoh:<channel>?mode=client&connect=tls/<host>:7447&tls_ca=<ca.pem>   TLS to a router
     socketcan:<ifname>                      Linux SocketCAN, e.g. socketcan:vcan0, socketcan:can0
     virtual                                 python-can in-process bus, channel "twinrig"
     virtual:<channel>
@@ -49,12 +50,12 @@ VALID_FORMS = (
     "zenoh",
     "zenoh:<channel>",
     "zenoh:<channel>?listen=tcp/127.0.0.1:<port>&connect=tcp/127.0.0.1:<port>&mode=peer|client"
-    "&auth=<user:password file>",
+    "&auth=<user:password file>&tls_ca=<CA certificate, PEM>",
     "socketcan:<ifname> (e.g. socketcan:vcan0, socketcan:can0)",
     "virtual",
     "virtual:<channel>",
 )
-_ZENOH_PARAMS = ("listen", "connect", "mode", "auth")
+_ZENOH_PARAMS = ("listen", "connect", "mode", "auth", "tls_ca")
 _IFNAME = re.compile(r"^[A-Za-z0-9_.\-]{1,15}$")
 _CHANNEL = re.compile(r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$")
 
@@ -107,8 +108,8 @@ def parse_bus_url(url: str) -> BusSpec:
                 if value not in ("peer", "client"):
                     raise _invalid(url, f"mode must be peer or client, got {value!r}")
                 options["mode"] = value
-            elif key == "auth":
-                options["auth"] = value
+            elif key in ("auth", "tls_ca"):
+                options[key] = value
             else:
                 endpoints = [e for e in value.split(",") if e]
                 if any("/" not in e for e in endpoints):

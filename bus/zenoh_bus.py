@@ -270,13 +270,28 @@ def read_credentials(path: str) -> tuple[str, str]:
     return user, password
 
 
+def _readable(what: str, path: str) -> str:
+    """``path`` if it is a readable file; ``ValueError`` with one line otherwise."""
+    try:
+        with open(path, "rb"):
+            pass
+    except OSError as exc:
+        raise ValueError(f"{what} {path!r}: {exc.strerror}") from None
+    return path
+
+
 def _zenoh_config(mode: str, listen: list[str], connect: list[str],
                   strict_listen: bool, credentials: tuple[str, str] | None = None,
-                  dictionary: str | None = None) -> zenoh.Config:
+                  dictionary: str | None = None, tls: dict[str, str] | None = None
+                  ) -> zenoh.Config:
     """The session's settings: multicast scouting always off, the given endpoints;
     Zenoh's user/password authentication with ``credentials`` (this session's)
-    or ``dictionary`` (a router's file of the ``user:password`` it accepts)."""
+    or ``dictionary`` (a router's file of the ``user:password`` it accepts);
+    ``tls``: keys of Zenoh's ``transport/link/tls`` (``root_ca_certificate``,
+    ``listen_certificate``, ``listen_private_key``), for ``tls/`` endpoints."""
     config = zenoh.Config()
+    for key, value in (tls or {}).items():
+        config.insert_json5(f"transport/link/tls/{key}", json.dumps(value))
     if credentials is not None:
         config.insert_json5("transport/auth/usrpwd/user", json.dumps(credentials[0]))
         config.insert_json5("transport/auth/usrpwd/password", json.dumps(credentials[1]))
@@ -299,15 +314,34 @@ def _zenoh_config(mode: str, listen: list[str], connect: list[str],
 
 
 def open_router(listen: Sequence[str] = (ROUTER_ENDPOINT,),
-                auth: str | None = None) -> zenoh.Session:
+                auth: str | None = None, tls_cert: str | None = None,
+                tls_key: str | None = None) -> zenoh.Session:
     """A Zenoh router (the binding's ``router`` mode: what ``zenohd`` runs),
     listening on ``listen`` only, multicast scouting off: buses in
     ``mode="client"`` (or peers) connect to it and it routes their frames,
     for processes on hosts apart. ``auth``: a file of ``user:password`` lines,
     the only sessions it accepts (Zenoh's usrpwd authentication).
-    ``can.CanInitializationError`` with one line when it cannot listen (port
-    taken, address not on this host) or read ``auth``."""
+    ``tls_cert`` / ``tls_key``: its certificate (PEM, signed by the CA its
+    clients give as ``tls_ca``) and private key, for ``tls/`` endpoints: the
+    links are encrypted, and a client that does not trust the certificate
+    does not connect. ``can.CanInitializationError`` with one line when it
+    cannot listen (port taken, address not on this host) or read a file."""
     endpoints = _endpoints(list(listen)) or [ROUTER_ENDPOINT]
+    wants_tls = any(e.startswith("tls/") for e in endpoints)
+    if wants_tls and (tls_cert is None or tls_key is None):
+        raise can.CanInitializationError(
+            f"router: a tls/ endpoint needs --tls-cert and --tls-key (listen={endpoints})")
+    if not wants_tls and (tls_cert is not None or tls_key is not None):
+        raise can.CanInitializationError(
+            f"router: --tls-cert and --tls-key need a tls/ endpoint (listen={endpoints}); "
+            "e.g. --listen tls/127.0.0.1:7447")
+    tls = None
+    if tls_cert is not None and tls_key is not None:
+        try:
+            tls = {"listen_certificate": _readable("router --tls-cert", tls_cert),
+                   "listen_private_key": _readable("router --tls-key", tls_key)}
+        except ValueError as exc:
+            raise can.CanInitializationError(str(exc)) from None
     if auth is not None:
         try:
             lines = [ln for ln in Path(auth).read_text().splitlines() if ln.strip()]
@@ -316,7 +350,8 @@ def open_router(listen: Sequence[str] = (ROUTER_ENDPOINT,),
         if not lines or any(":" not in ln for ln in lines):
             raise can.CanInitializationError(
                 f"router --auth {auth!r}: one user:password per line")
-    config = _zenoh_config("router", endpoints, [], strict_listen=True, dictionary=auth)
+    config = _zenoh_config("router", endpoints, [], strict_listen=True, dictionary=auth,
+                           tls=tls)
     try:
         return zenoh.open(config)
     except zenoh.ZError as exc:
@@ -343,6 +378,10 @@ class ZenohBus(can.BusABC):
         ``False``: one put per frame, at once.
     :param auth: a file whose first line is ``user:password``: authenticate
         to a router that asks for it (``twinrig router --auth``).
+    :param tls_ca: the certificate (PEM) of the CA that signed the router's
+        (``twinrig router --tls-cert``), for ``tls/`` endpoints: the bus
+        connects only to a router whose certificate it signed, for the
+        endpoint's address (the certificate's subjectAltName).
     """
 
     def __init__(
@@ -358,6 +397,7 @@ class ZenohBus(can.BusABC):
         close_timeout: float = CLOSE_TIMEOUT_S,
         batch: bool = True,
         auth: str | None = None,
+        tls_ca: str | None = None,
         **kwargs: object,
     ) -> None:
         channel = str(channel or DEFAULT_CHANNEL).strip("/")
@@ -409,14 +449,20 @@ class ZenohBus(can.BusABC):
 
         try:
             credentials = read_credentials(auth) if auth is not None else None
+            tls = None if tls_ca is None else {
+                "root_ca_certificate": _readable("zenoh tls_ca", str(tls_ca))}
         except ValueError as exc:
             raise can.CanInitializationError(str(exc)) from None
-        config = _zenoh_config(mode, listen_eps, connect_eps, strict_listen, credentials)
+        config = _zenoh_config(mode, listen_eps, connect_eps, strict_listen, credentials,
+                               tls=tls)
         try:
             self._session = zenoh.open(config)
         except zenoh.ZError as exc:
             hint = " (refused: the router's --auth has another user:password?)" \
                 if credentials is not None else ""
+            if any(e.startswith("tls/") for e in connect_eps):
+                hint += (" (a tls/ router: is it running, and is its certificate signed by "
+                         f"the CA of tls_ca={tls_ca!r}, for this address?)")
             raise can.CanInitializationError(
                 f"zenoh bus '{channel}' ({mode}, listen={listen_eps}, connect={connect_eps}): "
                 f"{_one_line(exc)}{hint}"

@@ -1,12 +1,18 @@
 """`twinrig router`: the emulator and the controller as clients of a Zenoh
 router (they cannot reach each other but through it) run the lockstep
-experiment of the in-process loop, bit for bit; the router stops on SIGTERM."""
+experiment of the in-process loop, bit for bit; the router stops on SIGTERM;
+with --auth it admits only its users; with TLS only clients that trust its
+certificate (generated here), and Python's ssl module checks the handshake."""
 
 from __future__ import annotations
 
+import datetime
+import ipaddress
 import json
 import os
 import signal
+import socket
+import ssl
 import subprocess
 import time
 from functools import cache
@@ -113,3 +119,115 @@ def test_a_router_with_auth_routes_only_for_its_users(tmp_path: Path) -> None:
     bad_file.write_text("just-a-name\n")
     with pytest.raises(can.CanInitializationError, match="user:password"):
         open_bus(url + str(bad_file))
+
+
+def _certificates(folder: Path) -> dict[str, Path]:
+    """A CA, a router certificate it signed (subjectAltName 127.0.0.1) and its
+    key, and another CA that signed nothing here: PEM files in ``folder``."""
+    from cryptography import x509  # imported here: only this test makes certificates
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
+    now = datetime.datetime.now(datetime.UTC)
+
+    def name(cn: str) -> x509.Name:
+        return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+
+    def build(subject: str, issuer: x509.Name, public: ec.EllipticCurvePublicKey,
+              ca: bool) -> x509.CertificateBuilder:
+        b = (x509.CertificateBuilder().subject_name(name(subject)).issuer_name(issuer)
+             .public_key(public).serial_number(x509.random_serial_number())
+             .not_valid_before(now - datetime.timedelta(minutes=5))
+             .not_valid_after(now + datetime.timedelta(days=1))
+             .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True))
+        if ca:
+            return b.add_extension(x509.KeyUsage(
+                digital_signature=True, key_cert_sign=True, crl_sign=True,
+                content_commitment=False, key_encipherment=False, data_encipherment=False,
+                key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
+        return b.add_extension(x509.SubjectAlternativeName(
+            [x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False)
+
+    files = {}
+    keys = {n: ec.generate_private_key(ec.SECP256R1()) for n in ("ca", "other", "router")}
+    for n in ("ca", "other"):
+        cert = build(f"twinrig test {n}", name(f"twinrig test {n}"), keys[n].public_key(),
+                     ca=True).sign(keys[n], hashes.SHA256())
+        files[n] = folder / f"{n}.pem"
+        files[n].write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    router_cert = build("twinrig router", name("twinrig test ca"), keys["router"].public_key(),
+                        ca=False).sign(keys["ca"], hashes.SHA256())
+    files["cert"] = folder / "router.pem"
+    files["cert"].write_bytes(router_cert.public_bytes(serialization.Encoding.PEM))
+    files["key"] = folder / "router.key"
+    files["key"].write_bytes(keys["router"].private_bytes(
+        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+        serialization.NoEncryption()))
+    files["key"].chmod(0o600)
+    return files
+
+
+def test_a_tls_router_carries_the_run_for_clients_that_trust_it(tmp_path: Path) -> None:
+    """``twinrig router --listen tls/... --tls-cert --tls-key``: Python's own
+    ``ssl`` client verifies its certificate with the CA (TLS 1.3, the router's
+    name) and fails with another CA; the lockstep run through it, both
+    processes connecting with ``tls_ca=``, equals the in-process run bit for
+    bit; a bus that trusts another CA, or none, is refused in one line."""
+    pem = _certificates(tmp_path)
+    port = free_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+    router = twinrig("router", "--listen", endpoint, "--tls-cert", str(pem["cert"]),
+                     "--tls-key", str(pem["key"]))
+    with reaped(router):
+        assert f"listen={endpoint}" in read_until(router, "READY router", 30)
+        # an independent TLS client: the port speaks TLS with the CA's certificate
+        ctx = ssl.create_default_context(cafile=str(pem["ca"]))
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as raw, \
+                ctx.wrap_socket(raw, server_hostname="127.0.0.1") as tls:
+            assert tls.version() == "TLSv1.3"
+            subject = dict(x[0] for x in tls.getpeercert()["subject"])
+            assert subject["commonName"] == "twinrig router"
+        other = ssl.create_default_context(cafile=str(pem["other"]))
+        with socket.create_connection(("127.0.0.1", port), timeout=10) as raw, \
+                pytest.raises(ssl.SSLCertVerificationError):
+            other.wrap_socket(raw, server_hostname="127.0.0.1")
+
+        url = f"zenoh:tls?mode=client&connect={endpoint}&tls_ca={pem['ca']}"
+        out = tmp_path / "run"
+        exp = twinrig("experiment", "step", "--duration", str(DURATION_S), "--transport", url,
+                      "--out", str(out))
+        with reaped(exp):
+            _, err = exp.communicate(timeout=150)
+        assert exp.returncode == 0, err
+        for ca in (f"&tls_ca={pem['other']}", ""):
+            with pytest.raises(can.CanInitializationError) as info:
+                open_bus(f"zenoh:tls?mode=client&connect={endpoint}{ca}")
+            assert "\n" not in str(info.value) and "tls_ca" in str(info.value)
+        stop_within(router, 1.0)
+    assert json.loads((out / "bus.json").read_text()) == {
+        "interface": "zenoh", "channel": "tls", "mode": "client", "connect": [endpoint],
+        "tls_ca": str(pem["ca"])}
+    m = json.loads((out / "metrics.json").read_text())
+    ref = inprocess_cut(DURATION_S)
+    for key in ("sync_error", "tracking_error", "deadzone_estimate"):
+        assert m[key] == ref.metrics[key], key
+
+
+def test_tls_router_options_are_one_line_errors(tmp_path: Path) -> None:
+    pem = _certificates(tmp_path)
+    port = free_port()
+    cases = [
+        (["--listen", f"tls/127.0.0.1:{port}"], "needs --tls-cert and --tls-key"),
+        (["--port", str(port), "--tls-cert", str(pem["cert"]), "--tls-key", str(pem["key"])],
+         "need a tls/ endpoint"),
+        (["--listen", f"tls/127.0.0.1:{port}", "--tls-cert", str(tmp_path / "missing.pem"),
+          "--tls-key", str(pem["key"])], "No such file"),
+    ]
+    for args, expected in cases:
+        proc = twinrig("router", *args)
+        with reaped(proc):
+            _, err = proc.communicate(timeout=30)
+        assert proc.returncode == 2 and err.count("\n") == 1 and expected in err, (args, err)
+    with pytest.raises(can.CanInitializationError, match="No such file"):
+        open_bus(f"zenoh:x?mode=client&connect=tls/127.0.0.1:{port}&tls_ca={tmp_path}/none")

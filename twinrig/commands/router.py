@@ -8,6 +8,9 @@ off. Each process reaches it by its transport URL, e.g.
 
 ``--auth FILE`` admits only sessions with a ``user:password`` of that file
 (each process: ``auth=FILE`` in its URL, the file's first line its own).
+``--tls-cert FILE --tls-key FILE`` with ``--listen tls/HOST:PORT``: Zenoh's
+TLS, the links encrypted; each process connects to ``tls/HOST:PORT`` with
+``tls_ca=FILE`` in its URL (the CA that signed the certificate).
 
 Prints ``READY router zid=<id> listen=<endpoints>`` once it listens; on
 SIGTERM or Ctrl-C it closes and prints ``STOPPED router``, exit 0."""
@@ -37,6 +40,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="accept only sessions with a user:password of this file (one per "
                         "line; Zenoh's usrpwd authentication); clients give theirs with "
                         "auth=FILE in their transport URL")
+    p.add_argument("--tls-cert", default=None, metavar="FILE",
+                   help="the router's certificate (PEM) for its tls/ endpoints (--listen "
+                        "tls/HOST:PORT); clients give the CA that signed it with tls_ca=FILE "
+                        "in their transport URL")
+    p.add_argument("--tls-key", default=None, metavar="FILE",
+                   help="the private key (PEM) of --tls-cert")
 
 
 def endpoints(args: argparse.Namespace) -> list[str]:
@@ -58,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        session = open_router(listen, args.auth)
+        session = open_router(listen, args.auth, args.tls_cert, args.tls_key)
         try:
             print(f"READY router zid={session.zid()} listen={','.join(listen)}", flush=True)
             while not stop.wait(0.2):  # the handler runs between waits

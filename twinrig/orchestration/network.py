@@ -69,7 +69,7 @@ def transport_option(transport: str | None, channel: str | None, listen: str | N
 
 def _zenoh_url(channel: str, options: dict[str, Any]) -> str:
     query = [f"{key}={','.join(options[key])}" for key in ("listen", "connect") if key in options]
-    query += [f"{key}={options[key]}" for key in ("mode", "auth") if key in options]
+    query += [f"{key}={options[key]}" for key in ("mode", "auth", "tls_ca") if key in options]
     base = f"zenoh:{channel}" if channel else "zenoh"
     return f"{base}?{'&'.join(query)}" if query else base
 
@@ -121,7 +121,8 @@ def urls(cfg: Config) -> tuple[str, str]:
     if spec.options.get("listen"):
         channel = spec.channel
         others: dict[str, Any] = {"connect": [_connectable(e) for e in spec.options["listen"]],
-                                  **{k: v for k, v in spec.options.items() if k == "auth"}}
+                                  **{k: v for k, v in spec.options.items()
+                                     if k in ("auth", "tls_ca")}}
         return kind, _zenoh_url(channel, others)
     return kind, kind
 

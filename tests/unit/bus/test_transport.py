@@ -44,6 +44,11 @@ pytestmark = pytest.mark.timeout(30)
             BusSpec("zenoh", "rig", {"mode": "client", "connect": ["tcp/10.0.0.1:7447"],
                                      "auth": "/etc/twinrig/zenoh.auth"}),
         ),
+        (
+            "zenoh:rig?mode=client&connect=tls/10.0.0.1:7447&tls_ca=/etc/twinrig/ca.pem",
+            BusSpec("zenoh", "rig", {"mode": "client", "connect": ["tls/10.0.0.1:7447"],
+                                     "tls_ca": "/etc/twinrig/ca.pem"}),
+        ),
         ("socketcan:vcan0", BusSpec("socketcan", "vcan0")),
         ("socketcan:can0", BusSpec("socketcan", "can0")),
         ("virtual", BusSpec("virtual", "twinrig")),

@@ -69,6 +69,11 @@ def test_a_free_port_and_a_channel_of_the_run() -> None:
     ("zenoh:c?listen=tcp/127.0.0.1:7460&auth=/a", "zenoh:c?listen=tcp/127.0.0.1:7460&auth=/a",
      "zenoh:c?connect=tcp/127.0.0.1:7460&auth=/a",
      {"interface": "zenoh", "channel": "c", "connect": ["tcp/127.0.0.1:7460"], "auth": "/a"}),
+    ("zenoh:c?mode=client&connect=tls/10.203.0.1:7447&tls_ca=/ca.pem",
+     "zenoh:c?connect=tls/10.203.0.1:7447&mode=client&tls_ca=/ca.pem",
+     "zenoh:c?connect=tls/10.203.0.1:7447&mode=client&tls_ca=/ca.pem",
+     {"interface": "zenoh", "channel": "c", "connect": ["tls/10.203.0.1:7447"],
+      "mode": "client", "tls_ca": "/ca.pem"}),
     ("socketcan:vcan0", "socketcan:vcan0", "socketcan:vcan0",
      {"interface": "socketcan", "channel": "vcan0"}),
 ])
