@@ -27,6 +27,7 @@ from typing import Any
 import can
 import numpy as np
 
+from bench.network import bus_delay_sweep, namespaces_round_trip, netem_sweep
 from bus.codec import Codec
 from bus.load import DEFAULT_BITRATE, compute_bus_load, measured_load
 from bus.zenoh_bus import ZenohBus
@@ -205,6 +206,7 @@ def _frame_id(name: str) -> int:
 
 _BURST_PEER = r"""
 import sys, can
+from bench.network import bus_delay_sweep, namespaces_round_trip, netem_sweep
 from bus.zenoh_bus import ZenohBus
 port, burst, batch = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "1"
 bus = ZenohBus(channel="bench", connect=[f"tcp/127.0.0.1:{port}"], batch=batch)
@@ -438,7 +440,9 @@ def bench_router(duration_s: float = 10.0) -> dict[str, Any]:
     """Round trip peer to peer against through `twinrig router`, on loopback: the
     same realtime step experiment (emulator and controller, no supervisor) with
     the controller connecting to the emulator, then with both as the router's
-    clients (two hops each way)."""
+    clients (two hops each way); then both across network namespaces
+    (``bench.network``: peer to peer through the hub's kernel, or through the
+    router in the hub)."""
 
     out: dict[str, Any] = {"duration_s": duration_s}
     port = free_port()
@@ -464,7 +468,37 @@ def bench_router(duration_s: float = 10.0) -> dict[str, Any]:
     finally:
         router.terminate()
         router.wait(10)
+    # the same across network namespaces (root and ip netns; skipped otherwise)
+    out.update(namespaces_round_trip(duration_s))
     return out
+
+
+def bench_netem_sweep() -> dict[str, Any]:
+    """The delay the 5 ms loop tolerates (``bench.network``): the realtime step
+    through the router across namespaces, netem delay 0..3 ms per link end and
+    jitter; natively where the kernel has sch_netem, else in a User-Mode Linux
+    guest. Every case in ``bench/results/netem_sweep.json``."""
+    return netem_sweep(Path("bench/results/netem_sweep.json"))
+
+
+def bench_delay_tolerance() -> dict[str, Any]:
+    """The delay the 5 ms loop tolerates, natively on any kernel
+    (``bench.network.bus_delay_sweep``): every frame of both processes held in
+    its sender's bus for 0..80 ms, the realtime step on loopback; per delay the
+    round trip, the sensor age, the stale periods, the sync error and how the
+    run ended. Every case in ``bench/results/delay_tolerance.json``."""
+    res = bus_delay_sweep()
+    out = Path("bench/results/delay_tolerance.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2) + "\n")
+    flat: dict[str, Any] = {"file": str(out)}
+    for c in res["cases"]:
+        tag = f"{c['one_way_ms']:g}ms"
+        flat[f"{tag}.round_trip_p50_ms"] = c["round_trip_p50_ms"]
+        flat[f"{tag}.sensor_age_p99_ms"] = c["sensor_age_p99_ms"]
+        flat[f"{tag}.sync_error_max_mm"] = c["sync_error_max_mm"]
+        flat[f"{tag}.ended"] = "completed" if c["completed"] else c["stop_reason"]
+    return flat
 
 
 BENCHES: dict[str, Callable[[], dict[str, Any]]] = {
@@ -472,6 +506,8 @@ BENCHES: dict[str, Callable[[], dict[str, Any]]] = {
     "bus": bench_bus,
     "zenoh_bursts": bench_zenoh_bursts,
     "router": bench_router,
+    "netem_sweep": bench_netem_sweep,
+    "delay_tolerance": bench_delay_tolerance,
     "paper_bus": bench_paper_bus,
     "physics": bench_physics,
     "controller": bench_controller,

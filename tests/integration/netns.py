@@ -72,6 +72,40 @@ def netem_unavailable() -> str | None:
     return None
 
 
+#: The rig's allowances inside the User-Mode Linux guest (the namespace
+#: tests there, the bench's delay sweep): its one CPU, several times slower
+#: than the host's, runs the router, the emulator and the controller, and
+#: stalls any of them for tens to hundreds of milliseconds on a loaded host
+#: (measured there: sensor age p50 35-840 ms at the defaults, the controller
+#: faulting on stale samples with no delay at all). The allowances of the
+#: other guest tests (``test_socketcan_guest.py``).
+GUEST_ALLOWANCES = """
+[timing]
+max_sample_age_s = 0.5
+rt_priority = 0
+ready_timeout_s = 60.0
+[emulator]
+command_timeout_s = 0.2
+[controller]
+sync_error_max_m = 0.05
+following_error_max_m = 0.05
+"""
+
+
+def merged_toml(*docs: str) -> str:
+    """TOML documents of ``[table]`` / ``key = value`` lines, merged one table
+    each (TOML tables may not repeat; a later key is appended after the earlier)."""
+    tables: dict[str, list[str]] = {}
+    for doc in docs:
+        table = ""
+        for line in doc.splitlines():
+            if line.startswith("["):
+                table = line
+            elif line.strip():
+                tables.setdefault(table, []).append(line)
+    return "".join(f"{t}\n" + "".join(f"{ln}\n" for ln in lines) for t, lines in tables.items())
+
+
 def nft_unavailable() -> str | None:
     """Why nftables cannot drop packets here, or ``None``."""
     if shutil.which("nft") is None:
@@ -179,6 +213,49 @@ class Hosts:
         for ns in reversed(self._made):
             _ip("netns", "del", ns, check=False)
         self._made.clear()
+
+    def netem(self, hosts: Sequence[str], delay_ms: float, jitter_ms: float = 0.0) -> None:
+        """``tc netem delay`` (and jitter) on both ends of each of ``hosts``'
+        links (one delayed hop each way per link); 0 ms: no qdisc (the default)."""
+        spec = ["delay", f"{delay_ms}ms"] + ([f"{jitter_ms}ms"] if jitter_ms else [])
+        for host in hosts:
+            hub_if, host_if = self.links[host]
+            for ns, dev in ((self.hub, hub_if), (self.hosts[host], host_if)):
+                if delay_ms or jitter_ms:
+                    argv = ["tc", "qdisc", "replace", "dev", dev, "root", "netem", *spec]
+                else:
+                    argv = ["tc", "qdisc", "del", "dev", dev, "root"]
+                r = subprocess.run(["ip", "netns", "exec", ns, *argv], capture_output=True,
+                                   text=True, timeout=10, check=False)
+                if r.returncode != 0 and (delay_ms or jitter_ms):
+                    raise RuntimeError(f"{' '.join(argv)} in {ns}: {r.stderr.strip()}")
+
+    def netem_packets(self, hosts: Sequence[str]) -> int:
+        """Packets the netem qdiscs on ``hosts``' links sent so far (``tc -s qdisc``)."""
+        total = 0
+        for host in hosts:
+            hub_if, host_if = self.links[host]
+            for ns, dev in ((self.hub, hub_if), (self.hosts[host], host_if)):
+                out = subprocess.run(["ip", "netns", "exec", ns, "tc", "-s", "qdisc", "show",
+                                      "dev", dev], capture_output=True, text=True, check=True,
+                                     timeout=10).stdout
+                if "netem" in out:
+                    m = re.search(r"Sent \d+ bytes (\d+) pkt", out)
+                    total += int(m.group(1)) if m else 0
+        return total
+
+    def route_through_hub(self) -> None:
+        """Let the hosts reach each other through the hub's kernel (IP
+        forwarding in the hub, a route to the others in each host): for
+        peer-to-peer links across namespaces, with no router process."""
+        subprocess.run(["ip", "netns", "exec", self.hub, "sysctl", "-qw",
+                        "net.ipv4.ip_forward=1"], check=True, timeout=10, capture_output=True)
+        for name, ns in self.hosts.items():
+            _ip("-n", ns, "route", "add", f"{SUBNET}.0.0/16", "via", self.addrs[name])
+
+    def host_addr(self, host: str) -> str:
+        """``host``'s own address on its link."""
+        return self.addrs[host].rsplit(".", 1)[0] + ".2"
 
     def delete(self, host: str) -> None:
         """Remove ``host``'s namespace now (its link goes with it), processes or not."""

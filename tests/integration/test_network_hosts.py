@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -36,7 +35,14 @@ import pytest
 from runtime.config import load_config
 from runtime.faults import read_events
 from runtime.output import read_csv
-from tests.integration.netns import Hosts, netem_unavailable, nft_unavailable, unavailable
+from tests.integration.netns import (
+    GUEST_ALLOWANCES,
+    Hosts,
+    merged_toml,
+    netem_unavailable,
+    nft_unavailable,
+    unavailable,
+)
 from tests.integration.runtime_helpers import read_until
 from tests.integration.test_network_router import DURATION_S, inprocess_cut
 from tests.uml.guest import GUEST_ENV, RESULTS_ENV
@@ -75,26 +81,6 @@ def _url(h: Hosts, host: str) -> str:
     return f"zenoh:{CHANNEL}?mode=client&connect=tcp/{h.addrs[host]}:{PORT}"
 
 
-#: Inside the User-Mode Linux guest (``test_network_uml.py``): its one CPU,
-#: several times slower than the host's, runs the router, the emulator and the
-#: controller, and stalls any of them for tens to hundreds of milliseconds on
-#: a loaded host (measured there: sensor age p50 35-840 ms at the defaults,
-#: the controller faulting on stale samples with no delay at all). The
-#: allowances of the other guest tests (``test_socketcan_guest.py``): what is
-#: tested there is netem in the path and the timing report, not the timing.
-GUEST_ALLOWANCES = """
-[timing]
-max_sample_age_s = 0.5
-rt_priority = 0
-ready_timeout_s = 60.0
-[emulator]
-command_timeout_s = 0.2
-[controller]
-sync_error_max_m = 0.05
-following_error_max_m = 0.05
-"""
-
-
 def in_guest() -> bool:
     return os.environ.get(GUEST_ENV) == "1"
 
@@ -110,22 +96,9 @@ def _run_files(tmp_path: Path, clock: str) -> tuple[Path, Path]:
     text = (f'[faults]\nspec = "faults.json"\nevents_dir = "{tmp_path}"\n'
             f'[emulator]\nclock = "{clock}"\n[controller]\nclock = "{clock}"\n')
     if in_guest():  # TOML tables may not repeat: the allowances' keys go into the same ones
-        text = _merged(text, GUEST_ALLOWANCES)
+        text = merged_toml(text, GUEST_ALLOWANCES)
     cfg_path.write_text(text)
     return ident_path, cfg_path
-
-
-def _merged(*docs: str) -> str:
-    """TOML documents of ``[table]`` / ``key = value`` lines, one table each."""
-    tables: dict[str, list[str]] = {}
-    for doc in docs:
-        table = ""
-        for line in doc.splitlines():
-            if line.startswith("["):
-                table = line
-            elif line.strip():
-                tables.setdefault(table, []).append(line)
-    return "".join(f"{t}\n" + "".join(f"{ln}\n" for ln in lines) for t, lines in tables.items())
 
 
 def _start(h: Hosts, tmp_path: Path, clock: str, duration_s: float) -> \
@@ -236,33 +209,6 @@ def test_a_process_whose_link_is_gone_stops_on_sigterm_within_a_second(
         assert m["timing"]["ticks"] > 0
 
 
-def netem(h: Hosts, delay_ms: float, jitter_ms: float = 0.0) -> None:
-    """``tc netem delay`` (and jitter) on both ends of the emulator's and the
-    controller's links: each frame crosses two delayed hops each way."""
-    spec = ["delay", f"{delay_ms}ms"] + ([f"{jitter_ms}ms"] if jitter_ms else [])
-    for host in ("emu", "ctl"):
-        hub_if, host_if = h.links[host]
-        for ns, dev in ((h.hub, hub_if), (h.hosts[host], host_if)):
-            subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "replace", "dev", dev,
-                            "root", "netem", *spec], check=True, timeout=10,
-                           capture_output=True)
-
-
-def netem_packets(h: Hosts) -> int:
-    """Packets the netem qdiscs of those links sent so far (``tc -s qdisc``)."""
-    total = 0
-    for host in ("emu", "ctl"):
-        hub_if, host_if = h.links[host]
-        for ns, dev in ((h.hub, hub_if), (h.hosts[host], host_if)):
-            out = subprocess.run(["ip", "netns", "exec", ns, "tc", "-s", "qdisc", "show", "dev",
-                                  dev], capture_output=True, text=True, check=True,
-                                 timeout=10).stdout
-            if "netem" in out:
-                m = re.search(r"Sent \d+ bytes (\d+) pkt", out)
-                total += int(m.group(1)) if m else 0
-    return total
-
-
 @needs_netns
 @pytest.mark.parametrize(("delay_ms", "jitter_ms"), [(0.5, 0.0), (1.0, 0.5)])
 def test_netem_delay_on_every_link(hosts: Hosts, tmp_path: Path, delay_ms: float,
@@ -273,7 +219,7 @@ def test_netem_delay_on_every_link(hosts: Hosts, tmp_path: Path, delay_ms: float
     why = netem_unavailable()
     if why is not None:
         pytest.skip(why)
-    netem(hosts, delay_ms, jitter_ms)
+    hosts.netem(("emu", "ctl"), delay_ms, jitter_ms)
     em, co = _start(hosts, tmp_path, "realtime", 3.0)
     code = co.wait(90)
     assert code == 0, (tmp_path / "controller.log").read_text()[-2000:]
@@ -288,7 +234,7 @@ def test_netem_delay_on_every_link(hosts: Hosts, tmp_path: Path, delay_ms: float
               "round_trip_ms": {"min": round(rt_min * 1e3, 3),
                                 **{k: round(v * 1e3, 3) for k, v in rt.items()}},
               "lateness_us": {k: round(v * 1e6) for k, v in late.items()},
-              "netem_packets": netem_packets(hosts), "guest": in_guest()}
+              "netem_packets": hosts.netem_packets(("emu", "ctl")), "guest": in_guest()}
     report(f"netem_{delay_ms}ms_{jitter_ms}ms", values)
     assert values["netem_packets"] > 0, "nothing went through netem: not the test's network"
     # no round trip beats the four delayed hops (netem is in the path, load only adds)

@@ -28,34 +28,21 @@ if str(ROOT) not in sys.path:  # the harness lives in tests/uml (not installed)
 from tests.integration.netns import netem_unavailable, unavailable  # noqa: E402
 from tests.integration.test_socketcan_uml import Case, parse_junit  # noqa: E402
 from tests.uml.guest import (  # noqa: E402
-    UML_MODULES,
+    NETEM_MODULES,
     GuestError,
     GuestResult,
+    netem_unavailable_reason,
     numba_cache_dir,
     run_in_guest,
-    unavailable_reason,
     warm_numba_cache,
 )
 
 HOSTS_FILE = Path(__file__).with_name("test_network_hosts.py")
-#: The guest's kernel modules for namespaces with delay (besides the CAN ones).
-NETEM_MODULES = ("veth", "sch_netem")
 #: The tests of ``test_network_hosts.py`` that need netem.
 NETEM_TESTS = ("test_netem_delay_on_every_link",)
 GUEST_TIMEOUT_S = 400.0
 
 pytestmark = pytest.mark.timeout(GUEST_TIMEOUT_S + 60)
-
-
-def guest_unavailable() -> str | None:
-    """Why the netem cases cannot run in a guest here, or ``None``."""
-    why = unavailable_reason()
-    if why is not None:
-        return why
-    for module in NETEM_MODULES:
-        if not any(UML_MODULES.glob(f"*/kernel/**/{module}.ko*")):
-            return f"the guest kernel has no {module} module under {UML_MODULES}"
-    return None
 
 
 def where() -> tuple[str, str]:
@@ -65,7 +52,7 @@ def where() -> tuple[str, str]:
         native = netem_unavailable()
     if native is None:
         return "native", "this kernel has netem: test_network_hosts.py runs them, no guest"
-    guest = guest_unavailable()
+    guest = netem_unavailable_reason()
     if guest is None:
         return "uml", f"{native}; using a User-Mode Linux guest"
     return "skip", f"the netem cases need sch_netem: {native}; and no guest: {guest}"

@@ -137,6 +137,21 @@ def unavailable_reason() -> str | None:
     return None
 
 
+#: The guest kernel's modules for network namespaces with delay (veth links, tc netem).
+NETEM_MODULES = ("veth", "sch_netem")
+
+
+def netem_unavailable_reason() -> str | None:
+    """Why a guest cannot run namespaces with ``tc netem``, or ``None``."""
+    why = unavailable_reason()
+    if why is not None:
+        return why
+    for module in NETEM_MODULES:
+        if not any(UML_MODULES.glob(f"*/kernel/**/{module}.ko*")):
+            return f"the guest kernel has no {module} module under {UML_MODULES}"
+    return None
+
+
 def cache_dir() -> Path:
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "twinrig" / "uml"
