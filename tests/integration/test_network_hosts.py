@@ -101,15 +101,18 @@ def _run_files(tmp_path: Path, clock: str) -> tuple[Path, Path]:
     return ident_path, cfg_path
 
 
-def _start(h: Hosts, tmp_path: Path, clock: str, duration_s: float) -> \
+def _start(h: Hosts, tmp_path: Path, clock: str, duration_s: float,
+           urls: tuple[str, str] | None = None) -> \
         tuple[subprocess.Popen[str], subprocess.Popen[str]]:
     """The emulator in ``emu``, then the controller in ``ctl``, as `twinrig
-    experiment` starts them (the same command lines), each up to READY."""
+    experiment` starts them (the same command lines), each up to READY;
+    ``urls``: their transports (default: both the router's clients)."""
     ident_path, cfg_path = _run_files(tmp_path, clock)
     cfg = load_config(str(cfg_path), {"controller.scenario": "step",
                                       "controller.duration_s": duration_s})
-    em_argv = child_argv(cfg, "emulator", _url(h, "emu"), tmp_path, ident_path)
-    co_argv = child_argv(cfg, "controller", _url(h, "ctl"), tmp_path, ident_path)
+    em_url, co_url = urls or (_url(h, "emu"), _url(h, "ctl"))
+    em_argv = child_argv(cfg, "emulator", em_url, tmp_path, ident_path)
+    co_argv = child_argv(cfg, "controller", co_url, tmp_path, ident_path)
     em = h.spawn("emu", em_argv, log=tmp_path / "emulator.log")
     read_until(em, "READY emulator", 60)
     co = h.spawn("ctl", co_argv, log=tmp_path / "controller.log")
@@ -142,6 +145,24 @@ def test_lockstep_across_namespaces_equals_the_inprocess_run(hosts: Hosts,
     trace = read_csv(tmp_path / "trace.csv")
     for col in ("y1_m", "y2_m", "v1_v", "v2_v", "u_e_v"):
         assert (trace[col] == ref.trace[col]).all(), col
+
+
+@needs_netns
+def test_peer_to_peer_across_namespaces_through_the_hubs_kernel(hosts: Hosts,
+                                                               tmp_path: Path) -> None:
+    """No router: the hub forwards IP between the hosts' links (what the bench's
+    peer-to-peer case across namespaces uses); the controller connects to the
+    emulator's own address; lockstep equals the in-process run bit for bit."""
+    hosts.route_through_hub()
+    em_ep = f"tcp/{hosts.host_addr('emu')}:7460"
+    em, co = _start(hosts, tmp_path, "lockstep", DURATION_S,
+                    (f"zenoh:p2p?listen={em_ep}", f"zenoh:p2p?connect={em_ep}"))
+    assert co.wait(150) == 0, (tmp_path / "controller.log").read_text()[-2000:]
+    _stop(em, 5.0)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    ref = inprocess_cut(DURATION_S)
+    for key in ("sync_error", "tracking_error", "deadzone_estimate"):
+        assert m[key] == ref.metrics[key], key
 
 
 @needs_netns
