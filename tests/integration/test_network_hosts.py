@@ -248,22 +248,26 @@ def test_netem_delay_on_every_link(hosts: Hosts, tmp_path: Path, delay_ms: float
     m = json.loads((tmp_path / "metrics.json").read_text())
     t = m["timing"]
     rt, late = t["round_trip_s"], t["lateness_s"]
-    rt_min = float(np.nanmin(read_csv(tmp_path / "trace.csv")["round_trip_s"]))
+    # the trace's round trips (its rows are written a period late: a round trip
+    # longer than that, as in a loaded guest, is in metrics.json only)
+    col = read_csv(tmp_path / "trace.csv")["round_trip_s"]
+    col = col[np.isfinite(col)]
+    rt_min = float(col.min()) if col.size else math.nan
     floor = 4 * (delay_ms - jitter_ms) * 1e-3
     values = {"delay_ms": delay_ms, "jitter_ms": jitter_ms, "ticks": t["ticks"],
               "missed_periods": t["missed_periods"], "stale_periods": t["stale_periods"],
-              "round_trip_ms": {"min": round(rt_min * 1e3, 3),
+              "round_trip_ms": {"min": None if math.isnan(rt_min) else round(rt_min * 1e3, 3),
                                 **{k: round(v * 1e3, 3) for k, v in rt.items()}},
               "lateness_us": {k: round(v * 1e6) for k, v in late.items()},
               "netem_packets": hosts.netem_packets(("emu", "ctl")), "guest": in_guest()}
     report(f"netem_{delay_ms}ms_{jitter_ms}ms", values)
     assert values["netem_packets"] > 0, "nothing went through netem: not the test's network"
     # no round trip beats the four delayed hops (netem is in the path, load only adds)
-    assert rt_min >= floor, (rt_min, floor)
+    assert rt["p50"] >= floor and not rt_min < floor, (rt_min, rt["p50"], floor)
     assert m["completed"] and t["ticks"] > 0
     assert all(math.isfinite(v) for v in (*rt.values(), *late.values()))
     if not in_guest():  # a loaded guest misses periods; a host does not
-        assert t["ticks"] + t["missed_periods"] >= 600 and rt["p50"] >= floor
+        assert t["ticks"] + t["missed_periods"] >= 600 and col.size > 0
 
 
 def report(name: str, values: dict[str, object]) -> None:
