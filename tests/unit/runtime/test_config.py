@@ -12,11 +12,29 @@ from twinrig.cli import main
 ROOT = Path(__file__).resolve().parents[3]
 
 
-@pytest.mark.parametrize("name", ["local.toml", "real-rig.toml"])
+@pytest.mark.parametrize("name", ["local.toml", "real-rig.toml", "hosts.toml"])
 def test_shipped_configs_load(name: str) -> None:
     cfg = load_config(ROOT / "config" / name)
     assert cfg.timing.period_s == 0.005
     assert Path(cfg.bus.dbc).exists()
+
+
+def test_the_hosts_config_reaches_a_tls_router() -> None:
+    """Each process of the deployment across hosts is a client of the router's
+    tls/ endpoint, trusting its CA and giving its user:password."""
+    # imported here: this test alone needs them
+    import tomllib
+
+    from bus.transport import parse_bus_url
+
+    path = ROOT / "config" / "hosts.toml"
+    cfg = load_config(path)
+    supervisor = tomllib.loads(path.read_text())["supervisor"]["transport"]  # its own loader
+    for url in (cfg.emulator.transport, cfg.controller.transport, supervisor):
+        spec = parse_bus_url(url)
+        assert spec.options == {"mode": "client", "connect": ["tls/10.0.0.1:7447"],
+                                "tls_ca": "/etc/twinrig/ca.pem",
+                                "auth": "/etc/twinrig/zenoh.auth"}
 
 
 def test_local_config_is_the_defaults() -> None:
