@@ -9,6 +9,7 @@ Transport URLs (``open_bus`` / ``parse_bus_url``)::
     zenoh:<channel>?mode=client&connect=tcp/127.0.0.1:7447   through a router
     zenoh:<channel>?mode=client&connect=...&auth=<file>     user:password in <file>
     zenoh:<channel>?mode=client&connect=tls/<host>:7447&tls_ca=<ca.pem>   TLS to a router
+        ...&tls_cert=<cert.pem>&tls_key=<key.pem>   this bus's certificate (mutual TLS)
     socketcan:<ifname>                      Linux SocketCAN, e.g. socketcan:vcan0, socketcan:can0
     virtual                                 python-can in-process bus, channel "twinrig"
     virtual:<channel>
@@ -50,12 +51,12 @@ VALID_FORMS = (
     "zenoh",
     "zenoh:<channel>",
     "zenoh:<channel>?listen=tcp/127.0.0.1:<port>&connect=tcp/127.0.0.1:<port>&mode=peer|client"
-    "&auth=<user:password file>&tls_ca=<CA certificate, PEM>",
+    "&auth=<user:password file>&tls_ca=<CA certificate, PEM>&tls_cert=<PEM>&tls_key=<PEM>",
     "socketcan:<ifname> (e.g. socketcan:vcan0, socketcan:can0)",
     "virtual",
     "virtual:<channel>",
 )
-_ZENOH_PARAMS = ("listen", "connect", "mode", "auth", "tls_ca")
+_ZENOH_PARAMS = ("listen", "connect", "mode", "auth", "tls_ca", "tls_cert", "tls_key")
 _IFNAME = re.compile(r"^[A-Za-z0-9_.\-]{1,15}$")
 _CHANNEL = re.compile(r"^[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*$")
 
@@ -108,7 +109,7 @@ def parse_bus_url(url: str) -> BusSpec:
                 if value not in ("peer", "client"):
                     raise _invalid(url, f"mode must be peer or client, got {value!r}")
                 options["mode"] = value
-            elif key in ("auth", "tls_ca"):
+            elif key in ("auth", "tls_ca", "tls_cert", "tls_key"):
                 options[key] = value
             else:
                 endpoints = [e for e in value.split(",") if e]

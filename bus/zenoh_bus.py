@@ -282,13 +282,14 @@ def _readable(what: str, path: str) -> str:
 
 def _zenoh_config(mode: str, listen: list[str], connect: list[str],
                   strict_listen: bool, credentials: tuple[str, str] | None = None,
-                  dictionary: str | None = None, tls: dict[str, str] | None = None
+                  dictionary: str | None = None, tls: dict[str, str | bool] | None = None
                   ) -> zenoh.Config:
     """The session's settings: multicast scouting always off, the given endpoints;
     Zenoh's user/password authentication with ``credentials`` (this session's)
     or ``dictionary`` (a router's file of the ``user:password`` it accepts);
     ``tls``: keys of Zenoh's ``transport/link/tls`` (``root_ca_certificate``,
-    ``listen_certificate``, ``listen_private_key``), for ``tls/`` endpoints."""
+    ``listen_certificate``, ``listen_private_key``, ``enable_mtls``,
+    ``connect_certificate``, ``connect_private_key``), for ``tls/`` endpoints."""
     config = zenoh.Config()
     for key, value in (tls or {}).items():
         config.insert_json5(f"transport/link/tls/{key}", json.dumps(value))
@@ -315,7 +316,8 @@ def _zenoh_config(mode: str, listen: list[str], connect: list[str],
 
 def open_router(listen: Sequence[str] = (ROUTER_ENDPOINT,),
                 auth: str | None = None, tls_cert: str | None = None,
-                tls_key: str | None = None) -> zenoh.Session:
+                tls_key: str | None = None, tls_client_ca: str | None = None
+                ) -> zenoh.Session:
     """A Zenoh router (the binding's ``router`` mode: what ``zenohd`` runs),
     listening on ``listen`` only, multicast scouting off: buses in
     ``mode="client"`` (or peers) connect to it and it routes their frames,
@@ -324,22 +326,29 @@ def open_router(listen: Sequence[str] = (ROUTER_ENDPOINT,),
     ``tls_cert`` / ``tls_key``: its certificate (PEM, signed by the CA its
     clients give as ``tls_ca``) and private key, for ``tls/`` endpoints: the
     links are encrypted, and a client that does not trust the certificate
-    does not connect. ``can.CanInitializationError`` with one line when it
-    cannot listen (port taken, address not on this host) or read a file."""
+    does not connect. ``tls_client_ca``: mutual TLS, only clients with a
+    certificate signed by that CA (their ``tls_cert`` / ``tls_key``) connect.
+    ``can.CanInitializationError`` with one line when it cannot listen (port
+    taken, address not on this host) or read a file."""
     endpoints = _endpoints(list(listen)) or [ROUTER_ENDPOINT]
     wants_tls = any(e.startswith("tls/") for e in endpoints)
     if wants_tls and (tls_cert is None or tls_key is None):
         raise can.CanInitializationError(
             f"router: a tls/ endpoint needs --tls-cert and --tls-key (listen={endpoints})")
-    if not wants_tls and (tls_cert is not None or tls_key is not None):
+    if not wants_tls and (tls_cert is not None or tls_key is not None or
+                          tls_client_ca is not None):
         raise can.CanInitializationError(
-            f"router: --tls-cert and --tls-key need a tls/ endpoint (listen={endpoints}); "
-            "e.g. --listen tls/127.0.0.1:7447")
-    tls = None
+            f"router: --tls-cert, --tls-key and --tls-client-ca need a tls/ endpoint "
+            f"(listen={endpoints}); e.g. --listen tls/127.0.0.1:7447")
+    tls: dict[str, str | bool] | None = None
     if tls_cert is not None and tls_key is not None:
         try:
             tls = {"listen_certificate": _readable("router --tls-cert", tls_cert),
                    "listen_private_key": _readable("router --tls-key", tls_key)}
+            if tls_client_ca is not None:
+                tls |= {"root_ca_certificate": _readable("router --tls-client-ca",
+                                                         tls_client_ca),
+                        "enable_mtls": True}
         except ValueError as exc:
             raise can.CanInitializationError(str(exc)) from None
     if auth is not None:
@@ -382,6 +391,8 @@ class ZenohBus(can.BusABC):
         (``twinrig router --tls-cert``), for ``tls/`` endpoints: the bus
         connects only to a router whose certificate it signed, for the
         endpoint's address (the certificate's subjectAltName).
+    :param tls_cert: this bus's own certificate (PEM) and ``tls_key`` its
+        key, for a router with mutual TLS (``twinrig router --tls-client-ca``).
     """
 
     def __init__(
@@ -398,6 +409,8 @@ class ZenohBus(can.BusABC):
         batch: bool = True,
         auth: str | None = None,
         tls_ca: str | None = None,
+        tls_cert: str | None = None,
+        tls_key: str | None = None,
         **kwargs: object,
     ) -> None:
         channel = str(channel or DEFAULT_CHANNEL).strip("/")
@@ -449,8 +462,14 @@ class ZenohBus(can.BusABC):
 
         try:
             credentials = read_credentials(auth) if auth is not None else None
-            tls = None if tls_ca is None else {
+            tls: dict[str, str | bool] | None = None if tls_ca is None else {
                 "root_ca_certificate": _readable("zenoh tls_ca", str(tls_ca))}
+            if (tls_cert is None) != (tls_key is None) or (tls_cert and tls is None):
+                raise ValueError("zenoh tls_cert and tls_key go together, with tls_ca")
+            if tls is not None and tls_cert is not None and tls_key is not None:
+                tls |= {"connect_certificate": _readable("zenoh tls_cert", str(tls_cert)),
+                        "connect_private_key": _readable("zenoh tls_key", str(tls_key)),
+                        "enable_mtls": True}
         except ValueError as exc:
             raise can.CanInitializationError(str(exc)) from None
         config = _zenoh_config(mode, listen_eps, connect_eps, strict_listen, credentials,

@@ -123,7 +123,9 @@ def test_a_router_with_auth_routes_only_for_its_users(tmp_path: Path) -> None:
 
 def _certificates(folder: Path) -> dict[str, Path]:
     """A CA, a router certificate it signed (subjectAltName 127.0.0.1) and its
-    key, and another CA that signed nothing here: PEM files in ``folder``."""
+    key, a client certificate it signed (``client``, ``client_key``), another
+    CA and a client certificate that one signed (``intruder``,
+    ``intruder_key``): PEM files in ``folder``."""
     from cryptography import x509  # imported here: only this test makes certificates
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -135,7 +137,7 @@ def _certificates(folder: Path) -> dict[str, Path]:
         return x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, cn)])
 
     def build(subject: str, issuer: x509.Name, public: ec.EllipticCurvePublicKey,
-              ca: bool) -> x509.CertificateBuilder:
+              ca: bool, client: bool = False) -> x509.CertificateBuilder:
         b = (x509.CertificateBuilder().subject_name(name(subject)).issuer_name(issuer)
              .public_key(public).serial_number(x509.random_serial_number())
              .not_valid_before(now - datetime.timedelta(minutes=5))
@@ -146,11 +148,15 @@ def _certificates(folder: Path) -> dict[str, Path]:
                 digital_signature=True, key_cert_sign=True, crl_sign=True,
                 content_commitment=False, key_encipherment=False, data_encipherment=False,
                 key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
+        if client:
+            return b.add_extension(x509.ExtendedKeyUsage(
+                [x509.oid.ExtendedKeyUsageOID.CLIENT_AUTH]), critical=False)
         return b.add_extension(x509.SubjectAlternativeName(
             [x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False)
 
     files = {}
-    keys = {n: ec.generate_private_key(ec.SECP256R1()) for n in ("ca", "other", "router")}
+    keys = {n: ec.generate_private_key(ec.SECP256R1())
+            for n in ("ca", "other", "router", "client", "intruder")}
     for n in ("ca", "other"):
         cert = build(f"twinrig test {n}", name(f"twinrig test {n}"), keys[n].public_key(),
                      ca=True).sign(keys[n], hashes.SHA256())
@@ -165,6 +171,15 @@ def _certificates(folder: Path) -> dict[str, Path]:
         serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
         serialization.NoEncryption()))
     files["key"].chmod(0o600)
+    for n, signer in (("client", "ca"), ("intruder", "other")):
+        cert = build(f"twinrig {n}", name(f"twinrig test {signer}"), keys[n].public_key(),
+                     ca=False, client=True).sign(keys[signer], hashes.SHA256())
+        files[n] = folder / f"{n}.pem"
+        files[n].write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+        files[f"{n}_key"] = folder / f"{n}.key"
+        files[f"{n}_key"].write_bytes(keys[n].private_bytes(
+            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption()))
     return files
 
 
@@ -231,3 +246,31 @@ def test_tls_router_options_are_one_line_errors(tmp_path: Path) -> None:
         assert proc.returncode == 2 and err.count("\n") == 1 and expected in err, (args, err)
     with pytest.raises(can.CanInitializationError, match="No such file"):
         open_bus(f"zenoh:x?mode=client&connect=tls/127.0.0.1:{port}&tls_ca={tmp_path}/none")
+
+
+def test_a_mutual_tls_router_admits_only_certificates_of_its_client_ca(tmp_path: Path) -> None:
+    """``--tls-client-ca``: buses with a certificate that CA signed
+    (``tls_cert``/``tls_key``) exchange frames through the router; one with
+    none, or with one another CA signed, is refused in one line."""
+    pem = _certificates(tmp_path)
+    port = free_port()
+    endpoint = f"tls/127.0.0.1:{port}"
+    router = twinrig("router", "--listen", endpoint, "--tls-cert", str(pem["cert"]),
+                     "--tls-key", str(pem["key"]), "--tls-client-ca", str(pem["ca"]))
+    with reaped(router):
+        read_until(router, "READY router", 30)
+        url = f"zenoh:mtls?mode=client&connect={endpoint}&tls_ca={pem['ca']}"
+        mine = f"{url}&tls_cert={pem['client']}&tls_key={pem['client_key']}"
+        with open_bus(mine) as em, open_bus(mine) as co:
+            assert co.wait_for_peers(1, timeout=10)  # type: ignore[attr-defined]
+            em.send(can.Message(arbitration_id=0x30, data=b"\x09", is_extended_id=False))
+            msg = co.recv(5)
+            assert msg is not None and bytes(msg.data) == b"\x09"
+        intruder = f"{url}&tls_cert={pem['intruder']}&tls_key={pem['intruder_key']}"
+        for refused in (url, intruder):
+            with pytest.raises(can.CanInitializationError) as info:
+                open_bus(refused)
+            assert "\n" not in str(info.value) and "tls_ca" in str(info.value)
+        stop_within(router, 1.0)
+    with pytest.raises(can.CanInitializationError, match="go together"):
+        open_bus(f"{url}&tls_cert={pem['client']}")

@@ -10,7 +10,9 @@ off. Each process reaches it by its transport URL, e.g.
 (each process: ``auth=FILE`` in its URL, the file's first line its own).
 ``--tls-cert FILE --tls-key FILE`` with ``--listen tls/HOST:PORT``: Zenoh's
 TLS, the links encrypted; each process connects to ``tls/HOST:PORT`` with
-``tls_ca=FILE`` in its URL (the CA that signed the certificate).
+``tls_ca=FILE`` in its URL (the CA that signed the certificate);
+``--tls-client-ca FILE``: mutual TLS, each process gives its own certificate
+with ``tls_cert=FILE&tls_key=FILE``.
 
 Prints ``READY router zid=<id> listen=<endpoints>`` once it listens; on
 SIGTERM or Ctrl-C it closes and prints ``STOPPED router``, exit 0."""
@@ -46,6 +48,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "in their transport URL")
     p.add_argument("--tls-key", default=None, metavar="FILE",
                    help="the private key (PEM) of --tls-cert")
+    p.add_argument("--tls-client-ca", default=None, metavar="FILE",
+                   help="mutual TLS: admit only clients with a certificate signed by this CA "
+                        "(theirs: tls_cert=FILE&tls_key=FILE in their transport URL)")
 
 
 def endpoints(args: argparse.Namespace) -> list[str]:
@@ -67,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        session = open_router(listen, args.auth, args.tls_cert, args.tls_key)
+        session = open_router(listen, args.auth, args.tls_cert, args.tls_key,
+                              args.tls_client_ca)
         try:
             print(f"READY router zid={session.zid()} listen={','.join(listen)}", flush=True)
             while not stop.wait(0.2):  # the handler runs between waits

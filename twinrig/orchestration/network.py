@@ -69,7 +69,8 @@ def transport_option(transport: str | None, channel: str | None, listen: str | N
 
 def _zenoh_url(channel: str, options: dict[str, Any]) -> str:
     query = [f"{key}={','.join(options[key])}" for key in ("listen", "connect") if key in options]
-    query += [f"{key}={options[key]}" for key in ("mode", "auth", "tls_ca") if key in options]
+    query += [f"{key}={options[key]}" for key in ("mode", "auth", "tls_ca", "tls_cert", "tls_key")
+              if key in options]
     base = f"zenoh:{channel}" if channel else "zenoh"
     return f"{base}?{'&'.join(query)}" if query else base
 
@@ -122,7 +123,7 @@ def urls(cfg: Config) -> tuple[str, str]:
         channel = spec.channel
         others: dict[str, Any] = {"connect": [_connectable(e) for e in spec.options["listen"]],
                                   **{k: v for k, v in spec.options.items()
-                                     if k in ("auth", "tls_ca")}}
+                                     if k in ("auth", "tls_ca", "tls_cert", "tls_key")}}
         return kind, _zenoh_url(channel, others)
     return kind, kind
 

@@ -49,6 +49,13 @@ pytestmark = pytest.mark.timeout(30)
             BusSpec("zenoh", "rig", {"mode": "client", "connect": ["tls/10.0.0.1:7447"],
                                      "tls_ca": "/etc/twinrig/ca.pem"}),
         ),
+        (
+            "zenoh:rig?mode=client&connect=tls/10.0.0.1:7447&tls_ca=/ca.pem&tls_cert=/c.pem"
+            "&tls_key=/c.key",
+            BusSpec("zenoh", "rig", {"mode": "client", "connect": ["tls/10.0.0.1:7447"],
+                                     "tls_ca": "/ca.pem", "tls_cert": "/c.pem",
+                                     "tls_key": "/c.key"}),
+        ),
         ("socketcan:vcan0", BusSpec("socketcan", "vcan0")),
         ("socketcan:can0", BusSpec("socketcan", "can0")),
         ("virtual", BusSpec("virtual", "twinrig")),
