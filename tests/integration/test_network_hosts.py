@@ -11,12 +11,16 @@ root and `ip netns` (skipped otherwise); realtime cases: run under
   faults on stale samples;
 * a process whose link is gone still stops on SIGTERM within a second, its
   results written;
-* delay and jitter (tc netem): skipped where the kernel has no sch_netem.
+* delay and jitter (tc netem): skipped where the kernel has no sch_netem;
+  where this kernel has none, ``test_network_uml.py`` runs those cases in a
+  User-Mode Linux guest (its kernel has sch_netem and veth), with the guest
+  tests' allowances (one slow guest CPU for the router and both processes).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -25,14 +29,23 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from runtime.config import load_config
 from runtime.faults import read_events
 from runtime.output import read_csv
-from tests.integration.netns import Hosts, netem_unavailable, nft_unavailable, unavailable
+from tests.integration.netns import (
+    GUEST_ALLOWANCES,
+    Hosts,
+    merged_toml,
+    netem_unavailable,
+    nft_unavailable,
+    unavailable,
+)
 from tests.integration.runtime_helpers import read_until
 from tests.integration.test_network_router import DURATION_S, inprocess_cut
+from tests.uml.guest import GUEST_ENV, RESULTS_ENV
 from twinrig.identification import identify_both
 from twinrig.orchestration.children import child_argv
 from twinrig.orchestration.experiment import supervised_config
@@ -68,27 +81,38 @@ def _url(h: Hosts, host: str) -> str:
     return f"zenoh:{CHANNEL}?mode=client&connect=tcp/{h.addrs[host]}:{PORT}"
 
 
+def in_guest() -> bool:
+    return os.environ.get(GUEST_ENV) == "1"
+
+
 def _run_files(tmp_path: Path, clock: str) -> tuple[Path, Path]:
-    """The identified models and a deployment file with an event log per process."""
+    """The identified models and a deployment file with an event log per process
+    (in the UML guest: with its allowances)."""
     ident = identify_both("physics", 0)
     ident_path = tmp_path / "identify.json"
     ident_path.write_text(json.dumps({f"axis{a}": ident[a].as_json() for a in (1, 2)}))
     (tmp_path / "faults.json").write_text(json.dumps({"seed": 0}))
     cfg_path = tmp_path / "deploy.toml"
-    cfg_path.write_text(f'[faults]\nspec = "faults.json"\nevents_dir = "{tmp_path}"\n'
-                        f'[emulator]\nclock = "{clock}"\n[controller]\nclock = "{clock}"\n')
+    text = (f'[faults]\nspec = "faults.json"\nevents_dir = "{tmp_path}"\n'
+            f'[emulator]\nclock = "{clock}"\n[controller]\nclock = "{clock}"\n')
+    if in_guest():  # TOML tables may not repeat: the allowances' keys go into the same ones
+        text = merged_toml(text, GUEST_ALLOWANCES)
+    cfg_path.write_text(text)
     return ident_path, cfg_path
 
 
-def _start(h: Hosts, tmp_path: Path, clock: str, duration_s: float) -> \
+def _start(h: Hosts, tmp_path: Path, clock: str, duration_s: float,
+           urls: tuple[str, str] | None = None) -> \
         tuple[subprocess.Popen[str], subprocess.Popen[str]]:
     """The emulator in ``emu``, then the controller in ``ctl``, as `twinrig
-    experiment` starts them (the same command lines), each up to READY."""
+    experiment` starts them (the same command lines), each up to READY;
+    ``urls``: their transports (default: both the router's clients)."""
     ident_path, cfg_path = _run_files(tmp_path, clock)
     cfg = load_config(str(cfg_path), {"controller.scenario": "step",
                                       "controller.duration_s": duration_s})
-    em_argv = child_argv(cfg, "emulator", _url(h, "emu"), tmp_path, ident_path)
-    co_argv = child_argv(cfg, "controller", _url(h, "ctl"), tmp_path, ident_path)
+    em_url, co_url = urls or (_url(h, "emu"), _url(h, "ctl"))
+    em_argv = child_argv(cfg, "emulator", em_url, tmp_path, ident_path)
+    co_argv = child_argv(cfg, "controller", co_url, tmp_path, ident_path)
     em = h.spawn("emu", em_argv, log=tmp_path / "emulator.log")
     read_until(em, "READY emulator", 60)
     co = h.spawn("ctl", co_argv, log=tmp_path / "controller.log")
@@ -121,6 +145,24 @@ def test_lockstep_across_namespaces_equals_the_inprocess_run(hosts: Hosts,
     trace = read_csv(tmp_path / "trace.csv")
     for col in ("y1_m", "y2_m", "v1_v", "v2_v", "u_e_v"):
         assert (trace[col] == ref.trace[col]).all(), col
+
+
+@needs_netns
+def test_peer_to_peer_across_namespaces_through_the_hubs_kernel(hosts: Hosts,
+                                                               tmp_path: Path) -> None:
+    """No router: the hub forwards IP between the hosts' links (what the bench's
+    peer-to-peer case across namespaces uses); the controller connects to the
+    emulator's own address; lockstep equals the in-process run bit for bit."""
+    hosts.route_through_hub()
+    em_ep = f"tcp/{hosts.host_addr('emu')}:7460"
+    em, co = _start(hosts, tmp_path, "lockstep", DURATION_S,
+                    (f"zenoh:p2p?listen={em_ep}", f"zenoh:p2p?connect={em_ep}"))
+    assert co.wait(150) == 0, (tmp_path / "controller.log").read_text()[-2000:]
+    _stop(em, 5.0)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    ref = inprocess_cut(DURATION_S)
+    for key in ("sync_error", "tracking_error", "deadzone_estimate"):
+        assert m[key] == ref.metrics[key], key
 
 
 @needs_netns
@@ -189,24 +231,53 @@ def test_a_process_whose_link_is_gone_stops_on_sigterm_within_a_second(
 
 
 @needs_netns
-def test_half_a_millisecond_each_way_on_every_link(hosts: Hosts, tmp_path: Path) -> None:
-    """netem delay 0.5 ms on both ends of both links: a round trip crosses four
-    delayed hops, +2 ms; the 5 ms loop still runs."""
+@pytest.mark.parametrize(("delay_ms", "jitter_ms"), [(0.5, 0.0), (1.0, 0.5)])
+def test_netem_delay_on_every_link(hosts: Hosts, tmp_path: Path, delay_ms: float,
+                                   jitter_ms: float) -> None:
+    """netem delay (and jitter) on both ends of both links: a round trip
+    crosses four delayed hops, at least 4 x (delay - jitter); the 5 ms loop
+    runs and reports round trip and lateness."""
     why = netem_unavailable()
     if why is not None:
         pytest.skip(why)
-    for host in ("emu", "ctl"):
-        hub_if, host_if = hosts.links[host]
-        for ns, dev in ((hosts.hub, hub_if), (hosts.hosts[host], host_if)):
-            subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", dev, "root",
-                            "netem", "delay", "0.5ms"], check=True, timeout=10)
+    hosts.netem(("emu", "ctl"), delay_ms, jitter_ms)
     em, co = _start(hosts, tmp_path, "realtime", 3.0)
-    assert co.wait(60) == 0, (tmp_path / "controller.log").read_text()[-2000:]
-    _stop(em, 2.0)
-    t = json.loads((tmp_path / "metrics.json").read_text())["timing"]
-    print(f"\n0.5 ms per hop: round trip p50 {t['round_trip_s']['p50'] * 1e3:.2f} ms, "
-          f"p99 {t['round_trip_s']['p99'] * 1e3:.2f} ms")
-    assert t["ticks"] == 600 and t["round_trip_s"]["p50"] >= 0.002
+    code = co.wait(90)
+    assert code == 0, (tmp_path / "controller.log").read_text()[-2000:]
+    _stop(em, 5.0 if in_guest() else 2.0)
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    t = m["timing"]
+    rt, late = t["round_trip_s"], t["lateness_s"]
+    # the trace's round trips (its rows are written a period late: a round trip
+    # longer than that, as in a loaded guest, is in metrics.json only)
+    col = read_csv(tmp_path / "trace.csv")["round_trip_s"]
+    col = col[np.isfinite(col)]
+    rt_min = float(col.min()) if col.size else math.nan
+    floor = 4 * (delay_ms - jitter_ms) * 1e-3
+    values = {"delay_ms": delay_ms, "jitter_ms": jitter_ms, "ticks": t["ticks"],
+              "missed_periods": t["missed_periods"], "stale_periods": t["stale_periods"],
+              "round_trip_ms": {"min": None if math.isnan(rt_min) else round(rt_min * 1e3, 3),
+                                **{k: round(v * 1e3, 3) for k, v in rt.items()}},
+              "lateness_us": {k: round(v * 1e6) for k, v in late.items()},
+              "netem_packets": hosts.netem_packets(("emu", "ctl")), "guest": in_guest()}
+    report(f"netem_{delay_ms}ms_{jitter_ms}ms", values)
+    assert values["netem_packets"] > 0, "nothing went through netem: not the test's network"
+    # no round trip beats the four delayed hops (netem is in the path, load only adds)
+    assert rt["p50"] >= floor and not rt_min < floor, (rt_min, rt["p50"], floor)
+    assert m["completed"] and t["ticks"] > 0
+    assert all(math.isfinite(v) for v in (*rt.values(), *late.values()))
+    if not in_guest():  # a loaded guest misses periods; a host does not
+        assert t["ticks"] + t["missed_periods"] >= 600 and col.size > 0
+
+
+def report(name: str, values: dict[str, object]) -> None:
+    """Print a measurement; in the guest also leave it for the host test."""
+    print(f"\n{name}: {json.dumps(values)}")
+    results = os.environ.get(RESULTS_ENV)
+    if results:
+        folder = Path(results, "measurements")
+        folder.mkdir(exist_ok=True)
+        (folder / f"{name}.json").write_text(json.dumps(values))
 
 
 @needs_netns
