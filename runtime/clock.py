@@ -37,6 +37,7 @@ import gc
 import math
 import os
 import struct
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -235,19 +236,29 @@ class GcWatch:
     collection during the run scans only what the run allocated: a full
     collection of the start-up heap takes ~16 ms on the reference machine,
     three control periods. Every collection from then on is timed (the
-    report's ``gc`` block: count, full collections, longest pause)."""
+    report's ``gc`` block: count, full collections, longest pause); each one
+    longer than ``long_s`` is kept with when it came (seconds since
+    :meth:`start`), its generation, what it collected and the thread it ran
+    in (``long_pauses``, the first ``keep``), so a report can tell which
+    phase of a run allocates."""
 
-    def __init__(self) -> None:
+    def __init__(self, long_s: float = 0.002, keep: int = 20) -> None:
         self.collections = 0
         self.full = 0
         self.max_pause_s = 0.0
         self.total_s = 0.0
+        self.long_s = long_s
+        self.keep = keep
+        self.long_pauses: list[dict[str, float | int | str]] = []
+        self.long_count = 0
         self._t0 = 0.0
+        self._t_start = 0.0
         self._on = False
 
     def start(self) -> GcWatch:
         gc.collect()
         gc.freeze()
+        self._t_start = time.perf_counter()
         if not self._on:
             gc.callbacks.append(self._callback)
             self._on = True
@@ -263,15 +274,25 @@ class GcWatch:
         if phase == "start":
             self._t0 = time.perf_counter()
             return
-        pause = time.perf_counter() - self._t0
+        now = time.perf_counter()
+        pause = now - self._t0
         self.collections += 1
         self.full += info.get("generation") == 2
         self.total_s += pause
         self.max_pause_s = max(self.max_pause_s, pause)
+        if pause > self.long_s:
+            self.long_count += 1
+            if len(self.long_pauses) < self.keep:
+                self.long_pauses.append({
+                    "at_s": round(self._t0 - self._t_start, 3), "pause_s": round(pause, 6),
+                    "generation": info.get("generation", -1),
+                    "collected": info.get("collected", 0),
+                    "thread": threading.current_thread().name})
 
     def summary(self) -> dict[str, float | int]:
         return {"collections": self.collections, "full": self.full,
-                "max_pause_s": self.max_pause_s, "total_s": self.total_s}
+                "max_pause_s": self.max_pause_s, "total_s": self.total_s,
+                "long": self.long_count}
 
 
 def bus_thread_priority(priority: int) -> None:

@@ -169,11 +169,17 @@ class ScanTarget(Protocol):
 async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
                        stop: asyncio.Event, ready: Callable[..., None] | None,
                        reference: Reference | None = None,
-                       hmi_ready: Callable[[str], None] | None = None) -> None:
+                       hmi_ready: Callable[[str], None] | None = None,
+                       gc_watch: GcWatch | None = None) -> None:
     """Scan ``target`` (and serve OPC UA and the HMI if enabled) until ``stop`` is set;
     ``ready`` is called once scanning has begun (``ScanLoop.submit`` takes commands),
     ``hmi_ready`` before it with the HMI's URL; ``reference`` gives the HMI the
-    profiles' reference positions."""
+    profiles' reference positions. ``gc_watch`` watches the scanning: it starts
+    (a collection, then ``gc.freeze``) once the servers are up and before the
+    first scan, and stops when the last scan is done. asyncua builds its standard
+    address space as the server starts: that growing heap makes full collections
+    of 10-86 ms, before any scan; frozen after it, the scans' collections do not
+    go through it."""
     server: SupervisorOpcServer | None = None
     hmi: HmiLink | None = None
     loop: ScanLoop
@@ -213,6 +219,8 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
     operator: asyncio.Task[str] | None = None
     try:
         task = asyncio.create_task(loop.run(stop))
+        if gc_watch is not None:
+            gc_watch.start()
         if ready is not None:
             ready(target, loop, server)
         if cfg.auto:
@@ -220,6 +228,8 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
             operator = asyncio.create_task(operate(loop, cfg.auto, stop, done))
         await task
     finally:
+        if gc_watch is not None:
+            gc_watch.stop()  # the servers' shutdown is no scan's
         if operator is not None:
             operator.cancel()
         if hmi is not None:
@@ -234,7 +244,8 @@ async def serve(cfg: SupervisorProcessConfig, bus: can.BusABC, stop: asyncio.Eve
                 ready: Callable[[BusSupervisor, ScanLoop, SupervisorOpcServer | None], None]
                 | None = None, run_clock: RunClock | None = None,
                 reference: Reference | None = None,
-                hmi_ready: Callable[[str], None] | None = None) -> BusSupervisor:
+                hmi_ready: Callable[[str], None] | None = None,
+                gc_watch: GcWatch | None = None) -> BusSupervisor:
     """Scan on ``bus`` (and serve OPC UA if enabled) until ``stop`` is set; ``ready`` is
     called once scanning has begun (``ScanLoop.submit`` takes commands). ``run_clock``
     (a fault run's) anchors on the controller's first status: run time 0 is the
@@ -251,7 +262,7 @@ async def serve(cfg: SupervisorProcessConfig, bus: can.BusABC, stop: asyncio.Eve
 
         node.on_run_tick = anchor
     try:
-        await _serve_scans(cfg, node, stop, ready, reference, hmi_ready)
+        await _serve_scans(cfg, node, stop, ready, reference, hmi_ready, gc_watch)
     finally:
         # leave the rig safe: one last image with everything off
         node._emit(PlcOutputs(scan_cnt=(node.machine.scan_cnt + 1) & 0xFF)
@@ -297,7 +308,8 @@ def main(cfg: SupervisorProcessConfig, *,
             assert bus is not None
             node = await serve(cfg, bus, stop, ready,
                                run_clock=None if faults is None else faults.clock,
-                               reference=reference, hmi_ready=hmi_url.append)
+                               reference=reference, hmi_ready=hmi_url.append,
+                               gc_watch=gc_watch)
             if faults is not None:
                 faults.event("stop", **bus_report(node.codec, bus))
         except OSError as exc:
@@ -323,7 +335,7 @@ def main(cfg: SupervisorProcessConfig, *,
             where = "" if cfg.transport in str(exc) else f" {cfg.transport!r}"  # said once
             raise UserError(f"cannot open the bus{where}: {exc}") from None
         log.info("supervisor: scan loop under %s", realtime_priority(cfg.rt_priority))
-        gc_watch = GcWatch().start()  # no start-up heap scans inside a scan
+        gc_watch = GcWatch()  # started by the scanning (_serve_scans)
         watch = Stopwatch()
         try:
             summary = asyncio.run(run(bus))
@@ -333,6 +345,10 @@ def main(cfg: SupervisorProcessConfig, *,
             if faults is not None:
                 faults.close()
         wall_s, cpu_s = watch.elapsed()
+        for pause in gc_watch.long_pauses:  # which phase of the run allocated
+            log.warning("supervisor: GC pause %.1f ms at %.2f s (generation %s, %s collected, "
+                        "thread %s)", float(pause["pause_s"]) * 1e3, pause["at_s"],
+                        pause["generation"], pause["collected"], pause["thread"])
         if loops:  # the last 2000 scans (20 s)
             tm = loops[0].timing()
             summary += "".join(f" scan_{k}_us={round(v * 1e6)}" for k, v in (

@@ -136,3 +136,34 @@ def test_stopwatch_tells_its_thread_from_the_others() -> None:
     assert cpu_s >= 0.24
     assert 0.05 <= own < 0.15
     assert wall_s >= 0.2
+
+
+def test_gc_watch_keeps_each_long_pause_with_its_time_generation_and_thread() -> None:
+    """A pause over ``long_s`` is kept with when it came, its generation, what it
+    collected and the thread it ran in (a report tells the run's phases apart by it)."""
+    import gc
+    import threading
+
+    from runtime.clock import GcWatch
+
+    w = GcWatch(long_s=0.0, keep=3).start()
+    try:
+        def collect() -> None:
+            cycle: list[object] = []
+            cycle.append(cycle)
+            del cycle
+            gc.collect(1)
+
+        t = threading.Thread(target=collect, name="allocator")
+        t.start()
+        t.join()
+        for _ in range(4):
+            gc.collect()
+    finally:
+        w.stop()
+    first = w.long_pauses[0]
+    assert first["thread"] == "allocator" and first["generation"] == 1
+    assert int(first["collected"]) >= 1  # the cycle
+    assert 0.0 <= float(first["at_s"]) < 5.0 and float(first["pause_s"]) > 0.0
+    assert len(w.long_pauses) == 3 and w.long_count == w.collections >= 5  # kept: the first 3
+    assert w.summary()["long"] == w.long_count
