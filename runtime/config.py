@@ -2,7 +2,8 @@
 
 Layout (every table and key optional; see ``config/local.toml``)::
 
-    [bus]        dbc, transport (what `twinrig experiment` uses), channel, crc_check
+    [bus]        dbc, transport (what `twinrig experiment` uses), channel, crc_check,
+                 counter_check
     [emulator]   transport URL, plant, seed, clock, start_mm, pressurised,
                  command_timeout_s, io_timeout_s, adc_schedule, commands_act, trace,
                  sample_cycle_s
@@ -145,6 +146,11 @@ class BusConfig:
     only for a fault scenario's mutant (``[run] crc_check = false``): each
     process then logs ``bus.codec.CRC_OFF_WARNING``; the supervisor reads this
     key of the same file."""
+    counter_check: bool = True
+    """The receivers of the frames that switch something (PLC_DO at the emulator;
+    PLC_DI, HB_CONTROLLER, CTRL_STATUS at the supervisor) take one only when its
+    counter moves on (``bus.counter``). ``false`` only for a fault scenario's
+    mutant (``[run] counter_check = false``), logged loudly."""
 
 
 @dataclass(frozen=True)

@@ -6,10 +6,12 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import TextIO
 
 import can
 
 from bus.codec import Codec
+from bus.counter import RollingCounter
 from bus.decoded import Decoded
 from bus.messages import HOLD_TICK, ProcessState, SupervisorState, SyncMode
 from runtime.config import Config
@@ -54,9 +56,10 @@ class _Role:
 class ControllerIO:
     """The controller's view of the bus through the signal map (config ``[signals]``)."""
 
-    def __init__(self, cfg: Config, codec: Codec) -> None:
+    def __init__(self, cfg: Config, codec: Codec, log: TextIO | None = None) -> None:
         self.cfg = cfg
         self.codec = codec
+        self.log = log
         sm = cfg.signals
         errors: list[str] = []
         self.plan = resolve(sm, codec, errors, cfg.source)
@@ -92,6 +95,10 @@ class ControllerIO:
         """The last rig heartbeat's state is one it may be driven in, its fault 0."""
         self.supervisor_state: int | None = None
         self.supervisor_seen = 0.0
+        #: HB_SUPERVISOR starts and stops a gated run: taken only when its ALIVE_CNT
+        #: moves on (``bus.counter``), a refused one counted here, not in ``rejected``
+        self.supervisor_counter = RollingCounter("HB_SUPERVISOR ALIVE_CNT") \
+            if cfg.bus.counter_check else None
         self.frames_in = 0
         self.rejected = 0
         self._first_echo: dict[int, dict[int, float]] = {}  # tick_lo -> axis -> arrival
@@ -164,6 +171,14 @@ class ControllerIO:
                 self.rig_ok = self.emulator_state in rig.ok and self.emulator_fault == 0
             self.emulator_seen = time.monotonic()
         elif d.name == self.cfg.signals.supervisor_heartbeat:
+            counter = self.supervisor_counter
+            if counter is not None and "ALIVE_CNT" in d.raw:
+                ok, line = counter.check(int(d.raw["ALIVE_CNT"]))
+                if line is not None and self.log is not None:
+                    self.log.write(f"controller: {line}\n")
+                    self.log.flush()
+                if not ok:
+                    return True  # decoded (no decode error), not acted on
             self.supervisor_state = int(d.raw.get("STATE", 0))
             self.supervisor_seen = time.monotonic()
         return True

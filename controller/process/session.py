@@ -24,6 +24,7 @@ import can
 import numpy as np
 
 from bus.codec import CRC_OFF_WARNING
+from bus.counter import COUNTER_OFF_WARNING
 from bus.faults import FaultyBus, counts_dict
 from bus.messages import HOLD_TICK, NO_TICK
 from bus.send import send_all
@@ -150,7 +151,10 @@ class Session:
         if not self.codec.check_crc:
             self.log.write(f"controller: {CRC_OFF_WARNING}\n")
             self.log.flush()
-        self.io = ControllerIO(cfg, self.codec)
+        if not cfg.bus.counter_check:
+            self.log.write(f"controller: {COUNTER_OFF_WARNING}\n")
+            self.log.flush()
+        self.io = ControllerIO(cfg, self.codec, self.log)
         c = cfg.controller
         self.core: ControllerCore
         if c.identify_axis:
@@ -785,6 +789,8 @@ class Session:
             m["fault"] = {**self.first_fault, "names": [FAULT_NAMES[b] for b in FAULT_NAMES
                                                         if bits & b]}
         m["bus"] = {"frames_in": self.io.frames_in, "rejected": self.io.rejected}
+        if self.io.supervisor_counter is not None:
+            m["bus"]["refused_counter"] = self.io.supervisor_counter.refused
         m["fault_bits"] = self.fault_bits | self._latched_bits
         m["resets"] = self.resets
         m["faults_seen_bits"] = self.faults_seen | m["fault_bits"]

@@ -2,7 +2,12 @@
 (``bus.messages``) and back: the only part of the process that knows the DBC.
 
 - :class:`TwinrigSide`: ``bus/twinrig.dbc``, where the typed frames are the
-  messages (raw ADC counts and DAC codes, as the paper's DAQ cards).
+  messages (raw ADC counts and DAC codes, as the paper's DAQ cards). PLC_DO
+  switches the pumps, the unloading valves and the amplifiers: besides its
+  CRC-8 (the codec's) its ``SCAN_CNT`` must move on (``bus.counter``); a frame
+  whose counter does not is refused (the PLC I/O keeps the last good image; its
+  I/O watchdog runs out when no good one comes), counted (``refused_counter``)
+  and said once in the log when the refusals start and when they end.
 - :class:`VendorSide`: the rig presented through another DBC and the signal map
   (config ``[signals]``, worked out by :func:`runtime.signalplan.resolve`,
   the same plan the controller encodes with). Out: the positions (and the
@@ -29,6 +34,7 @@ from typing import TextIO
 import can
 
 from bus.codec import Codec
+from bus.counter import RollingCounter
 from bus.decoded import Decoded, SignalScaling
 from bus.messages import (
     HOLD_TICK,
@@ -39,6 +45,7 @@ from bus.messages import (
     DacCommand,
     Frame,
     Heartbeat,
+    PlcOutputs,
     Process,
     ProcessState,
     Tick,
@@ -65,21 +72,36 @@ DEFAULT_SAMPLE_CYCLE_S = 0.005
 
 
 class TwinrigSide:
-    """``bus/twinrig.dbc``: each typed frame is one of its messages."""
+    """``bus/twinrig.dbc``: each typed frame is one of its messages (PLC_DO's counter
+    checked: the module docstring)."""
 
-    def __init__(self, codec: Codec) -> None:
+    def __init__(self, codec: Codec, log: TextIO | None = None,
+                 check_counter: bool = True) -> None:
         self.codec = codec
+        self.log = log
+        self.plc_do = RollingCounter("PLC_DO SCAN_CNT") if check_counter else None
 
     def decode(self, msg: can.Message) -> Frame | None:
-        """The typed frame of ``msg``, or None when the codec refuses it."""
+        """The typed frame of ``msg``, or None when the codec refuses it or PLC_DO's
+        counter does not move on."""
         d = self.codec.try_decode(msg)
-        return None if d is None else from_decoded(d)
+        if d is None:
+            return None
+        frame = from_decoded(d)
+        if isinstance(frame, PlcOutputs) and self.plc_do is not None:
+            ok, line = self.plc_do.check(frame.scan_cnt)
+            if line is not None and self.log is not None:
+                self.log.write(f"emulator: {line}\n")
+                self.log.flush()
+            if not ok:
+                return None
+        return frame
 
     def encode(self, frames: Sequence[Frame]) -> list[can.Message]:
         return [r.to_message(self.codec) for r in frames]
 
     def counters(self) -> dict[str, int]:
-        return {}
+        return {} if self.plc_do is None else {"refused_counter": self.plc_do.refused}
 
     def ignored(self, msg: can.Message) -> bool:
         """``msg`` was not refused but not meant for the emulator (never here: twinrig's

@@ -127,6 +127,7 @@ class EmulatorCore:
         self.stats = EmulatorStats()
         self.state = ProcessState.READY
         self._alive = 0
+        self._di_cnt = 0  # PLC_DI SCAN_CNT of the last one sent
         self._pending_codes: dict[int, dict[int, int]] = {}  # lockstep: tick_lo -> axis -> code
         self._tick_req: int | None = None  # lockstep: TICK received, not yet served
         self.served_tick: int | None = None  # lockstep: last TICK advanced
@@ -270,7 +271,7 @@ class EmulatorCore:
         self.state = ProcessState.RUNNING
         burst: list[Frame] = [*self._adc_frames(positions=True, pressures=True)]
         if self.stats.periods % 2 == 0:
-            burst.append(plc_inputs(st.read_inputs(), st.ticks))
+            burst.append(self._plc_di())
         if self.stats.periods % 20 == 0:  # in the same burst: one Zenoh message
             burst.append(self._heartbeat_frame())
         self.emit_burst(burst)
@@ -319,7 +320,7 @@ class EmulatorCore:
         if st.ticks % PRESSURE_TICKS == 0:
             burst += self._pressures()
         if st.ticks % 10 == 0:
-            burst.append(plc_inputs(st.read_inputs(), st.ticks))
+            burst.append(self._plc_di())
         if burst:
             self.emit_burst(burst)
 
@@ -432,6 +433,12 @@ class EmulatorCore:
             if pressures:
                 prs.append(AdcPressures(axis, s.p1_counts, s.p2_counts, cnt, tick_lo))
         return pos + prs
+
+    def _plc_di(self) -> PlcInputs:
+        """PLC_DI: the DI image, ``SCAN_CNT`` +1 per frame (one a PLC scan): the
+        supervisor takes a frame only when it moves on."""
+        self._di_cnt = (self._di_cnt + 1) & 0xFF
+        return plc_inputs(self.station.read_inputs(), self._di_cnt)
 
     def publish_samples(self) -> None:
         self.emit_burst(self._adc_frames(positions=True, pressures=True))

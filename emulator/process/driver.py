@@ -80,6 +80,7 @@ from typing import TYPE_CHECKING, TextIO
 import can
 
 from bus.codec import CRC_OFF_WARNING, Codec
+from bus.counter import COUNTER_OFF_WARNING
 from bus.faults import FaultyBus, counts_dict
 from bus.messages import Frame, Heartbeat, Process, ProcessState
 from bus.send import send_all, send_now
@@ -123,7 +124,9 @@ class EmulatorNode(EmulatorCore):
                              sample_cycle_ticks=self.side.sample_cycle_ticks(),
                              pressures=self.side.has_pressures)
         else:
-            self.side = TwinrigSide(codec)
+            self.side = TwinrigSide(codec, log, check_counter=cfg.bus.counter_check)
+            if not cfg.bus.counter_check:
+                log.write(f"emulator: {COUNTER_OFF_WARNING}\n")
             super().__init__(cfg, log, faults, want_truth=bool(trace))
         self.bus = bus
         self.codec = codec

@@ -2,7 +2,16 @@
 outputs to frames (PLC_DO, HB_SUPERVISOR), through the codec: the only part of
 the process that knows the DBC. Each scan steps the pure sequence
 (:mod:`supervisor.state_machine`, :mod:`supervisor.interlocks`: the
-supervisor's core) on that image."""
+supervisor's core) on that image.
+
+The frames the interlocks act on are taken only when their counter moves on
+(``bus.counter``), besides their CRC-8 (the codec's): PLC_DI (``SCAN_CNT``: the
+DI image), HB_CONTROLLER (``ALIVE_CNT``: the controller's state and fault code;
+its age is refreshed by an accepted one only) and CTRL_STATUS (``TICK_LO``, the
+controller's period, up to 64 periods on; the hold before a run carries no
+count). A refused frame changes nothing (the last good image stays), is
+counted in ``rejected`` and ``refused_counter``, and said once in the log when
+the refusals start and when they end."""
 
 from __future__ import annotations
 
@@ -16,6 +25,7 @@ from dataclasses import dataclass
 import can
 
 from bus.codec import Codec
+from bus.counter import RollingCounter
 from bus.decoded import Decoded
 from bus.messages import (
     HOLD_TICK,
@@ -94,6 +104,11 @@ class BusSupervisor:
         self.superseded = 0  # a newer valid frame of the same id came in the same scan
         self.ignored = 0  # frames the supervisor does not read (commands, ticks)
         self.frames_out = 0
+        self.counters: dict[str, RollingCounter] = {} if not cfg.counter_check else {
+            "PLC_DI": RollingCounter("PLC_DI SCAN_CNT"),
+            "HB_CONTROLLER": RollingCounter("HB_CONTROLLER ALIVE_CNT"),
+            "CTRL_STATUS": RollingCounter("CTRL_STATUS TICK_LO", max_step=64,
+                                          modulo=1 << 16)}
         ids = {n: codec.frame_id(n) for n in codec.message_names}
         # read once a scan, the newest valid frame: each only sets the latest value
         self._latest_ids = {ids[n] for n in _LATEST if n in ids}
@@ -176,12 +191,16 @@ class BusSupervisor:
         self._apply(d, t_s)
 
     def _apply(self, d: Decoded, t_s: float) -> None:
-        self.frames_in += 1
         try:
             rec = from_decoded(d)
         except (KeyError, ValueError):  # a frame of the DBC without a record, or a bad enum
+            self.frames_in += 1
             self.rejected += 1
             return
+        if not self._moves_on(rec):
+            self.rejected += 1
+            return
+        self.frames_in += 1
         if isinstance(rec, PlcInputs):
             self.di = rec
         elif isinstance(rec, Heartbeat) and rec.process in self._hb:
@@ -211,6 +230,28 @@ class BusSupervisor:
             self.watch[rec.axis].command(t_s, self.valve_v[rec.axis])
         elif isinstance(rec, DeadZoneEstimate):
             self._axis[rec.axis] = dataclasses.replace(self._axis[rec.axis], deadzone=rec.theta)
+
+    def _moves_on(self, rec: object) -> bool:
+        """The counter of a frame the interlocks act on moves on (module docstring)."""
+        if not self.counters:
+            return True
+        if isinstance(rec, PlcInputs):
+            counter, cnt = self.counters["PLC_DI"], rec.scan_cnt
+        elif isinstance(rec, Heartbeat) and rec.process is Process.CONTROLLER:
+            counter, cnt = self.counters["HB_CONTROLLER"], rec.alive_cnt
+        elif isinstance(rec, CtrlStatus) and rec.tick_lo not in (NO_TICK, HOLD_TICK):
+            counter, cnt = self.counters["CTRL_STATUS"], rec.tick_lo
+        else:
+            return True
+        ok, line = counter.check(cnt)
+        if line is not None:
+            log.warning("supervisor: %s", line)
+        return ok
+
+    @property
+    def refused_counter(self) -> int:
+        """Frames refused because their counter did not move on."""
+        return sum(c.refused for c in self.counters.values())
 
     def _reading(self, axis: int, pos_m: float, sample_cnt: int, t_s: float) -> None:
         """A position sample: the sample counter gives the time since the last one (the

@@ -34,6 +34,10 @@ class SupervisorProcessConfig:
     crc_check: bool = True
     """``[bus] crc_check`` of the same file (the processes share it): ``false``
     only for a fault scenario's mutant, logged loudly."""
+    counter_check: bool = True
+    """``[bus] counter_check`` of the same file: the counters of PLC_DI,
+    HB_CONTROLLER and CTRL_STATUS must move on (``bus.counter``); ``false`` only
+    for a fault scenario's mutant, logged loudly."""
     heartbeat_s: float = 0.1
     do_every_scans: int = 2
     controller_period_s: float = PAPER_PERIOD_S
@@ -182,6 +186,9 @@ def _from_tables(doc: Mapping[str, Any], overrides: Mapping[str, Any], base: Pat
     crc_check = bus_table.get("crc_check", True)
     if not isinstance(crc_check, bool):
         errs.append(f"[bus] crc_check must be true or false, got {crc_check!r}")
+    counter_check = bus_table.get("counter_check", True)
+    if not isinstance(counter_check, bool):
+        errs.append(f"[bus] counter_check must be true or false, got {counter_check!r}")
     dbc = str(table.get("dbc", DBC_PATH))
     if "dbc" in table and not Path(dbc).is_absolute():
         dbc = str(base / dbc)
@@ -204,7 +211,8 @@ def _from_tables(doc: Mapping[str, Any], overrides: Mapping[str, Any], base: Pat
     cfg: SupervisorProcessConfig | None = attempt(
         "[supervisor]", lambda: SupervisorProcessConfig(
         controller_period_s=float(period), transport=transport, dbc=dbc,
-        crc_check=bool(crc_check), opcua_enabled=bool(opcua_enabled), sequence=seq,
+        crc_check=bool(crc_check), counter_check=bool(counter_check),
+        opcua_enabled=bool(opcua_enabled), sequence=seq,
         opcua=opcua, hmi=hmi, auto=auto.partition(":")[0], events=events, rt_priority=rt,
         **numbers), None)
     return cfg

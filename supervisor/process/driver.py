@@ -65,6 +65,7 @@ from typing import Protocol
 import can
 
 from bus.codec import CRC_OFF_WARNING, Codec
+from bus.counter import COUNTER_OFF_WARNING
 from bus.messages import (
     PlcOutputs,
     SupervisorState,
@@ -252,6 +253,8 @@ async def serve(cfg: SupervisorProcessConfig, bus: can.BusABC, stop: asyncio.Eve
     controller's period 0, as in the emulator and the controller."""
     if not cfg.crc_check:
         log.warning("supervisor: %s", CRC_OFF_WARNING)
+    if not cfg.counter_check:
+        log.warning("supervisor: %s", COUNTER_OFF_WARNING)
     node = BusSupervisor(cfg, Codec(cfg.dbc, check_crc=cfg.crc_check),
                          lambda: bus.recv(timeout=0), bus.send)
     if run_clock is not None:
@@ -316,7 +319,8 @@ def main(cfg: SupervisorProcessConfig, *,
             raise UserError(f"cannot serve OPC UA on {cfg.opcua.endpoint}: "
                             f"{exc.strerror or exc}") from None
         return (f"state={node.machine.state.name} frames_in={node.frames_in} "
-                f"rejected={node.rejected} superseded={node.superseded} "
+                f"rejected={node.rejected} refused_counter={node.refused_counter} "
+                f"superseded={node.superseded} "
                 f"ignored={node.ignored} frames_out={node.frames_out}")
 
     loops: list[ScanLoop] = []  # the scan loop, for its lateness in the STOPPED line

@@ -20,6 +20,11 @@ codec under test. Properties, per process:
 - a refused frame changes no state the process acts on (snapshot before and
   after), and a twin fed only the accepted frames ends in the same state;
 - a valid frame after 100 garbage frames is applied.
+
+The oracle decides by the DBC (layout, ranges, CRC); the receivers' counter
+check of the frames that switch something (``bus.counter``: a duplicated or
+replayed PLC_DO is refused although its CRC is right) is off here and held by
+``tests/unit/bus/test_counter.py`` and the bus sides' own tests.
 """
 
 from __future__ import annotations
@@ -359,7 +364,8 @@ class ListBus(can.BusABC):
 
 
 _CONFIGS: dict[str, Config] = {
-    clock: load_config(None, {"emulator.clock": clock}) for clock in ("lockstep", "realtime")
+    clock: load_config(None, {"emulator.clock": clock, "bus.counter_check": False})
+    for clock in ("lockstep", "realtime")
 }
 
 
@@ -663,7 +669,7 @@ def test_controller_drain_takes_a_valid_frame_followed_by_garbage(
 # --------------------------------------------------------------------------- supervisor
 
 
-SUP_CFG = SupervisorProcessConfig(opcua_enabled=False)
+SUP_CFG = SupervisorProcessConfig(opcua_enabled=False, counter_check=False)
 CHECK_CODEC = Codec()  # decodes for the assertions, not for the node
 
 

@@ -20,6 +20,9 @@ commercial HIL tools::
     io_timeout_s = 0.1                       # the PLC I/O modules' watchdog (0: off)
     crc_check = true                         # every process's codec verifies CRC8
                                              # (false: a mutant's; logged loudly)
+    counter_check = true                     # the receivers of PLC_DO, PLC_DI,
+                                             # HB_CONTROLLER, CTRL_STATUS check their
+                                             # counters (false: a mutant's)
 
     [[fault]]                                # bus: a rule around one process's bus
     kind = "delay"
@@ -172,6 +175,7 @@ class RunSpec:
     #: The controller's checks switched off (a mutant's: runtime.faults.CONTROLLER_CHECKS).
     checks_off: tuple[str, ...] = ()
     crc_check: bool = True
+    counter_check: bool = True
     io_timeout_s: float = 0.1
 
 
@@ -404,7 +408,7 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
     where = f"{src}: [run]"
     _keys(src, "[run]", t, ("scenario", "sync", "params", "clock", "duration_s", "seed",
                             "supervisor", "command_timeout_s", "plant", "checks_off",
-                            "crc_check", "io_timeout_s"))
+                            "crc_check", "counter_check", "io_timeout_s"))
     d = RunSpec()
     seed = t.get("seed", d.seed)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -423,6 +427,10 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
     crc_check = t.get("crc_check", d.crc_check)
     if not isinstance(crc_check, bool):
         raise ScenarioError(f"{where}: crc_check must be true or false, got {crc_check!r}")
+    counter_check = t.get("counter_check", d.counter_check)
+    if not isinstance(counter_check, bool):
+        raise ScenarioError(f"{where}: counter_check must be true or false, "
+                            f"got {counter_check!r}")
     return RunSpec(
         scenario=_choice(where, "scenario", t.get("scenario", d.scenario), SCENARIOS),
         sync=_choice(where, "sync", t.get("sync", d.sync), SYNCS),
@@ -435,6 +443,7 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
         plant=_choice(where, "plant", t.get("plant", d.plant), PLANTS),
         checks_off=tuple(off),
         crc_check=crc_check,
+        counter_check=counter_check,
         io_timeout_s=_number(where, "io_timeout_s", t.get("io_timeout_s", d.io_timeout_s),
                              0.0, 10.0),
     )

@@ -55,9 +55,13 @@ def _frame(rec: object, corrupt: bool) -> can.Message:
     return msg
 
 
-def _node(frames: list[can.Message]) -> BusSupervisor:
+def _node(frames: list[can.Message], counter_check: bool = False) -> BusSupervisor:
+    # the counters off by default here: random records carry random counters, and a
+    # superseded frame is one the counter never sees (the newest must move on from the
+    # last one taken, not from the one before it): test_counters_below has them on
     pending = list(reversed(frames))
-    return BusSupervisor(SupervisorProcessConfig(opcua_enabled=False), CODEC,
+    cfg = SupervisorProcessConfig(opcua_enabled=False, counter_check=counter_check)
+    return BusSupervisor(cfg, CODEC,
                          lambda: pending.pop() if pending else None, lambda m: None,
                          lambda: 1.0)
 
@@ -122,3 +126,29 @@ def test_the_run_clock_anchors_once_on_the_controllers_first_period() -> None:
         node._recv = iter([status(tick), None]).__next__
         node.drain()
     assert got == [7] and node.on_run_tick is None
+
+
+def test_counters_frames_the_interlocks_act_on_are_taken_only_when_they_move_on() -> None:
+    """PLC_DI, HB_CONTROLLER and CTRL_STATUS with a valid CRC but a counter that does
+    not move on change nothing and are counted; the hold's CTRL_STATUS carries none."""
+    di_on = PlcInputs(pump_running_ax1=True, scan_cnt=11)
+    frames = [_frame(PlcInputs(scan_cnt=10), False),
+              _frame(Heartbeat(Process.CONTROLLER, ProcessState.RUNNING, 5, 0), False),
+              _frame(CtrlStatus(SyncMode.LADRC, 0.001, 100), False)]
+    node = _node(frames, counter_check=True)
+    node.drain()
+    assert node.refused_counter == 0 and node.frames_in == 3
+    replayed = [_frame(PlcInputs(estop_pressed=True, scan_cnt=10), False),  # stuck
+                _frame(Heartbeat(Process.CONTROLLER, ProcessState.FAULT, 200, 9), False),
+                _frame(CtrlStatus(SyncMode.LADRC, 0.05, 99), False)]  # older
+    node._recv = lambda: replayed.pop() if replayed else None  # type: ignore[method-assign]
+    node.drain()
+    assert node.refused_counter == 3 and node.rejected == 3
+    assert node.di == PlcInputs(scan_cnt=10) and node.controller_state is ProcessState.RUNNING
+    assert node.controller_fault_code == 0 and node.sync_error_m == 0.001
+    good = [_frame(di_on, False), _frame(CtrlStatus(SyncMode.LADRC, 0.002, HOLD_TICK), False),
+            _frame(CtrlStatus(SyncMode.LADRC, 0.003, HOLD_TICK), False)]
+    node._recv = lambda: good.pop(0) if good else None  # type: ignore[method-assign]
+    node.drain()
+    assert node.di == di_on and node.refused_counter == 3
+    assert node.sync_error_m == 0.003  # the hold's frames: no count to move on

@@ -94,8 +94,10 @@ def test_a_fault_heartbeat_cleared_within_one_scan_still_counts() -> None:
 
     codec = Codec()
 
+    alive = iter(range(1, 10))  # the controller counts its heartbeats
+
     def hb(state: ProcessState, code: int) -> object:
-        return Heartbeat(Process.CONTROLLER, state, 1, code).to_message(codec)
+        return Heartbeat(Process.CONTROLLER, state, next(alive), code).to_message(codec)
 
     queue = [hb(ProcessState.RUNNING, 0), hb(ProcessState.FAULT, 1), hb(ProcessState.RUNNING, 0)]
     node = BusSupervisor(SupervisorProcessConfig(opcua_enabled=False), codec,
