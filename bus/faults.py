@@ -39,6 +39,14 @@ the clock window ``t0_s <= now < t1_s``:
   and held frames falling due in the window are discarded too.
 - :class:`Babble`: a babbling node on the segment, sending ``babble_id`` with
   ``load`` of the bus's time (see "Arbitration" below).
+- :class:`Forge`: one frame of each of a list of ids, of the id's own length
+  and random data (a stream of its own, seeded by the rule: every process
+  given the same rule gets the same frames, as every node of a segment sees
+  the same frame), the k-th received at or after ``t0_s + k spacing_s``,
+  when no other frame is waiting (so it is the last a receiver drains: the
+  newest of its id, decoded, not replaced unread by a newer one); with
+  ``valid_crc`` its CRC-8 byte is made right, so
+  that only what else a receiver checks (a counter, a range) stands in the way.
 - :class:`Corrupt`, :class:`Duplicate`, :class:`Garbage`: the frame faults
   above as rules (a window, a direction and ids of their own): one random
   data bit flipped with probability ``p``; the frame delivered twice; a random
@@ -98,6 +106,7 @@ from typing import Literal
 import can
 from can.typechecking import CanFilters
 
+from bus.crc import frame_crc
 from bus.load import DEFAULT_BITRATE, frame_bits_worst_case
 from bus.send import send_all, send_now
 
@@ -256,9 +265,41 @@ class Garbage(_FrameRule):
     pass
 
 
+@dataclass(frozen=True)
+class Forge(_Rule):
+    """One frame of each of ``frames`` (id, data length, index of its CRC-8 byte or -1),
+    random data (module docstring)."""
+
+    frames: tuple[tuple[int, int, int], ...] = ()
+    spacing_s: float = 0.1
+    valid_crc: bool = False
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(self, "frames", tuple(tuple(f) for f in self.frames))
+        for fid, length, crc in self.frames:
+            if not (0 <= fid < 1 << 11 and 0 <= length <= 8 and -1 <= crc < length):
+                raise ValueError(f"Forge.frames: (id, length, crc byte) {(fid, length, crc)} "
+                                 f"is not a classical standard frame")
+        if not (math.isfinite(self.spacing_s) and self.spacing_s >= 0.0):
+            raise ValueError(f"Forge.spacing_s must be >= 0, got {self.spacing_s}")
+
+    def frame(self, k: int, timestamp: float) -> can.Message:
+        """The k-th forged frame: the same for every bus given this rule."""
+        fid, length, crc = self.frames[k]
+        rng = random.Random(f"twinrig.faults.forge:{self.seed}:{k}")
+        data = bytearray(rng.randbytes(length))
+        if self.valid_crc and crc >= 0:
+            data[crc] = frame_crc(fid, data[:crc])
+        return can.Message(timestamp=timestamp, arbitration_id=fid, is_extended_id=False,
+                           data=bytes(data))
+
+
 FaultRule = (BurstLoss | Delay | Reorder | Freeze | Silence | Corrupt | Duplicate | Garbage
-             | Babble)
-RULE_TYPES = (BurstLoss, Delay, Reorder, Freeze, Silence, Corrupt, Duplicate, Garbage, Babble)
+             | Babble | Forge)
+RULE_TYPES = (BurstLoss, Delay, Reorder, Freeze, Silence, Corrupt, Duplicate, Garbage, Babble,
+              Forge)
 
 
 @dataclass(frozen=True)
@@ -293,6 +334,7 @@ class FaultCounts:
     silenced: int = 0
     babble_delayed: int = 0
     babble_lost: int = 0
+    forged: int = 0
 
 
 @dataclass
@@ -308,6 +350,7 @@ class _Side:
     # Babble: rule index -> when the queue's last frame is through; its frames' release times
     queue_free: dict[int, float] = field(default_factory=dict)
     queued: dict[int, list[float]] = field(default_factory=dict)
+    forged: dict[int, int] = field(default_factory=dict)  # Forge rule index -> frames made
 
 
 class FaultyBus(can.BusABC):
@@ -339,6 +382,7 @@ class FaultyBus(can.BusABC):
         self._rules_rx = [(i, r) for i, r in enumerate(config.rules) if r.applies(True)]
         self._rules_tx = [(i, r) for i, r in enumerate(config.rules) if r.applies(False)]
         self._frame_rules = any(isinstance(r, _FrameRule) for r in config.rules)
+        self._forge_rx = [(i, r) for i, r in self._rules_rx if isinstance(r, Forge)]
         super().__init__(channel=str(getattr(inner, "channel_info", "")), can_filters=can_filters)
 
     # python-can backend interface
@@ -360,7 +404,7 @@ class FaultyBus(can.BusABC):
         # leave the next one queued (and timed late) until the following call.
         for _ in range(_MAX_INGEST_PER_CALL):
             if got is None:
-                return None, False
+                return self._forged(), False
             with self._lock:
                 now = self.clock()
                 self._ingest(self._rx, self._rules_rx, got, now, incoming=True)
@@ -369,6 +413,24 @@ class FaultyBus(can.BusABC):
                 return msg, False
             got = self.inner.recv(0.0)
         return None, False
+
+    def _forged(self) -> can.Message | None:
+        """A forged frame that is due (:class:`Forge`), when nothing else is waiting: the
+        last of what a receiver drains, so it is the newest of its id, decoded and judged
+        (not replaced unread by a newer frame of its id)."""
+        if not self._forge_rx:
+            return None
+        with self._lock:
+            now = self.clock()
+            side = self._rx
+            for i, rule in self._forge_rx:
+                k = side.forged.get(i, 0)
+                if (rule.active(now) and k < len(rule.frames)
+                        and now >= rule.t0_s + k * rule.spacing_s):
+                    side.forged[i] = k + 1
+                    self._count(side, "forged")
+                    return rule.frame(k, time.time())
+        return None
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if not self.config.on_send and not self._rules_tx:

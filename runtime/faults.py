@@ -53,6 +53,7 @@ from bus.faults import (
     FaultConfig,
     FaultRule,
     FaultyBus,
+    Forge,
     Freeze,
     Garbage,
     Reorder,
@@ -254,7 +255,8 @@ def load_for(process: str, source: str, dbc: str | None = None,
     spec: dict[str, Any] = json.loads(spec_path.read_text())
     clock = RunClock(clock_source)
     seed = int(spec.get("seed", 0)) * 10 + PROCESS_SEED[process]
-    rules = [rule_for(b, dbc) for b in spec.get("bus", []) if b["process"] == process]
+    rules = [rule_for(b, dbc, int(spec.get("seed", 0)))
+             for b in spec.get("bus", []) if b["process"] == process]
     pf = ProcessFaults(process, clock,
                        bus_config=FaultConfig(seed=seed, rules=tuple(rules)) if rules else None)
     if plant is not None and spec.get("plant"):
@@ -280,8 +282,9 @@ def bus_report(codec: Codec, bus: object) -> dict[str, Any]:
     return {"codec": stats, "faults_rx": rx}
 
 
-def rule_for(b: Mapping[str, Any], dbc: str | None = None) -> FaultRule:
-    """One bus fault of the spec as a :mod:`bus.faults` rule."""
+def rule_for(b: Mapping[str, Any], dbc: str | None = None, seed: int = 0) -> FaultRule:
+    """One bus fault of the spec as a :mod:`bus.faults` rule (``seed``: the scenario's,
+    the same for every process: what a ``forge`` rule's frames are drawn from)."""
 
     ids: frozenset[int] | None = None
     if b.get("ids"):
@@ -310,6 +313,20 @@ def rule_for(b: Mapping[str, Any], dbc: str | None = None) -> FaultRule:
         return Freeze(**common)
     if kind == "silence":
         return Silence(**common)
+    if kind == "forge":
+        codec = Codec(dbc) if dbc else Codec()
+        names = [codec.name_of(i) if isinstance(i, int) else i for i in (b.get("ids") or ())] \
+            or list(codec.message_names)
+        frames = []
+        for name in names:
+            if name is None:
+                continue
+            msg = codec.database.get_message_by_name(name)
+            crc = msg.get_signal_by_name("CRC8").start // 8 if codec.has_checksum(name) else -1
+            frames.append((msg.frame_id, msg.length, crc))
+        return Forge(direction=b["direction"], t0_s=float(b["start_s"]), t1_s=end,
+                     frames=tuple(frames), spacing_s=float(b.get("spacing_ms", 100.0)) / 1e3,
+                     valid_crc=bool(b.get("valid_crc", 0.0)), seed=seed)
     if kind == "babble":
         return Babble(**common, babble_id=int(b.get("babble_id", 0)),
                       load=float(b.get("load", 1.0)), queue=int(b.get("queue", 10)))

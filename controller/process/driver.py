@@ -404,7 +404,10 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
             gc_watch.stop()
             s.timing.gc = gc_watch.summary()
             if faults is not None:
-                faults.event("stop", completed=s.completed, **bus_report(s.codec, bus))
+                refused = s.io.supervisor_counter
+                faults.event("stop", completed=s.completed, **bus_report(s.codec, bus),
+                             rejected=s.io.rejected,
+                             refused_counter=0 if refused is None else refused.refused)
                 faults.close()
     m = s.finish()
     if not c.identify_axis and c.plots:

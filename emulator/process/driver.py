@@ -373,7 +373,8 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
         node.close()
         bus.shutdown()
         if faults is not None:
-            faults.event("stop", **bus_report(codec, bus))
+            faults.event("stop", **bus_report(codec, bus), rejected=node.stats.rejected,
+                         refused_counter=node.side.counters().get("refused_counter", 0))
             faults.close()
     s = node.stats
     counts = ""

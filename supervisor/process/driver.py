@@ -314,7 +314,8 @@ def main(cfg: SupervisorProcessConfig, *,
                                reference=reference, hmi_ready=hmi_url.append,
                                gc_watch=gc_watch)
             if faults is not None:
-                faults.event("stop", **bus_report(node.codec, bus))
+                faults.event("stop", **bus_report(node.codec, bus), rejected=node.rejected,
+                             refused_counter=node.refused_counter)
         except OSError as exc:
             raise UserError(f"cannot serve OPC UA on {cfg.opcua.endpoint}: "
                             f"{exc.strerror or exc}") from None

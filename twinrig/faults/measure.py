@@ -458,6 +458,23 @@ def corruptions_unrejected(r: RunRecord, e: Expectation) -> int | None:
                for s in stops)
 
 
+def counter_refused(r: RunRecord, e: Expectation) -> int | None:
+    """Frames the receivers refused because their counter did not move on, all processes."""
+    stops = _stops(r)
+    return None if stops is None else sum(int(s.get("refused_counter", 0)) for s in stops)
+
+
+def forged_unrejected(r: RunRecord, e: Expectation) -> int | None:
+    """Frames forged into a process (``forge``) minus the frames it rejected (a bad CRC,
+    a counter that does not move on, a range), summed over the processes; frames of
+    ids a process does not read are not forged into it when the scenario says so
+    (``ids``); the rest it ignores undecoded and counts here as unrejected."""
+    stops = _stops(r)
+    if stops is None:
+        return None
+    return sum(int(s["faults_rx"].get("forged", 0)) - int(s.get("rejected", 0)) for s in stops)
+
+
 MEASURES: Mapping[str, tuple[Measure, str]] = {
     "sync_error_max_mm": (sync_error("max"), "max |y1 - y2| of the truth, mm"),
     "sync_error_mean_mm": (sync_error("mean"), "mean |y1 - y2| of the truth, mm"),
@@ -509,6 +526,10 @@ MEASURES: Mapping[str, tuple[Measure, str]] = {
     "io_timeout_ms": (io_timeout_ms, "first fault -> PLC I/O watchdog: outputs off, ms"),
     "do_switched": (do_switched, "changes of the DO image on the hardware after the fault"),
     "crc_rejected": (crc_rejected, "frames the receivers rejected for a bad CRC8"),
+    "counter_refused": (counter_refused,
+                        "frames the receivers refused: their counter did not move on"),
+    "forged_unrejected": (forged_unrejected,
+                          "forged frames (forge) minus the frames the receivers rejected"),
     "corruptions_unrejected": (corruptions_unrejected,
                                "frames corrupted into a process minus its CRC rejects"),
 }

@@ -77,7 +77,11 @@ Bus kinds and their keys (all with process, direction, ids, start_s, end_s):
 loss_good, loss_bad), ``delay`` (delay_ms, jitter_ms), ``duplicate`` (p),
 ``reorder`` (p), ``corrupt`` (p: one bit flipped), ``freeze`` (repeat the
 last frame of each id), ``silence`` (bus-off), ``garbage`` (p: a random frame
-before a received one), ``babble`` (a babbling node: ``babble_id``, default
+before a received one), ``forge`` (one frame of each id of ``ids``, default every
+message of the DBC, of the id's own length and random data, one every
+``spacing_ms`` (100) from ``start_s``; ``valid_crc = true``: its CRC-8 made right;
+the same frames, seeded by the scenario's seed, on every process given the rule:
+:class:`bus.faults.Forge`), ``babble`` (a babbling node: ``babble_id``, default
 0; ``load`` of the bus, default 1; ``queue``, the sender's transmit queue,
 default 10 frames: frames with a higher id wait for the bus or are lost,
 :class:`bus.faults.Babble`; realtime only; put it on the ``send`` side of
@@ -135,6 +139,7 @@ BUS_KINDS: Mapping[str, tuple[str, ...]] = {
     "freeze": (),
     "silence": (),
     "garbage": ("p",),
+    "forge": ("spacing_ms", "valid_crc"),
     "babble": ("babble_id", "load", "queue"),
 }
 PROCESS_KINDS: Mapping[str, tuple[str, ...]] = {
@@ -484,6 +489,13 @@ def _bus(where: str, f: Mapping[str, Any]) -> BusFault:
     for key in BUS_KINDS[kind]:
         if key in ("delay_ms", "jitter_ms"):
             params[key] = _number(where, key, f.get(key, 0.0), 0.0, 10_000.0)
+        elif key == "spacing_ms":
+            params[key] = _number(where, key, f.get(key, 100.0), 0.0, 10_000.0)
+        elif key == "valid_crc":
+            v = f.get(key, False)
+            if not isinstance(v, bool):
+                raise ScenarioError(f"{where}: valid_crc must be true or false, got {v!r}")
+            params[key] = float(v)
         elif key == "babble_id":
             params[key] = _integer(where, key, f.get(key, 0), 0, (1 << 11) - 1)
         elif key == "queue":

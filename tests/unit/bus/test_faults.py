@@ -21,6 +21,7 @@ from bus.faults import (
     FaultConfig,
     FaultCounts,
     FaultyBus,
+    Forge,
     Freeze,
     Garbage,
     Reorder,
@@ -224,6 +225,7 @@ def scenario() -> FaultConfig:
             Freeze(direction="both", ids=frozenset({0x030}), t0_s=0.3, t1_s=0.4),
             Silence(t0_s=0.6, t1_s=0.65),
             Babble(direction="both", load=1.0, t0_s=0.7, t1_s=0.75, queue=2),
+            Forge(frames=((0x101, 4, 3), (0x100, 3, 2)), t0_s=0.2, spacing_s=0.05),
         ),
     )
 
@@ -470,3 +472,52 @@ def test_a_backlog_drains_one_frame_time_apart() -> None:
 def test_babble_refuses_bad_settings(kwargs: dict, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         Babble(**kwargs)
+
+
+def test_forge_one_frame_per_id_of_its_length_the_same_on_every_bus() -> None:
+    """Forge: one frame per listed id, its DBC length, random data (seeded by the rule:
+    two buses given the rule get the same frames), the k-th not before t0 + k spacing,
+    each when nothing else waits (the last frame a drain reads); valid_crc makes the
+    codec's CRC check pass, leaving its other checks."""
+    codec = Codec()
+    names = ("PLC_DO", "PLC_DI", "HB_SUPERVISOR", "CTRL_DZ_AX1")
+    spec = tuple((codec.frame_id(n), codec.database.get_message_by_name(n).length,
+                  -1 if not codec.has_checksum(n) else
+                  codec.database.get_message_by_name(n).get_signal_by_name("CRC8").start // 8)
+                 for n in names)
+    t = [0.0]
+
+    def forged(rule: Forge) -> tuple[list[can.Message], FaultyBus]:
+        channel = f"forge-{next(_channels)}"
+        with can.Bus(interface="virtual", channel=channel) as tx:
+            rx = FaultyBus(can.Bus(interface="virtual", channel=channel),
+                           FaultConfig(seed=7, rules=(rule,)), clock=lambda: t[0])
+            got = []
+            for step in range(12):  # a genuine frame, then a drain, every 0.05 s
+                t[0] = 0.05 * step
+                tx.send(frames(codec, 1)[0])
+                while (m := rx.recv(timeout=0.01)) is not None:
+                    got.append((step, m))
+            rx.shutdown()
+        # each drain reads the genuine frame first, a forged one (at most one) last
+        genuine = frames(codec, 1)[0].arbitration_id
+        for step in range(12):
+            ids = [m.arbitration_id for s, m in got if s == step]
+            assert ids[0] == genuine and len(ids) <= 2
+        return [m for _, m in got if m.arbitration_id in {f[0] for f in spec}], rx
+
+    rule = Forge(frames=spec, t0_s=0.1, spacing_s=0.1, seed=3)
+    a, bus_a = forged(rule)
+    b, _ = forged(rule)
+    assert key(a) == key(b) and [m.arbitration_id for m in a] == [f[0] for f in spec]
+    assert [len(m.data) for m in a] == [f[1] for f in spec]
+    assert bus_a.counts.forged == bus_a.counts_rx.forged == len(names)
+    assert key(a) != key(forged(dataclasses.replace(rule, seed=4))[0])
+    crc_ok, _ = forged(dataclasses.replace(rule, valid_crc=True))
+    for m in crc_ok[:3]:  # the codec finds no CRC fault (a range or an enum may still be)
+        try:
+            codec.decode(m)
+        except DecodeFailure as exc:
+            assert exc.kind != "bad_checksum", exc
+    with pytest.raises(ValueError, match="classical standard"):
+        Forge(frames=((0x100, 9, -1),))
