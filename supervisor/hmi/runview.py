@@ -1,7 +1,7 @@
 """A finished run's output folder as the HMI page's data (read-only viewer).
 
 Reads what a run wrote: ``trace.csv`` (the controller's trace, one row per
-5 ms: reference, positions, sync error, valve commands, dead-zone estimates,
+5 ms: the reference the controller followed, positions, sync error, valve commands, dead-zone estimates,
 chamber pressures, lateness, sensor age, round trip), ``metrics.json`` (the
 timing summary, the outcome), and, when the supervisor sequenced the run,
 ``events_supervisor.jsonl`` (state changes and latched alarms with wall
@@ -21,8 +21,10 @@ import numpy as np
 
 from runtime.output import UserError, read_csv
 
-#: trace.csv column -> the live sample's key (supervisor.hmi.feed)
-COLUMNS = {"t_s": "t", "r_ref_m": "ref", "y1_m": "y1", "y2_m": "y2", "sync_error_m": "sync",
+#: trace.csv column -> the live sample's key (supervisor.hmi.feed). The reference is
+#: ``r_m``, what the controller followed (the tracking differentiator's output where it
+#: smooths the profile); ``r_ref_m``, the profile itself, only in a trace without it.
+COLUMNS = {"t_s": "t", "r_m": "ref", "y1_m": "y1", "y2_m": "y2", "sync_error_m": "sync",
            "v1_v": "v1", "v2_v": "v2", "p1_ax1_meas_pa": "pa1", "p2_ax1_meas_pa": "pb1",
            "p1_ax2_meas_pa": "pa2", "p2_ax2_meas_pa": "pb2", "lateness_s": "lateness",
            "sensor_age_s": "sensor_age", "round_trip_s": "round_trip"}
@@ -66,6 +68,8 @@ def load(folder: str | Path, step_s: float = 0.05) -> dict[str, Any]:
     for col, key in COLUMNS.items():
         if col in cols:
             series[key] = _list(cols[col][idx])
+    if "ref" not in series and "r_ref_m" in cols:
+        series["ref"] = _list(cols["r_ref_m"][idx])
     for a in (1, 2):
         names = [n.format(a=a) for n in _DZ]
         if all(n in cols for n in names):

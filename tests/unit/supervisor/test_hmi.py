@@ -329,7 +329,8 @@ def test_run_viewer_reads_a_runs_folder(tmp_path: Path) -> None:
 
     n = 400  # 2 s at 5 ms
     t = np.arange(n) * 0.005
-    cols = {"t_s": t, "r_ref_m": 0.1 + 0 * t, "y1_m": 0.05 + t / 100, "y2_m": 0.05 + t / 200,
+    # the profile steps to 0.1 m; the controller follows its tracking differentiator
+    cols = {"t_s": t, "r_ref_m": 0.1 + 0 * t, "r_m": t / 20, "y1_m": 0.05 + t / 100, "y2_m": 0.05 + t / 200,
             "sync_error_m": t / 200, "v1_v": 1 + 0 * t, "v2_v": np.full(n, np.nan),
             "d1_mr": np.full(n, 1.2), "d1_mrbr": np.full(n, 3.96), "d1_ml": np.full(n, 1.6),
             "d1_mlbl": np.full(n, -5.28), "tick": np.arange(n, dtype=float),
@@ -346,6 +347,7 @@ def test_run_viewer_reads_a_runs_folder(tmp_path: Path) -> None:
     s = run["series"]
     assert len(s["t"]) == 40 and s["t"][1] == pytest.approx(0.05)  # every 10th row: 20 Hz
     assert s["t"][-1] <= t[-2] and s["v2"][0] is None
+    assert s["ref"][:3] == pytest.approx([0.0, 0.0025, 0.005])  # r_m, not the profile
     assert s["dzr1"][0] == pytest.approx(3.3) and s["dzl1"][0] == pytest.approx(-3.3)
     assert "dzr2" not in s and "ps1" not in s
     assert [e["state"] for e in run["events"]] == ["RUNNING", "ESTOP"]
@@ -353,3 +355,6 @@ def test_run_viewer_reads_a_runs_folder(tmp_path: Path) -> None:
     assert run["metrics"] == {"scenario": "step", "completed": False,
                               "timing": {"lateness_s": {"p50": 1e-4}}}
     json.dumps(run, allow_nan=False)
+    del cols["r_m"]  # a trace without the controller's r: the profile
+    write_csv(tmp_path / "trace.csv", cols)
+    assert runview.load(tmp_path)["series"]["ref"][0] == pytest.approx(0.1)
