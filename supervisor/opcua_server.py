@@ -364,6 +364,13 @@ CommandHandler = Callable[[Command], Awaitable[CommandResult]]
 VT = ua.VariantType
 
 
+#: The most values a monitored item queues between two publishes (a client asking for
+#: more, or for 0, gets this: its RevisedQueueSize says so).
+MONITORED_ITEM_QUEUE = 1
+#: Notification messages a subscription keeps for a client's republish until acknowledged.
+UNACKED_MESSAGES = 10
+
+
 class SupervisorOpcServer:
     """Tags and command methods of the supervisor; ``publish`` after each scan (or a few)."""
 
@@ -402,6 +409,14 @@ class SupervisorOpcServer:
     async def start(self) -> None:
         cfg = self.config
         server = Server(user_manager=_UserManager(cfg))
+        # asyncua's limits are 10 000 values queued per monitored item and 5 000
+        # unacknowledged messages per subscription: a client that reads slower than
+        # the scan publishes grows this process's heap without bound (8 sessions on
+        # every tag: 143 000 queued notifications after 40 s, full collections of
+        # 60-130 ms). One value per item between two publishes (OPC UA's default
+        # queue size) and a few messages kept for a republish.
+        server.iserver.max_monitored_item_queue_size = MONITORED_ITEM_QUEUE
+        server.iserver.max_unacked_messages_per_subscription = UNACKED_MESSAGES
         await server.init()
         server.set_endpoint(cfg.endpoint)
         server.set_server_name("twinrig supervisor")

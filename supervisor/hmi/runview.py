@@ -1,8 +1,9 @@
 """A finished run's output folder as the HMI page's data (read-only viewer).
 
 Reads what a run wrote: ``trace.csv`` (the controller's trace, one row per
-5 ms: the reference the controller followed, positions, sync error, valve commands, dead-zone estimates,
-chamber pressures, lateness, sensor age, round trip), ``metrics.json`` (the
+5 ms: the reference the controller followed, positions, sync error, valve
+commands, dead-zone estimates, chamber pressures, lateness, sensor age, round
+trip), ``metrics.json`` (the
 timing summary, the outcome), and, when the supervisor sequenced the run,
 ``events_supervisor.jsonl`` (state changes and latched alarms with wall
 times). The

@@ -54,10 +54,12 @@ or a fault scenario can time the safety chain against the wall clock.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import math
 import signal
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Protocol
@@ -93,6 +95,10 @@ from supervisor.state_machine import (
 from supervisor.telemetry import Telemetry, TimingTelemetry
 
 log = logging.getLogger("twinrig.supervisor")
+
+#: The OPC UA tags are written at most this often (and at once when the sequence, the
+#: alarms or a DI/DO bit change): the 100 ms a subscription's publishing interval is.
+OPCUA_PUBLISH_S = 0.1
 
 
 # ---------------------------------------------------------------------------- the operator
@@ -185,9 +191,24 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
     hmi: HmiLink | None = None
     loop: ScanLoop
 
+    next_publish = [-math.inf]
+    last_key: list[tuple[object, ...]] = [()]
+
     async def publish(out: SupervisorOutputs) -> None:
-        if server is not None:
-            await server.publish(out, target.inputs, target.telemetry(loop.timing()))
+        # every tag at most every OPCUA_PUBLISH_S, at once when the sequence, the alarms
+        # or a DI/DO bit changed: each written value is a notification for every session
+        # subscribed to it (8 sessions on every tag, written every scan: 80 % of a core)
+        if server is None:
+            return
+        inputs = target.inputs
+        key = (out.state, out.phase, out.profile, out.alarm_names,
+               dataclasses.replace(out.do, scan_cnt=0),
+               dataclasses.replace(inputs.di, scan_cnt=0))
+        now = time.monotonic()
+        if now < next_publish[0] and key == last_key[0]:
+            return
+        next_publish[0], last_key[0] = now + OPCUA_PUBLISH_S, key
+        await server.publish(out, inputs, target.telemetry(loop.timing()))
 
     events = EventWriter(cfg.events) if cfg.events else None
 

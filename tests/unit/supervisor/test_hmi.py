@@ -330,7 +330,8 @@ def test_run_viewer_reads_a_runs_folder(tmp_path: Path) -> None:
     n = 400  # 2 s at 5 ms
     t = np.arange(n) * 0.005
     # the profile steps to 0.1 m; the controller follows its tracking differentiator
-    cols = {"t_s": t, "r_ref_m": 0.1 + 0 * t, "r_m": t / 20, "y1_m": 0.05 + t / 100, "y2_m": 0.05 + t / 200,
+    cols = {"t_s": t, "r_ref_m": 0.1 + 0 * t, "r_m": t / 20, "y1_m": 0.05 + t / 100,
+            "y2_m": 0.05 + t / 200,
             "sync_error_m": t / 200, "v1_v": 1 + 0 * t, "v2_v": np.full(n, np.nan),
             "d1_mr": np.full(n, 1.2), "d1_mrbr": np.full(n, 3.96), "d1_ml": np.full(n, 1.6),
             "d1_mlbl": np.full(n, -5.28), "tick": np.arange(n, dtype=float),
