@@ -224,3 +224,26 @@ async def test_whole_run_from_an_operator_client(rig: Rig) -> None:
         assert await c.get_node(rig.nid("Timing.MissedScans")).read_value() >= 0
         p99 = await c.get_node(rig.nid("Timing.ScanLatenessP99_s")).read_value()
         assert 0.0 <= p99 < 0.5
+
+
+async def test_a_monitored_item_queues_one_value_whatever_a_client_asks(rig: Rig) -> None:
+    """A client that reads slower than the scan writes cannot grow the server's queues:
+    each monitored item holds one value between two publishes (OPC UA's default), the
+    revised queue size says so, whatever size the client asked for."""
+    async with rig.client() as c:
+        sub = await c.create_subscription(100, None)
+        asked = (0, 1, 100, 10_000)
+        items = [ua.MonitoredItemCreateRequest(
+            ItemToMonitor=ua.ReadValueId(NodeId=rig.nid("Supervisor.ScanCount"),
+                                         AttributeId=ua.AttributeIds.Value),
+            MonitoringMode=ua.MonitoringMode.Reporting,
+            RequestedParameters=ua.MonitoringParameters(
+                ClientHandle=200 + i, SamplingInterval=0.0, QueueSize=q, DiscardOldest=True))
+            for i, q in enumerate(asked)]
+        params = ua.CreateMonitoredItemsParameters(
+            SubscriptionId=sub.subscription_id, TimestampsToReturn=ua.TimestampsToReturn.Both,
+            ItemsToCreate=items)
+        results = await c.uaclient.create_monitored_items(params)
+        assert [r.StatusCode.is_good() for r in results] == [True] * len(asked)
+        assert [r.RevisedQueueSize for r in results] == [1] * len(asked)
+        await sub.delete()
