@@ -1,6 +1,8 @@
-"""The supervisor's GC watch covers the scanning, with the OPC UA server's start-up heap
-frozen: asyncua builds its address space as the server starts, and a watch started
-before it saw that growing heap's full collections (10-86 ms, none in a scan)."""
+"""The supervisor serving OPC UA: its GC watch covers the scanning, with the OPC UA
+server's start-up heap frozen (asyncua builds its address space as the server starts,
+and a watch started before it saw that growing heap's full collections, 10-86 ms, none
+in a scan); the tags are written at most every 100 ms, a change of the sequence at
+once (an independent asyncua client reads them)."""
 
 from __future__ import annotations
 
@@ -10,13 +12,14 @@ import gc
 import socket
 
 import pytest
+from asyncua import Client, ua
 
 from emulator.station import Station
 from runtime.clock import GcWatch
 from supervisor.opcua_server import OpcUaConfig
 from supervisor.process.config import SupervisorProcessConfig
-from supervisor.process.driver import _serve_scans
-from supervisor.state_machine import SupervisorStateMachine
+from supervisor.process.driver import OPCUA_PUBLISH_S, _serve_scans
+from supervisor.state_machine import Command, SupervisorStateMachine
 from twinrig.station_link import StationLink
 
 pytestmark = pytest.mark.timeout(60)
@@ -40,10 +43,34 @@ async def test_the_watch_starts_after_the_servers_and_stops_with_the_last_scan()
         seen["listening"] = bool(server.listening())  # type: ignore[attr-defined]
         seen["frozen"] = gc.get_freeze_count()
         seen["tracked"] = len(gc.get_objects())
-        asyncio.get_running_loop().call_later(0.3, stop.set)
+        seen["loop"], seen["server"] = loop, server
+
+    async def client() -> None:
+        while "server" not in seen:
+            await asyncio.sleep(0.01)
+        server, loop = seen["server"], seen["loop"]
+        async with Client(server.endpoint, timeout=5) as c:  # type: ignore[attr-defined]
+            count = c.get_node(ua.NodeId("Supervisor.ScanCount",
+                                         server.namespace_index))  # type: ignore[attr-defined]
+            state = c.get_node(ua.NodeId("Supervisor.StateName",
+                                         server.namespace_index))  # type: ignore[attr-defined]
+            reads = []
+            t0 = asyncio.get_running_loop().time()
+            while asyncio.get_running_loop().time() - t0 < 0.6:  # 60 scans
+                reads.append(await count.read_value())
+                await asyncio.sleep(0.01)
+            seen["distinct"] = len(set(reads))
+            await loop.submit(Command.estop())  # type: ignore[attr-defined]
+            t1 = asyncio.get_running_loop().time()
+            while await state.read_value() != "ESTOP":
+                await asyncio.sleep(0.002)
+            seen["estop_s"] = asyncio.get_running_loop().time() - t1
+        stop.set()
 
     try:
+        task = asyncio.create_task(client())
         await asyncio.wait_for(_serve_scans(cfg, link, stop, ready, gc_watch=watch), 30)
+        await task
         assert not watch._on  # stopped with the last scan, before the servers' shutdown
     finally:
         watch.stop()
@@ -52,3 +79,6 @@ async def test_the_watch_starts_after_the_servers_and_stops_with_the_last_scan()
     # the server's address space is among what the watch froze: what is left to
     # scan is a small fraction of it
     assert int(seen["frozen"]) > 20 * int(seen["tracked"])  # type: ignore[call-overload]
+    # 0.6 s of scans: the scan count written about every 100 ms, not every 10 ms scan
+    assert 4 <= int(seen["distinct"]) <= 0.6 / OPCUA_PUBLISH_S + 2  # type: ignore[call-overload]
+    assert float(seen["estop_s"]) < 0.05  # type: ignore[arg-type]  # at once, not at 100 ms
