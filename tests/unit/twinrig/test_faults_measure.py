@@ -434,3 +434,20 @@ def test_corruptions_set_against_the_crc_rejects_of_each_receiver() -> None:
     killed = RunRecord(events={"emulator": [stop(31, 31)], "supervisor": []})
     assert evaluate(killed, Expectation("crc_rejected", min=0)).measured is None
     assert evaluate(killed, Expectation("corruptions_unrejected", equals=0)).measured is None
+
+
+def test_forged_frames_set_against_what_each_receiver_rejected() -> None:
+    def stop(forged: int, rejected: int, refused: int) -> dict[str, Any]:
+        return {"event": "stop", "codec": {"decoded": 9}, "rejected": rejected,
+                "refused_counter": refused, "faults_rx": {"forged": forged} if forged else {}}
+
+    ok = RunRecord(events={"emulator": [stop(6, 6, 1)], "supervisor": [stop(15, 13, 1)],
+                           "controller": [stop(7, 7, 0)]})
+    assert evaluate(ok, Expectation("forged_unrejected", max=2)).measured == 2
+    assert evaluate(ok, Expectation("counter_refused", min=2)).measured == 2
+    # the counter check off: the CRC-right frames are taken
+    off = RunRecord(events={"emulator": [stop(6, 5, 0)], "supervisor": [stop(15, 12, 0)]})
+    assert evaluate(off, Expectation("forged_unrejected", max=2)).measured == 4
+    assert not evaluate(off, Expectation("counter_refused", min=2)).passed
+    killed = RunRecord(events={"emulator": [stop(6, 6, 1)], "supervisor": []})
+    assert evaluate(killed, Expectation("forged_unrejected", max=2)).measured is None
