@@ -89,6 +89,8 @@ def test_realtime_experiment_is_sequenced_by_the_supervisor(tmp_path: Path) -> N
     assert m["supervisor"]["states"] == SEQUENCE
     assert 0 < m["supervisor"]["cpu_ms"] < 4 * m["supervisor"]["wall_ms"]
     assert 0 < m["supervisor"]["loop_cpu_ms"] <= m["supervisor"]["cpu_ms"] + 1  # each rounded
+    # counter refusals are rejections (a stall of the scan over 8 frames costs one frame)
+    assert 0 <= m["supervisor"]["refused_counter"] <= m["supervisor"]["rejected"]
     assert m["completed"] is True
     t = m["timing"]
     assert t["ticks"] + t["missed_periods"] == 400

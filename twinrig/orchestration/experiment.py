@@ -301,9 +301,10 @@ def finish(cfg: Config, out_dir: Path, ident: dict[str, Any] | None, stats: dict
 
 
 #: The supervisor's STOPPED-line counters kept in metrics.json (scan lateness over its
-#: last 2000 scans, its longest GC pause).
+#: last 2000 scans, its longest GC pause, the frames it refused).
 SUPERVISOR_STATS = ("wall_ms", "cpu_ms", "loop_cpu_ms", "scan_p50_us", "scan_p99_us",
-                    "scan_max_us", "missed_scans", "gc_max_pause_us")
+                    "scan_max_us", "missed_scans", "gc_max_pause_us", "rejected",
+                    "refused_counter")
 
 
 def opcua_setting(cfg: Config, port: int | None = None,
