@@ -80,6 +80,7 @@ from typing import TYPE_CHECKING, TextIO
 import can
 
 from bus.codec import CRC_OFF_WARNING, Codec
+from bus.counter import COUNTER_OFF_WARNING
 from bus.faults import FaultyBus, counts_dict
 from bus.messages import Frame, Heartbeat, Process, ProcessState
 from bus.send import send_all, send_now
@@ -127,7 +128,9 @@ class EmulatorNode(EmulatorCore):
                              sample_cycle_ticks=self.side.sample_cycle_ticks(),
                              pressures=self.side.has_pressures)
         else:
-            self.side = TwinrigSide(codec)
+            self.side = TwinrigSide(codec, log, check_counter=cfg.bus.counter_check)
+            if not cfg.bus.counter_check:
+                log.write(f"emulator: {COUNTER_OFF_WARNING}\n")
             super().__init__(cfg, log, faults, want_truth=bool(trace))
         self.bus = bus
         self.codec = codec
@@ -394,7 +397,8 @@ def serve(cfg: Config, stop: threading.Event, *, ready: threading.Event | None =
         node.close()
         bus.shutdown()
         if faults is not None:
-            faults.event("stop", **bus_report(codec, bus))
+            faults.event("stop", **bus_report(codec, bus), rejected=node.stats.rejected,
+                         refused_counter=node.side.counters().get("refused_counter", 0))
             faults.close()
     s = node.stats
     counts = ""

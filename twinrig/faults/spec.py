@@ -20,6 +20,9 @@ commercial HIL tools::
     io_timeout_s = 0.1                       # the PLC I/O modules' watchdog (0: off)
     crc_check = true                         # every process's codec verifies CRC8
                                              # (false: a mutant's; logged loudly)
+    counter_check = true                     # the receivers of PLC_DO, PLC_DI,
+                                             # HB_CONTROLLER, CTRL_STATUS check their
+                                             # counters (false: a mutant's)
 
     [[fault]]                                # bus: a rule around one process's bus
     kind = "delay"
@@ -74,7 +77,11 @@ Bus kinds and their keys (all with process, direction, ids, start_s, end_s):
 loss_good, loss_bad), ``delay`` (delay_ms, jitter_ms), ``duplicate`` (p),
 ``reorder`` (p), ``corrupt`` (p: one bit flipped), ``freeze`` (repeat the
 last frame of each id), ``silence`` (bus-off), ``garbage`` (p: a random frame
-before a received one), ``babble`` (a babbling node: ``babble_id``, default
+before a received one), ``forge`` (one frame of each id of ``ids``, default every
+message of the DBC, of the id's own length and random data, one every
+``spacing_ms`` (100) from ``start_s``; ``valid_crc = true``: its CRC-8 made right;
+the same frames, seeded by the scenario's seed, on every process given the rule:
+:class:`bus.faults.Forge`), ``babble`` (a babbling node: ``babble_id``, default
 0; ``load`` of the bus, default 1; ``queue``, the sender's transmit queue,
 default 10 frames: frames with a higher id wait for the bus or are lost,
 :class:`bus.faults.Babble`; realtime only; put it on the ``send`` side of
@@ -132,6 +139,7 @@ BUS_KINDS: Mapping[str, tuple[str, ...]] = {
     "freeze": (),
     "silence": (),
     "garbage": ("p",),
+    "forge": ("spacing_ms", "valid_crc"),
     "babble": ("babble_id", "load", "queue"),
 }
 PROCESS_KINDS: Mapping[str, tuple[str, ...]] = {
@@ -172,6 +180,7 @@ class RunSpec:
     #: The controller's checks switched off (a mutant's: runtime.faults.CONTROLLER_CHECKS).
     checks_off: tuple[str, ...] = ()
     crc_check: bool = True
+    counter_check: bool = True
     io_timeout_s: float = 0.1
 
 
@@ -404,7 +413,7 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
     where = f"{src}: [run]"
     _keys(src, "[run]", t, ("scenario", "sync", "params", "clock", "duration_s", "seed",
                             "supervisor", "command_timeout_s", "plant", "checks_off",
-                            "crc_check", "io_timeout_s"))
+                            "crc_check", "counter_check", "io_timeout_s"))
     d = RunSpec()
     seed = t.get("seed", d.seed)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -423,6 +432,10 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
     crc_check = t.get("crc_check", d.crc_check)
     if not isinstance(crc_check, bool):
         raise ScenarioError(f"{where}: crc_check must be true or false, got {crc_check!r}")
+    counter_check = t.get("counter_check", d.counter_check)
+    if not isinstance(counter_check, bool):
+        raise ScenarioError(f"{where}: counter_check must be true or false, "
+                            f"got {counter_check!r}")
     return RunSpec(
         scenario=_choice(where, "scenario", t.get("scenario", d.scenario), SCENARIOS),
         sync=_choice(where, "sync", t.get("sync", d.sync), SYNCS),
@@ -435,6 +448,7 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
         plant=_choice(where, "plant", t.get("plant", d.plant), PLANTS),
         checks_off=tuple(off),
         crc_check=crc_check,
+        counter_check=counter_check,
         io_timeout_s=_number(where, "io_timeout_s", t.get("io_timeout_s", d.io_timeout_s),
                              0.0, 10.0),
     )
@@ -475,6 +489,13 @@ def _bus(where: str, f: Mapping[str, Any]) -> BusFault:
     for key in BUS_KINDS[kind]:
         if key in ("delay_ms", "jitter_ms"):
             params[key] = _number(where, key, f.get(key, 0.0), 0.0, 10_000.0)
+        elif key == "spacing_ms":
+            params[key] = _number(where, key, f.get(key, 100.0), 0.0, 10_000.0)
+        elif key == "valid_crc":
+            v = f.get(key, False)
+            if not isinstance(v, bool):
+                raise ScenarioError(f"{where}: valid_crc must be true or false, got {v!r}")
+            params[key] = float(v)
         elif key == "babble_id":
             params[key] = _integer(where, key, f.get(key, 0), 0, (1 << 11) - 1)
         elif key == "queue":
