@@ -15,7 +15,7 @@ from paper.arx import PAPER_PERIOD_S
 from runtime.output import UserError, read_toml
 from supervisor.hmi.config import HmiConfig
 from supervisor.interlocks import InterlockParams
-from supervisor.opcua_server import OpcUaConfig
+from supervisor.opcua_config import OpcUaConfig
 from supervisor.plausibility import PlausibilityParams
 from supervisor.state_machine import (
     Profile,

@@ -1,4 +1,5 @@
-"""`twinrig supervisor`: the supervisor on the bus, scanning every 10 ms, with its OPC UA server.
+"""`twinrig supervisor`: the supervisor on the bus, scanning every 10 ms, with its OPC UA server
+and its web HMI, each in a child process of its own.
 
 Frames in (decoded by the codec, typed by ``bus.messages``; unknown and
 malformed frames are counted and skipped): PLC_DI (the DI image),
@@ -15,7 +16,9 @@ STATE = the sequence state and FAULT_CODE = 1 + the index in
 Each scan drains the frames received since the last one, then steps the
 state machine at ``time.monotonic()``: the input image is latched once per
 scan, as a PLC does. Scans are paced by ``supervisor.process.scan_loop.ScanLoop``
-(timerfd). Operators use the OPC UA server (``supervisor.opcua_server``).
+(timerfd). Operators use the OPC UA server (``supervisor.opcua_server``, in a
+child process fed by ``supervisor.process.opcua_link``) and the web HMI
+(``supervisor.hmi``, fed by ``supervisor.process.hmi_link``).
 
 Config: a TOML file whose ``[supervisor]`` table (other tables are ignored,
 so it can live in the deployment's file)::
@@ -82,10 +85,10 @@ from runtime.clock import (
 from runtime.faults import EventLog, RunClock, bus_report, load_for
 from runtime.output import UserError
 from supervisor.inputs import SupervisorInputs
-from supervisor.opcua_server import SupervisorOpcServer
 from supervisor.process.bus_side import BusSupervisor
 from supervisor.process.config import SupervisorProcessConfig
 from supervisor.process.hmi_link import HmiError, HmiLink, Reference, sampler
+from supervisor.process.opcua_link import OpcUaError, OpcUaLink
 from supervisor.process.scan_loop import ScanLoop
 from supervisor.state_machine import (
     Command,
@@ -183,11 +186,10 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
     ``hmi_ready`` before it with the HMI's URL; ``reference`` gives the HMI the
     profiles' reference positions. ``gc_watch`` watches the scanning: it starts
     (a collection, then ``gc.freeze``) once the servers are up and before the
-    first scan, and stops when the last scan is done. asyncua builds its standard
-    address space as the server starts: that growing heap makes full collections
-    of 10-86 ms, before any scan; frozen after it, the scans' collections do not
-    go through it."""
-    server: SupervisorOpcServer | None = None
+    first scan, and stops when the last scan is done. The OPC UA server and the
+    HMI run in child processes started before the first scan: their sessions,
+    requests and collections are not this process's."""
+    server: OpcUaLink | None = None
     hmi: HmiLink | None = None
     loop: ScanLoop
 
@@ -208,7 +210,7 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
         if now < next_publish[0] and key == last_key[0]:
             return
         next_publish[0], last_key[0] = now + OPCUA_PUBLISH_S, key
-        await server.publish(out, inputs, target.telemetry(loop.timing()))
+        server.publish(out, inputs, target.telemetry(loop.timing()))
 
     events = EventWriter(cfg.events) if cfg.events else None
 
@@ -221,10 +223,13 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
 
     loop = ScanLoop(target.scan, cfg.sequence.scan_s, speed=1.0, on_scan=publish_and_log)
     if cfg.opcua_enabled:
-        server = SupervisorOpcServer(
+        server = OpcUaLink(
             cfg.opcua, loop.submit, profiles=tuple(p.name for p in cfg.sequence.profiles),
             sync_error_limit_m=cfg.sequence.interlocks.sync_error_limit_m)
-        await server.start()
+        try:
+            await server.start()
+        except (OpcUaError, OSError) as exc:
+            raise UserError(str(exc)) from None
     if cfg.hmi.enabled:
         profiles = tuple(p.name for p in cfg.sequence.profiles)
         hmi = HmiLink(cfg.hmi, cfg.opcua.users, profiles, loop.submit,
@@ -263,7 +268,7 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
 
 
 async def serve(cfg: SupervisorProcessConfig, bus: can.BusABC, stop: asyncio.Event,
-                ready: Callable[[BusSupervisor, ScanLoop, SupervisorOpcServer | None], None]
+                ready: Callable[[BusSupervisor, ScanLoop, OpcUaLink | None], None]
                 | None = None, run_clock: RunClock | None = None,
                 reference: Reference | None = None,
                 hmi_ready: Callable[[str], None] | None = None,
@@ -311,7 +316,7 @@ def main(cfg: SupervisorProcessConfig, *,
         for sig in (signal.SIGINT, signal.SIGTERM):
             aloop.add_signal_handler(sig, stop.set)
 
-        def ready(node: object, loop: ScanLoop, server: SupervisorOpcServer | None) -> None:
+        def ready(node: object, loop: ScanLoop, server: OpcUaLink | None) -> None:
             loops.append(loop)
             if cfg.sequence.bypass:
                 log.warning("supervisor: INTERLOCKS BYPASSED: %s (a test's mutant: never on a "

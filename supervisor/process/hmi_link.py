@@ -27,7 +27,7 @@ from typing import Any
 
 from supervisor.hmi import feed
 from supervisor.hmi.config import HmiConfig
-from supervisor.opcua_server import OpcUser
+from supervisor.opcua_config import OpcUser
 from supervisor.state_machine import Command, CommandResult, SupervisorOutputs
 
 log = logging.getLogger("twinrig.supervisor")

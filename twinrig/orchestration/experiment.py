@@ -96,7 +96,7 @@ from twinrig.orchestration.results import collect, exit_text, judge, partial_met
 from twinrig.orchestration.runconfig import dumps, foreign_tables, write_run_config
 
 if TYPE_CHECKING:
-    from supervisor.opcua_server import OpcUaConfig
+    from supervisor.opcua_config import OpcUaConfig
 
 # --------------------------------------------------------------------------- run
 
