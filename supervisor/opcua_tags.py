@@ -74,12 +74,11 @@ def tag_values(out: SupervisorOutputs, inputs: SupervisorInputs | None = None,
 
 
 def changed(values: dict[str, object], last: dict[str, object]) -> dict[str, object]:
-    """The entries of ``values`` that differ from ``last`` (NaN equals NaN), and ``last``
-    updated with them."""
+    """The entries of ``values`` that differ from ``last`` (NaN equals NaN, in lists too),
+    and ``last`` updated with them."""
     out: dict[str, object] = {}
     for k, val in values.items():
-        old = last.get(k, _UNSET)
-        if old == val or (_isnan(val) and _isnan(old)):
+        if _same(last.get(k, _UNSET), val):
             continue
         out[k] = val
         last[k] = val
@@ -87,6 +86,12 @@ def changed(values: dict[str, object], last: dict[str, object]) -> dict[str, obj
 
 
 _UNSET = object()
+
+
+def _same(a: object, b: object) -> bool:
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    return a == b or (_isnan(a) and _isnan(b))
 
 
 def _isnan(v: object) -> bool:

@@ -1,14 +1,15 @@
-"""The supervisor serving OPC UA: its GC watch covers the scanning, with the OPC UA
-server's start-up heap frozen (asyncua builds its address space as the server starts,
-and a watch started before it saw that growing heap's full collections, 10-86 ms, none
-in a scan); the tags are written at most every 100 ms, a change of the sequence at
-once (an independent asyncua client reads them)."""
+"""The supervisor serving OPC UA: its GC watch covers the scanning, started once the
+OPC UA server (a child process: its address space, sessions and collections are not
+the scanning process's) listens, stopped with the last scan; the tags are written at
+most every 100 ms, a change of the sequence at once (an independent asyncua client
+reads them); the server's process ends with the scanning."""
 
 from __future__ import annotations
 
 import asyncio
 import dataclasses
 import gc
+import os
 import socket
 
 import pytest
@@ -16,10 +17,11 @@ from asyncua import Client, ua
 
 from emulator.station import Station
 from runtime.clock import GcWatch
-from supervisor.opcua_server import OpcUaConfig
+from supervisor.opcua_config import OpcUaConfig
 from supervisor.process.config import SupervisorProcessConfig
 from supervisor.process.driver import OPCUA_PUBLISH_S, _serve_scans
 from supervisor.state_machine import Command, SupervisorStateMachine
+from tests.integration.runtime_helpers import alive
 from twinrig.station_link import StationLink
 
 pytestmark = pytest.mark.timeout(60)
@@ -41,8 +43,7 @@ async def test_the_watch_starts_after_the_servers_and_stops_with_the_last_scan()
     def ready(target: object, loop: object, server: object) -> None:
         seen["on"] = watch._on
         seen["listening"] = bool(server.listening())  # type: ignore[attr-defined]
-        seen["frozen"] = gc.get_freeze_count()
-        seen["tracked"] = len(gc.get_objects())
+        seen["pid"] = server.pid  # type: ignore[attr-defined]
         seen["loop"], seen["server"] = loop, server
 
     async def client() -> None:
@@ -76,9 +77,8 @@ async def test_the_watch_starts_after_the_servers_and_stops_with_the_last_scan()
         watch.stop()
         gc.unfreeze()
     assert seen["on"] and seen["listening"]
-    # the server's address space is among what the watch froze: what is left to
-    # scan is a small fraction of it
-    assert int(seen["frozen"]) > 20 * int(seen["tracked"])  # type: ignore[call-overload]
+    pid = int(seen["pid"])  # type: ignore[call-overload]
+    assert pid != os.getpid() and not alive(pid)  # its own process, gone with the scanning
     # 0.6 s of scans: the scan count written about every 100 ms, not every 10 ms scan
     assert 4 <= int(seen["distinct"]) <= 0.6 / OPCUA_PUBLISH_S + 2  # type: ignore[call-overload]
     assert float(seen["estop_s"]) < 0.05  # type: ignore[arg-type]  # at once, not at 100 ms
