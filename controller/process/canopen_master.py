@@ -42,16 +42,17 @@ import struct
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import can
 import canopen
 from canopen.objectdictionary import ObjectDictionary
-from canopen.pdo.base import PdoMap, PdoVariable
+from canopen.pdo.base import PdoMap
 
+from bus.canopen import dictionary
 from controller.process.bus_side import Reading
 from runtime.common import RuntimeFailure
+from runtime.config import Config
 
 # ---------------------------------------------------------------- CiA 301 / 408 constants
 
@@ -59,48 +60,38 @@ NMT_OPERATIONAL, NMT_PRE_OPERATIONAL, NMT_STOPPED, NMT_BOOT = 0x05, 0x7F, 0x04, 
 NMT_CMD_START, NMT_CMD_STOP, NMT_CMD_PRE_OP, NMT_CMD_RESET_COMM = 0x01, 0x02, 0x80, 0x82
 SYNC_COB_ID = 0x080
 
-#: CiA 408 control word 0x6040, bits D (disabled), H (hold), M (device mode active),
-#: R (reset fault); the device state follows the lowest three.
-CW_D, CW_H, CW_M, CW_R = 0x1, 0x2, 0x4, 0x8
-CW_DISABLED = CW_D
-CW_HOLD = CW_D | CW_H
-CW_ACTIVE = CW_D | CW_H | CW_M
-#: CiA 408 status word 0x6041: the same three bits say the device state, bit 3
-#: (R, "ready") is clear in the fault states.
-SW_STATE_MASK = 0x7
-SW_READY = 0x8
-STATE_DISABLED, STATE_HOLD, STATE_ACTIVE = CW_DISABLED, CW_HOLD, CW_ACTIVE
-
-#: Spool setpoint 0x6300 / actual 0x6301: +-16384 = +-100 % = +-10 V.
-SPOOL_FULL_SCALE = 16384
-COMMAND_FULL_SCALE_V = 10.0
+#: The valve's control words (``bus.canopen.dictionary``: D enable, H hold, M active).
+CW_DISABLED = 0
+CW_HOLD = dictionary.CW_ENABLE | dictionary.CW_HOLD
+CW_ACTIVE = CW_HOLD | dictionary.CW_ACTIVE
+ValveState = dictionary.ValveState
+FAULT_STATES = (ValveState.FAULT_HOLD, ValveState.FAULT)
+SPOOL_FULL_SCALE = dictionary.SPOOL_FULL_SCALE
+COMMAND_FULL_SCALE_V = dictionary.SPOOL_FULL_SCALE_V
 
 ROLES: tuple[tuple[str, str], ...] = (
     ("valve_ax1", "valve"), ("valve_ax2", "valve"), ("encoder_ax1", "encoder"),
     ("encoder_ax2", "encoder"), ("io", "io"))
-
-#: (index, subindex) of what each kind sends in TPDO1 and receives in RPDO1.
-TPDO_MAP: dict[str, tuple[tuple[int, int], ...]] = {
-    "valve": ((0x6041, 0), (0x6301, 1)),
-    "encoder": ((0x6004, 0), (0x6030, 1)),
-    "io": ((0x6401, 1), (0x6401, 2), (0x6401, 3), (0x6401, 4)),  # 64 bits: a PDO's all
-}
-RPDO_MAP: dict[str, tuple[tuple[int, int], ...]] = {
-    "valve": ((0x6040, 0), (0x6300, 1)),
-}
-#: The I/O node's first four analog inputs in order: the chamber pressure transducers
-#: (its digital inputs are the PLC's, not the control loop's: not mapped here).
+#: The I/O node's analog inputs (0x6401.n) that are the chamber pressures the law's
+#: trace records, by the dictionary's names.
 PRESSURE_ROLES = ("p1_ax1", "p2_ax1", "p1_ax2", "p2_ax2")
-ANALOG_FULL_SCALE = 0x7FFF
+#: The I/O node's digital outputs (0x6200.1) while the controller drives: motors on,
+#: unloading valves closed, amplifiers enabled; a fault takes the amplifiers' away.
+DO_RUN = tuple(dictionary.DO_BITS)
+DO_SAFE = tuple(b for b in DO_RUN if not b.startswith("amp_enable"))
+
+
+def device_state(status: int) -> ValveState | None:
+    """A CiA 408 status word's device state (bits 8..11), None if not one."""
+    try:
+        return ValveState((status >> dictionary.SW_STATE_SHIFT) & 0xF)
+    except ValueError:
+        return None
 
 
 def state_name(status: int) -> str:
-    """A CiA 408 status word as its device state's name."""
-    if not status & SW_READY:
-        return {STATE_DISABLED: "FAULT_DISABLED", STATE_HOLD: "FAULT_HOLD"}.get(
-            status & SW_STATE_MASK, "FAULT" if status & SW_STATE_MASK else "NOT_READY")
-    return {STATE_DISABLED: "DISABLED", STATE_HOLD: "HOLD", STATE_ACTIVE: "DEVICE_MODE_ACTIVE"
-            }.get(status & SW_STATE_MASK, f"status 0x{status:04X}")
+    st = device_state(status)
+    return st.name if st is not None else f"status 0x{status:04X}"
 
 
 def setpoint_code(volts: float) -> int:
@@ -112,6 +103,10 @@ def setpoint_code(volts: float) -> int:
     return max(-SPOOL_FULL_SCALE, min(SPOOL_FULL_SCALE, code))
 
 
+def _bits(names: tuple[str, ...]) -> int:
+    return sum(1 << dictionary.DO_BITS.index(n) for n in names)
+
+
 # ---------------------------------------------------------------- settings
 
 
@@ -120,40 +115,34 @@ class MasterSettings:
     """What the master needs (config ``[canopen]``, ``[timing]``)."""
 
     nodes: Mapping[str, int]  # role (ROLES) -> node id
-    eds: Mapping[str, str | ObjectDictionary]  # kind -> EDS path or dictionary
+    eds: Mapping[str, str | ObjectDictionary] = field(default_factory=lambda: {
+        k: str(dictionary.eds_path(k)) for k in dictionary.KINDS})
+    """Kind -> its EDS (the shipped files by default) or a dictionary."""
     period_s: float = 0.005
     master_id: int = 0x01
-    heartbeat_ms: int = 50
+    heartbeat_ms: int = dictionary.HEARTBEAT_MS
     heartbeat_timeout_ms: int = 150
-    sync_window_us: int = 4000
+    sync_window_us: int = dictionary.SYNC_WINDOW_US
     boot_timeout_s: float = 3.0
     sdo_timeout_s: float = 0.5
-    tpdo_wait_s: float = 0.0
-    """Realtime: how long after its SYNC the TPDOs are waited for (0: until the
-    window minus a millisecond for the law and the RPDOs)."""
-    pressure_full_scale_pa: float = 25e6
-    resolution_nm: int = 0
-    """The encoders' measuring step (0: read 0x6005 sub 1 at start)."""
 
     def __post_init__(self) -> None:
         missing = [r for r, _ in ROLES if r not in self.nodes]
         if missing:
             raise ValueError(f"canopen: no node id for {', '.join(missing)}")
-        ids = list(self.nodes.values()) + [self.master_id]
-        for role, nid in [*self.nodes.items(), ("master", self.master_id)]:
-            if not 1 <= nid <= 127:
-                raise ValueError(f"canopen: {role} = {nid}: a node id is 1..127")
-        if len(set(ids)) != len(ids):
-            raise ValueError("canopen: node ids must differ (the master's too)")
-        if self.sync_window_us <= 0 or self.sync_window_us > self.period_s * 1e6:
-            raise ValueError(f"canopen: sync_window_us = {self.sync_window_us}: within "
-                             f"0..{self.period_s * 1e6:g} (the period)")
+        if not 0 < self.sync_window_us < self.period_s * 1e6:
+            raise ValueError(f"canopen: sync_window_us = {self.sync_window_us}: within the "
+                             f"period ({self.period_s * 1e6:g} us)")
         if self.heartbeat_timeout_ms <= self.heartbeat_ms:
             raise ValueError(f"canopen: heartbeat_timeout_ms = {self.heartbeat_timeout_ms} must "
                              f"exceed heartbeat_ms = {self.heartbeat_ms}")
 
-    def kind(self, role: str) -> str:
-        return dict(ROLES)[role]
+    @classmethod
+    def from_config(cls, cfg: Config) -> MasterSettings:
+        co = cfg.canopen
+        return cls(nodes=co.node_ids(), period_s=cfg.timing.period_s, master_id=co.master_id,
+                   heartbeat_ms=co.heartbeat_ms, heartbeat_timeout_ms=co.heartbeat_timeout_ms,
+                   sync_window_us=co.sync_window_us, boot_timeout_s=co.boot_timeout_s)
 
 
 def node_label(role: str, node_id: int) -> str:
@@ -168,16 +157,12 @@ class _Device:
     role: str
     kind: str
     node: canopen.RemoteNode
-    tpdo: PdoMap | None = None
+    tpdos: list[PdoMap] = field(default_factory=list)
     rpdo: PdoMap | None = None
-    tpdo_vars: list[PdoVariable] = field(default_factory=list)
-    rpdo_vars: list[PdoVariable] = field(default_factory=list)
-    heartbeat_at: float = math.nan  # monotonic
+    heartbeat_at: float = math.nan  # the master's clock
     nmt_state: int | None = None
     operational: bool = False  # a heartbeat said OPERATIONAL since the NMT start
-    tpdo_cycle: int = -1  # the SYNC its last TPDO answered
     status: int | None = None
-    emcy: list[tuple[int, int]] = field(default_factory=list)  # (code, register)
 
 
 class CanopenIO:
@@ -205,18 +190,20 @@ class CanopenIO:
         self.network.NOTIFIER_CYCLE = 0.05  # its thread stops within this once set-up is done
         self.devices: dict[str, _Device] = {}
         for role, kind in ROLES:
-            od = settings.eds[kind]
-            node = canopen.RemoteNode(settings.nodes[role], od)
+            node = canopen.RemoteNode(settings.nodes[role], settings.eds[kind])
             node.sdo.RESPONSE_TIMEOUT = settings.sdo_timeout_s
             self.network.add_node(node)
             self.devices[role] = _Device(role, kind, node)
+            node.emcy.add_callback(lambda e, d=self.devices[role]: self._on_emcy(d, e))
+            node.nmt.add_heartbeat_callback(
+                lambda st, d=self.devices[role]: self._on_heartbeat(d, st))
         self.by_id = {d.node.id: d for d in self.devices.values()}
-        self.heartbeat_ids = {0x700 + nid: d for nid, d in self.by_id.items()}
-        self.emcy_ids = {0x080 + nid: d for nid, d in self.by_id.items()}
         self.readings: dict[str, Reading] = {}
-        self.resolution_m = settings.resolution_nm * 1e-9
+        self.resolution_m = dictionary.ENCODER_STEP_NM * 1e-9
+        self.full_scale_pa = {name: float(dictionary.ANALOG_FULL_SCALE_PA)
+                              for name in dictionary.ANALOG_INPUTS}
         self.cycle = -1  # SYNCs sent so far - 1
-        self.sync_at = math.nan  # monotonic, of the last SYNC
+        self.sync_at = math.nan  # the master's clock, of the last SYNC
         self.late_rpdos = 0
         self.rpdo_delay = 0.0  # the largest SYNC -> RPDO time so far, s
         self.missing_tpdos = 0  # periods whose TPDOs were not all in when the law ran
@@ -231,45 +218,48 @@ class CanopenIO:
         self.ignored = 0
         self.superseded = 0
         self.own_id_frames = 0
-        self.monitor_heartbeats = False  # on from NMT start
+        self.monitor_heartbeats = False  # on from the NMT start
         self.start_pending = False  # CanopenMaster.start done: NMT start with the first SYNC
-        self.own_ids = {SYNC_COB_ID, 0x700 + settings.master_id, 0x000} | {
-            0x200 + d.node.id for d in self.devices.values() if d.kind == "valve"}
-        self.wanted_ids = set(self.heartbeat_ids) | set(self.emcy_ids)
+        self.stopping = False  # CanopenMaster.stop: the valves to DISABLED
+        self.wanted_ids = {0x700 + nid for nid in self.by_id} | {0x080 + nid
+                                                                for nid in self.by_id}
+        self.own_ids = {SYNC_COB_ID, 0x700 + settings.master_id}
         self.position_ids: list[int] = []
-        self.tpdo_ids: dict[int, _Device] = {}
-        for d in self.devices.values():
-            d.node.emcy.add_callback(lambda e, d=d: self._on_emcy(d, e.code, e.register))
-            d.node.nmt.add_heartbeat_callback(lambda s, d=d: self._on_heartbeat(d, s))
+        self._tpdo_of: dict[int, tuple[_Device, PdoMap]] = {}
+        self._tpdo_cycle: dict[int, int] = {}  # COB-ID -> the SYNC it last answered
 
     # ------------------------------------------------------------ set-up
 
     def map_pdos(self) -> None:
-        """Configure each device's TPDO1 / RPDO1 as the contract's mapping,
-        transmission type 1 (every SYNC), by SDO (the library's PdoMap.save)."""
+        """Each device's PDOs as the dictionary's defaults (``DEFAULT_PDOS``),
+        transmission type 1 (every SYNC), written by SDO (canopen's PdoMap.save);
+        the unused ones disabled."""
         for d in self.devices.values():
             nid = d.node.id
+            rpdos, tpdos = dictionary.DEFAULT_PDOS[d.kind]
             d.node.tpdo.read(from_od=True)
             d.node.rpdo.read(from_od=True)
-            tp = d.node.tpdo[1]
-            tp.clear()
-            for index, sub in TPDO_MAP[d.kind]:
-                tp.add_variable(index, sub)
-            tp.cob_id, tp.trans_type, tp.enabled = 0x180 + nid, 1, True
-            tp.save()
-            d.tpdo, d.tpdo_vars = tp, list(tp.map)
-            self.wanted_ids.add(tp.cob_id)
-            self.tpdo_ids[tp.cob_id] = d
-            if d.kind == "encoder":
-                self.position_ids.append(tp.cob_id)
-            if d.kind in RPDO_MAP:
-                rp = d.node.rpdo[1]
-                rp.clear()
-                for index, sub in RPDO_MAP[d.kind]:
-                    rp.add_variable(index, sub)
-                rp.cob_id, rp.trans_type, rp.enabled = 0x200 + nid, 1, True
-                rp.save()
-                d.rpdo, d.rpdo_vars = rp, list(rp.map)
+            for plan, maps in ((tpdos, d.node.tpdo), (rpdos, d.node.rpdo)):
+                for p in plan:
+                    m = maps[p.number]
+                    m.clear()
+                    for index, sub, _bits in p.entries:
+                        m.add_variable(index, sub)
+                    m.cob_id, m.trans_type = p.cob_base + nid, dictionary.TRANSMISSION_SYNC
+                    m.enabled = p.enabled and bool(p.entries)
+                    m.save()
+                    if not m.enabled:
+                        continue
+                    if maps is d.node.tpdo:
+                        d.tpdos.append(m)
+                        self._tpdo_of[m.cob_id] = (d, m)
+                        self._tpdo_cycle[m.cob_id] = -1
+                        self.wanted_ids.add(m.cob_id)
+                        if d.kind == "encoder":
+                            self.position_ids.append(m.cob_id)
+                    else:
+                        d.rpdo = m
+                        self.own_ids.add(m.cob_id)
 
     # ------------------------------------------------------------ in
 
@@ -281,18 +271,18 @@ class CanopenIO:
         if msg.is_extended_id or msg.is_remote_frame:
             self.ignored += 1
             return False
-        if fid in self.own_ids and fid not in self.heartbeat_ids:
-            if fid != 0x000:
-                self.own_id_frames += 1  # another master sends SYNC or my RPDOs
+        if fid in self.own_ids:
+            self.own_id_frames += 1  # another master sends SYNC or my RPDOs
             return False
         if fid not in self.wanted_ids:
             self.ignored += 1
             return False
         try:  # the library's callbacks unpack the frame (a short one: struct.error)
             self.network.notify(fid, bytearray(msg.data), msg.timestamp)
-            d = self.tpdo_ids.get(fid)
-            if d is not None:
-                self._tpdo(d, msg.timestamp)
+            got = self._tpdo_of.get(fid)
+            if got is not None:
+                self._tpdo(got[0], got[1], msg.timestamp)
+                self._tpdo_cycle[fid] = self.cycle
         except struct.error:
             self.rejected += 1
             return False
@@ -304,26 +294,23 @@ class CanopenIO:
     def check_own(self, msg: can.Message) -> bool:
         return False
 
-    def _tpdo(self, d: _Device, arrival: float) -> None:
-        d.tpdo_cycle = self.cycle
-        v = d.tpdo_vars
+    def _tpdo(self, d: _Device, m: PdoMap, arrival: float) -> None:
         if d.kind == "valve":
-            d.status = int(v[0].raw)
-            axis = d.role[-1]
-            self.readings[f"spool_ax{axis}"] = Reading(int(v[1].raw) / SPOOL_FULL_SCALE *
-                                                       COMMAND_FULL_SCALE_V, self.cycle, arrival)
-            if not d.status & SW_READY:
+            d.status = int(m[0x6041].raw)
+            st = device_state(d.status)
+            if d.status & dictionary.SW_FAULT or st in FAULT_STATES:
                 self._latch(d, f"status word 0x{d.status:04X} ({state_name(d.status)})",
                             d.status)
         elif d.kind == "encoder":
-            axis = d.role[-1]
-            self.readings[f"position_ax{axis}"] = Reading(
-                int(v[0].raw) * self.resolution_m, self.cycle, arrival, arrival)
+            self.readings[f"position_ax{d.role[-1]}"] = Reading(
+                int(m[0x6004].raw) * self.resolution_m, self.cycle, arrival, arrival)
         else:
-            fs = self.settings.pressure_full_scale_pa
-            for role, var in zip(PRESSURE_ROLES, v[:4], strict=True):
-                self.readings[role] = Reading(int(var.raw) / ANALOG_FULL_SCALE * fs,
-                                              self.cycle, arrival, arrival)
+            for var in m:
+                if var.index == 0x6401:
+                    name = dictionary.ANALOG_INPUTS[var.subindex - 1]
+                    self.readings[name] = Reading(
+                        int(var.raw) / dictionary.ANALOG_MAX * self.full_scale_pa[name],
+                        self.cycle, arrival, arrival)
 
     def _on_heartbeat(self, d: _Device, state: int) -> None:
         d.heartbeat_at = self.clock()
@@ -338,12 +325,11 @@ class CanopenIO:
                 f"NMT state {canopen.nmt.NMT_STATES.get(state, hex(state))}"
             self._latch(d, f"{what} during the run", state)
 
-    def _on_emcy(self, d: _Device, code: int, register: int) -> None:
-        d.emcy.append((code, register))
-        self.emcy_log.append({"node": d.node.id, "role": d.role, "code": code,
-                              "register": register, "t": self.clock()})
-        if code & 0xFF00:
-            self._latch(d, f"EMCY 0x{code:04X} (error register 0x{register:02X})", code)
+    def _on_emcy(self, d: _Device, e: canopen.emcy.EmcyError) -> None:
+        self.emcy_log.append({"node": d.node.id, "role": d.role, "code": e.code,
+                              "register": e.register, "t": self.clock()})
+        if e.code & 0xFF00:
+            self._latch(d, f"EMCY 0x{e.code:04X} (error register 0x{e.register:02X})", e.code)
 
     def _latch(self, d: _Device, what: str, code: int) -> None:
         if self.fault is None:
@@ -368,13 +354,15 @@ class CanopenIO:
         return can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
 
     def answered(self, tick_lo: int = 0) -> bool:
-        """Every device's TPDO answering the last SYNC is in."""
-        return all(d.tpdo_cycle == self.cycle for d in self.devices.values())
+        """Every device's TPDOs answering the last SYNC are in."""
+        return all(c == self.cycle for c in self._tpdo_cycle.values())
 
     def cycle_start(self, bus: can.BusABC, wait_s: float,
                     on_timeout: Callable[[], None] | None = None) -> None:
-        """SYNC, then the TPDOs it triggers, received for up to ``wait_s``; frames
-        that came before are taken first (a heartbeat, an EMCY)."""
+        """SYNC, then the TPDOs it triggers, received for up to ``wait_s`` (then
+        ``on_timeout``, if given, is called and the wait goes on; else the period
+        runs on what came, counted in ``missing_tpdos``); frames that came before
+        are taken first (a heartbeat, an EMCY)."""
         while (msg := bus.recv(timeout=0)) is not None:
             self.receive(msg)
         if self.start_pending:  # NMT start right before the first SYNC: the valves'
@@ -388,16 +376,15 @@ class CanopenIO:
         self.cycle += 1
         bus.send(self.sync_message())
         self.sync_at = self.clock()
-        deadline = self.sync_at + wait_s
+        deadline = time.monotonic() + wait_s
         while not self.answered():
-            left = deadline - self.clock()
+            left = deadline - time.monotonic()
             if left <= 0:
-                if on_timeout is not None:
-                    on_timeout()
-                else:
+                if on_timeout is None:
                     self.missing_tpdos += 1
                     return
-                deadline = self.clock() + wait_s
+                on_timeout()
+                deadline = time.monotonic() + wait_s
                 continue
             msg = bus.recv(timeout=left)
             if msg is not None:
@@ -420,20 +407,29 @@ class CanopenIO:
         return None
 
     def command_volts(self, volts: float, axis: int = 1) -> float:
+        """The voltage the setpoint sent for ``volts`` stands for."""
         return setpoint_code(volts) / SPOOL_FULL_SCALE * COMMAND_FULL_SCALE_V
 
     def command_messages(self, v1: float, v2: float, tick: int) -> list[can.Message]:
-        """The valves' RPDOs: control word (DEVICE_MODE_ACTIVE while driving, else
-        DISABLED) and spool setpoint (0 while not driving); the SYNC -> RPDO time
-        checked against the window."""
+        """The valves' RPDOs (control word DEVICE_MODE_ACTIVE and the setpoint while
+        driving; else HOLD and 0, and DISABLED once a device fault latched) and
+        the I/O node's digital outputs; the SYNC -> RPDO time checked against the
+        window."""
         out = []
-        control = CW_ACTIVE if self.driving and self.fault is None else CW_DISABLED
+        driving = self.driving and self.fault is None and not self.stopping
+        safe = self.fault is None and not self.stopping
+        control = CW_ACTIVE if driving else (CW_HOLD if safe else CW_DISABLED)
         for axis, volts in ((1, v1), (2, v2)):
             d = self.devices[f"valve_ax{axis}"]
             assert d.rpdo is not None
-            d.rpdo_vars[0].raw = control
-            d.rpdo_vars[1].raw = setpoint_code(volts) if control == CW_ACTIVE else 0
+            d.rpdo[0x6040].raw = control
+            d.rpdo[0x6300].raw = setpoint_code(volts) if driving else 0
             out.append(can.Message(arbitration_id=d.rpdo.cob_id, data=bytes(d.rpdo.data),
+                                   is_extended_id=False))
+        io = self.devices["io"].rpdo
+        if io is not None:
+            io[0x6200].raw = _bits(DO_RUN if safe else DO_SAFE)
+            out.append(can.Message(arbitration_id=io.cob_id, data=bytes(io.data),
                                    is_extended_id=False))
         if not math.isnan(self.sync_at):
             delay = self.clock() - self.sync_at
@@ -494,8 +490,9 @@ class CanopenMaster:
         self.log = log
 
     def start(self, stop: Callable[[], bool] = lambda: False) -> None:
-        """Boot-ups, identity, SDO configuration, enable sequence, NMT start. A
-        device that does not answer as its EDS says is a one-line RuntimeFailure."""
+        """Boot-ups, identity, SDO configuration, enable sequence; NMT start comes
+        with the first SYNC (:meth:`CanopenIO.cycle_start`). A device that does
+        not answer as its EDS says is a one-line RuntimeFailure."""
         io, s = self.io, self.io.settings
         network = io.network
         booted: dict[int, float] = {}
@@ -514,37 +511,37 @@ class CanopenMaster:
                 time.sleep(0.005)
             missing = [node_label(d.role, nid) for nid, d in io.by_id.items()
                        if nid not in booted]
-            if missing and not stop():
+            if stop():
+                return
+            if missing:
                 raise RuntimeFailure(f"canopen: no boot-up from {', '.join(missing)} within "
                                      f"{s.boot_timeout_s:g} s: is it powered and on the bus?")
             for nid in io.by_id:
                 network.unsubscribe(0x700 + nid, boot)
-            if stop():
-                return
             for d in io.devices.values():
                 self._identity(d)
-            if not s.resolution_nm:
-                nm = {int(d.node.sdo[0x6005][1].raw) for d in io.devices.values()
-                      if d.kind == "encoder"}
-                if len(nm) != 1:
-                    raise RuntimeFailure(f"canopen: the encoders' measuring steps differ: "
-                                         f"{sorted(nm)} nm")
-                io.resolution_m = nm.pop() * 1e-9
+            steps = {int(d.node.sdo[0x6005][1].raw) for d in io.devices.values()
+                     if d.kind == "encoder"}
+            if len(steps) != 1:
+                raise RuntimeFailure(f"canopen: the encoders' measuring steps differ: "
+                                     f"{sorted(steps)} nm")
+            io.resolution_m = steps.pop() * 1e-9
+            sdo_io = io.devices["io"].node.sdo
+            for n, name in enumerate(dictionary.ANALOG_INPUTS, start=1):
+                io.full_scale_pa[name] = float(sdo_io[0x2401][n].raw)
             io.map_pdos()
             for d in io.devices.values():
                 sdo = d.node.sdo
                 sdo[0x1017].raw = s.heartbeat_ms
-                if 0x1006 in d.node.object_dictionary:
-                    sdo[0x1006].raw = round(s.period_s * 1e6)
-                if 0x1007 in d.node.object_dictionary:
-                    sdo[0x1007].raw = s.sync_window_us
+                sdo[0x1006].raw = round(s.period_s * 1e6)
+                sdo[0x1007].raw = s.sync_window_us
             for role in ("valve_ax1", "valve_ax2"):
                 self._enable(io.devices[role])
             io.start_pending = True
             self.log(f"controller: canopen: {len(io.by_id)} nodes booted and configured, the "
-                     f"valves enabled; NMT start with the first SYNC (every {s.period_s * 1e3:g} ms, window "
-                     f"{s.sync_window_us} us, heartbeats {s.heartbeat_ms} ms, timeout "
-                     f"{s.heartbeat_timeout_ms} ms)")
+                     f"valves enabled; NMT start with the first SYNC (every "
+                     f"{s.period_s * 1e3:g} ms, window {s.sync_window_us} us, heartbeats "
+                     f"{s.heartbeat_ms} ms, timeout {s.heartbeat_timeout_ms} ms)")
         except canopen.SdoCommunicationError as exc:
             raise RuntimeFailure(f"canopen: SDO: {exc}") from None
         except canopen.SdoAbortedError as exc:
@@ -562,7 +559,8 @@ class CanopenMaster:
     def _identity(self, d: _Device) -> None:
         od = d.node.object_dictionary[0x1018]
         sdo = d.node.sdo[0x1018]
-        for sub, what in ((1, "vendor id"), (2, "product code"), (3, "revision")):
+        for sub, what in ((1, "vendor id"), (2, "product code"), (3, "revision"),
+                          (4, "serial number")):
             want = od[sub].default
             got = sdo[sub].raw
             if got != want:
@@ -574,22 +572,22 @@ class CanopenMaster:
         """CiA 408: DISABLED -> HOLD -> DEVICE_MODE_ACTIVE by the control word,
         each state checked in the status word."""
         sdo = d.node.sdo
-        for control, want in ((CW_DISABLED, STATE_DISABLED), (CW_HOLD, STATE_HOLD),
-                              (CW_ACTIVE, STATE_ACTIVE)):
+        for control, want in ((CW_DISABLED, ValveState.DISABLED), (CW_HOLD, ValveState.HOLD),
+                              (CW_ACTIVE, ValveState.DEVICE_MODE_ACTIVE)):
             sdo[0x6040].raw = control
             status = int(sdo[0x6041].raw)
-            if not status & SW_READY or status & SW_STATE_MASK != want:
+            if device_state(status) != want:
                 raise RuntimeFailure(
                     f"canopen: {node_label(d.role, d.node.id)}: control word 0x{control:04X} "
-                    f"gave status word 0x{status:04X} ({state_name(status)}), not "
-                    f"{state_name(want | SW_READY)}")
+                    f"gave status word 0x{status:04X} ({state_name(status)}), not {want.name}")
             d.status = status
 
     def stop(self) -> None:
-        """Setpoints 0, the valves DISABLED (an RPDO acted on at a SYNC), NMT
+        """Setpoints 0, the valves DISABLED (RPDOs acted on at a SYNC), NMT
         pre-operational for every node. Best effort: the bus may be gone."""
         io = self.io
         io.driving = False
+        io.stopping = True  # the RPDOs now say DISABLED
         try:
             for _ in range(2):
                 for m in io.command_messages(0.0, 0.0, 0):
@@ -599,9 +597,3 @@ class CanopenMaster:
                                     is_extended_id=False))
         except can.CanError:
             pass
-
-
-def default_eds() -> dict[str, str]:
-    """The EDS files shipped with the package, by node kind."""
-    here = Path(__file__).resolve().parents[2] / "bus" / "canopen" / "eds"
-    return {kind: str(here / f"twinrig-{kind}.eds") for kind in ("valve", "encoder", "io")}

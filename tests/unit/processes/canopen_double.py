@@ -10,82 +10,24 @@ from __future__ import annotations
 
 import struct
 import threading
+from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Any
 
 import can
 import canopen
-from canopen.objectdictionary import ODArray, ODRecord, ODVariable, ObjectDictionary
-from canopen.objectdictionary import datatypes as dt
+from canopen.objectdictionary import ODVariable
 
-VENDOR = 0x00000A3F
-PRODUCT = {"valve": 0x408, "encoder": 0x406, "io": 0x401}
+EDS = Path(__file__).resolve().parents[3] / "bus" / "canopen" / "eds"
 IDS = {"valve_ax1": 0x11, "valve_ax2": 0x12, "encoder_ax1": 0x21, "encoder_ax2": 0x22,
        "io": 0x30}
+#: CiA 408 device state numbers in status word bits 8..11, as the EDS's 0x6041 says.
+DISABLED, HOLD, ACTIVE, FAULT_HOLD = 2, 3, 4, 5
+_BITS = {DISABLED: 0x0, HOLD: 0x3, ACTIVE: 0x7, FAULT_HOLD: 0x3}
 
 
-def _var(name: str, index: int, sub: int, dtype: int, default: Any, access: str = "rw",
-         pdo: bool = False) -> ODVariable:
-    v = ODVariable(name, index, sub)
-    v.data_type, v.access_type, v.default, v.pdo_mappable = dtype, access, default, pdo
-    return v
-
-
-def _record(od: ObjectDictionary, name: str, index: int,
-            subs: list[tuple[str, int, Any, str, bool]]) -> None:
-    rec = ODRecord(name, index)
-    rec.add_member(_var("Highest sub-index supported", index, 0, dt.UNSIGNED8, len(subs), "ro"))
-    for i, (sname, dtype, default, access, pdo) in enumerate(subs, 1):
-        rec.add_member(_var(sname, index, i, dtype, default, access, pdo))
-    od.add_object(rec)
-
-
-def _array(od: ObjectDictionary, name: str, index: int, n: int, dtype: int, default: Any,
-           access: str = "rw", pdo: bool = True, count: str = "ro") -> None:
-    arr = ODArray(name, index)
-    arr.add_member(_var("Highest sub-index supported", index, 0, dt.UNSIGNED8, n, count))
-    for i in range(1, n + 1):
-        arr.add_member(_var(f"{name} {i}", index, i, dtype, default, access, pdo))
-    od.add_object(arr)
-
-
-def dictionary(kind: str, node_id: int) -> ObjectDictionary:
-    """The contract's objects of one node kind (its EDS as the master reads it)."""
-    od = ObjectDictionary()
-    od.node_id = node_id
-    od.add_object(_var("Device type", 0x1000, 0, dt.UNSIGNED32, PRODUCT[kind], "ro"))
-    od.add_object(_var("Error register", 0x1001, 0, dt.UNSIGNED8, 0, "ro"))
-    od.add_object(_var("Communication cycle period", 0x1006, 0, dt.UNSIGNED32, 0))
-    od.add_object(_var("Synchronous window length", 0x1007, 0, dt.UNSIGNED32, 0))
-    od.add_object(_var("Producer heartbeat time", 0x1017, 0, dt.UNSIGNED16, 0))
-    _record(od, "Identity object", 0x1018, [
-        ("Vendor-ID", dt.UNSIGNED32, VENDOR, "ro", False),
-        ("Product code", dt.UNSIGNED32, PRODUCT[kind], "ro", False),
-        ("Revision number", dt.UNSIGNED32, 1, "ro", False),
-        ("Serial number", dt.UNSIGNED32, node_id, "ro", False)])
-    for base, cob in ((0x1400, 0x200), (0x1800, 0x180)):
-        _record(od, f"PDO communication parameter 0x{base:X}", base, [
-            ("COB-ID", dt.UNSIGNED32, cob + node_id, "rw", False),
-            ("Transmission type", dt.UNSIGNED8, 0xFF, "rw", False)])
-        # a RECORD, as device EDS files declare it (canopen's PdoMap.save walks an
-        # ARRAY by its sub 0, which it has just set to 0); sub 0: the objects mapped
-        _record(od, f"PDO mapping 0x{base + 0x200:X}", base + 0x200,
-                [(f"Mapping entry {i}", dt.UNSIGNED32, 0, "rw", False) for i in range(1, 9)])
-        od[base + 0x200][0].access_type = "rw"
-    if kind == "valve":
-        od.add_object(_var("Control word", 0x6040, 0, dt.UNSIGNED16, 0, pdo=True))
-        od.add_object(_var("Status word", 0x6041, 0, dt.UNSIGNED16, 0, "ro", pdo=True))
-        _array(od, "Spool position setpoint", 0x6300, 1, dt.INTEGER16, 0)
-        _array(od, "Spool position actual", 0x6301, 1, dt.INTEGER16, 0, "ro")
-    elif kind == "encoder":
-        od.add_object(_var("Position value", 0x6004, 0, dt.INTEGER32, 0, "ro", pdo=True))
-        _array(od, "Linear measuring step", 0x6005, 1, dt.UNSIGNED32, 1000, pdo=False)
-        _array(od, "Speed value", 0x6030, 1, dt.INTEGER16, 0, "ro")
-    else:
-        _array(od, "Digital inputs", 0x6000, 1, dt.UNSIGNED8, 0, "ro")
-        _array(od, "Digital outputs", 0x6200, 1, dt.UNSIGNED8, 0)
-        _array(od, "Analog inputs", 0x6401, 4, dt.INTEGER16, 0, "ro")
-    return od
+def eds(kind: str) -> str:
+    return str(EDS / f"twinrig-{kind}.eds")
 
 
 @dataclass
@@ -93,7 +35,7 @@ class _Axis:
     pos_m: float = 0.05
     control: int = 0
     setpoint: int = 0
-    state: int = 0x1  # the CiA 408 state bits D H M (DISABLED)
+    state: int = DISABLED
     fault: bool = False
 
 
@@ -118,10 +60,9 @@ class RigDouble:
             if role in self.absent:
                 continue
             kind = role.split("_")[0]
-            od = dictionary(kind, nid)
+            node = canopen.LocalNode(nid, eds(kind))
             if role in self.product_override:
-                od[0x1018][2].default = self.product_override[role]
-            node = canopen.LocalNode(nid, od)
+                node.object_dictionary[0x1018][2].default = self.product_override[role]
             self.network.add_node(node)
             self.nodes[role] = node
             if kind == "valve":
@@ -162,13 +103,12 @@ class RigDouble:
         a.control = control
         if a.fault:
             return
-        want = control & 0x7
-        if want in (0x1, 0x3, 0x7):
-            a.state = want
+        a.state = {0x7: ACTIVE, 0x3: HOLD}.get(control & 0x7, DISABLED)
 
     def status(self, axis: int) -> int:
+        """Bits 0..2 D/H/M, 3 ready, 4 fault, 8..11 the state's number."""
         a = self.axes[axis]
-        return a.state | (0 if a.fault else 0x8)
+        return _BITS[a.state] | (0x10 if a.fault else 0x8) | a.state << 8
 
     def _on_write(self, axis: int, index: int, subindex: int, od: Any, data: bytes) -> None:
         if index == 0x6040:
@@ -190,10 +130,11 @@ class RigDouble:
             self.axes[axis].setpoint = setpoint
 
     def _on_sync(self, can_id: int, data: bytearray, ts: float) -> None:
+        """Lockstep as the contract has it: RPDOs act, the rods move 5 ms, TPDOs."""
         with self.lock:
             self.syncs += 1
             for a in self.axes.values():
-                if a.state == 0x7 and not a.fault:
+                if a.state == ACTIVE and not a.fault:
                     volts = a.setpoint / 16384 * 10.0
                     a.pos_m += volts * 0.01 * 0.005
             for role, node in self.nodes.items():
@@ -202,29 +143,33 @@ class RigDouble:
 
     def _send_tpdo(self, role: str, node: canopen.LocalNode) -> None:
         """TPDO1 as the master mapped it (0x1A00 read back from the node's own store)."""
-        sdo = node.sdo
-        if sdo[0x1800][2].raw != 1:
-            return
         values: dict[tuple[int, int], int] = {}
         if role.startswith("valve"):
             axis = self._axis(node.id)
+            a = self.axes[axis]
             values = {(0x6041, 0): self.status(axis),
-                      (0x6301, 1): self.axes[axis].setpoint if self.axes[axis].state == 7 else 0}
+                      (0x6301, 1): a.setpoint if a.state == ACTIVE else 0}
         elif role.startswith("encoder"):
-            axis = int(role[-1])
-            values = {(0x6004, 0): round(self.axes[axis].pos_m / 1e-6), (0x6030, 1): 0}
+            values = {(0x6004, 0): round(self.axes[int(role[-1])].pos_m / 1e-6)}
         else:
-            values = {(0x6401, i): 1000 * i for i in range(1, 5)}
-        payload = b""
-        for i in range(1, sdo[0x1A00][0].raw + 1):
-            entry = sdo[0x1A00][i].raw
-            key = (entry >> 16, (entry >> 8) & 0xFF)
-            var = node.object_dictionary[key[0]]
-            if not isinstance(var, ODVariable):
-                var = var[key[1]]
-            payload += var.encode_raw(values[key])
-        self.bus.send(can.Message(arbitration_id=sdo[0x1800][1].raw & 0x7FF, data=payload,
-                                  is_extended_id=False))
+            values = {(0x6401, i): 1000 * i for i in range(1, 7)}
+        sdo = node.sdo
+        for n in range(4):  # every TPDO the master enabled, synchronous
+            if 0x1800 + n not in node.object_dictionary:
+                break
+            cob = sdo[0x1800 + n][1].raw
+            if cob & (1 << 31) or sdo[0x1800 + n][2].raw != 1:
+                continue
+            payload = b""
+            for i in range(1, sdo[0x1A00 + n][0].raw + 1):
+                entry = sdo[0x1A00 + n][i].raw
+                key = (entry >> 16, (entry >> 8) & 0xFF)
+                var = node.object_dictionary[key[0]]
+                if not isinstance(var, ODVariable):
+                    var = var[key[1]]
+                payload += var.encode_raw(values.get(key, 0))
+            self.bus.send(can.Message(arbitration_id=cob & 0x7FF, data=payload,
+                                      is_extended_id=False))
 
     # faults
     def emcy(self, role: str, code: int) -> None:

@@ -19,7 +19,7 @@ from controller.process.canopen_master import (
     setpoint_code,
 )
 from runtime.common import RuntimeFailure
-from tests.unit.processes.canopen_double import IDS, RigDouble, dictionary
+from tests.unit.processes.canopen_double import ACTIVE, DISABLED, IDS, RigDouble
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -37,9 +37,7 @@ class Clock:
 def _master(channel: str, clock: Clock | None = None, **kw: object
             ) -> tuple[CanopenIO, CanopenMaster, can.BusABC]:
     bus = can.Bus(interface="virtual", channel=channel)
-    settings = MasterSettings(nodes=IDS, eds={k: dictionary(k, 0) for k in
-                                              ("valve", "encoder", "io")},
-                              boot_timeout_s=1.0, **kw)  # type: ignore[arg-type]
+    settings = MasterSettings(nodes=IDS, boot_timeout_s=1.0, **kw)  # type: ignore[arg-type]
     io = CanopenIO(settings, bus, clock=clock or time.monotonic)
     return io, CanopenMaster(io), bus
 
@@ -83,11 +81,14 @@ def test_start_configures_every_node_by_sdo(rig: RigDouble, started: tuple) -> N
         assert node.sdo[0x1007].raw == 4000
         assert node.sdo[0x1006].raw == 5000
     valve = rig.nodes["valve_ax1"].sdo
-    assert [valve[0x1A00][i].raw for i in (1, 2)] == [0x60410010, 0x63010110]
+    assert [valve[0x1A00][i].raw for i in (0, 1, 2)] == [2, 0x60410010, 0x63010110]
     assert [valve[0x1600][i].raw for i in (1, 2)] == [0x60400010, 0x63000110]
     assert rig.nodes["encoder_ax2"].sdo[0x1A00][1].raw == 0x60040020
+    io_node = rig.nodes["io"].sdo  # two TPDOs: six inputs and two bytes of DI
+    assert io_node[0x1801][1].raw == 0x280 + 0x30 and io_node[0x1A01][0].raw == 4
+    assert io_node[0x1801][2].raw == 1
     # the CiA 408 enable sequence ran, each step checked: both valves active ...
-    assert rig.status(1) == rig.status(2) == 0x7 | 0x8
+    assert rig.status(1) == rig.status(2) == 0x7 | 0x8 | ACTIVE << 8
     # ... and every node still pre-operational: NMT start comes with the first SYNC
     assert {rig.nmt_state(r) for r in rig.nodes} == {"PRE-OPERATIONAL"}
     assert io.resolution_m == pytest.approx(1e-6)  # 0x6005 sub 1 read: 1000 nm
@@ -100,7 +101,8 @@ def test_a_period_syncs_reads_tpdos_and_writes_rpdos(rig: RigDouble, started: tu
     assert io.answered()
     assert io.position(1).value == pytest.approx(0.05, abs=1e-6)
     assert io.position(2).value == pytest.approx(0.06, abs=1e-6)
-    assert io.pressure("p2_ax2") == pytest.approx(4000 / 0x7FFF * 25e6)
+    assert io.pressure("p2_ax2") == pytest.approx(6000 / 0x7FFF * 10e6)  # 0x2401.6: 10 MPa
+    assert io.pressure("p1_ax1") == pytest.approx(2000 / 0x7FFF * 10e6)
     io.driving = True
     for m in io.command_messages(5.0, -2.5, 0):
         bus.send(m)
@@ -219,5 +221,5 @@ def test_stop_disables_and_leaves_operational(rig: RigDouble, started: tuple) ->
         bus.send(m)
     master.stop()
     assert _wait(lambda: rig.nmt_state("io") == "PRE-OPERATIONAL")
-    assert rig.status(1) & 0x7 == rig.status(2) & 0x7 == 0x1  # DISABLED
+    assert rig.axes[1].state == rig.axes[2].state == DISABLED
     assert rig.axes[1].setpoint == 0
