@@ -37,6 +37,7 @@ disabled, NMT pre-operational.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 import time
@@ -46,7 +47,7 @@ from typing import Any
 
 import can
 import canopen
-from canopen.objectdictionary import ObjectDictionary
+from canopen.objectdictionary import ObjectDictionary, ODRecord
 from canopen.pdo.base import PdoMap
 
 from bus.canopen import dictionary
@@ -156,9 +157,10 @@ def node_label(role: str, node_id: int) -> str:
 class _Device:
     role: str
     kind: str
+    nid: int
     node: canopen.RemoteNode
-    tpdos: list[PdoMap] = field(default_factory=list)
-    rpdo: PdoMap | None = None
+    tpdos: list[tuple[int, PdoMap]] = field(default_factory=list)  # (COB-ID, map)
+    rpdo: tuple[int, PdoMap] | None = None
     heartbeat_at: float = math.nan  # the master's clock
     nmt_state: int | None = None
     operational: bool = False  # a heartbeat said OPERATIONAL since the NMT start
@@ -190,14 +192,14 @@ class CanopenIO:
         self.network.NOTIFIER_CYCLE = 0.05  # its thread stops within this once set-up is done
         self.devices: dict[str, _Device] = {}
         for role, kind in ROLES:
-            node = canopen.RemoteNode(settings.nodes[role], settings.eds[kind])
+            nid = settings.nodes[role]
+            node = canopen.RemoteNode(nid, settings.eds[kind])
             node.sdo.RESPONSE_TIMEOUT = settings.sdo_timeout_s
             self.network.add_node(node)
-            self.devices[role] = _Device(role, kind, node)
-            node.emcy.add_callback(lambda e, d=self.devices[role]: self._on_emcy(d, e))
-            node.nmt.add_heartbeat_callback(
-                lambda st, d=self.devices[role]: self._on_heartbeat(d, st))
-        self.by_id = {d.node.id: d for d in self.devices.values()}
+            d = self.devices[role] = _Device(role, kind, nid, node)
+            node.emcy.add_callback(functools.partial(self._on_emcy, d))
+            node.nmt.add_heartbeat_callback(functools.partial(self._on_heartbeat, d))
+        self.by_id = {d.nid: d for d in self.devices.values()}
         self.readings: dict[str, Reading] = {}
         self.resolution_m = dictionary.ENCODER_STEP_NM * 1e-9
         self.full_scale_pa = {name: float(dictionary.ANALOG_FULL_SCALE_PA)
@@ -205,6 +207,9 @@ class CanopenIO:
         self.cycle = -1  # SYNCs sent so far - 1
         self.sync_at = math.nan  # the master's clock, of the last SYNC
         self.late_rpdos = 0
+        self.check_window = True
+        """Realtime. In lockstep the SYNC is the clock: the RPDOs are in before the
+        next one by construction, whatever the wall clock says."""
         self.rpdo_delay = 0.0  # the largest SYNC -> RPDO time so far, s
         self.missing_tpdos = 0  # periods whose TPDOs were not all in when the law ran
         self.fault: str | None = None
@@ -226,7 +231,7 @@ class CanopenIO:
         self.own_ids = {SYNC_COB_ID, 0x700 + settings.master_id}
         self.position_ids: list[int] = []
         self._tpdo_of: dict[int, tuple[_Device, PdoMap]] = {}
-        self._tpdo_cycle: dict[int, int] = {}  # COB-ID -> the SYNC it last answered
+        self.tpdo_cycle: dict[int, int] = {}  # COB-ID -> the SYNC it last answered
 
     # ------------------------------------------------------------ set-up
 
@@ -235,31 +240,32 @@ class CanopenIO:
         transmission type 1 (every SYNC), written by SDO (canopen's PdoMap.save);
         the unused ones disabled."""
         for d in self.devices.values():
-            nid = d.node.id
+            nid = d.nid
             rpdos, tpdos = dictionary.DEFAULT_PDOS[d.kind]
-            d.node.tpdo.read(from_od=True)
-            d.node.rpdo.read(from_od=True)
+            d.node.tpdo.read(from_od=True)  # type: ignore[no-untyped-call]
+            d.node.rpdo.read(from_od=True)  # type: ignore[no-untyped-call]
             for plan, maps in ((tpdos, d.node.tpdo), (rpdos, d.node.rpdo)):
                 for p in plan:
                     m = maps[p.number]
                     m.clear()
                     for index, sub, _bits in p.entries:
                         m.add_variable(index, sub)
-                    m.cob_id, m.trans_type = p.cob_base + nid, dictionary.TRANSMISSION_SYNC
+                    cob = p.cob_base + nid
+                    m.cob_id, m.trans_type = cob, dictionary.TRANSMISSION_SYNC
                     m.enabled = p.enabled and bool(p.entries)
                     m.save()
                     if not m.enabled:
                         continue
                     if maps is d.node.tpdo:
-                        d.tpdos.append(m)
-                        self._tpdo_of[m.cob_id] = (d, m)
-                        self._tpdo_cycle[m.cob_id] = -1
-                        self.wanted_ids.add(m.cob_id)
+                        d.tpdos.append((cob, m))
+                        self._tpdo_of[cob] = (d, m)
+                        self.tpdo_cycle[cob] = -1
+                        self.wanted_ids.add(cob)
                         if d.kind == "encoder":
-                            self.position_ids.append(m.cob_id)
+                            self.position_ids.append(cob)
                     else:
-                        d.rpdo = m
-                        self.own_ids.add(m.cob_id)
+                        d.rpdo = (cob, m)
+                        self.own_ids.add(cob)
 
     # ------------------------------------------------------------ in
 
@@ -282,7 +288,7 @@ class CanopenIO:
             got = self._tpdo_of.get(fid)
             if got is not None:
                 self._tpdo(got[0], got[1], msg.timestamp)
-                self._tpdo_cycle[fid] = self.cycle
+                self.tpdo_cycle[fid] = self.cycle
         except struct.error:
             self.rejected += 1
             return False
@@ -326,15 +332,15 @@ class CanopenIO:
             self._latch(d, f"{what} during the run", state)
 
     def _on_emcy(self, d: _Device, e: canopen.emcy.EmcyError) -> None:
-        self.emcy_log.append({"node": d.node.id, "role": d.role, "code": e.code,
+        self.emcy_log.append({"node": d.nid, "role": d.role, "code": e.code,
                               "register": e.register, "t": self.clock()})
         if e.code & 0xFF00:
             self._latch(d, f"EMCY 0x{e.code:04X} (error register 0x{e.register:02X})", e.code)
 
     def _latch(self, d: _Device, what: str, code: int) -> None:
         if self.fault is None:
-            self.fault = f"{node_label(d.role, d.node.id)}: {what}"
-            self.fault_node, self.fault_code = d.node.id, code
+            self.fault = f"{node_label(d.role, d.nid)}: {what}"
+            self.fault_node, self.fault_code = d.nid, code
 
     def check_heartbeats(self) -> None:
         """The heartbeat consumer: a device silent for longer than its timeout."""
@@ -355,7 +361,7 @@ class CanopenIO:
 
     def answered(self, tick_lo: int = 0) -> bool:
         """Every device's TPDOs answering the last SYNC are in."""
-        return all(c == self.cycle for c in self._tpdo_cycle.values())
+        return all(c == self.cycle for c in self.tpdo_cycle.values())
 
     def cycle_start(self, bus: can.BusABC, wait_s: float,
                     on_timeout: Callable[[], None] | None = None) -> None:
@@ -415,23 +421,25 @@ class CanopenIO:
         driving; else HOLD and 0, and DISABLED once a device fault latched) and
         the I/O node's digital outputs; the SYNC -> RPDO time checked against the
         window."""
-        out = []
+        out: list[can.Message] = []
+        if self.devices["valve_ax1"].rpdo is None or self.devices["valve_ax2"].rpdo is None:
+            return out  # not configured (the start-up failed): nothing was ever commanded
         driving = self.driving and self.fault is None and not self.stopping
         safe = self.fault is None and not self.stopping
         control = CW_ACTIVE if driving else (CW_HOLD if safe else CW_DISABLED)
         for axis, volts in ((1, v1), (2, v2)):
             d = self.devices[f"valve_ax{axis}"]
             assert d.rpdo is not None
-            d.rpdo[0x6040].raw = control
-            d.rpdo[0x6300].raw = setpoint_code(volts) if driving else 0
-            out.append(can.Message(arbitration_id=d.rpdo.cob_id, data=bytes(d.rpdo.data),
-                                   is_extended_id=False))
+            cob, m = d.rpdo
+            m[0x6040].raw = control
+            m[0x6300].raw = setpoint_code(volts) if driving else 0
+            out.append(can.Message(arbitration_id=cob, data=bytes(m.data), is_extended_id=False))
         io = self.devices["io"].rpdo
         if io is not None:
-            io[0x6200].raw = _bits(DO_RUN if safe else DO_SAFE)
-            out.append(can.Message(arbitration_id=io.cob_id, data=bytes(io.data),
-                                   is_extended_id=False))
-        if not math.isnan(self.sync_at):
+            cob, m = io
+            m[0x6200].raw = _bits(DO_RUN if safe else DO_SAFE)
+            out.append(can.Message(arbitration_id=cob, data=bytes(m.data), is_extended_id=False))
+        if self.check_window and not math.isnan(self.sync_at):
             delay = self.clock() - self.sync_at
             self.rpdo_delay = max(self.rpdo_delay, delay)
             if delay > self.settings.sync_window_us * 1e-6:
@@ -463,7 +471,7 @@ class CanopenIO:
     def summary(self) -> dict[str, Any]:
         """metrics.json's ``canopen`` block."""
         return {
-            "nodes": {d.role: {"id": d.node.id, "nmt_state": d.nmt_state,
+            "nodes": {d.role: {"id": d.nid, "nmt_state": d.nmt_state,
                                "status_word": d.status,
                                "device_state": None if d.status is None
                                else state_name(d.status)}
@@ -558,13 +566,14 @@ class CanopenMaster:
 
     def _identity(self, d: _Device) -> None:
         od = d.node.object_dictionary[0x1018]
+        assert isinstance(od, ODRecord)
         sdo = d.node.sdo[0x1018]
         for sub, what in ((1, "vendor id"), (2, "product code"), (3, "revision"),
                           (4, "serial number")):
             want = od[sub].default
             got = sdo[sub].raw
             if got != want:
-                raise RuntimeFailure(f"canopen: {node_label(d.role, d.node.id)}: identity "
+                raise RuntimeFailure(f"canopen: {node_label(d.role, d.nid)}: identity "
                                      f"{what} 0x{got:X}, its EDS says 0x{want:X}: another "
                                      f"device at this id?")
 
@@ -578,7 +587,7 @@ class CanopenMaster:
             status = int(sdo[0x6041].raw)
             if device_state(status) != want:
                 raise RuntimeFailure(
-                    f"canopen: {node_label(d.role, d.node.id)}: control word 0x{control:04X} "
+                    f"canopen: {node_label(d.role, d.nid)}: control word 0x{control:04X} "
                     f"gave status word 0x{status:04X} ({state_name(status)}), not {want.name}")
             d.status = status
 

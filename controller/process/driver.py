@@ -166,6 +166,7 @@ def run_lockstep(s: Session, stop: threading.Event) -> None:
         if k == 0:
             s.virtual_t = 0.0
             s.run_started()
+        s.cycle_start(lockstep=True)  # CANopen: SYNC k, its TPDOs
         s.period(k, started, None)
         send_now(bus)  # the period's frames go out now; the previous row while the emulator works
         s.write_row_up_to(k)
@@ -227,6 +228,7 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
             s.stop_outputs()  # now, on this expiry: within one period of the last 0 V
             done.set()
             return
+        s.cycle_start(lockstep=False)
         s.hold_period(s.last_tick + 1 + held)
 
     def on_expiry(exp: Any) -> None:
@@ -245,6 +247,7 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
         if stop.is_set():
             end_run(exp, "stopped (signal)")
             return
+        s.cycle_start(lockstep=False)  # CANopen: SYNC, its TPDOs (within the window)
         s.drain()
         if gated and not s.supervisor_allows(exp.index, started=bool(k0)):
             if k0:  # it left RUNNING (or went silent) during the run: stop here
@@ -399,6 +402,8 @@ def serve(cfg: Config, stop: threading.Event | None = None, *,
     finally:
         try:
             s.stop_outputs()
+            if s.master is not None:  # CANopen: valves disabled, NMT pre-operational
+                s.master.stop()
         finally:
             bus.shutdown()
             gc_watch.stop()

@@ -30,6 +30,7 @@ from bus.send import send_all
 from bus.zenoh_bus import ZenohBus
 from controller.limits import Limits
 from controller.process.bus_side import SUPERVISOR_RUNNING, ControllerIO, Reading
+from controller.process.canopen_master import CanopenIO, CanopenMaster, MasterSettings
 from controller.process.core import TRACE_COLUMNS, ControllerCore, IdentifyCore, checked_command
 from paper.arx import PAPER_PERIOD_S
 from runtime.common import CsvStream, RuntimeFailure
@@ -47,6 +48,7 @@ HEARTBEAT_PERIODS = 20  # timing.heartbeat_s (100 ms) at the paper's 5 ms; a run
 FAULT_STALE, FAULT_DECODE, FAULT_POSITION, FAULT_LAW, FAULT_OWN_IDS = 1, 2, 4, 8, 16
 FAULT_FOLLOWING_AX1, FAULT_FOLLOWING_AX2, FAULT_SYNC = 32, 64, 128
 FAULT_REFERENCE_STALE, FAULT_RIG, FAULT_REFERENCE_RANGE = 256, 512, 1024
+FAULT_DEVICE = 2048
 FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
                FAULT_POSITION: "position out of range", FAULT_LAW: "law output not finite",
                FAULT_OWN_IDS: "another node sends my ids",
@@ -55,7 +57,8 @@ FAULT_NAMES = {FAULT_STALE: "samples stale", FAULT_DECODE: "decode errors",
                FAULT_SYNC: "sync error over its limit",
                FAULT_REFERENCE_STALE: "reference stale",
                FAULT_RIG: "the rig's heartbeat reports a fault",
-               FAULT_REFERENCE_RANGE: "reference out of range"}
+               FAULT_REFERENCE_RANGE: "reference out of range",
+               FAULT_DEVICE: "a CANopen device faulted or fell silent"}
 #: Valid frames of ids this controller sends, received from the bus, that make
 #: ``FAULT_OWN_IDS``: a bus delivers none of a node's own frames (python-can's
 #: receive_own_messages is off on every transport here), so each one is
@@ -150,7 +153,16 @@ class Session:
         if not self.codec.check_crc:
             self.log.write(f"controller: {CRC_OFF_WARNING}\n")
             self.log.flush()
-        self.io = ControllerIO(cfg, self.codec)
+        self.io: ControllerIO | CanopenIO
+        self.master: CanopenMaster | None = None
+        """``[canopen] enabled``: the controller is the CANopen master (its bus side
+        :class:`CanopenIO`; :meth:`cycle_start` sends the SYNC each period)."""
+        if cfg.canopen.enabled:
+            self.io = CanopenIO(MasterSettings.from_config(cfg), bus)
+            self.io.check_window = cfg.controller.clock == "realtime"
+            self.master = CanopenMaster(self.io, self._log_line)
+        else:
+            self.io = ControllerIO(cfg, self.codec)
         c = cfg.controller
         self.core: ControllerCore
         if c.identify_axis:
@@ -166,6 +178,36 @@ class Session:
         self.last_tick = -1
         self.completed = False
         self._sent_any = False
+
+    def _log_line(self, line: str) -> None:
+        self.log.write(line + "\n")
+        self.log.flush()
+
+    def cycle_start(self, lockstep: bool) -> None:
+        """CANopen: the period's SYNC and the TPDOs it triggers (lockstep: however
+        long they take, up to ``timing.lockstep_timeout_s``; realtime: until 1 ms
+        before the synchronous window closes, the law and the RPDOs take the
+        rest). The round trip is SYNC -> the last TPDO. Nothing on other bus sides."""
+        io = self.io
+        if not isinstance(io, CanopenIO):
+            return
+        if lockstep:
+            timeout = self.cfg.timing.lockstep_timeout_s
+            began = time.monotonic()
+
+            def late() -> None:
+                if time.monotonic() - began > timeout:
+                    missing = [f"{d.role} 0x{d.nid:02X}" for d in io.devices.values()
+                               if any(io.tpdo_cycle[cob] != io.cycle for cob, _ in d.tpdos)]
+                    raise RuntimeFailure(f"lockstep: no TPDOs from {', '.join(missing)} "
+                                         f"within {timeout:g} s of SYNC {io.cycle} "
+                                         f"(emulator gone?)")
+
+            io.cycle_start(self.bus, RESEND_AFTER_S, on_timeout=late)
+        else:
+            io.cycle_start(self.bus, max(0.0, io.settings.sync_window_us * 1e-6 - 1e-3))
+        if io.answered():
+            self.timing.round_trip.add(io.clock() - io.sync_at)
 
     def send(self, msg: can.Message | None) -> None:
         if msg is None:
@@ -203,6 +245,10 @@ class Session:
         (``frames_in``), refused (``rejected``), replaced by a newer valid frame
         of its id (``superseded``) or of an id not read here (``ignored``)."""
         bus, io = self.bus, self.io
+        if isinstance(io, CanopenIO):  # every frame in order: EMCYs, heartbeats, TPDOs
+            while (msg := bus.recv(timeout=0)) is not None:
+                io.receive(msg)
+            return
         batch: list[can.Message] = []
         while (msg := bus.recv(timeout=0)) is not None:
             batch.append(msg)
@@ -304,6 +350,17 @@ class Session:
                                    f"rest of the run\n")
                 bits |= FAULT_RIG
                 self._latched_bits |= FAULT_RIG
+        if isinstance(self.io, CanopenIO):
+            if self.cfg.controller.clock == "realtime":  # (lockstep: the run's time is virtual)
+                self.io.check_heartbeats()
+            device = self.io.bus_fault()
+            if device is not None:
+                if not self._latched_bits & FAULT_DEVICE:
+                    self.fault_detail.append(device)
+                    self.log.write(f"controller: canopen: {device}: setpoints 0, valves "
+                                   f"disabled for the rest of the run\n")
+                bits |= FAULT_DEVICE
+                self._latched_bits |= FAULT_DEVICE
         for axis, r in ((1, p1), (2, p2)):
             if r is not None and not self.limits.in_window(r.value):
                 if not self._latched_bits & FAULT_POSITION:
@@ -341,7 +398,17 @@ class Session:
             self.log.flush()
 
     def wait_ready(self, lockstep: bool, stop: Callable[[], bool]) -> None:
-        """Until the emulator's heartbeat and first samples of both axes are in."""
+        """Until the emulator's heartbeat and first samples of both axes are in
+        (CANopen: the master's start-up, :meth:`CanopenMaster.start`)."""
+        if self.master is not None:
+            inner = getattr(self.bus, "inner", self.bus)
+            if isinstance(inner, ZenohBus):  # the devices' process is there to hear the reset
+                deadline = time.monotonic() + self.cfg.timing.ready_timeout_s
+                while not stop() and time.monotonic() < deadline:
+                    if inner.wait_for_peers(1, timeout=0.05):
+                        break
+            self.master.start(stop)
+            return
         deadline = time.monotonic() + self.cfg.timing.ready_timeout_s
         inner = getattr(self.bus, "inner", self.bus)  # under a fault injector
         if isinstance(inner, ZenohBus):  # in slices: a stop signal acts within 50 ms
@@ -510,7 +577,8 @@ class Session:
             if d is not None:
                 frames += [io.deadzone(1, d[:4]), io.deadzone(2, d[4:])]
         self.send_all([f for f in frames if f is not None])
-        self._sent_at[k & 0xFFFF] = sent
+        if not isinstance(io, CanopenIO):  # (CANopen: the round trip is SYNC -> TPDOs)
+            self._sent_at[k & 0xFFFF] = sent
         done = time.monotonic()
         compute = done - started
         t = self.timing
@@ -795,6 +863,8 @@ class Session:
                     for r in self.resets))
         if isinstance(self.bus, FaultyBus):
             m["faults"] = counts_dict(self.bus.counts)
+        if isinstance(self.io, CanopenIO):
+            m["canopen"] = self.io.summary()
         if isinstance(self.core, IdentifyCore):
             write_json(self.out_dir / "identify.json", {f"axis{self.core.axis}": m})
         write_json(self.out_dir / "metrics.json", m)

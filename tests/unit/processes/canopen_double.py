@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import struct
 import threading
-from pathlib import Path
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import can

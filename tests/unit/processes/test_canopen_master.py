@@ -3,9 +3,13 @@
 
 from __future__ import annotations
 
+import csv
+import io as io_module
+import itertools
 import time
 import uuid
 from collections.abc import Iterator
+from pathlib import Path
 
 import can
 import pytest
@@ -111,7 +115,7 @@ def test_a_period_syncs_reads_tpdos_and_writes_rpdos(rig: RigDouble, started: tu
     io.cycle_start(bus, 0.5)  # the double moves the rods 10 mm/s per volt over 5 ms
     assert io.position(1).value == pytest.approx(0.05 + 5.0 * 0.01 * 0.005, abs=1e-6)
     assert io.position(2).value == pytest.approx(0.06 - 2.5 * 0.01 * 0.005, abs=1e-6)
-    assert io.late_rpdos == 0 and io.fault is None
+    assert io.fault is None  # (the window on a wall clock: test_rpdo_after_the_window...)
     assert io.summary()["nodes"]["valve_ax1"]["device_state"] == "DEVICE_MODE_ACTIVE"
 
 
@@ -123,7 +127,7 @@ def test_setpoint_scale() -> None:
 def test_a_node_missing_at_boot_is_named(channel: str) -> None:
     rig = RigDouble(channel, absent=("encoder_ax2",))
     try:
-        io, master, bus = _master(channel)
+        _, master, bus = _master(channel)
         t0 = time.monotonic()
         with pytest.raises(RuntimeFailure, match=r"no boot-up from node 0x22 \(encoder_ax2\)"):
             master.start()
@@ -136,7 +140,7 @@ def test_a_node_missing_at_boot_is_named(channel: str) -> None:
 def test_identity_against_the_eds(channel: str) -> None:
     rig = RigDouble(channel, product_override={"valve_ax2": 0x999})
     try:
-        io, master, bus = _master(channel)
+        _, master, bus = _master(channel)
         with pytest.raises(RuntimeFailure, match=r"node 0x12 \(valve_ax2\): identity product "
                                                  r"code 0x999, its EDS says 0x408"):
             master.start()
@@ -223,3 +227,86 @@ def test_stop_disables_and_leaves_operational(rig: RigDouble, started: tuple) ->
     assert _wait(lambda: rig.nmt_state("io") == "PRE-OPERATIONAL")
     assert rig.axes[1].state == rig.axes[2].state == DISABLED
     assert rig.axes[1].setpoint == 0
+
+
+# ------------------------------------------------------------ the controller process
+
+
+def _serve(tmp_path: Path, channel: str, **over: object) -> tuple[dict, str]:
+    from controller.process.driver import serve
+    from paper.arx import TABLE1_G1, TABLE1_G2
+    from runtime.config import load_config
+
+    cfg = load_config(None, {"canopen.enabled": True, "controller.clock": "lockstep",
+                             "controller.transport": f"virtual:{channel}",
+                             "controller.scenario": "step", "controller.duration_s": 0.25,
+                             "controller.plots": False, "controller.out": str(tmp_path),
+                             "controller.approach_tolerance_m": 0.1,  # no approach,
+                             "controller.following_error_max_m": 0.19,  # and the double's
+                             "controller.sync_error_max_m": 0.19,  # toy rods not limits
+                             "controller.theta1": list(TABLE1_G1),
+                             "controller.theta2": list(TABLE1_G2), **over})
+    log, out = io_module.StringIO(), io_module.StringIO()
+    m = serve(cfg, out=out, log=log)
+    return m, log.getvalue()
+
+
+def test_the_controller_drives_the_network_one_sync_per_period(
+        rig: RigDouble, channel: str, tmp_path: Path) -> None:
+    m, log = _serve(tmp_path, channel)
+    assert m["completed"] is True, log
+    n = m["timing"]["ticks"]
+    assert n == 50
+    co = m["canopen"]
+    assert co["syncs"] == n and rig.syncs >= n  # (+ the stop's SYNCs)
+    assert co["late_rpdos"] == 0 and co["fault"] is None and co["missing_tpdos"] == 0
+    # every period's RPDO pair went out between its SYNC and the next
+    frames = [f.arbitration_id for f in rig.frames]
+    syncs = [i for i, fid in enumerate(frames) if fid == 0x080]
+    assert frames[syncs[0] - 1] == 0x000  # NMT start right before the first SYNC
+    for a, b in itertools.pairwise(syncs[:n]):
+        between = frames[a + 1:b]
+        assert between.count(0x211) == 1 and between.count(0x212) == 1, between
+    # the trace has the encoders' positions: the double's rods at 50 / 60 mm moved
+    with open(tmp_path / "trace.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == n
+    assert float(rows[0]["y1_m"]) == pytest.approx(0.05, abs=2e-6)
+    assert float(rows[0]["y2_m"]) == pytest.approx(0.06, abs=2e-6)
+    assert rig.rpdos[0][1] == CW_ACTIVE
+    assert rig.nmt_state("valve_ax1") == "PRE-OPERATIONAL"  # the stop
+    assert rig.axes[1].state == rig.axes[2].state == DISABLED
+
+
+def test_an_emcy_mid_run_is_a_latched_device_fault(
+        rig: RigDouble, channel: str, tmp_path: Path) -> None:
+    import threading
+
+    def fire() -> None:
+        _wait(lambda: rig.syncs >= 20, 10.0)
+        rig.emcy("valve_ax1", 0x8250)
+
+    t = threading.Thread(target=fire)
+    t.start()
+    m, log = _serve(tmp_path, channel, **{"controller.duration_s": 1.0})
+    t.join()
+    from controller.process.session import FAULT_DEVICE
+
+    assert m["completed"] is False
+    assert m["fault_bits"] & FAULT_DEVICE
+    assert m["fault"]["detail"] == ["node 0x11 (valve_ax1): EMCY 0x8250 (error register 0x01)"]
+    assert m["canopen"]["fault"]["code"] == 0x8250
+    assert "canopen: node 0x11 (valve_ax1): EMCY 0x8250" in log
+    last = [r for r in rig.rpdos if r[0] == 0x11][-1]
+    assert last[1:] == (CW_DISABLED, 0)
+
+
+def test_a_missing_node_is_one_line_and_no_run(channel: str, tmp_path: Path) -> None:
+    rig = RigDouble(channel, absent=("valve_ax2",))
+    try:
+        with pytest.raises(RuntimeFailure, match=r"^canopen: no boot-up from node 0x12 "
+                                                 r"\(valve_ax2\) within 0.5 s"):
+            _serve(tmp_path, channel, **{"canopen.boot_timeout_s": 0.5})
+    finally:
+        rig.close()
+    assert rig.syncs == 0
