@@ -19,6 +19,9 @@ latches its process image (emulator.plc does the same on the other side):
   own reading (not the controller's report), ``None`` while none has arrived.
 * ``sensor_finding``: per axis, what ``supervisor.plausibility`` found wrong
   with that reading ("jump", "frozen") or ``None``.
+* ``canopen_emcy`` / ``canopen_silent``: on a CANopen network
+  (``supervisor.canopen_watch``), the first node with an active EMCY and the
+  first node whose heartbeat is late, as text; ``None``: none (or no CANopen).
 
 No clock here: the host computes ages from its own clock and passes them in.
 """
@@ -41,6 +44,8 @@ class SupervisorInputs:
     sync_error_m: float | None = None
     position_m: tuple[float | None, float | None] = (None, None)
     sensor_finding: tuple[str | None, str | None] = (None, None)
+    canopen_emcy: str | None = None
+    canopen_silent: str | None = None
 
     def __post_init__(self) -> None:
         if len(self.position_m) != 2 or len(self.sensor_finding) != 2:

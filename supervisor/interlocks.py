@@ -42,6 +42,10 @@ READY, RUNNING, STOPPING)::
     SENSOR_AXN            x  position reading implausible: jumps       READY, RUNNING       FAULT
                              faster than a rod moves, or frozen under
                              a large valve command (supervisor.plausibility)
+    CANOPEN_EMCY          x  a CANopen node has an active EMCY         active               FAULT
+    CANOPEN_HEARTBEAT     x  a CANopen node's heartbeat is late        active               ESTOP
+                             (both: [canopen] enabled only,
+                             supervisor.canopen_watch)
 
 Why the supervisor reads the positions itself: the controller's
 CTRL_STATUS rests on the controller's own measurement, so a sensor fault
@@ -224,6 +228,12 @@ INTERLOCKS: tuple[Interlock, ...] = (
               "axis 1 position reading implausible (jump or frozen)", external=True),
     Interlock("SENSOR_AX2", Reaction.FAULT, ENABLED_STATES, _sensor(2),
               "axis 2 position reading implausible (jump or frozen)", external=True),
+    Interlock("CANOPEN_EMCY", Reaction.FAULT, ACTIVE_STATES,
+              lambda i, p: i.canopen_emcy is not None, "a CANopen device sent an EMCY",
+              external=True),
+    Interlock("CANOPEN_HEARTBEAT", Reaction.ESTOP, ACTIVE_STATES,
+              lambda i, p: i.canopen_silent is not None, "a CANopen device's heartbeat lost",
+              external=True),
 )
 
 EVENT_ALARMS: tuple[EventAlarm, ...] = (

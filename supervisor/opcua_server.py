@@ -368,8 +368,10 @@ class SupervisorOpcServer:
     """Tags and command methods of the supervisor; ``publish`` after each scan (or a few)."""
 
     def __init__(self, config: OpcUaConfig, on_command: CommandHandler,
-                 profiles: tuple[str, ...] = (), sync_error_limit_m: float = NAN) -> None:
+                 profiles: tuple[str, ...] = (), sync_error_limit_m: float = NAN,
+                 canopen_nodes: tuple[tuple[str, int], ...] = ()) -> None:
         self.config = config
+        self._canopen = canopen_nodes
         self.on_command = on_command
         self._profiles = profiles
         self._sync_limit = sync_error_limit_m
@@ -532,6 +534,17 @@ class SupervisorOpcServer:
         )
         for name, value, vt in tags:
             await self._var(timing, f"Timing.{name}", value, vt)
+        if self._canopen:  # the CANopen network, as the supervisor hears it
+            co = await self._folder(root, "CANopen")
+            await self._var(co, "CANopen.Syncs", 0, VT.Int64)
+            for role, nid in self._canopen:
+                obj = await co.add_object(ua.NodeId(f"CANopen.{role}", idx),
+                                          ua.QualifiedName(role, idx))
+                for name, value, vt in (("NodeId", nid, VT.Int32), ("NmtState", "UNKNOWN",
+                                        VT.String), ("HeartbeatAge_s", NAN, VT.Double),
+                                        ("BootUps", 0, VT.Int64), ("EmcyCount", 0, VT.Int64),
+                                        ("LastEmcy", 0, VT.Int32)):
+                    await self._var(obj, f"CANopen.{role}.{name}", value, vt)
 
     async def _folder(self, parent: Node, name: str) -> Node:
         return await parent.add_object(ua.NodeId(name, self._idx),
@@ -630,6 +643,14 @@ class SupervisorOpcServer:
             await s("Timing.ScanLatenessP99_s", tm.scan_lateness_p99_s)
             await s("Timing.ScanLatenessMax_s", tm.scan_lateness_max_s)
             await s("Timing.MissedScans", tm.missed_scans)
+            if self._canopen and telemetry.canopen:
+                await s("CANopen.Syncs", telemetry.canopen_syncs)
+                for n in telemetry.canopen:
+                    await s(f"CANopen.{n.role}.NmtState", n.nmt_state)
+                    await s(f"CANopen.{n.role}.HeartbeatAge_s", n.heartbeat_age_s)
+                    await s(f"CANopen.{n.role}.BootUps", n.boot_ups)
+                    await s(f"CANopen.{n.role}.EmcyCount", n.emcy_count)
+                    await s(f"CANopen.{n.role}.LastEmcy", n.last_emcy)
 
 
 _UNSET = object()

@@ -31,6 +31,19 @@ class TimingTelemetry:
 
 
 @dataclass(frozen=True)
+class CanopenNodeTelemetry:
+    """One CANopen node as the supervisor hears it (``supervisor.canopen_watch``)."""
+
+    role: str
+    node_id: int
+    nmt_state: str = "UNKNOWN"
+    heartbeat_age_s: float = NAN
+    boot_ups: int = 0
+    emcy_count: int = 0
+    last_emcy: int = 0
+
+
+@dataclass(frozen=True)
 class Telemetry:
     """Measurements the supervisor shows but does not act on (beyond its inputs)."""
 
@@ -38,3 +51,5 @@ class Telemetry:
     axis2: AxisTelemetry = field(default_factory=AxisTelemetry)
     sync_error_m: float = NAN
     timing: TimingTelemetry = field(default_factory=TimingTelemetry)
+    canopen: tuple[CanopenNodeTelemetry, ...] = ()
+    canopen_syncs: int = 0

@@ -33,6 +33,7 @@ from bus.messages import (
     SupervisorState,
     from_decoded,
 )
+from supervisor.canopen_watch import CanopenWatch
 from supervisor.inputs import SupervisorInputs
 from supervisor.interlocks import ALARM_NAMES
 from supervisor.plausibility import SensorWatch
@@ -43,7 +44,12 @@ from supervisor.state_machine import (
     SupervisorOutputs,
     SupervisorStateMachine,
 )
-from supervisor.telemetry import AxisTelemetry, Telemetry, TimingTelemetry
+from supervisor.telemetry import (
+    AxisTelemetry,
+    CanopenNodeTelemetry,
+    Telemetry,
+    TimingTelemetry,
+)
 
 log = logging.getLogger("twinrig.supervisor")
 
@@ -89,6 +95,9 @@ class BusSupervisor:
         self.valve_v: dict[int, float] = {1: NAN, 2: NAN}  # the newest command seen per axis
         #: The control loop's timing as seen from here (for the HMI; None = not watched).
         self.bus_watch = BusWatch(cfg.controller_period_s) if cfg.hmi.enabled else None
+        #: The CANopen network, listened to (``[canopen] enabled``; None otherwise).
+        self.canopen = (CanopenWatch(dict(cfg.canopen_nodes), cfg.canopen_heartbeat_timeout_s)
+                        if cfg.canopen_nodes else None)
         self.frames_in = 0
         self.rejected = 0  # unknown or malformed (the codec's stats say which)
         self.superseded = 0  # a newer valid frame of the same id came in the same scan
@@ -123,10 +132,14 @@ class BusSupervisor:
         decoded = self._watch(frames) if self.bus_watch is not None else {}
         chosen: dict[int, tuple[int, Decoded]] = {}  # id -> (index, its decoding)
         skip: set[int] = set()
+        co = self.canopen
         for i in range(len(frames) - 1, -1, -1):
             msg = frames[i]
             fid = msg.arbitration_id
             if msg.is_extended_id:
+                continue
+            if co is not None and fid in co.ids:  # in arrival order, below
+                skip.add(i)
                 continue
             if fid in self._ignored_ids:
                 self.ignored += 1
@@ -142,6 +155,11 @@ class BusSupervisor:
                 else:
                     chosen[fid] = (i, d)
         newest = {i: d for i, d in chosen.values()}
+        if co is not None:
+            t = self._clock()
+            for msg in frames:
+                if not msg.is_extended_id:
+                    co.frame(msg.arbitration_id, bytes(msg.data), t)
         for i, msg in enumerate(frames):
             if i in newest:
                 self._apply(newest[i], self._clock())
@@ -251,6 +269,8 @@ class BusSupervisor:
             sync_error_m=self.sync_error_m,
             position_m=(self.position_m[1], self.position_m[2]),
             sensor_finding=(self.watch[1].finding(t_s), self.watch[2].finding(t_s)),
+            canopen_emcy=None if self.canopen is None else self.canopen.active_emcy(),
+            canopen_silent=None if self.canopen is None else self.canopen.silent(t_s),
         )
 
     # ---- one scan ----
@@ -281,9 +301,17 @@ class BusSupervisor:
             log.warning("supervisor: send failed: %s", exc)
 
     def telemetry(self, timing: TimingTelemetry | None = None) -> Telemetry:
+        co: tuple[CanopenNodeTelemetry, ...] = ()
+        if self.canopen is not None:
+            t = self._clock()
+            co = tuple(CanopenNodeTelemetry(
+                v.role, v.node_id, v.nmt_state,
+                t - v.heartbeat_t_s if math.isfinite(v.heartbeat_t_s) else NAN,
+                v.boot_ups, v.emcy_count, v.last_emcy) for v in self.canopen.nodes.values())
         return Telemetry(axis1=self._axis[1], axis2=self._axis[2],
                          sync_error_m=NAN if self.sync_error_m is None else self.sync_error_m,
-                         timing=timing or TimingTelemetry())
+                         timing=timing or TimingTelemetry(), canopen=co,
+                         canopen_syncs=0 if self.canopen is None else self.canopen.syncs)
 
 
 NAN = math.nan

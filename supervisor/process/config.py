@@ -12,6 +12,7 @@ from typing import Any
 
 from bus import DBC_PATH
 from paper.arx import PAPER_PERIOD_S
+from runtime.config import CanopenConfig
 from runtime.output import UserError, read_toml
 from supervisor.hmi.config import HmiConfig
 from supervisor.interlocks import InterlockParams
@@ -47,6 +48,10 @@ class SupervisorProcessConfig:
     auto: str = ""
     events: str = ""
     source: str = "defaults"
+    canopen_nodes: tuple[tuple[str, int], ...] = ()
+    """``[canopen]`` of the same file, when enabled: the nodes the supervisor
+    listens to (``supervisor.canopen_watch``); empty: no CANopen network."""
+    canopen_heartbeat_timeout_s: float = 0.15
     rt_priority: int = 15
     """SCHED_FIFO priority of the scan loop where allowed (0: normal priority).
     ``[supervisor] rt_priority``, else 5 below the control loops' ``[timing]
@@ -199,6 +204,10 @@ def _from_tables(doc: Mapping[str, Any], overrides: Mapping[str, Any], base: Pat
                         f" got {v!r}")
             v = default
         numbers[key] = kind(v)
+    co_table = {k: v for k, v in _table(doc, "canopen", "[canopen]", errs).items()
+                if k != "master"}
+    co = attempt("[canopen]", lambda: CanopenConfig(**co_table), CanopenConfig())
+    canopen_nodes = tuple(co.node_ids().items()) if co.enabled else ()
     if errs:
         return None
     cfg: SupervisorProcessConfig | None = attempt(
@@ -206,6 +215,7 @@ def _from_tables(doc: Mapping[str, Any], overrides: Mapping[str, Any], base: Pat
         controller_period_s=float(period), transport=transport, dbc=dbc,
         crc_check=bool(crc_check), opcua_enabled=bool(opcua_enabled), sequence=seq,
         opcua=opcua, hmi=hmi, auto=auto.partition(":")[0], events=events, rt_priority=rt,
+        canopen_nodes=canopen_nodes, canopen_heartbeat_timeout_s=co.heartbeat_timeout_ms / 1e3,
         **numbers), None)
     return cfg
 

@@ -195,7 +195,8 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
     if cfg.opcua_enabled:
         server = SupervisorOpcServer(
             cfg.opcua, loop.submit, profiles=tuple(p.name for p in cfg.sequence.profiles),
-            sync_error_limit_m=cfg.sequence.interlocks.sync_error_limit_m)
+            sync_error_limit_m=cfg.sequence.interlocks.sync_error_limit_m,
+            canopen_nodes=cfg.canopen_nodes)
         await server.start()
     if cfg.hmi.enabled:
         profiles = tuple(p.name for p in cfg.sequence.profiles)

@@ -55,6 +55,8 @@ CAUSES: list[tuple[str, S, dict[str, object]]] = [
     ("STROKE_AX2", S.READY, {"position_m": (0.19, 0.1951)}),
     ("SENSOR_AX1", S.RUNNING, {"sensor_finding": ("jump", None)}),
     ("SENSOR_AX2", S.RUNNING, {"sensor_finding": (None, "frozen")}),
+    ("CANOPEN_EMCY", S.RUNNING, {"canopen_emcy": "node 0x11 (valve_ax1) EMCY 0x8250"}),
+    ("CANOPEN_HEARTBEAT", S.READY, {"canopen_silent": "node 0x30 (io) heartbeat never"}),
 ]
 
 
