@@ -140,10 +140,10 @@ async def test_opc_ua_tags_of_every_node(
         _scans(node, 0.2)
         devices.nodes["encoder_ax1"].emcy.send(0xFF01, 0x80)
         _scans(node, 0.05)
+        out = node.scan()
+        telemetry = node.telemetry()  # the ages as of now (the server takes seconds to start)
     finally:
         devices.close()
-    out = node.scan()
-    telemetry = node.telemetry()  # the ages as of now (the server takes seconds to start)
 
     async def refuse(cmd: Command) -> CommandResult:
         return CommandResult(cmd, False, "not here", S.OFF)
