@@ -262,7 +262,8 @@ async def run_realtime(s: Session, stop: asyncio.Event) -> None:
             s.run_started()
         k = exp.index - k0[0]
         s.timing.missed += exp.missed
-        s.period(k, exp.woke, exp.lateness_s)
+        # CANopen: the compute time starts when the TPDOs are in, not at the expiry
+        s.period(k, exp.woke if s.master is None else time.monotonic(), exp.lateness_s)
         s.collect_round_trips()
         s.write_row_up_to(k)
         if k == s.core.n - 1:
