@@ -136,7 +136,7 @@ class Stall:
 #: the finite check of the law's output, the check for another node sending the
 #: controller's ids, the latch of the stale-samples fault, the samples' age
 #: limit (late or frozen samples then count as fresh).
-CONTROLLER_CHECKS = ("finite", "own_ids", "stale_latch", "sample_age")
+CONTROLLER_CHECKS = ("finite", "own_ids", "stale_latch", "sample_age", "device")
 COMMAND_KINDS = ("command_stuck", "law_nan")
 
 

@@ -208,6 +208,8 @@ class CanopenIO:
         self.sync_at = math.nan  # the master's clock, of the last SYNC
         self.late_rpdos = 0
         self.check_window = True
+        self.react = True
+        """A device fault disables the valves (off only in a fault scenario's mutant)."""
         """Realtime. In lockstep the SYNC is the clock: the RPDOs are in before the
         next one by construction, whatever the wall clock says."""
         self.rpdo_delay = 0.0  # the largest SYNC -> RPDO time so far, s
@@ -424,8 +426,9 @@ class CanopenIO:
         out: list[can.Message] = []
         if self.devices["valve_ax1"].rpdo is None or self.devices["valve_ax2"].rpdo is None:
             return out  # not configured (the start-up failed): nothing was ever commanded
-        driving = self.driving and self.fault is None and not self.stopping
-        safe = self.fault is None and not self.stopping
+        fault = self.fault is not None and self.react
+        driving = self.driving and not fault and not self.stopping
+        safe = not fault and not self.stopping
         control = CW_ACTIVE if driving else (CW_HOLD if safe else CW_DISABLED)
         for axis, volts in ((1, v1), (2, v2)):
             d = self.devices[f"valve_ax{axis}"]

@@ -160,6 +160,8 @@ class Session:
         if cfg.canopen.enabled:
             self.io = CanopenIO(MasterSettings.from_config(cfg), bus)
             self.io.check_window = cfg.controller.clock == "realtime"
+            # a mutant's: device faults neither latch nor disable the valves
+            self.io.react = faults is None or "device" not in faults.checks_off
             self.master = CanopenMaster(self.io, self._log_line)
         else:
             self.io = ControllerIO(cfg, self.codec)
@@ -350,7 +352,7 @@ class Session:
                                    f"rest of the run\n")
                 bits |= FAULT_RIG
                 self._latched_bits |= FAULT_RIG
-        if isinstance(self.io, CanopenIO):
+        if isinstance(self.io, CanopenIO) and "device" not in off:
             if self.cfg.controller.clock == "realtime":  # (lockstep: the run's time is virtual)
                 self.io.check_heartbeats()
             device = self.io.bus_fault()

@@ -509,6 +509,15 @@ MEASURES: Mapping[str, tuple[Measure, str]] = {
     "io_timeout_ms": (io_timeout_ms, "first fault -> PLC I/O watchdog: outputs off, ms"),
     "do_switched": (do_switched, "changes of the DO image on the hardware after the fault"),
     "crc_rejected": (crc_rejected, "frames the receivers rejected for a bad CRC8"),
+    "canopen_fault_code": (_metric("canopen", "fault", "code"),
+                           "the controller's first CANopen device fault: its code (EMCY, "
+                           "status word, NMT state; 0: heartbeat lost)"),
+    "canopen_fault_node": (_metric("canopen", "fault", "node"),
+                           "the node id of that device fault"),
+    "late_rpdos": (_metric("canopen", "late_rpdos"),
+                   "RPDOs the master sent after the synchronous window"),
+    "rpdos_outside_window": (_emulator("canopen_rpdos_outside_window"),
+                             "RPDOs the CANopen devices discarded: after the window"),
     "corruptions_unrejected": (corruptions_unrejected,
                                "frames corrupted into a process minus its CRC rejects"),
 }

@@ -110,7 +110,7 @@ def base_config(sc: Scenario, transport: str, config: str | None,
         "emulator.seed": r.seed, "emulator.command_timeout_s": r.command_timeout_s,
         "bus.crc_check": r.crc_check, "emulator.io_timeout_s": r.io_timeout_s,
         "controller.theta1": list(thetas[0]), "controller.theta2": list(thetas[1]),
-        "controller.plots": False,
+        "controller.plots": False, "canopen.enabled": r.canopen,
     }
     return load_config(config, overrides)
 

@@ -16,10 +16,12 @@ commercial HIL tools::
     supervisor = false                       # run the supervisor's sequence (realtime)
     command_timeout_s = 0.015                # the amplifiers' watchdog
     checks_off = []                          # controller checks off (mutants): finite,
-                                             # own_ids, stale_latch, sample_age
+                                             # own_ids, stale_latch, sample_age, device
     io_timeout_s = 0.1                       # the PLC I/O modules' watchdog (0: off)
     crc_check = true                         # every process's codec verifies CRC8
                                              # (false: a mutant's; logged loudly)
+    canopen = false                          # the rig as CANopen devices, the controller
+                                             # their master; bus fault ids: COB-IDs
 
     [[fault]]                                # bus: a rule around one process's bus
     kind = "delay"
@@ -173,6 +175,8 @@ class RunSpec:
     checks_off: tuple[str, ...] = ()
     crc_check: bool = True
     io_timeout_s: float = 0.1
+    canopen: bool = False
+    """The rig as CANopen devices, the controller their master (``[canopen] enabled``)."""
 
 
 @dataclass(frozen=True)
@@ -404,7 +408,7 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
     where = f"{src}: [run]"
     _keys(src, "[run]", t, ("scenario", "sync", "params", "clock", "duration_s", "seed",
                             "supervisor", "command_timeout_s", "plant", "checks_off",
-                            "crc_check", "io_timeout_s"))
+                            "crc_check", "io_timeout_s", "canopen"))
     d = RunSpec()
     seed = t.get("seed", d.seed)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -423,6 +427,9 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
     crc_check = t.get("crc_check", d.crc_check)
     if not isinstance(crc_check, bool):
         raise ScenarioError(f"{where}: crc_check must be true or false, got {crc_check!r}")
+    canopen = t.get("canopen", d.canopen)
+    if not isinstance(canopen, bool):
+        raise ScenarioError(f"{where}: canopen must be true or false, got {canopen!r}")
     return RunSpec(
         scenario=_choice(where, "scenario", t.get("scenario", d.scenario), SCENARIOS),
         sync=_choice(where, "sync", t.get("sync", d.sync), SYNCS),
@@ -437,6 +444,7 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
         crc_check=crc_check,
         io_timeout_s=_number(where, "io_timeout_s", t.get("io_timeout_s", d.io_timeout_s),
                              0.0, 10.0),
+        canopen=canopen,
     )
 
 

@@ -79,6 +79,8 @@ def config_tables(cfg: Config) -> dict[str, dict[str, Any]]:
 
 
 def _plain(v: Any) -> Any:
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):  # a nested table
+        return {g.name: _plain(getattr(v, g.name)) for g in dataclasses.fields(v)}
     return list(v) if isinstance(v, tuple) else v
 
 

@@ -40,7 +40,7 @@ def test_every_mistake_of_every_table_before_anything_starts(
     assert all(ln.startswith(f"twinrig: error: {cfg}: ") for ln in lines), lines
     expected = [
         "unknown table [controler] (valid: [bus], [emulator], [controller], [timing], "
-        "[signals], [supervisor], [faults])",
+        "[signals], [canopen], [supervisor], [faults])",
         "unknown key 'sinc' in [controller]",
         "[supervisor] unknown keys ['scan_ss']",
         "[supervisor] heartbeat_s must be a number, got 'often'",
