@@ -280,6 +280,7 @@ def run_paper_bus(
     launcher: str = "fork",
     opcua_port: int | None = None,
     opcua: bool | None = None,
+    canopen: bool = False,
 ) -> dict[str, Any]:
     """Section 5 over the bus: every run of :func:`paper_runs` (the same list as
     in-process, variants included: `twinrig experiment --pid-gains/--mradic-update/
@@ -294,7 +295,10 @@ def run_paper_bus(
     for the other). Realtime runs go one at a time (they measure timing).
     ``duration_s`` cuts every run short (tests, smoke runs). ``launcher``: each
     worker forks its runs' processes from a warm fork server (``"fork"``,
-    :mod:`twinrig.orchestration.launch`) or starts fresh interpreters (``"exec"``)."""
+    :mod:`twinrig.orchestration.launch`) or starts fresh interpreters (``"exec"``).
+    ``canopen``: the rig as CANopen devices, the controller their master (the
+    encoders' 1 um instead of the ADC: not the in-process numbers; realtime runs
+    without the supervisor's sequence, which reads the PLC through the DBC)."""
 
     # one at a time (realtime, or endpoints given): one bus for the whole suite
     one_bus = clock == "realtime" or "?" in transport
@@ -312,7 +316,8 @@ def run_paper_bus(
                                "identified_closed": _closed_json(plant, seed, progress),
                                "sets": {}}
     runs = paper_runs(param_sets)
-    cfgs = [_bus_config(pr, plant, seed, transport, clock, th1, th2, duration_s) for pr in runs]
+    cfgs = [_bus_config(pr, plant, seed, transport, clock, th1, th2, duration_s, canopen)
+            for pr in runs]
     transports(cfgs[0])  # a bad transport is one error before anything starts
     if clock == "realtime":  # supervised: a taken OPC UA port too
         served = opcua_setting(cfgs[0], opcua_port, opcua)
@@ -354,7 +359,8 @@ def run_paper_bus(
             "metrics": results[i],
             "trace": read_csv(folder / "trace.csv", ("t_s", "sync_error_m"))}  # the overlays
     return _finish_paper(out, plant, seed, summary, sim_s, time.perf_counter() - t0, workers,
-                         progress, transport=f"{transport} ({clock})")
+                         progress,
+                         transport=f"{transport} ({clock}{', CANopen' if canopen else ''})")
 
 
 def _run_length_s(pr: PaperRun, duration_s: float | None) -> float:
@@ -363,7 +369,7 @@ def _run_length_s(pr: PaperRun, duration_s: float | None) -> float:
 
 def _bus_config(pr: PaperRun, plant: str, seed: int, transport: str, clock: str,
                 th1: tuple[float, ...], th2: tuple[float, ...],
-                duration_s: float | None) -> Any:
+                duration_s: float | None, canopen: bool = False) -> Any:
 
     return load_config(None, {
         "bus.transport": transport,
@@ -374,6 +380,7 @@ def _bus_config(pr: PaperRun, plant: str, seed: int, transport: str, clock: str,
         "controller.mradic_update": pr.mradic_update,
         "controller.duration_s": duration_s,
         "controller.theta1": list(th1), "controller.theta2": list(th2),
+        "canopen.enabled": canopen,
     })
 
 
@@ -386,7 +393,8 @@ def _bus_job(cfg: Any, folder: Path, launcher: str, opcua_port: int | None = Non
     with (folder / "experiment.log").open("w") as log:
         # realtime runs go through the supervisor's sequence, as `twinrig experiment` does
         m = run_experiment(cfg, folder, log=log,
-                           supervisor=cfg.controller.clock == "realtime", launcher=launcher,
+                           supervisor=cfg.controller.clock == "realtime"
+                           and not cfg.canopen.enabled, launcher=launcher,
                            opcua_port=opcua_port, opcua=opcua)
     return m, time.perf_counter() - t0
 

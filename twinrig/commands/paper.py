@@ -35,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "seconds (the table is then not the paper's experiment)")
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--out", default="out/paper")
+    p.add_argument("--profile", choices=("twinrig", "canopen"), default="twinrig",
+                   help="with a bus transport: the rig on twinrig's DBC (default) or as "
+                        "CANopen devices, the controller their master ([canopen] enabled)")
     p.add_argument("--study", action="store_true",
                    help="then the fair comparison (`twinrig study`, seeds 0-4, in-process) "
                    "into <out>/study, its tables and plots in the report (~1.5 min on 2 CPUs)")
@@ -58,6 +61,9 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--channel and --listen are for a bus transport, not inprocess")
     if args.transport != "inprocess":
         args.transport = bus_transport(args)
+    if args.transport == "inprocess" and args.profile != "twinrig":
+        raise UserError(f"--profile {args.profile} is a bus profile: not with --transport "
+                        f"inprocess")
     if args.transport == "inprocess":
         result = run_paper(Path(args.out), plant=args.plant, seed=args.seed, param_sets=sets,
                            jobs=args.jobs, duration_s=args.duration)
@@ -70,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
                                    param_sets=sets, transport=args.transport, clock=args.clock,
                                    jobs=args.jobs, duration_s=args.duration,
                                    launcher=args.launcher, opcua_port=args.opcua_port,
-                                   opcua=args.opcua)
+                                   opcua=args.opcua, canopen=args.profile == "canopen")
         except RuntimeFailure as exc:
             sys.stderr.write(f"twinrig paper: error: {exc}\n")
             return 1
