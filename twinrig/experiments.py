@@ -316,7 +316,11 @@ def run_paper_bus(
                                "identified_closed": _closed_json(plant, seed, progress),
                                "sets": {}}
     runs = paper_runs(param_sets)
-    cfgs = [_bus_config(pr, plant, seed, transport, clock, th1, th2, duration_s, canopen)
+    profile = None
+    if canopen:  # a file: the children read it (--config), as a deployment's
+        profile = out / "canopen.toml"
+        profile.write_text("[canopen]\nenabled = true\n")
+    cfgs = [_bus_config(pr, plant, seed, transport, clock, th1, th2, duration_s, profile)
             for pr in runs]
     transports(cfgs[0])  # a bad transport is one error before anything starts
     if clock == "realtime":  # supervised: a taken OPC UA port too
@@ -369,9 +373,9 @@ def _run_length_s(pr: PaperRun, duration_s: float | None) -> float:
 
 def _bus_config(pr: PaperRun, plant: str, seed: int, transport: str, clock: str,
                 th1: tuple[float, ...], th2: tuple[float, ...],
-                duration_s: float | None, canopen: bool = False) -> Any:
+                duration_s: float | None, profile: Path | None = None) -> Any:
 
-    return load_config(None, {
+    return load_config(profile, {
         "bus.transport": transport,
         "emulator.plant": plant, "emulator.seed": seed, "emulator.clock": clock,
         "controller.clock": clock, "controller.scenario": pr.scenario,
@@ -380,7 +384,6 @@ def _bus_config(pr: PaperRun, plant: str, seed: int, transport: str, clock: str,
         "controller.mradic_update": pr.mradic_update,
         "controller.duration_s": duration_s,
         "controller.theta1": list(th1), "controller.theta2": list(th2),
-        "canopen.enabled": canopen,
     })
 
 

@@ -371,6 +371,55 @@ def test_the_controller_drives_the_vendor_rig_over_vcan(vcan: str, tmp_path: Pat
                                "lateness_p99_ms": ms(timing["lateness_s"]).get("p99")})
 
 
+@pytest.mark.timeout(200)
+def test_the_canopen_master_drives_the_canopen_rig_as_candump_sees_it(
+        vcan: str, tmp_path: Path) -> None:
+    """`twinrig experiment` with ``[canopen] enabled``: the controller as the CANopen
+    master of the emulator's devices on vcan0, lockstep (SYNC = tick); candump sees
+    the NMT commands, the boot-ups and heartbeats (0x700 + id), the SDO set-up, the
+    SYNC (0x080) of every period, each device's TPDOs and the valves' RPDOs."""
+    need_tools("candump", "stdbuf")
+    cfg = tmp_path / "canopen.toml"
+    cfg.write_text("[canopen]\nenabled = true\n[timing]\nready_timeout_s = 60.0\n")
+    ident = tmp_path / "ident.json"
+    ident.write_text(json.dumps({"theta1": list(TABLE1_G1), "theta2": list(TABLE1_G2)}))
+    out = tmp_path / "exp"
+    with open_bus(URL) as tx:
+        dump = Candump(vcan, tmp_path / "candump.log", tx)
+        try:
+            proc = subprocess.run(
+                [sys.executable, "-m", "twinrig.cli", "experiment", "step", "--config",
+                 str(cfg), "--ident", str(ident), "--transport", URL, "--clock", "lockstep",
+                 "--duration", "0.5", "--out", str(out)],
+                cwd=ROOT, capture_output=True, text=True, timeout=170, check=False)
+            dump.wait_for(tx, END_ID, resend=True)
+        finally:
+            dump.stop()
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    frames: list[tuple[int, str]] = []
+    for line in dump.lines():
+        ident_s, data = line.split()[2].split("#")
+        frames.append((int(ident_s, 16), data))
+    seen = Counter(fid for fid, _ in frames)
+    periods = 100  # 0.5 s of 5 ms periods
+    assert seen[0x080] >= periods  # SYNC, no data
+    assert {d for fid, d in frames if fid == 0x080} == {""}
+    for cob in (0x211, 0x212, 0x230, 0x191, 0x192, 0x1A1, 0x1A2, 0x1B0, 0x2B0):
+        assert seen[cob] >= periods, (hex(cob), seen[cob])  # RPDOs, TPDOs of every SYNC
+    nodes = (0x11, 0x12, 0x21, 0x22, 0x30)
+    for nid in nodes:
+        beats = {d for fid, d in frames if fid == 0x700 + nid}
+        assert {"00", "7F"} <= beats, (hex(nid), beats)  # boot-up, PRE-OPERATIONAL
+        assert seen[0x600 + nid] > 0 and seen[0x580 + nid] > 0  # the SDO set-up
+    nmt = [d for fid, d in frames if fid == 0x000]
+    assert nmt[0] == "8200" and "0100" in nmt and nmt[-1] == "8000"  # reset, start, pre-op
+    assert seen[0x701] > 0  # the master's own heartbeat
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["completed"] and m["canopen"]["syncs"] == m["timing"]["ticks"] == periods
+    report("canopen_vcan", {"frames": {f"0x{k:03X}": v for k, v in sorted(seen.items())},
+                            "sync_error_max_mm": round(m["sync_error"]["max_abs_m"] * 1e3, 3)})
+
+
 def test_our_recording_replays_with_canplayer(vcan: str, tmp_path: Path) -> None:
     need_tools("canplayer")
     codec = Codec()

@@ -49,12 +49,13 @@ exec >> "$RUN/init.log" 2>&1
 echo boot > "$RUN/stage"
 echo "guest_init: uptime $(cut -d' ' -f1 /proc/uptime) s, kernel $(uname -r)"
 
-# The guest kernel's modules (vcan, can-raw, can-gw) are on the host under
+# The guest kernel's modules (vcan, can-raw, can-gw, can-bcm: python-can's cyclic
+# sends on SocketCAN, e.g. canopen's heartbeat producers) are on the host under
 # /usr/lib/uml/modules/<version>; modprobe -d wants <dir>/lib/modules/<version>.
 echo modules > "$RUN/stage"
 mkdir -p /run/m/lib && ln -s /usr/lib/uml/modules /run/m/lib/modules \
     || fail "link the modules tree"
-for module in vcan can_raw can_gw; do
+for module in vcan can_raw can_gw can_bcm; do
     modprobe -d /run/m "$module" || fail "modprobe $module"
 done
 
