@@ -361,16 +361,21 @@ class CanopenIO:
     def sync_message(self) -> can.Message:
         return can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
 
+    def answered_any(self) -> bool:
+        """Some device answered the last SYNC (so the SYNC itself came through)."""
+        return any(c == self.cycle for c in self.tpdo_cycle.values())
+
     def answered(self, tick_lo: int = 0) -> bool:
         """Every device's TPDOs answering the last SYNC are in."""
         return all(c == self.cycle for c in self.tpdo_cycle.values())
 
     def cycle_start(self, bus: can.BusABC, wait_s: float,
-                    on_timeout: Callable[[], None] | None = None) -> None:
+                    on_timeout: Callable[[], bool] | None = None) -> None:
         """SYNC, then the TPDOs it triggers, received for up to ``wait_s`` (then
-        ``on_timeout``, if given, is called and the wait goes on; else the period
-        runs on what came, counted in ``missing_tpdos``); frames that came before
-        are taken first (a heartbeat, an EMCY)."""
+        ``on_timeout``, if given, says whether to wait another ``wait_s``; else,
+        or when it says no, the period runs on what came, counted in
+        ``missing_tpdos``); frames that came before are taken first (a
+        heartbeat, an EMCY)."""
         while (msg := bus.recv(timeout=0)) is not None:
             self.receive(msg)
         if self.start_pending:  # NMT start right before the first SYNC: the valves'
@@ -388,10 +393,9 @@ class CanopenIO:
         while not self.answered():
             left = deadline - time.monotonic()
             if left <= 0:
-                if on_timeout is None:
+                if on_timeout is None or not on_timeout():
                     self.missing_tpdos += 1
                     return
-                on_timeout()
                 deadline = time.monotonic() + wait_s
                 continue
             msg = bus.recv(timeout=left)

@@ -197,13 +197,24 @@ class Session:
             timeout = self.cfg.timing.lockstep_timeout_s
             began = time.monotonic()
 
-            def late() -> None:
+            def late() -> bool:
+                """No answer for RESEND_AFTER_S: a SYNC nobody answered was lost on
+                the way (the devices did not advance): sent again; one some devices
+                answered came through, a TPDO was lost: the period goes on
+                without it (counted), as a second SYNC would advance the rig twice."""
+                missing = [f"{d.role} 0x{d.nid:02X}" for d in io.devices.values()
+                           if any(io.tpdo_cycle[cob] != io.cycle for cob, _ in d.tpdos)]
                 if time.monotonic() - began > timeout:
-                    missing = [f"{d.role} 0x{d.nid:02X}" for d in io.devices.values()
-                               if any(io.tpdo_cycle[cob] != io.cycle for cob, _ in d.tpdos)]
                     raise RuntimeFailure(f"lockstep: no TPDOs from {', '.join(missing)} "
                                          f"within {timeout:g} s of SYNC {io.cycle} "
                                          f"(emulator gone?)")
+                if io.answered_any():
+                    self.log.write(f"controller: canopen: SYNC {io.cycle}: no TPDO from "
+                                   f"{', '.join(missing)}: the period runs without\n")
+                    return False
+                self.send(io.sync_message())
+                self.timing.resent += 1
+                return True
 
             io.cycle_start(self.bus, RESEND_AFTER_S, on_timeout=late)
         else:

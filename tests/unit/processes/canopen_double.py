@@ -48,6 +48,7 @@ class RigDouble:
     product_override: dict[str, int] = field(default_factory=dict)
     rpdos: list[tuple[int, int, int]] = field(default_factory=list)  # (node, control, setpoint)
     syncs: int = 0
+    lose_sync: int = -1  # this SYNC (counted from 0) is lost on its way: never seen
 
     def __post_init__(self) -> None:
         self.bus = can.Bus(interface="virtual", channel=self.channel)
@@ -132,6 +133,9 @@ class RigDouble:
     def _on_sync(self, can_id: int, data: bytearray, ts: float) -> None:
         """Lockstep as the contract has it: RPDOs act, the rods move 5 ms, TPDOs."""
         with self.lock:
+            if self.lose_sync >= 0 and self.syncs == self.lose_sync:
+                self.lose_sync = -1
+                return
             self.syncs += 1
             for a in self.axes.values():
                 if a.state == ACTIVE and not a.fault:

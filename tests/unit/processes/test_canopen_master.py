@@ -310,3 +310,13 @@ def test_a_missing_node_is_one_line_and_no_run(channel: str, tmp_path: Path) -> 
     finally:
         rig.close()
     assert rig.syncs == 0
+
+
+def test_a_lost_sync_is_sent_again_in_lockstep(rig: RigDouble, channel: str,
+                                               tmp_path: Path) -> None:
+    rig.lose_sync = 10
+    m, log = _serve(tmp_path, channel)
+    assert m["completed"] is True, log
+    assert m["timing"]["resent_ticks"] == 1  # nobody answered SYNC 10: it went again
+    assert m["canopen"]["syncs"] == 50 and m["canopen"]["missing_tpdos"] == 0  # periods
+    assert rig.syncs >= 50  # the double advanced once per period
