@@ -380,7 +380,9 @@ def test_the_canopen_master_drives_the_canopen_rig_as_candump_sees_it(
     SYNC (0x080) of every period, each device's TPDOs and the valves' RPDOs."""
     need_tools("candump", "stdbuf")
     cfg = tmp_path / "canopen.toml"
-    cfg.write_text("[canopen]\nenabled = true\n[timing]\nready_timeout_s = 60.0\n")
+    # (one guest CPU for both processes and candump: their start-up takes seconds)
+    cfg.write_text("[canopen]\nenabled = true\nboot_timeout_s = 15.0\n"
+                   "[timing]\nready_timeout_s = 60.0\n")
     ident = tmp_path / "ident.json"
     ident.write_text(json.dumps({"theta1": list(TABLE1_G1), "theta2": list(TABLE1_G2)}))
     out = tmp_path / "exp"
@@ -395,7 +397,9 @@ def test_the_canopen_master_drives_the_canopen_rig_as_candump_sees_it(
             dump.wait_for(tx, END_ID, resend=True)
         finally:
             dump.stop()
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    logs = "".join(f"\n--- {name}\n" + (out / name).read_text()[-1500:]
+                   for name in ("emulator.log", "controller.log") if (out / name).exists())
+    assert proc.returncode == 0, proc.stderr[-2000:] + logs
     frames: list[tuple[int, str]] = []
     for line in dump.lines():
         ident_s, data = line.split()[2].split("#")
