@@ -31,7 +31,9 @@ LocalNode leaves out filled in by :class:`Device`:
   heartbeat older than the time is EMCY 0x8130 and the error behaviour of
   0x1029.1 (0: OPERATIONAL -> PRE-OPERATIONAL).
 - EMCY with the error register (0x1001) and the pre-defined error field
-  (0x1003, newest first), through canopen's ``EmcyProducer``.
+  (0x1003, newest first), through canopen's ``EmcyProducer``; in STOPPED
+  neither EMCY nor SDO (CiA 301: only NMT and heartbeats), which canopen's
+  SDO server would still answer.
 
 The devices (:class:`ValveDevice`, :class:`EncoderDevice`, :class:`IoDevice`):
 
@@ -94,7 +96,6 @@ ABORT_DEVICE_STATE = 0x08000022
 ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_PDO_LENGTH = 0x06040042
 ABORT_VALUE_RANGE = 0x06090030
-ABORT_GENERAL = 0x08000000
 
 
 class NmtState(IntEnum):
@@ -161,17 +162,18 @@ class Device:
         self.log = log
         self.counts = counters
         self.clock = clock  # device time, s (the plant's)
-        period_ms = cfg.timing.period_s * 1e3
         self.od = cd.build(self.kind, node_id, heartbeat_ms=co.heartbeat_ms,
                            sync_window_us=co.sync_window_us,
                            command_timeout_ms=round(cfg.emulator.command_timeout_s * 1e3))
-        self._period_ms = period_ms
         self.node = canopen.LocalNode(node_id, self.od)
         self.network = network
         network.add_node(self.node)  # canopen subscribes its SDO server and NmtSlave
         # NMT commands are ours (NmtSlave only changes its state number on a reset)
         network.unsubscribe(NMT_COB_ID, self.node.nmt.on_command)
         network.subscribe(NMT_COB_ID, self._on_nmt)
+        # SDO is not served in STOPPED (CiA 301); canopen's server would answer
+        network.unsubscribe(self.node.sdo.rx_cobid, self.node.sdo.on_request)
+        network.subscribe(self.node.sdo.rx_cobid, self._on_sdo)
         self.node.add_write_callback(self._on_sdo_write)  # type: ignore[no-untyped-call]
         self.tpdos: list[_Pdo] = []
         self.rpdos: list[_Pdo] = []
@@ -185,23 +187,33 @@ class Device:
         self._lockstep = cfg.emulator.clock == "lockstep"
         self._internal_write = False
         self._pdos_stale = False
+        self._consumed: dict[int, float] | None = None
+        self._values: dict[tuple[int, int], Any] = {}
 
     # ------------------------------------------------------------------ dictionary
 
     def value(self, index: int, sub: int = 0) -> Any:
-        var = _variable(self.od, index, sub)
-        return var.decode_raw(self.node.get_data(index, sub))
+        """An object's value (decoded once per write: the per-SYNC reads are cached)."""
+        key = (index, sub)
+        try:
+            return self._values[key]
+        except KeyError:
+            var = _variable(self.od, index, sub)
+            v = self._values[key] = var.decode_raw(self.node.get_data(index, sub))
+            return v
 
     def put(self, index: int, sub: int, value: Any) -> None:
         """A value the device itself sets (an input, its status): straight into the store."""
         var = _variable(self.od, index, sub)
         self.node.data_store.setdefault(index, {})[sub] = var.encode_raw(value)
+        self._values[(index, sub)] = value
 
     # ------------------------------------------------------------------ NMT
 
     @property
     def nmt(self) -> NmtState:
-        return NmtState(self.node.nmt._state)  # (NmtSlave keeps it; the heartbeat sends it)
+        """NmtSlave keeps the state (its heartbeat sends it)."""
+        return NmtState[self.node.nmt.state.replace("-", "_")]
 
     def boot(self) -> None:
         """Power on: the dictionary's defaults, boot-up, PRE-OPERATIONAL."""
@@ -209,6 +221,7 @@ class Device:
 
     def _reset(self, *, communication_only: bool) -> None:
         store = self.node.data_store
+        self._values.clear()
         for index in list(store):
             if not communication_only or 0x1000 <= index < 0x2000:
                 del store[index]
@@ -217,6 +230,7 @@ class Device:
         self.rpdo_rx_t.clear()
         self._hb_seen.clear()
         self._hb_lost.clear()
+        self._consumed = None
         if not communication_only:
             self.reset_application()
         self._read_pdos()
@@ -224,6 +238,10 @@ class Device:
         self.node.nmt.send_command(NMT_PRE_OP)  # and starts its heartbeat (0x1017)
         self.sample()
         self._nmt_changed()
+
+    def _on_sdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        if self.nmt != NmtState.STOPPED:
+            self.node.sdo.on_request(can_id, data, timestamp)  # type: ignore[no-untyped-call]
 
     def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) < 2:
@@ -291,18 +309,29 @@ class Device:
     def _on_sdo_write(self, index: int, subindex: int, od: ODVariable, data: bytes) -> None:
         """canopen's write callback (SDO downloads and our RPDO actuation): the PDO
         parameters' rules, then the profile's reaction."""
+        self._values.pop((index, subindex), None)  # (stored after this callback)
         if self._internal_write:
-            self.on_written(index, subindex, od.decode_raw(data))
+            value = od.decode_raw(data)
+            self._values[(index, subindex)] = value
+            self.on_written(index, subindex, value)
             return
         if 0x1400 <= index < 0x1C00:
             if self.nmt != NmtState.PRE_OPERATIONAL:
                 raise SdoAbortedError(ABORT_DEVICE_STATE)
             self._check_pdo_write(index, subindex, int(od.decode_raw(data)))
             self._pdos_stale = True  # (stored after this callback: read on leaving PRE-OP)
+        if index == 0x1003:  # CiA 301: writing 0 to sub 0 clears the history, nothing else
+            if subindex != 0 or int(od.decode_raw(data)) != 0:
+                raise SdoAbortedError(ABORT_VALUE_RANGE)
+            for s in range(1, 5):
+                self.put(0x1003, s, 0)
         if index == 0x1016:
             self._hb_seen.clear()
             self._hb_lost.clear()
-        self.on_written(index, subindex, od.decode_raw(data))
+            self._consumed = None  # (stored after this callback)
+        value = od.decode_raw(data)
+        self._values[(index, subindex)] = value  # what LocalNode stores next
+        self.on_written(index, subindex, value)
 
     def _check_pdo_write(self, index: int, sub: int, value: int) -> None:
         mapping = 0x1600 <= index < 0x1800 or 0x1A00 <= index < 0x1C00
@@ -398,15 +427,16 @@ class Device:
     # ------------------------------------------------------------------ heartbeat consumer
 
     def consumed(self) -> dict[int, float]:
-        """0x1016: producer id -> timeout, s (entries with a time)."""
-        out: dict[int, float] = {}
-        rec = self.od[0x1016]
-        assert isinstance(rec, ODRecord)
-        for s in range(1, int(self.value(0x1016, 0)) + 1):
-            e = int(self.value(0x1016, s))
-            if e & 0xFFFF and (e >> 16) & 0x7F:
-                out[(e >> 16) & 0x7F] = (e & 0xFFFF) * 1e-3
-        return out
+        """0x1016: producer id -> timeout, s (entries with a time); read from the
+        dictionary again after a write of 0x1016 or a reset."""
+        if self._consumed is None:
+            out: dict[int, float] = {}
+            for s in range(1, int(self.value(0x1016, 0)) + 1):
+                e = int(self.value(0x1016, s))
+                if e & 0xFFFF and (e >> 16) & 0x7F:
+                    out[(e >> 16) & 0x7F] = (e & 0xFFFF) * 1e-3
+            self._consumed = out
+        return self._consumed
 
     def on_heartbeat(self, producer: int, now: float) -> None:
         self._hb_seen[producer] = now
@@ -452,10 +482,11 @@ class Device:
             self.put(0x1003, s, v)
         self.put(0x1003, 0, min(4, int(self.value(0x1003, 0)) + 1))
         self.put(0x1001, 0, self._error_register)
-        self.counts.emcys += 1
         self.log.write(f"emulator: CANopen {self.name}: EMCY {code:#06x}\n")
         self.log.flush()
-        self.node.emcy.send(code, self._error_register)
+        if self.nmt != NmtState.STOPPED:  # (no EMCY service in STOPPED)
+            self.counts.emcys += 1
+            self.node.emcy.send(code, self._error_register)
 
     def clear_error(self, code: int | None = None) -> None:
         """An error (or all of them) is gone; EMCY 0x0000 when none is left."""
@@ -464,8 +495,9 @@ class Device:
         if before and not self.errors:
             self._error_register = 0
             self.put(0x1001, 0, 0)
-            self.counts.emcys += 1
-            self.node.emcy.send(cd.EMCY_NO_ERROR, 0)
+            if self.nmt != NmtState.STOPPED:
+                self.counts.emcys += 1
+                self.node.emcy.send(cd.EMCY_NO_ERROR, 0)
 
     @property
     def _error_register(self) -> int:
@@ -808,13 +840,3 @@ class CanopenSide:
 
     def counters(self) -> dict[str, int]:
         return {f"canopen_{k}": v for k, v in vars(self.counts).items()}
-
-    def ignored(self, msg: can.Message) -> bool:
-        return True
-
-
-def nmt_states(side: CanopenSide) -> dict[str, str]:
-    """Device name -> its NMT state's name (for logs and tests)."""
-    names = ("valve_ax1", "valve_ax2", "encoder_ax1", "encoder_ax2", "io")
-    return {n: d.nmt.name for n, d in zip(names, side.devices, strict=True)}
-

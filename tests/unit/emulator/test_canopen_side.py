@@ -17,13 +17,15 @@ from typing import Any
 
 import can
 import canopen
+import numpy as np
 import pytest
+import scipy.stats
 from canopen.sdo import SdoAbortedError
 
 from bus.canopen import dictionary as cd
 from emulator.daq import dac_code
 from emulator.process.core import station_for
-from emulator.process.driver import EmulatorNode, run_lockstep
+from emulator.process.driver import EmulatorNode, run_lockstep, run_realtime
 from runtime.config import Config, load_config
 
 pytestmark = pytest.mark.timeout(30)
@@ -246,6 +248,13 @@ def test_tpdos_follow_the_plant_and_stop_with_nmt_stop(make_rig: Any) -> None:
     time.sleep(0.1)
     assert not [m for m in rig.sniff.since(t0) if 0x180 <= m.arbitration_id < 0x500]
     assert rig.nodes[ENC1].nmt.wait_for_heartbeat(1) == "STOPPED"
+    rig.nodes[ENC1].sdo.RESPONSE_TIMEOUT = 0.2
+    with pytest.raises(canopen.SdoCommunicationError):  # no SDO in STOPPED
+        rig.nodes[ENC1].sdo.upload(0x1018, 1)
+    rig.nodes[ENC1].nmt.state = "PRE-OPERATIONAL"
+    wait_for(lambda: rig.nmt(ENC1) == "PRE-OPERATIONAL")
+    assert rig.nodes[ENC1].sdo[0x1018][1].raw == cd.VENDOR_ID
+    assert rig.nodes[ENC1].nmt.wait_for_heartbeat(1) == "PRE-OPERATIONAL"
 
 
 def test_command_timeout_is_emcy_8250_and_fault_reset_clears_it(make_rig: Any) -> None:
@@ -269,12 +278,18 @@ def test_command_timeout_is_emcy_8250_and_fault_reset_clears_it(make_rig: Any) -
     rig.sync(1)
     assert rig.node.station.valve_input_v(1) == 0.0
     assert v.sdo[0x1003][1].raw == cd.EMCY_RPDO_TIMEOUT and v.sdo[0x1001].raw
+    assert v.sdo[0x1003][0].raw == 1
     rig.command(VALVE1, ENABLE | cd.CW_FAULT_RESET, 0)  # fault reset (rising edge)
     rig.sync(1)
     wait_for(lambda: v.emcy.log and v.emcy.log[-1].code == cd.EMCY_NO_ERROR)
     assert not v.emcy.active
     assert v.sdo[0x6041].raw >> cd.SW_STATE_SHIFT == cd.ValveState.DISABLED
     assert v.sdo[0x1001].raw == 0
+    assert v.sdo[0x1003][1].raw == cd.EMCY_RPDO_TIMEOUT  # the history stays
+    with pytest.raises(SdoAbortedError):
+        v.sdo[0x1003][0].raw = 2
+    v.sdo[0x1003][0].raw = 0  # cleared by the master
+    assert v.sdo[0x1003][1].raw == 0
 
 
 def test_supply_pressure_low_is_emcy_3100(make_rig: Any) -> None:
@@ -384,3 +399,88 @@ def test_lockstep_over_canopen_is_the_in_process_plant_run(make_rig: Any) -> Non
         for axis in (1, 2):
             assert abs(ref.truth(axis).pos_m * 1e6 - bus_um[k][axis - 1]) <= 0.5 + 1e-6, k
     assert bus_um[-1][0] > 35_000 and bus_um[-1][1] > 35_000  # both rods made the step
+
+
+def test_realtime_the_tpdos_carry_the_newest_sample_at_each_sync() -> None:
+    """Realtime: the plant on its 1 ms clock; a master's SYNC every 5 ms (canopen's
+    SyncProducer) is answered by the TPDOs at once; RPDOs sent on each answer (inside
+    the synchronous window) drive the valve; the encoder's TPDOs follow the rod."""
+    cfg = load_config(overrides={"canopen.enabled": True, "canopen.encoder_noise_um": 0.0,
+                                 "emulator.clock": "realtime",
+                                 "controller.clock": "realtime", "timing.rt_priority": 0})
+    channel = f"co-{uuid.uuid4().hex[:8]}"
+    net = canopen.Network()
+    net.NOTIFIER_CYCLE = 0.05
+    net.connect(interface="virtual", channel=channel)
+    v = net.add_node(VALVE1, str(cd.eds_path("valve")))
+    e = net.add_node(ENC1, str(cd.eds_path("encoder")))
+    bus = can.Bus(interface="virtual", channel=channel)
+    log = io.StringIO()
+    node = EmulatorNode(cfg, bus, cfg.codec(), log)
+    stop = threading.Event()
+    node.side.start()
+    th = threading.Thread(target=run_realtime, args=(node, stop), daemon=True)
+    th.start()
+    try:
+        v.rpdo.read()
+        e.tpdo.read()
+        v.nmt.state = e.nmt.state = "OPERATIONAL"
+        positions: list[tuple[float, int]] = []
+
+        def answer(pdo: Any) -> None:
+            positions.append((time.monotonic(), pdo["Position value"].raw))
+            rpdo = v.rpdo[1]
+            rpdo["Control word"].raw = ENABLE
+            rpdo["Spool position setpoint.Setpoint"].raw = 9000
+            rpdo.transmit()
+
+        time.sleep(0.05)
+        e.tpdo[1].add_callback(answer)
+        net.sync.start(0.005)
+        time.sleep(0.6)
+        net.sync.stop()
+        time.sleep(0.05)
+    finally:
+        stop.set()
+        th.join(5)
+        node.close()
+        net.disconnect()
+        bus.shutdown()
+    syncs = node.side.counts.syncs
+    assert syncs >= 60 and len(positions) == syncs  # every SYNC answered
+    # the rod ran out (how far depends on how the shared host kept the 1 ms clock)
+    assert positions[-1][1] - positions[0][1] > 1000  # um
+    assert all(b[1] >= a[1] for a, b in itertools.pairwise(positions[5:]))
+
+
+def test_encoder_out_of_range_is_emcy_ff01(make_rig: Any) -> None:
+    rig = make_rig()
+    e = rig.nodes[ENC1]
+    e.tpdo.read()
+    rig.start(ENC1)
+    rig.sync(1)
+    rig.node.station.set_position_fault(1, lambda t, y: 0.25)  # a wire break: 250 mm
+    tpdo = rig.sync(1)[0]
+    assert emcy(e, cd.EMCY_POSITION_RANGE).register & cd.ERR_MANUFACTURER
+    e.tpdo[1].data = tpdo.data
+    assert e.tpdo[1]["Position value"].raw == cd.ENCODER_MAX_NM // 1000  # clamped
+    assert e.sdo[0x6503].raw & 1
+    rig.node.station.set_position_fault(1, None)
+    rig.sync(1)
+    wait_for(lambda: e.emcy.log[-1].code == cd.EMCY_NO_ERROR)
+    assert e.sdo[0x6503].raw == 0
+
+
+def test_encoder_noise_is_seeded_gaussian_of_the_set_size(make_rig: Any) -> None:
+    positions = {}
+    for seed in (0, 0, 1):
+        rig = make_rig(**{"canopen.encoder_noise_um": 2.0, "emulator.seed": seed})
+        enc = rig.node.side.encoders[0]
+        truth = rig.node.station.truth(1).pos_m
+        draws = np.array([enc.position_m() - truth for _ in range(4000)])
+        positions.setdefault(seed, []).append(draws)
+    a, b = positions[0]
+    assert np.array_equal(a, b) and not np.array_equal(a, positions[1][0])
+    assert abs(a.mean()) < 4 * 2e-6 / np.sqrt(a.size)
+    assert a.std() == pytest.approx(2e-6, rel=0.05)
+    assert scipy.stats.kstest(a / 2e-6, "norm").pvalue > 0.01  # Gaussian (seeded: no flake)
