@@ -208,6 +208,7 @@ class CanopenIO:
         self.sync_at = math.nan  # the master's clock, of the last SYNC
         self.late_rpdos = 0
         self.check_window = True
+        self.late_cycles: list[int] = []  # the SYNCs of the first late RPDOs
         self.react = True
         """A device fault disables the valves (off only in a fault scenario's mutant)."""
         """Realtime. In lockstep the SYNC is the clock: the RPDOs are in before the
@@ -451,6 +452,8 @@ class CanopenIO:
             self.rpdo_delay = max(self.rpdo_delay, delay)
             if delay > self.settings.sync_window_us * 1e-6:
                 self.late_rpdos += 1
+                if len(self.late_cycles) < 16:
+                    self.late_cycles.append(self.cycle)
         return out
 
     def tick_message(self, k: int) -> None:
@@ -486,6 +489,7 @@ class CanopenIO:
             "syncs": self.cycle + 1,
             "sync_window_s": self.settings.sync_window_us * 1e-6,
             "late_rpdos": self.late_rpdos,
+            "late_rpdo_syncs": self.late_cycles,
             "rpdo_delay_max_s": self.rpdo_delay,
             "missing_tpdos": self.missing_tpdos,
             "emcy": self.emcy_log,
@@ -604,6 +608,7 @@ class CanopenMaster:
         io = self.io
         io.driving = False
         io.stopping = True  # the RPDOs now say DISABLED
+        io.check_window = False  # (no SYNC of their own: not late RPDOs)
         try:
             for _ in range(2):
                 for m in io.command_messages(0.0, 0.0, 0):

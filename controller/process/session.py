@@ -781,6 +781,8 @@ class Session:
         if self.stopped_outputs:
             return
         self.stopped_outputs = True
+        if isinstance(self.io, CanopenIO):  # these follow no SYNC of their own
+            self.io.check_window = False
         self.heartbeat(self.stop_state("STOPPING"))
         nxt = self.last_tick + 1
         for _ in range(2):  # twice: a single lost frame must not leave the valve open

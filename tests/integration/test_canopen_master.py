@@ -128,7 +128,7 @@ def test_realtime_over_zenoh_syncs_from_the_timerfd_within_the_window(tmp_path: 
     t, co = m["timing"], m["canopen"]
     assert m["completed"] and t["ticks"] == 400 and t["stale_periods"] == 0
     assert co["fault"] is None and co["syncs"] >= 400
-    assert co["late_rpdos"] <= 8  # a few periods of a loaded host: counted, not hidden
+    assert co["late_rpdos"] <= 4  # a few periods of a loaded host: counted, not hidden
     assert t["round_trip_s"]["p50"] < co["sync_window_s"]  # SYNC -> the last TPDO
     assert m["sync_error"]["max_abs_m"] < 1e-3
     print(f"\nrealtime over CANopen: sync error max {m['sync_error']['max_abs_m'] * 1e3:.3f} mm, "
