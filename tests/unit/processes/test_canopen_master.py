@@ -274,8 +274,8 @@ def test_the_controller_drives_the_network_one_sync_per_period(
     assert float(rows[0]["y1_m"]) == pytest.approx(0.05, abs=2e-6)
     assert float(rows[0]["y2_m"]) == pytest.approx(0.06, abs=2e-6)
     assert rig.rpdos[0][1] == CW_ACTIVE
-    assert rig.nmt_state("valve_ax1") == "PRE-OPERATIONAL"  # the stop
-    assert rig.axes[1].state == rig.axes[2].state == DISABLED
+    assert _wait(lambda: rig.nmt_state("valve_ax1") == "PRE-OPERATIONAL")  # the stop
+    assert _wait(lambda: rig.axes[1].state == rig.axes[2].state == DISABLED)
 
 
 def test_an_emcy_mid_run_is_a_latched_device_fault(
