@@ -111,7 +111,7 @@ def base_config(sc: Scenario, transport: str, config: str | None,
         "bus.crc_check": r.crc_check, "bus.counter_check": r.counter_check,
         "emulator.io_timeout_s": r.io_timeout_s,
         "controller.theta1": list(thetas[0]), "controller.theta2": list(thetas[1]),
-        "controller.plots": False,
+        "controller.plots": False, "canopen.enabled": r.canopen,
     }
     return load_config(config, overrides)
 
