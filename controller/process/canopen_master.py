@@ -51,6 +51,7 @@ from canopen.objectdictionary import ObjectDictionary, ODRecord
 from canopen.pdo.base import PdoMap
 
 from bus.canopen import dictionary
+from bus.counter import RollingCounter
 from controller.process.bus_side import Reading
 from runtime.common import RuntimeFailure
 from runtime.config import Config
@@ -211,6 +212,9 @@ class CanopenIO:
         self.late_cycles: list[int] = []  # the SYNCs of the first late RPDOs
         self.react = True
         """A device fault disables the valves (off only in a fault scenario's mutant)."""
+        self.supervisor_counter: RollingCounter | None = None
+        """The supervisor's heartbeat counter: none here (a CANopen rig's supervisor
+        listens to the network and sends no heartbeat to the master)."""
         """Realtime. In lockstep the SYNC is the clock: the RPDOs are in before the
         next one by construction, whatever the wall clock says."""
         self.rpdo_delay = 0.0  # the largest SYNC -> RPDO time so far, s
