@@ -209,14 +209,14 @@ class CanopenIO:
         self.sync_at = math.nan  # the master's clock, of the last SYNC
         self.late_rpdos = 0
         self.check_window = True
+        """Realtime. In lockstep the SYNC is the clock: the RPDOs are in before the
+        next one by construction, whatever the wall clock says."""
         self.late_cycles: list[int] = []  # the SYNCs of the first late RPDOs
         self.react = True
         """A device fault disables the valves (off only in a fault scenario's mutant)."""
         self.supervisor_counter: RollingCounter | None = None
         """The supervisor's heartbeat counter: none here (a CANopen rig's supervisor
         listens to the network and sends no heartbeat to the master)."""
-        """Realtime. In lockstep the SYNC is the clock: the RPDOs are in before the
-        next one by construction, whatever the wall clock says."""
         self.rpdo_delay = 0.0  # the largest SYNC -> RPDO time so far, s
         self.missing_tpdos = 0  # periods whose TPDOs were not all in when the law ran
         self.fault: str | None = None
