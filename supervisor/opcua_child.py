@@ -6,7 +6,8 @@ items, requests and garbage collections never run in the supervisor's 10 ms
 scan. JSON lines (NaN as ``NaN``, Python's ``json``):
 
 * supervisor -> here: first ``{"hello": {"config": supervisor.opcua_config.to_json(cfg),
-  "profiles": [...], "sync_error_limit_m": x, "parent": pid}}``; then
+  "profiles": [...], "sync_error_limit_m": x, "canopen_nodes": [[role,
+  node id], ...], "parent": pid}}``; then
   ``{"t": {path: value}}`` (the tags that changed, written as they come) and
   ``{"reply": id, "accepted": bool, "reason": str}`` (a command's result);
 * here -> supervisor: ``{"ready": {"endpoint", "namespace_index",
@@ -108,7 +109,9 @@ async def _serve() -> int:
     commands = _Commands()
     server = SupervisorOpcServer(cfg, commands, profiles=tuple(hello.get("profiles", ())),
                                  sync_error_limit_m=float(hello.get("sync_error_limit_m",
-                                                                    float("nan"))))
+                                                                    float("nan"))),
+                                 canopen_nodes=tuple((str(r), int(n)) for r, n
+                                                     in hello.get("canopen_nodes", ())))
     starting = logging.getLogger("asyncua.server.server")
     level = starting.level
     starting.setLevel(logging.CRITICAL)  # its traceback of a taken port: said in one line

@@ -184,8 +184,10 @@ class SupervisorOpcServer:
     """Tags and command methods of the supervisor; ``publish`` after each scan (or a few)."""
 
     def __init__(self, config: OpcUaConfig, on_command: CommandHandler,
-                 profiles: tuple[str, ...] = (), sync_error_limit_m: float = NAN) -> None:
+                 profiles: tuple[str, ...] = (), sync_error_limit_m: float = NAN,
+                 canopen_nodes: tuple[tuple[str, int], ...] = ()) -> None:
         self.config = config
+        self._canopen = canopen_nodes
         self.on_command = on_command
         self._profiles = profiles
         self._sync_limit = sync_error_limit_m
@@ -356,6 +358,17 @@ class SupervisorOpcServer:
         )
         for name, value, vt in tags:
             await self._var(timing, f"Timing.{name}", value, vt)
+        if self._canopen:  # the CANopen network, as the supervisor hears it
+            co = await self._folder(root, "CANopen")
+            await self._var(co, "CANopen.Syncs", 0, VT.Int64)
+            for role, nid in self._canopen:
+                obj = await co.add_object(ua.NodeId(f"CANopen.{role}", idx),
+                                          ua.QualifiedName(role, idx))
+                for name, value, vt in (("NodeId", nid, VT.Int32), ("NmtState", "UNKNOWN",
+                                        VT.String), ("HeartbeatAge_s", NAN, VT.Double),
+                                        ("BootUps", 0, VT.Int64), ("EmcyCount", 0, VT.Int64),
+                                        ("LastEmcy", 0, VT.Int32)):
+                    await self._var(obj, f"CANopen.{role}.{name}", value, vt)
 
     async def _folder(self, parent: Node, name: str) -> Node:
         return await parent.add_object(ua.NodeId(name, self._idx),
@@ -408,7 +421,7 @@ class SupervisorOpcServer:
     async def publish(self, out: SupervisorOutputs, inputs: SupervisorInputs | None = None,
                       telemetry: Telemetry | None = None) -> None:
         """Write the tags of this scan (:func:`supervisor.opcua_tags.tag_values`)."""
-        await self.write_tags(tag_values(out, inputs, telemetry))
+        await self.write_tags(tag_values(out, inputs, telemetry, canopen=bool(self._canopen)))
 
     async def write_tags(self, values: Mapping[str, object]) -> None:
         """Write ``values`` (node path -> value); unknown paths raise KeyError."""

@@ -21,8 +21,9 @@ DI_NAMES = ("PumpRunning", "PressureOk", "LimitMin", "LimitMax", "AmpEnabled")
 
 
 def tag_values(out: SupervisorOutputs, inputs: SupervisorInputs | None = None,
-               telemetry: Telemetry | None = None) -> dict[str, object]:
-    """Every tag the scan's outputs (and, if given, inputs and telemetry) set."""
+               telemetry: Telemetry | None = None, canopen: bool = False) -> dict[str, object]:
+    """Every tag the scan's outputs (and, if given, inputs and telemetry) set; the
+    ``CANopen`` folder's with ``canopen`` (a server built with CANopen nodes)."""
     v: dict[str, object] = {
         "Supervisor.State": int(out.state),
         "Supervisor.StateName": out.state.name,
@@ -70,6 +71,14 @@ def tag_values(out: SupervisorOutputs, inputs: SupervisorInputs | None = None,
         v["Timing.ScanLatenessP99_s"] = tm.scan_lateness_p99_s
         v["Timing.ScanLatenessMax_s"] = tm.scan_lateness_max_s
         v["Timing.MissedScans"] = tm.missed_scans
+        if canopen and telemetry.canopen:
+            v["CANopen.Syncs"] = telemetry.canopen_syncs
+            for n in telemetry.canopen:
+                v[f"CANopen.{n.role}.NmtState"] = n.nmt_state
+                v[f"CANopen.{n.role}.HeartbeatAge_s"] = n.heartbeat_age_s
+                v[f"CANopen.{n.role}.BootUps"] = n.boot_ups
+                v[f"CANopen.{n.role}.EmcyCount"] = n.emcy_count
+                v[f"CANopen.{n.role}.LastEmcy"] = n.last_emcy
     return v
 
 

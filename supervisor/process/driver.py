@@ -225,7 +225,8 @@ async def _serve_scans(cfg: SupervisorProcessConfig, target: ScanTarget,
     if cfg.opcua_enabled:
         server = OpcUaLink(
             cfg.opcua, loop.submit, profiles=tuple(p.name for p in cfg.sequence.profiles),
-            sync_error_limit_m=cfg.sequence.interlocks.sync_error_limit_m)
+            sync_error_limit_m=cfg.sequence.interlocks.sync_error_limit_m,
+            canopen_nodes=cfg.canopen_nodes)
         try:
             await server.start()
         except (OpcUaError, OSError) as exc:

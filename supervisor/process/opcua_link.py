@@ -51,8 +51,10 @@ class OpcUaError(Exception):
 
 class OpcUaLink:
     def __init__(self, cfg: OpcUaConfig, submit: Submit, profiles: tuple[str, ...] = (),
-                 sync_error_limit_m: float = float("nan")) -> None:
+                 sync_error_limit_m: float = float("nan"),
+                 canopen_nodes: tuple[tuple[str, int], ...] = ()) -> None:
         self.config = cfg
+        self._canopen = canopen_nodes
         self._submit = submit
         self._profiles = profiles
         self._sync_limit = sync_error_limit_m
@@ -95,6 +97,7 @@ class OpcUaLink:
         assert self._proc.stdout is not None
         self._write({"hello": {"config": to_json(self.config), "profiles": list(self._profiles),
                                "sync_error_limit_m": self._sync_limit,
+                               "canopen_nodes": [list(n) for n in self._canopen],
                                "parent": os.getpid()}})
         try:
             line = await asyncio.wait_for(self._proc.stdout.readline(), READY_TIMEOUT_S)
@@ -118,7 +121,8 @@ class OpcUaLink:
         if transport.is_closing() or transport.get_write_buffer_size() > MAX_BUFFER:
             self.dropped += 1
             return
-        diff = changed(tag_values(out, inputs, telemetry), self._sent)
+        diff = changed(tag_values(out, inputs, telemetry, canopen=bool(self._canopen)),
+                       self._sent)
         self.publishes += 1
         if diff:
             self._write({"t": diff})

@@ -528,6 +528,15 @@ MEASURES: Mapping[str, tuple[Measure, str]] = {
                         "frames the receivers refused: their counter did not move on"),
     "forged_unrejected": (forged_unrejected,
                           "forged frames (forge) minus the frames the receivers rejected"),
+    "canopen_fault_code": (_metric("canopen", "fault", "code"),
+                           "the controller's first CANopen device fault: its code (EMCY, "
+                           "status word, NMT state; 0: heartbeat lost)"),
+    "canopen_fault_node": (_metric("canopen", "fault", "node"),
+                           "the node id of that device fault"),
+    "late_rpdos": (_metric("canopen", "late_rpdos"),
+                   "RPDOs the master sent after the synchronous window"),
+    "rpdos_outside_window": (_emulator("canopen_rpdos_outside_window"),
+                             "RPDOs the CANopen devices discarded: after the window"),
     "corruptions_unrejected": (corruptions_unrejected,
                                "frames corrupted into a process minus its CRC rejects"),
 }

@@ -16,13 +16,15 @@ commercial HIL tools::
     supervisor = false                       # run the supervisor's sequence (realtime)
     command_timeout_s = 0.015                # the amplifiers' watchdog
     checks_off = []                          # controller checks off (mutants): finite,
-                                             # own_ids, stale_latch, sample_age
+                                             # own_ids, stale_latch, sample_age, device
     io_timeout_s = 0.1                       # the PLC I/O modules' watchdog (0: off)
     crc_check = true                         # every process's codec verifies CRC8
                                              # (false: a mutant's; logged loudly)
     counter_check = true                     # the receivers of PLC_DO, PLC_DI,
                                              # HB_CONTROLLER, CTRL_STATUS check their
                                              # counters (false: a mutant's)
+    canopen = false                          # the rig as CANopen devices, the controller
+                                             # their master; bus fault ids: COB-IDs
 
     [[fault]]                                # bus: a rule around one process's bus
     kind = "delay"
@@ -182,6 +184,8 @@ class RunSpec:
     crc_check: bool = True
     counter_check: bool = True
     io_timeout_s: float = 0.1
+    canopen: bool = False
+    """The rig as CANopen devices, the controller their master (``[canopen] enabled``)."""
 
 
 @dataclass(frozen=True)
@@ -413,7 +417,7 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
     where = f"{src}: [run]"
     _keys(src, "[run]", t, ("scenario", "sync", "params", "clock", "duration_s", "seed",
                             "supervisor", "command_timeout_s", "plant", "checks_off",
-                            "crc_check", "counter_check", "io_timeout_s"))
+                            "crc_check", "counter_check", "io_timeout_s", "canopen"))
     d = RunSpec()
     seed = t.get("seed", d.seed)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -436,6 +440,9 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
     if not isinstance(counter_check, bool):
         raise ScenarioError(f"{where}: counter_check must be true or false, "
                             f"got {counter_check!r}")
+    canopen = t.get("canopen", d.canopen)
+    if not isinstance(canopen, bool):
+        raise ScenarioError(f"{where}: canopen must be true or false, got {canopen!r}")
     return RunSpec(
         scenario=_choice(where, "scenario", t.get("scenario", d.scenario), SCENARIOS),
         sync=_choice(where, "sync", t.get("sync", d.sync), SYNCS),
@@ -451,6 +458,7 @@ def _run(src: str, t: Mapping[str, Any]) -> RunSpec:
         counter_check=counter_check,
         io_timeout_s=_number(where, "io_timeout_s", t.get("io_timeout_s", d.io_timeout_s),
                              0.0, 10.0),
+        canopen=canopen,
     )
 
 
