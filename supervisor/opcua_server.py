@@ -48,10 +48,12 @@ Address space, under ``Objects/Twinrig`` in namespace
                  ScanLatenessMax_s, MissedScans, HeartbeatAgeEmulator_s,
                  HeartbeatAgeController_s
 
-Unknown values are NaN. ``publish`` writes only values that changed. The
-server does not step the state machine: a method call hands its ``Command``
-to ``on_command`` (the scan loop, which applies it at its next scan) and
-returns that scan's result.
+Unknown values are NaN. ``publish`` / ``write_tags`` write only values that
+changed (the values: ``supervisor.opcua_tags``). The server does not step the
+state machine: a method call hands its ``Command`` to ``on_command`` (the scan
+loop, which applies it at its next scan) and returns that scan's result. The
+supervisor runs it in a process of its own (``supervisor.opcua_child``), so
+that its sessions and collections never run in the scan.
 """
 
 from __future__ import annotations
