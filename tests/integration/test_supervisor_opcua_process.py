@@ -7,6 +7,7 @@ port is one line before anything starts."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import signal
 import socket
@@ -24,11 +25,15 @@ USER, PASSWORD = "operator", "hydraulics-2x"
 NS = "urn:twinrig:supervisor"
 
 
-def children(pid: int) -> list[int]:
-    """The processes ``pid`` started (Linux: /proc/<pid>/task/*/children)."""
+def servers(pid: int) -> list[int]:
+    """The OPC UA server processes ``pid`` started (Linux: /proc/<pid>/task/*/children;
+    other children, such as a short-lived helper of a library, left out)."""
     out: list[int] = []
     for task in Path(f"/proc/{pid}/task").iterdir():
-        out += [int(c) for c in (task / "children").read_text().split()]
+        for c in (task / "children").read_text().split():
+            with contextlib.suppress(OSError):
+                if b"supervisor.opcua_child" in Path(f"/proc/{c}/cmdline").read_bytes():
+                    out.append(int(c))
     return out
 
 
@@ -97,7 +102,7 @@ def test_methods_are_answered_by_the_scan_and_asyncua_is_not_in_the_scanning_pro
     p, endpoint = _start(_config(tmp_path))
     with reaped(p):  # type: ignore[arg-type]
         pid = p.pid  # type: ignore[attr-defined]
-        (server,) = children(pid)
+        (server,) = servers(pid)
         # asyncua's crypto (cryptography's Rust extension) is loaded where the server runs
         assert "cryptography" in maps(server) and "cryptography" not in maps(pid)
         got = asyncio.run(_operate(endpoint))
@@ -119,7 +124,7 @@ def test_methods_are_answered_by_the_scan_and_asyncua_is_not_in_the_scanning_pro
 def test_the_server_dies_with_the_supervisor_even_by_kill_9(tmp_path: Path) -> None:
     p, endpoint = _start(_config(tmp_path))
     with reaped(p):  # type: ignore[arg-type]
-        (server,) = children(p.pid)  # type: ignore[attr-defined]
+        (server,) = servers(p.pid)  # type: ignore[attr-defined]
         host, port = endpoint.removeprefix("opc.tcp://").rsplit(":", 1)
         with socket.create_connection((host, int(port)), timeout=2):
             pass
