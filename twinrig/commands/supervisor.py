@@ -1,4 +1,5 @@
-"""`twinrig supervisor`: the PLC sequence, interlocks and OPC UA server, one process."""
+"""`twinrig supervisor`: the PLC sequence and interlocks, serving OPC UA and the web HMI
+(each from a child process of its own)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import argparse
 
 from twinrig.argtypes import port, port_or_any
 
-HELP = "PLC sequence, interlocks and OPC UA server (one process)"
+HELP = "PLC sequence, interlocks, OPC UA server and web HMI"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -30,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    # imported here: the supervisor loads asyncua (~0.9 s of start-up)
+    # imported here: the supervisor's modules are not every command's start-up
     from controller.trajectories import by_name
     from supervisor.process import config, driver
     from twinrig.station_link import station_target
