@@ -145,6 +145,8 @@ async def _serve() -> int:
 def main() -> int:
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
     logging.getLogger("asyncua").setLevel(logging.ERROR)
+    # the supervisor says where the server listens (and its process): said once
+    logging.getLogger("supervisor.opcua_server").setLevel(logging.WARNING)
     with contextlib.suppress(KeyboardInterrupt, BrokenPipeError):
         return asyncio.run(_serve())
     return 0
