@@ -436,6 +436,16 @@ def bench_hmi_cost() -> dict[str, Any]:
     return flat
 
 
+def bench_opcua_estop() -> dict[str, Any]:
+    """EStop -> ESTOP over OPC UA with 8 sessions subscribed to every variable
+    (``bench.opcua_estop``): 10 calls, median and max."""
+    from bench.opcua_estop import measure
+
+    res = measure(sessions=8, calls=10)
+    return {"estop_median_ms": res["estop_ms"]["median"], "estop_max_ms": res["estop_ms"]["max"],
+            "sessions_connected": res["connected"]}
+
+
 def bench_router(duration_s: float = 10.0) -> dict[str, Any]:
     """Round trip peer to peer against through `twinrig router`, on loopback: the
     same realtime step experiment (emulator and controller, no supervisor) with
@@ -514,6 +524,7 @@ BENCHES: dict[str, Callable[[], dict[str, Any]]] = {
     "paper_suite": bench_paper_suite,
     "fault_matrix": bench_fault_matrix,
     "hmi_cost": bench_hmi_cost,
+    "opcua_estop": bench_opcua_estop,
 }
 
 
