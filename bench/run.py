@@ -439,6 +439,7 @@ def bench_hmi_cost() -> dict[str, Any]:
 def bench_opcua_estop() -> dict[str, Any]:
     """EStop -> ESTOP over OPC UA with 8 sessions subscribed to every variable
     (``bench.opcua_estop``): 10 calls, median and max."""
+    # imported here: the OPC UA client (asyncua) is this bench's alone
     from bench.opcua_estop import measure
 
     res = measure(sessions=8, calls=10)
