@@ -187,6 +187,10 @@ class EmulatorConfig:
     """Plant log CSV: the plant's state after every advance (each 1 ms tick in
     realtime, each period in lockstep), whatever the bus does: through outages,
     stalls and the safe state (``PLANT_COLUMNS``); empty: none."""
+    rig: str = ""
+    """A rig-parameters TOML (``emulator.params.load_rig``; `twinrig fit` writes
+    one): the emulated rig's physics; empty: the defaults. Relative to the
+    config file."""
     replay: str = ""
     """A lockstep recording (.log/.blf) to answer from instead of the physics
     (emulator.process.replay: the recorded plant, for controller regression runs)."""
@@ -441,6 +445,10 @@ def load_config(path: str | Path | None = None,
         if not prof.is_absolute():
             sections["controller"] = replace(sections["controller"],
                                              profile=str(base_dir / prof))
+    if "emulator" in sections and sections["emulator"].rig:
+        rig = Path(sections["emulator"].rig)
+        if not rig.is_absolute():
+            sections["emulator"] = replace(sections["emulator"], rig=str(base_dir / rig))
     signals = raw.get("signals", {})
     own_dbc = _same_file(sections["bus"].dbc if "bus" in sections else DBC_PATH, DBC_PATH)
     if isinstance(signals, dict) and (signals or not own_dbc):
@@ -719,6 +727,8 @@ def _validate(cfg: Config, errs: list[str], process: str | None = None) -> None:
         errs.append(f"{src}: [timing] rt_priority must be within 0..99 (0: off), "
                           f"got {t.rt_priority}")
     e, c = cfg.emulator, cfg.controller
+    if e.rig and not Path(e.rig).is_file():
+        errs.append(f"{src}: [emulator] rig: rig parameters file {e.rig!r} not found")
     if not 0.0 <= e.start_mm <= 200.0:
         errs.append(f"{src}: [emulator] start_mm must be within 0..200, got {e.start_mm}")
     if not 0 <= e.seed < 2**32:

@@ -139,7 +139,7 @@ def simulate(
     progress: Progress | None = None,
 ) -> RunResult:
     """`twinrig simulate`: identification, one closed-loop run, its files."""
-    ident = ident or identify_both(spec.plant, spec.seed)
+    ident = ident or identify_both(spec.plant, spec.seed, rig=spec.station.rig)
     th1, th2 = ident[1].theta, ident[2].theta
     base = law_base(spec.param_set, th1, th2)
     spec = replace(spec, law=base)

@@ -48,7 +48,7 @@ from controller.refine import (
 from emulator.daq import dac_code, dac_volts, position_from_counts
 from emulator.openloop import end_stop_s
 from emulator.params import RigParams
-from emulator.station import IO_TICK_S, Station
+from emulator.station import IO_TICK_S, Station, StationParams
 from emulator.valve import deadzone
 from paper.arx import (
     PAPER_PERIOD_S,
@@ -149,15 +149,15 @@ class _Probe:
     """One axis of an emulated station, driven and read through the DAQ every period."""
 
     def __init__(self, axis: int, plant: str, seed: int, start_pos_m: float,
-                 period_s: float = PAPER_PERIOD_S) -> None:
+                 period_s: float = PAPER_PERIOD_S, rig: RigParams | None = None) -> None:
         self.axis = axis
         self.other = 2 if axis == 1 else 1
         self.ticks = round(period_s / IO_TICK_S)
         if self.ticks < 1 or abs(self.ticks * IO_TICK_S - period_s) > 1e-12:
             raise ValueError(f"period_s must be a whole number of the station's "
                              f"{IO_TICK_S * 1e3:g} ms ticks, got {period_s}")
-        self.st = Station(plant=plant, seed=seed, start_pos_m=(start_pos_m, start_pos_m),
-                          pressurised=True)
+        self.st = Station(StationParams(rig=rig or RigParams()), plant=plant, seed=seed,
+                          start_pos_m=(start_pos_m, start_pos_m), pressurised=True)
 
     def position_m(self) -> float:
         return position_from_counts(self.st.read_adc(self.axis).pos_counts)
@@ -174,10 +174,11 @@ class _Probe:
 
 def record(
     axis: int, plant: str, volts: np.ndarray, seed: int = 0, start_pos_m: float = 0.01,
-    period_s: float = PAPER_PERIOD_S,
+    period_s: float = PAPER_PERIOD_S, rig: RigParams | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Apply `volts` (one value per period) to `axis`; return (applied u [V], measured y [m])."""
-    probe = _Probe(axis, plant, seed, start_pos_m, period_s)
+    """Apply `volts` (one value per period) to `axis` of the rig ``rig`` (default: the
+    defaults); return (applied u [V], measured y [m])."""
+    probe = _Probe(axis, plant, seed, start_pos_m, period_s, rig)
     u = np.empty(len(volts))
     y = np.empty(len(volts))
     for k, v in enumerate(volts):
@@ -311,20 +312,21 @@ def identify_closed(axis: int, plant: str, seed: int,
 
 def identify_axis(
     axis: int, plant: str = "physics", excitation: str = "step", seed: int = 0,
-    period_s: float = PAPER_PERIOD_S,
+    period_s: float = PAPER_PERIOD_S, rig: RigParams | None = None,
 ) -> Identified:
-    """One axis' model, discrete at ``period_s`` (the control period it is for)."""
+    """One axis' model, discrete at ``period_s`` (the control period it is for); the
+    step on the rig ``rig`` (default: the defaults; the other excitations: the defaults)."""
     if axis not in (1, 2):
         raise ValueError(f"axis must be 1 or 2, got {axis!r}")
     if excitation not in EXCITATIONS:
         raise ValueError(f"excitation must be one of {EXCITATIONS}, got {excitation!r}")
     if excitation == "closed":
         return identify_closed(axis, plant, seed, period_s)
-    stroke = RigParams().axis(axis).stroke_m
+    stroke = (rig or RigParams()).axis(axis).stroke_m
     if excitation == "step":
         n = round(STEP_S / period_s)
         u, y = record(axis, plant, np.full(n, 7.0), seed=seed, start_pos_m=0.01,
-                      period_s=period_s)
+                      period_s=period_s, rig=rig)
         res = identify(u, y, lam=1.0)
         return Identified(axis, plant, excitation, res.theta, res.fit_percent,
                           end_stop_s=end_stop_s(_times(y, period_s), y, stroke),
@@ -344,10 +346,12 @@ def _times(y: np.ndarray, period_s: float = PAPER_PERIOD_S) -> np.ndarray:
     return np.arange(len(y)) * period_s
 
 
-def identify_both(plant: str, seed: int, period_s: float = PAPER_PERIOD_S
-                  ) -> dict[int, Identified]:
-    """Both axes' step models at the control period ``period_s``."""
-    return {a: identify_axis(a, plant, "step", seed=seed, period_s=period_s) for a in (1, 2)}
+def identify_both(plant: str, seed: int, period_s: float = PAPER_PERIOD_S,
+                  rig: RigParams | None = None) -> dict[int, Identified]:
+    """Both axes' step models at the control period ``period_s``, on the rig ``rig``
+    (default: the defaults)."""
+    return {a: identify_axis(a, plant, "step", seed=seed, period_s=period_s, rig=rig)
+            for a in (1, 2)}
 
 
 def identify_both_closed(plant: str, seed: int) -> dict[int, Identified]:

@@ -33,6 +33,7 @@ from bus.messages import (
     Tick,
 )
 from emulator import plc as eplc
+from emulator.params import load_rig
 from emulator.station import Station, StationParams
 from runtime.config import Config, period_error, same_period, ticks_per_period
 from runtime.stats import Percentiles
@@ -86,7 +87,9 @@ class EmulatorStats:
 def station_for(cfg: Config) -> Station:
     e = cfg.emulator
     start = e.start_mm / 1000.0
-    base = StationParams()
+    # the file was checked when the command started (one-line errors); a rig
+    # file changed since then raises here
+    base = StationParams(rig=load_rig(e.rig)) if e.rig else StationParams()
     # the I/O modules' communication watchdog: armed by the first PLC_DO (0: none)
     plc = replace(base.plc, io_timeout_s=e.io_timeout_s if e.io_timeout_s > 0.0 else None)
     params = replace(base, command_timeout_s=e.command_timeout_s, plc=plc)

@@ -6,6 +6,7 @@ given options override it."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 from paper.names import PLANTS
@@ -26,6 +27,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="both rods' start position, mm")
     p.add_argument("--command-timeout", type=number(0.001, 10.0, "command timeout"),
                    default=None, help="amplifier watchdog, s (default 0.015)")
+    p.add_argument("--rig", default=None, metavar="PARAMS.toml",
+                   help="rig parameters (`twinrig fit` writes them; default: the defaults)")
     p.add_argument("--trace", default=None, help="truth trace CSV (one row per period)")
     p.add_argument("--replay", default=None, metavar="RECORDING",
                    help="answer a lockstep controller from a recording (.log/.blf of "
@@ -34,6 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     # imported here: the emulator loads numba and the bus libraries (start-up cost)
+    from emulator.params import load_rig
     from emulator.process import driver
 
     o: dict[str, Any] = {
@@ -41,5 +45,8 @@ def run(args: argparse.Namespace) -> int:
         "emulator.seed": args.seed, "emulator.clock": args.clock,
         "emulator.start_mm": args.start_mm,
         "emulator.command_timeout_s": args.command_timeout, "emulator.trace": args.trace,
-        "emulator.replay": args.replay}
-    return driver.main(load_config(args.config, o, process="emulator"))
+        "emulator.replay": args.replay, "emulator.rig": args.rig and str(Path(args.rig).resolve())}
+    cfg = load_config(args.config, o, process="emulator")
+    if cfg.emulator.rig:
+        load_rig(cfg.emulator.rig)  # its mistakes as one-line errors, before the bus opens
+    return driver.main(cfg)

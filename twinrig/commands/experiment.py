@@ -7,6 +7,7 @@ given options override it."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 from paper.names import INVERSES, PARAM_SETS, PLANTS, SCENARIOS, SYNCS
@@ -35,6 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     law_options(p)
     p.add_argument("--plant", choices=PLANTS, default=None)
     p.add_argument("--seed", type=seed, default=None)
+    p.add_argument("--rig", default=None, metavar="PARAMS.toml",
+                   help="the emulated rig's parameters (`twinrig fit` writes them)")
     p.add_argument("--transport", default=None,
                    help="zenoh (default), zenoh:CHANNEL?mode=client&connect=tcp/HOST:7447 (through "
                         "a router: `twinrig router`), socketcan:vcan0; virtual is one "
@@ -76,7 +79,8 @@ def config(args: argparse.Namespace) -> Config:
         "controller.scenario": args.scenario, "controller.sync": args.sync,
         "controller.params": args.params, "controller.inverse": args.inverse,
         "controller.duration_s": args.duration, "emulator.plant": args.plant,
-        "emulator.seed": args.seed, "bus.transport": bus_transport(args),
+        "emulator.seed": args.seed, "emulator.rig": args.rig and str(Path(args.rig).resolve()),
+        "bus.transport": bus_transport(args),
         **law_overrides(args)}
     if args.clock is not None:
         o["controller.clock"] = o["emulator.clock"] = args.clock

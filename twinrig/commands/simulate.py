@@ -23,14 +23,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="controller parameter set (default: tuned; see README)",
     )
     p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--rig", default=None, metavar="PARAMS.toml",
+                   help="rig parameters (`twinrig fit` writes them; default: the defaults)")
     p.add_argument("--out", default=None, help="output folder (default out/<scenario>_<sync>)")
 
 
 def run(args: argparse.Namespace) -> int:
     # imported here: the closed loop loads numba and matplotlib (start-up cost)
+    from emulator.params import RigParams, load_rig
+    from emulator.station import StationParams
     from twinrig.closedloop import RunSpec
     from twinrig.experiments import simulate, stderr_progress
 
+    rig = load_rig(args.rig) if args.rig else RigParams()
     out = Path(args.out or f"out/{args.scenario}_{args.sync}")
     spec = RunSpec(
         args.scenario,
@@ -39,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         inverse=args.inverse,
         param_set=args.params,
+        station=StationParams(rig=rig),
     )
     res = simulate(spec, out, progress=stderr_progress)
     m = res.metrics

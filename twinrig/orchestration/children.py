@@ -185,7 +185,8 @@ def thetas(cfg: Config, out: Path, log: TextIO) -> tuple[Path, dict[str, Any] | 
 
     log.write(f"[experiment] identifying both axes (FFRLS, 7 V step, {cfg.emulator.plant} "
               f"plant, seed {cfg.emulator.seed})\n")
-    ident = identify_both(cfg.emulator.plant, cfg.emulator.seed, cfg.timing.period_s)
+    rig = load_rig(cfg.emulator.rig) if cfg.emulator.rig else None
+    ident = identify_both(cfg.emulator.plant, cfg.emulator.seed, cfg.timing.period_s, rig=rig)
     obj = {f"axis{a}": ident[a].as_json() for a in (1, 2)}
     write_json(path, obj)
     return path, obj
@@ -207,6 +208,8 @@ def child_argv(cfg: Config, which: str, url: str, out: Path, ident: Path | None,
         argv += ["--transport", url, "--plant", e.plant, "--seed", str(e.seed),
                  "--clock", c.clock, "--start-mm", repr(start_mm),
                  "--command-timeout", repr(e.command_timeout_s)]
+        if e.rig:
+            argv += ["--rig", e.rig]
         if not identify_axis:
             argv += ["--trace", str(out / "emulator_trace.csv")]
     elif identify_axis:

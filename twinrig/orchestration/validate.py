@@ -11,6 +11,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from emulator.params import RigFileError, load_rig
 from runtime.config import Config, ConfigError, load_config
 from runtime.output import read_toml
 
@@ -36,6 +37,11 @@ def load_run_config(path: str | Path | None, overrides: Mapping[str, Any] | None
             from supervisor.process.config import check_tables
 
             errs += [f"{path}: {e}" for e in check_tables(doc, Path(path).resolve().parent)]
+    if cfg is not None and cfg.emulator.rig:
+        try:
+            load_rig(cfg.emulator.rig)
+        except RigFileError as exc:
+            errs += str(exc).splitlines()
     if errs or cfg is None:
         raise ConfigError("\n".join(errs))
     return cfg
