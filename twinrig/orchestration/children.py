@@ -17,6 +17,7 @@ from typing import Any, TextIO
 
 from bus.transport import open_bus
 from controller.trajectories import by_name
+from emulator.params import load_rig
 from runtime.common import RuntimeFailure
 from runtime.config import Config
 from runtime.output import UserError, write_json
