@@ -111,3 +111,33 @@ def mean_velocity_m_s(
     if dt <= 0.0:
         raise ValueError("run too short to measure a velocity")
     return float((trace.pos_m[end] - trace.pos_m[start]) / dt)
+
+
+def run_commands(
+    params: RigParams,
+    axis: int,
+    volts: np.ndarray,
+    period_s: float,
+    start_pos_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The physics plant (the emulator's :class:`Rig`, its numba right-hand side)
+    driven on ``axis`` by ``volts[k]`` held over period k, from rest, pressurised,
+    at ``start_pos_m`` (the other axis at rest at 0 V). Returns (pos, p1, p2)
+    sampled at the start of every period and after the last: n + 1 values each."""
+    if axis not in (1, 2):
+        raise ValueError(f"axis must be 1 or 2, got {axis!r}")
+    rig = Rig(params, start_pos_m=(start_pos_m, start_pos_m), pressurised=True)
+    n = len(volts)
+    pos = np.empty(n + 1)
+    p1 = np.empty(n + 1)
+    p2 = np.empty(n + 1)
+    pos[0], p1[0], p2[0], _ = rig.sensed(axis)
+    last = None
+    for k in range(n):
+        v = float(volts[k])
+        if v != last:
+            rig.set_valve_input(axis, v)
+            last = v
+        rig.advance(period_s)
+        pos[k + 1], p1[k + 1], p2[k + 1], _ = rig.sensed(axis)
+    return pos, p1, p2
