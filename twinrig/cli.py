@@ -19,8 +19,10 @@ from runtime.output import UserError
 from twinrig.commands import (
     controller,
     emulator,
+    excite,
     experiment,
     faults,
+    fit,
     hmi,
     identify,
     paper,
@@ -35,6 +37,8 @@ from twinrig.commands import (
 COMMANDS: dict[str, ModuleType] = {
     "plant": plant,
     "identify": identify,
+    "excite": excite,
+    "fit": fit,
     "simulate": simulate,
     "paper": paper,
     "emulator": emulator,

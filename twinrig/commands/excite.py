@@ -1,0 +1,49 @@
+"""`twinrig excite`: a recording worth fitting, from the emulated rig."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from runtime.config import load_config
+from twinrig.argtypes import number, seed
+
+HELP = "drive the emulated rig through an excitation for `twinrig fit`, recorded (BLF or log)"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", default="out/excite.blf",
+                   help="the recording, .blf or .log (default out/excite.blf)")
+    p.add_argument("--config", default=None,
+                   help="deployment TOML: its DBC and [signals] are the frames recorded (the "
+                        "emulator presents itself as that rig)")
+    p.add_argument("--rig", default=None, metavar="PARAMS.toml",
+                   help="the emulated rig's parameters (default: the defaults)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the closed-loop segment")
+    p.add_argument("--scale", type=number(0.25, 20.0, "duration scale"), default=1.0,
+                   help="every segment's duration times this (default 1: about 10 s)")
+
+
+def run(args: argparse.Namespace) -> int:
+    # imported here: the emulated rig loads numba (start-up cost)
+    from pathlib import Path
+
+    from emulator.params import load_rig
+    from runtime.output import prepare_dir
+    from twinrig.twin.excitation import ExcitationSpec
+    from twinrig.twin.recording import record_emulated
+
+    cfg = load_config(args.config, process="emulator")
+    rig = load_rig(args.rig) if args.rig else (load_rig(cfg.emulator.rig) if cfg.emulator.rig
+                                               else None)
+    out = Path(args.out)
+    prepare_dir(out.parent)
+
+    def say(frac: float) -> None:
+        sys.stderr.write(f"[excite] {frac * 100:3.0f} %\n")
+
+    path, periods = record_emulated(cfg, out, rig, ExcitationSpec().scaled(args.scale),
+                                    args.seed, progress=say)
+    print(f"wrote {path}: {periods} periods ({periods * cfg.timing.period_s:.1f} s) of both "
+          f"axes")
+    return 0
