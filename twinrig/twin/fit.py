@@ -111,7 +111,7 @@ class FitSettings:
     holdout: float = 0.25
     starts: int = 3
     seed: int = 0
-    max_rel_ci: float = 0.05
+    max_rel_ci: float = 0.10
     """A parameter whose 95 % interval's half-width exceeds this fraction of its value
     is not identifiable."""
     pressure_weight: float = 1.0
