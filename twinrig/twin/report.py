@@ -88,8 +88,8 @@ def markdown(rec: Recording, fits: Mapping[int, AxisFit], rig_name: str) -> str:
     lines += ["| axis | position fit % | held-out position fit % | pressure fit % | "
               "samples fit / held out | simulations | s |", "|---|---|---|---|---|---|---|"]
     for axis, f in fits.items():
-        lines.append(f"| {axis} | {f.fit_percent:.2f} | {f.held_out_percent:.2f} | "
-                     f"{'-' if math.isnan(f.pressure_fit_percent) else f'{f.pressure_fit_percent:.2f}'}"
+        pfit = "-" if math.isnan(f.pressure_fit_percent) else f"{f.pressure_fit_percent:.2f}"
+        lines.append(f"| {axis} | {f.fit_percent:.2f} | {f.held_out_percent:.2f} | {pfit}"
                      f" | {f.n_fit} / {f.n_held_out} | {f.evaluations} | {f.seconds:.1f} |")
     for axis, f in fits.items():
         lines += ["", f"## Axis {axis}", "",

@@ -63,7 +63,7 @@ def test_every_mistake_at_once_one_line_each(tmp_path: Path) -> None:
 
 
 def test_missing_and_invalid_files(tmp_path: Path) -> None:
-    with pytest.raises(RigFileError, match="rig parameters file .* not found"):
+    with pytest.raises(RigFileError, match=r"rig parameters file .* not found"):
         load_rig(tmp_path / "nope.toml")
     bad = tmp_path / "x.toml"
     bad.write_text("[axis1\n")
