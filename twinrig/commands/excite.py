@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from runtime.config import load_config
 from twinrig.argtypes import number, seed
@@ -26,8 +27,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     # imported here: the emulated rig loads numba (start-up cost)
-    from pathlib import Path
-
     from emulator.params import load_rig
     from runtime.output import prepare_dir
     from twinrig.twin.excitation import ExcitationSpec

@@ -23,7 +23,7 @@ when it is more than ``band_m`` away: a bang-bang move at ``recentre_v``
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -53,8 +53,6 @@ class ExcitationSpec:
 
     def scaled(self, factor: float) -> ExcitationSpec:
         """The same excitation with every duration times ``factor`` (a longer record)."""
-        from dataclasses import replace
-
         return replace(self, stair_s=self.stair_s * factor, step_s=self.step_s * factor,
                        relay_s=self.relay_s * factor)
 

@@ -49,7 +49,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import OptimizeResult, least_squares
 
 from emulator.openloop import run_commands
 from emulator.params import AxisParams, RigParams
@@ -246,7 +246,7 @@ def fit_axis(rec: AxisRecord, axis: int, period_s: float, prior: RigParams | Non
     for _ in range(s.starts - 1):
         starts.append(np.exp(rng.uniform(math.log(0.6), math.log(1.6), len(PARAMS))))
     # every start a few iterations, then the best of them to convergence
-    best = None
+    best: OptimizeResult | None = None
     costs = []
     for i, x0 in enumerate(starts):
         prob.label = f"axis {axis}, start {i + 1} of {len(starts)}"
@@ -262,23 +262,25 @@ def fit_axis(rec: AxisRecord, axis: int, period_s: float, prior: RigParams | Non
     why: dict[str, str] = {}
     for _round in range(len(PARAMS)):
         ci, sv, corr = _intervals(best, prob.free)
-        out = {}
+        out: dict[str, str] = {}
+        width: dict[str, float] = {}  # relative 95 % half-width; inf: undetermined
         for j, name in enumerate(prob.free):
             lo_b, hi_b = BOUNDS[name]
+            cj = ci[j]
+            width[name] = math.inf if cj is None or not math.isfinite(cj) \
+                else cj / max(abs(x[j]), 1e-12)
             if min(x[j] - lo_b, hi_b - x[j]) < 1e-3 * max(1.0, abs(x[j])):
                 out[name] = "at a bound of its search range"
-            elif ci[j] is None or not math.isfinite(ci[j]) or ci[j] > s.max_rel_ci * max(
-                    abs(x[j]), 1e-12):
-                half = "undetermined" if ci[j] is None or not math.isfinite(ci[j]) \
-                    else f"95 % interval +-{100 * ci[j] / max(abs(x[j]), 1e-12):.0f} %"
-                out[name] = f"not determined by the data ({half})"
+                width[name] = math.inf
+            elif width[name] > s.max_rel_ci:
+                text = "undetermined" if math.isinf(width[name]) \
+                    else f"95 % interval +-{100 * width[name]:.0f} %"
+                out[name] = f"not determined by the data ({text})"
         if not out:
             break
         # the least determined goes back to its prior first: fixing one often
         # determines the others it was traded against
-        worst = max(out, key=lambda nm: (out[nm].startswith("at a bound"),
-                                         ci[prob.free.index(nm)] or math.inf
-                                         if ci[prob.free.index(nm)] is not None else math.inf))
+        worst = max(out, key=lambda nm: width[nm])
         why[worst] = out[worst]
         keep = [j for j, nm in enumerate(prob.free) if nm != worst]
         prob.fixed[worst] = 1.0
@@ -296,7 +298,9 @@ def fit_axis(rec: AxisRecord, axis: int, period_s: float, prior: RigParams | Non
     for name in PARAMS:
         if name in prob.free:
             j = prob.free.index(name)
-            half = ci[j] * abs(vals[name] / factors[name]) if factors[name] else math.nan
+            cj = ci[j]
+            half = cj * abs(vals[name] / factors[name]) \
+                if cj is not None and factors[name] else math.nan
             results.append(ParamResult(name, prior_vals[name], vals[name],
                                        (vals[name] - half, vals[name] + half), True))
         else:
@@ -323,18 +327,18 @@ def fit_axis(rec: AxisRecord, axis: int, period_s: float, prior: RigParams | Non
         evaluations=prob.evaluations, seconds=time.monotonic() - t0, traces=traces)
 
 
-def _solve(prob: _Problem, x0: np.ndarray, max_nfev: int) -> object:
+def _solve(prob: _Problem, x0: np.ndarray, max_nfev: int) -> OptimizeResult:
     lo, hi = prob.bounds()
     return least_squares(prob.residual, np.clip(x0, lo + 1e-9, hi - 1e-9), bounds=(lo, hi),
                          x_scale=1.0, diff_step=1e-4, max_nfev=max_nfev, method="trf",
                          ftol=1e-7, xtol=1e-7, gtol=1e-8)
 
 
-def _intervals(res: object, names: list[str]
+def _intervals(res: OptimizeResult, names: list[str]
                ) -> tuple[list[float | None], list[float], list[list[float]]]:
     """95 % half-widths (factor units), singular values and correlations from J."""
-    jac = np.asarray(res.jac)  # type: ignore[attr-defined]
-    fun = np.asarray(res.fun)  # type: ignore[attr-defined]
+    jac = np.asarray(res.jac)
+    fun = np.asarray(res.fun)
     m, p = jac.shape
     sv = np.linalg.svd(jac, compute_uv=False)
     dof = max(1, m - p)

@@ -221,7 +221,7 @@ def record_emulated(
     limit = round((3.0 * spec.nominal_s() + 20.0) / period)
     t = 0.0
     k = 0
-    with can.Logger(str(p)) as writer:  # type: ignore[abstract]
+    with can.Logger(str(p)) as writer:
 
         def answers() -> None:
             for msg in side.encode(core.outbox):
@@ -237,9 +237,9 @@ def record_emulated(
             for a in (1, 2):
                 r = ctl.position(a)
                 pos[a] = math.nan if r is None else r.value
-            volts = [exc[a].command(pos[a]) if a in exc else 0.0 for a in (1, 2)]
+            v1, v2 = (exc[a].command(pos[a]) if a in exc else 0.0 for a in (1, 2))
             tick = ctl.tick_message(k)
-            msgs = ([] if tick is None else [tick]) + ctl.command_messages(*volts, k)
+            msgs = ([] if tick is None else [tick]) + ctl.command_messages(v1, v2, k)
             for msg in msgs:
                 msg.timestamp = t + 1e-4  # the controller's compute time after the sample
                 writer.on_message_received(msg)

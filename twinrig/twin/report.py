@@ -118,7 +118,7 @@ def plot(path: Path, rec: Recording, fits: Mapping[int, AxisFit]) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # after the backend is chosen (no screen needed)
 
     axes_n = len(fits)
     fig, axs = plt.subplots(2, axes_n, figsize=(7 * axes_n, 6.5), squeeze=False,
