@@ -36,10 +36,12 @@ from emulator.daq import dac_code
 from emulator.rig import Rig
 from emulator.station import Station
 from paper.arx import TABLE1_G1, TABLE1_G2
-from runtime.config import PERIOD_S
+from runtime.config import PERIOD_S, load_config
 from twinrig.closedloop import RunSpec, run
 from twinrig.identification import identify_axis
 from twinrig.orchestration.network import free_port
+from twinrig.twin.fit import FitSettings
+from twinrig.twin.hidden import hidden_truth
 
 
 def _best_cpu(fn: Callable[[], None], repeats: int = 3) -> float:
@@ -467,6 +469,64 @@ def bench_router(duration_s: float = 10.0) -> dict[str, Any]:
     return out
 
 
+DROP_IN_DBC = (
+    'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: CONTROLLER RIG_IO\n\n'
+    'BO_ 385 POS_AX1: 2 RIG_IO\n SG_ POSITION : 0|16@1+ (0.005,0) [0|250] "mm" CONTROLLER\n\n'
+    'BO_ 386 POS_AX2: 2 RIG_IO\n SG_ POSITION : 0|16@1+ (0.005,0) [0|250] "mm" CONTROLLER\n\n'
+    'BO_ 513 VALVE_CMD_AX1: 2 CONTROLLER\n SG_ SETPOINT : 0|16@1- (0.001,0) [-10|10] "V" RIG_IO\n\n'
+    'BO_ 514 VALVE_CMD_AX2: 2 CONTROLLER\n SG_ SETPOINT : 0|16@1- (0.001,0) [-10|10] "V" RIG_IO\n')
+DROP_IN_TOML = (
+    '[bus]\ndbc = "rig.dbc"\n[controller]\nclock = "realtime"\n[emulator]\nclock = "realtime"\n'
+    '[signals]\nposition_ax1 = "POS_AX1.POSITION"\nposition_ax2 = "POS_AX2.POSITION"\n'
+    'command_ax1 = "VALVE_CMD_AX1.SETPOINT"\ncommand_ax2 = "VALVE_CMD_AX2.SETPOINT"\n')
+
+
+def bench_twin_fit(seeds: int = 5, scale: float = 2.0) -> dict[str, Any]:
+    """The hidden-truth check of `twinrig fit`, larger than the test's: ``seeds`` hidden
+    rigs (+-30 %), records ``scale`` times as long, 3 starts; twinrig's DBC (positions
+    and pressures) and a drop-in map (positions only, mm, no tick). Written to
+    ``bench/results/twin_fit.json`` too."""
+    out: dict[str, Any] = {}
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="twinrig-bench-twin-") as tmp:
+        (Path(tmp) / "rig.dbc").write_text(DROP_IN_DBC)
+        (Path(tmp) / "rig.toml").write_text(DROP_IN_TOML)
+        maps = {"twinrig": load_config(None), "drop_in": load_config(Path(tmp) / "rig.toml")}
+        for label, cfg in maps.items():
+            for seed in range(seeds):
+                t0 = time.perf_counter()
+                h = hidden_truth(100 + seed, scale=scale, settings=FitSettings(starts=3),
+                                 scenarios=("step", "slope", "sine"), cfg=cfg)
+                row = {"map": label, **h.as_json(), "wall_s": time.perf_counter() - t0}
+                rows.append(row)
+                n_id = sum(p["identifiable"] for ax in h.params.values() for p in ax.values())
+                print(f"  {label} seed {100 + seed}: identifiable {n_id}/18, worst error "
+                      f"{100 * h.worst_identifiable_error:.2f} %, held out "
+                      f"{min(h.held_out_percent.values()):.2f} %, mu_e difference "
+                      f"{100 * h.worst_mu_e_difference:.2f} %", flush=True)
+            sel = [r for r in rows if r["map"] == label]
+            out[f"{label}_worst_identifiable_error"] = max(
+                r["worst_identifiable_error"] for r in sel)
+            out[f"{label}_min_held_out_percent"] = min(
+                v for r in sel for v in r["held_out_percent"].values())
+            out[f"{label}_worst_mu_e_difference"] = max(
+                v for r in sel for v in r["mu_e_difference"].values())
+            not_id: dict[str, int] = {}
+            for r in sel:
+                for ax in r["params"].values():
+                    for name, p in ax.items():
+                        if not p["identifiable"]:
+                            not_id[name] = not_id.get(name, 0) + 1
+            out[f"{label}_not_identifiable"] = ", ".join(
+                f"{k} x{v}" for k, v in sorted(not_id.items())) or "none"
+            out[f"{label}_fit_s_mean"] = statistics.mean(r["seconds_fit"] for r in sel)
+    path = Path("bench/results/twin_fit.json")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"rows": rows, **out}, indent=2) + "\n")
+    out["file"] = str(path)
+    return out
+
+
 BENCHES: dict[str, Callable[[], dict[str, Any]]] = {
     "platform": bench_platform,
     "bus": bench_bus,
@@ -478,6 +538,7 @@ BENCHES: dict[str, Callable[[], dict[str, Any]]] = {
     "paper_suite": bench_paper_suite,
     "fault_matrix": bench_fault_matrix,
     "hmi_cost": bench_hmi_cost,
+    "twin_fit": bench_twin_fit,
 }
 
 

@@ -38,7 +38,7 @@ def test_hidden_truth_recovered_and_the_tuned_controller_transfers() -> None:
                for p in ps.values()) > 0.2
     for axis in (1, 2):
         assert h.held_out_percent[axis] >= 95.0
-    assert h.mu_e_difference <= 0.10, (h.mu_e_rig_m, h.mu_e_twin_m)
+    assert h.mu_e_difference("step") <= 0.10, (h.mu_e_rig_m, h.mu_e_twin_m)
 
 
 def test_fit_command_on_a_drop_in_map(tmp_path: Path,

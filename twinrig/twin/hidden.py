@@ -9,7 +9,8 @@
 4. The controller tuned on the fitted twin as twinrig tunes it (FFRLS on the
    7 V step of each axis, `twinrig.identification.identify_both`, then the
    parameter set, `controller.paramsets.law_base`), run on the perturbed rig
-   and on the twin itself: the sync mu_e of the two runs.
+   and on the twin itself (LADRC-SC, the tuned set): the sync mu_e of the two runs,
+   per scenario.
 """
 
 from __future__ import annotations
@@ -55,9 +56,10 @@ class HiddenTruth:
     """axis -> parameter -> truth, fitted, error (fraction), identifiable."""
     held_out_percent: dict[int, float]
     fit_percent: dict[int, float]
-    mu_e_rig_m: float
-    mu_e_twin_m: float
-    scenario: str
+    mu_e_rig_m: dict[str, float]
+    """Scenario -> sync mu_e of the controller tuned on the twin, on the hidden rig."""
+    mu_e_twin_m: dict[str, float]
+    """... and on the twin itself."""
     seconds_fit: float
 
     @property
@@ -66,23 +68,29 @@ class HiddenTruth:
                 if p["identifiable"]]
         return max(errs) if errs else math.nan
 
-    @property
-    def mu_e_difference(self) -> float:
+    def mu_e_difference(self, scenario: str) -> float:
         """|mu_e on the rig - mu_e on the twin| / mu_e on the twin."""
-        return abs(self.mu_e_rig_m - self.mu_e_twin_m) / self.mu_e_twin_m
+        rig, twin = self.mu_e_rig_m[scenario], self.mu_e_twin_m[scenario]
+        return abs(rig - twin) / twin
+
+    @property
+    def worst_mu_e_difference(self) -> float:
+        return max(self.mu_e_difference(sc) for sc in self.mu_e_rig_m)
 
     def as_json(self) -> dict[str, Any]:
-        return {"seed": self.seed, "scenario": self.scenario, "params": {
+        return {"seed": self.seed, "params": {
             f"axis{a}": v for a, v in self.params.items()},
             "held_out_percent": {f"axis{a}": v for a, v in self.held_out_percent.items()},
             "fit_percent": {f"axis{a}": v for a, v in self.fit_percent.items()},
             "worst_identifiable_error": self.worst_identifiable_error,
             "mu_e_rig_m": self.mu_e_rig_m, "mu_e_twin_m": self.mu_e_twin_m,
-            "mu_e_difference": self.mu_e_difference, "seconds_fit": self.seconds_fit}
+            "mu_e_difference": {sc: self.mu_e_difference(sc) for sc in self.mu_e_rig_m},
+            "seconds_fit": self.seconds_fit}
 
 
 def hidden_truth(seed: int, *, spread: float = 0.3, scale: float = 1.0,
-                 settings: FitSettings | None = None, scenario: str = "step",
+                 settings: FitSettings | None = None,
+                 scenarios: tuple[str, ...] = ("step",),
                  cfg: Config | None = None, out: Path | None = None,
                  progress: Progress | None = None) -> HiddenTruth:
     cfg = cfg or load_config(None)
@@ -104,14 +112,14 @@ def hidden_truth(seed: int, *, spread: float = 0.3, scale: float = 1.0,
     twin = res.params
     ident = identify_both("physics", seed, rig=twin)
     th1, th2 = ident[1].theta, ident[2].theta
-    spec = RunSpec(scenario, sync="ladrc", seed=seed, param_set="tuned",
-                   law=law_base("tuned", th1, th2))
-    mu = {}
-    for name, rig in (("rig", truth), ("twin", twin)):
-        r = run(replace(spec, station=StationParams(rig=rig)), th1, th2)
-        mu[name] = float(r.metrics["sync_error"]["mean_abs_m"])
+    mu: dict[str, dict[str, float]] = {"rig": {}, "twin": {}}
+    for scenario in scenarios:
+        spec = RunSpec(scenario, sync="ladrc", seed=seed, param_set="tuned",
+                       law=law_base("tuned", th1, th2))
+        for name, rig in (("rig", truth), ("twin", twin)):
+            r = run(replace(spec, station=StationParams(rig=rig)), th1, th2)
+            mu[name][scenario] = float(r.metrics["sync_error"]["mean_abs_m"])
     return HiddenTruth(seed, params,
                        {a: f.held_out_percent for a, f in res.fits.items()},
                        {a: f.fit_percent for a, f in res.fits.items()},
-                       mu["rig"], mu["twin"], scenario,
-                       sum(f.seconds for f in res.fits.values()))
+                       mu["rig"], mu["twin"], sum(f.seconds for f in res.fits.values()))
