@@ -244,3 +244,17 @@ def rhs(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
     dx = np.zeros(N_X)
     rig_rhs(np.ascontiguousarray(x, dtype=np.float64), u, p, dx)
     return dx
+
+
+@njit(cache=True, error_model="numpy")
+def rk4_commanded(x: np.ndarray, u: np.ndarray, p: np.ndarray, h: float, n: int,
+                  i_cmd: int, x_cmd: np.ndarray, o: int, out: np.ndarray) -> None:
+    """:func:`rk4_advance` over len(x_cmd) ticks of n steps, ``u[i_cmd] = x_cmd[i]``
+    held over tick i; ``out[i]`` = (y, p1, p2) of the axis at state offset ``o``
+    at the end of tick i. One compiled loop for the many runs of a fit."""
+    for i in range(x_cmd.shape[0]):
+        u[i_cmd] = x_cmd[i]
+        rk4_advance(x, u, p, h, n)
+        out[i, 0] = x[o + Y]
+        out[i, 1] = x[o + P1]
+        out[i, 2] = x[o + P2]

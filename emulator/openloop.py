@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from emulator import hydraulics as hy
 from emulator.arx import SAMPLE_S, TABLE1, ArxAxis
 from emulator.params import RigParams
 from emulator.rig import Rig
@@ -119,25 +120,31 @@ def run_commands(
     volts: np.ndarray,
     period_s: float,
     start_pos_m: float,
+    settle_s: float = 0.0,
+    start_pressures_pa: tuple[float, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The physics plant (the emulator's :class:`Rig`, its numba right-hand side)
     driven on ``axis`` by ``volts[k]`` held over period k, from rest, pressurised,
     at ``start_pos_m`` (the other axis at rest at 0 V). Returns (pos, p1, p2)
-    sampled at the start of every period and after the last: n + 1 values each."""
+    sampled at the start of every period and after the last: n + 1 values each.
+
+    ``settle_s``: first that long at 0 V (the chambers settle), then the rod is put
+    back at ``start_pos_m`` at rest: a rig that stood still before the record.
+    ``start_pressures_pa``: the chambers' pressures at the start (recorded ones)."""
     if axis not in (1, 2):
         raise ValueError(f"axis must be 1 or 2, got {axis!r}")
     rig = Rig(params, start_pos_m=(start_pos_m, start_pos_m), pressurised=True)
+    o = (axis - 1) * hy.N_AXIS_X
+    if settle_s > 0.0:
+        rig.advance(round(settle_s / 1e-3) * 1e-3)
+        rig.x[o + hy.Y], rig.x[o + hy.V] = start_pos_m, 0.0
+    if start_pressures_pa is not None:
+        rig.x[o + hy.P1], rig.x[o + hy.P2] = start_pressures_pa
     n = len(volts)
     pos = np.empty(n + 1)
     p1 = np.empty(n + 1)
     p2 = np.empty(n + 1)
     pos[0], p1[0], p2[0], _ = rig.sensed(axis)
-    last = None
-    for k in range(n):
-        v = float(volts[k])
-        if v != last:
-            rig.set_valve_input(axis, v)
-            last = v
-        rig.advance(period_s)
-        pos[k + 1], p1[k + 1], p2[k + 1], _ = rig.sensed(axis)
+    out = rig.advance_commanded(axis, np.asarray(volts, dtype=float), period_s)
+    pos[1:], p1[1:], p2[1:] = out[:, 0], out[:, 1], out[:, 2]
     return pos, p1, p2

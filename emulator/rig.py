@@ -121,6 +121,34 @@ class Rig:
         hy.rk4_advance(self.x, self.u, self._p, self._h, n)
         self.t_s += dt_s
 
+    def advance_commanded(self, axis: int, volts: np.ndarray, tick_s: float) -> np.ndarray:
+        """Hold ``volts[i]`` at ``axis``'s valve over tick i (``tick_s`` each) in turn;
+        returns (len(volts), 3): the axis' position, p1 and p2 after each tick. The
+        same as :meth:`set_valve_input` and :meth:`advance` tick by tick, in one
+        compiled loop (a fit runs the plant thousands of times)."""
+        n = round(tick_s / self._h)
+        if n < 1 or abs(n * self._h - tick_s) > 1e-12:
+            raise ValueError(
+                f"tick_s must be a positive multiple of the {self._h} s sub-step, got {tick_s!r}"
+            )
+        ax = self.params.axis(axis)
+        cache: dict[float, float] = {}
+        x_cmd = np.empty(len(volts))
+        for i, v in enumerate(volts):
+            fv = float(v)
+            c = cache.get(fv)
+            if c is None:
+                c = cache[fv] = spool_command(fv, ax.deadzone, ax.full_scale_v)
+            x_cmd[i] = c
+        out = np.empty((len(volts), 3))
+        i_cmd = (axis - 1) * hy.N_AXIS_U + hy.U_XCMD
+        hy.rk4_commanded(self.x, self.u, self._p, self._h, n, i_cmd, x_cmd,
+                         (axis - 1) * hy.N_AXIS_X, out)
+        if len(volts):
+            self._valve_v[axis - 1] = float(volts[-1])
+        self.t_s += len(volts) * tick_s
+        return out
+
     # ---- outputs ----
     def axis_state(self, axis: int) -> AxisState:
         o = (axis - 1) * hy.N_AXIS_X

@@ -21,6 +21,8 @@ from typing import Any
 from controller.paramsets import law_base, law_variant
 from controller.run import summarise
 from controller.trajectories import by_name
+from emulator.params import RigParams, load_rig
+from emulator.station import StationParams
 from paper.names import PARAM_SETS
 from runtime import plots
 from runtime.common import RuntimeFailure
@@ -174,14 +176,18 @@ def run_paper(
     progress: Progress = stderr_progress,
     jobs: int | None = None,
     duration_s: float | None = None,
+    rig_path: str = "",
 ) -> dict[str, Any]:
     """All of Section 5 in this machine's processes, no bus; `jobs` worker
     processes (default: one per CPU). ``duration_s`` (tests, smoke runs): the
-    first seconds of each run (computed in full, then cut: `cut_run`)."""
+    first seconds of each run (computed in full, then cut: `cut_run`).
+    ``rig_path``: a rig-parameters file the runs and the step identification use
+    (the closed-loop identification reported beside it stays on the defaults)."""
     out = prepare_dir(out)
     t0 = time.perf_counter()
+    rig = load_rig(rig_path) if rig_path else RigParams()
     progress(f"[paper] identifying both axes (FFRLS, 7 V step, {plant} plant)")
-    ident = identify_both(plant, seed)
+    ident = identify_both(plant, seed, rig=rig)
     write_json(out / "identify.json", {f"axis{a}": ident[a].as_json() for a in (1, 2)})
     th1, th2 = ident[1].theta, ident[2].theta
     summary: dict[str, Any] = {
@@ -202,6 +208,7 @@ def run_paper(
             inverse=pr.inverse,
             law=pr.law(th1, th2),
             param_set=pr.param_set,
+            station=StationParams(rig=rig),
         )
         jobs_list.append(
             (spec, th1, th2, pr.label, out / pr.param_set / pr.name, pr.title(plant),
@@ -280,6 +287,7 @@ def run_paper_bus(
     launcher: str = "fork",
     opcua_port: int | None = None,
     opcua: bool | None = None,
+    rig_path: str = "",
 ) -> dict[str, Any]:
     """Section 5 over the bus: every run of :func:`paper_runs` (the same list as
     in-process, variants included: `twinrig experiment --pid-gains/--mradic-update/
@@ -304,7 +312,7 @@ def run_paper_bus(
     out = prepare_dir(out)
     t0 = time.perf_counter()
     progress(f"[paper] identifying both axes (FFRLS, 7 V step, {plant} plant)")
-    ident = identify_both(plant, seed)
+    ident = identify_both(plant, seed, rig=load_rig(rig_path) if rig_path else None)
     ident_json = {f"axis{a}": ident[a].as_json() for a in (1, 2)}
     write_json(out / "identify.json", ident_json)
     th1, th2 = ident[1].theta, ident[2].theta
@@ -312,7 +320,8 @@ def run_paper_bus(
                                "identified_closed": _closed_json(plant, seed, progress),
                                "sets": {}}
     runs = paper_runs(param_sets)
-    cfgs = [_bus_config(pr, plant, seed, transport, clock, th1, th2, duration_s) for pr in runs]
+    cfgs = [_bus_config(pr, plant, seed, transport, clock, th1, th2, duration_s, rig_path)
+            for pr in runs]
     transports(cfgs[0])  # a bad transport is one error before anything starts
     if clock == "realtime":  # supervised: a taken OPC UA port too
         served = opcua_setting(cfgs[0], opcua_port, opcua)
@@ -363,9 +372,10 @@ def _run_length_s(pr: PaperRun, duration_s: float | None) -> float:
 
 def _bus_config(pr: PaperRun, plant: str, seed: int, transport: str, clock: str,
                 th1: tuple[float, ...], th2: tuple[float, ...],
-                duration_s: float | None) -> Any:
+                duration_s: float | None, rig_path: str = "") -> Any:
 
     return load_config(None, {
+        "emulator.rig": rig_path or None,
         "bus.transport": transport,
         "emulator.plant": plant, "emulator.seed": seed, "emulator.clock": clock,
         "controller.clock": clock, "controller.scenario": pr.scenario,

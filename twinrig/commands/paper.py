@@ -34,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="for tests and smoke runs only: cut every run to this many "
                    "seconds (the table is then not the paper's experiment)")
     p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--rig", default=None, metavar="PARAMS.toml",
+                   help="the emulated rig's parameters (`twinrig fit` writes them; default: "
+                        "the defaults)")
     p.add_argument("--out", default="out/paper")
     p.add_argument("--study", action="store_true",
                    help="then the fair comparison (`twinrig study`, seeds 0-4, in-process) "
@@ -54,13 +57,20 @@ def run(args: argparse.Namespace) -> int:
     from twinrig.report import print_tables
 
     sets = ("tuned", "paper") if args.params == "both" else (args.params,)
+    rig_path = ""
+    if args.rig:
+        # imported here with the experiments above (numba)
+        from emulator.params import load_rig
+
+        load_rig(args.rig)  # its mistakes as one-line errors before anything runs
+        rig_path = str(Path(args.rig).resolve())
     if args.transport == "inprocess" and (args.channel or args.listen):
         raise UserError("--channel and --listen are for a bus transport, not inprocess")
     if args.transport != "inprocess":
         args.transport = bus_transport(args)
     if args.transport == "inprocess":
         result = run_paper(Path(args.out), plant=args.plant, seed=args.seed, param_sets=sets,
-                           jobs=args.jobs, duration_s=args.duration)
+                           jobs=args.jobs, duration_s=args.duration, rig_path=rig_path)
     else:
         if args.transport.split(":")[0].split("?")[0] not in ("zenoh", "socketcan"):
             raise UserError(f"--transport {args.transport!r}: use zenoh[:CHANNEL][?...], "
@@ -70,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
                                    param_sets=sets, transport=args.transport, clock=args.clock,
                                    jobs=args.jobs, duration_s=args.duration,
                                    launcher=args.launcher, opcua_port=args.opcua_port,
-                                   opcua=args.opcua)
+                                   opcua=args.opcua, rig_path=rig_path)
         except RuntimeFailure as exc:
             sys.stderr.write(f"twinrig paper: error: {exc}\n")
             return 1

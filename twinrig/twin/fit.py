@@ -70,6 +70,8 @@ KEYS = {"gain_r": "deadzone.m_r", "gain_l": "deadzone.m_l", "b_r_v": "deadzone.b
         "viscous_n_s_m": "viscous_n_s_m", "coulomb_n": "coulomb_n",
         "leakage": "leakage_m3_s_pa"}
 Progress = Callable[[str], None]
+#: The plant stands this long at 0 V before the record (its chambers settle).
+SETTLE_S = 1.0
 
 
 def physical(ax: AxisParams) -> dict[str, float]:
@@ -172,6 +174,10 @@ class _Problem:
         self.n_fit = n_fit
         first = np.flatnonzero(np.isfinite(rec.pos_m))
         self.start_pos = float(np.clip(rec.pos_m[first[0]], 0.0, prior.axis(axis).stroke_m))
+        p1 = np.flatnonzero(np.isfinite(rec.p1_pa) & np.isfinite(rec.p2_pa))
+        # the rig stood still before the record: its chambers settled, or as recorded
+        self.start_pressures = (float(rec.p1_pa[p1[0]]), float(rec.p2_pa[p1[0]])) \
+            if len(p1) and p1[0] <= first[0] + 10 else None
         self.channels: list[tuple[str, np.ndarray, float]] = []
         for name, y, w in (("pos_m", rec.pos_m, 1.0), ("p1_pa", rec.p1_pa,
                                                        settings.pressure_weight),
@@ -198,7 +204,8 @@ class _Problem:
 
     def simulate(self, factors: dict[str, float], n: int) -> dict[str, np.ndarray]:
         pos, p1, p2 = run_commands(self.rig(factors), self.axis, self.rec.volts[:n - 1],
-                                   self.period_s, self.start_pos)
+                                   self.period_s, self.start_pos, SETTLE_S,
+                                   self.start_pressures)
         return {"pos_m": pos, "p1_pa": p1, "p2_pa": p2}
 
     def factors(self, x: np.ndarray) -> dict[str, float]:
@@ -231,7 +238,7 @@ class _Problem:
         return lo, hi
 
 
-def fit_axis(rec: AxisRecord, axis: int, period_s: float, prior: RigParams | None = None,
+def fit_axis(rec: AxisRecord, axis: int, tick_s: float, prior: RigParams | None = None,
              settings: FitSettings | None = None, progress: Progress | None = None
              ) -> AxisFit:
     """Fit one axis (see the module docstring)."""
@@ -240,7 +247,7 @@ def fit_axis(rec: AxisRecord, axis: int, period_s: float, prior: RigParams | Non
     s = settings or FitSettings()
     n = len(rec.pos_m)
     n_fit = max(2, round(n * (1.0 - s.holdout)))
-    prob = _Problem(prior, axis, rec, period_s, n_fit, s, progress, f"axis {axis}")
+    prob = _Problem(prior, axis, rec, tick_s, n_fit, s, progress, f"axis {axis}")
     rng = np.random.default_rng(s.seed)
     starts = [np.ones(len(PARAMS))]
     for _ in range(s.starts - 1):

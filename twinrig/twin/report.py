@@ -47,8 +47,8 @@ def _num(v: float) -> str:
 def write_all(out: Path, rec: Recording, fits: Mapping[int, AxisFit], params: RigParams,
               rig_name: str = "rig.toml") -> dict[str, Path]:
     header = (f"Rig parameters fitted by `twinrig fit` to {rec.source}\n"
-              f"({rec.n} samples every {rec.period_s * 1e3:g} ms; SI units, key names as "
-              f"emulator.params). Load with --rig.")
+              f"({rec.n * rec.tick_s:.1f} s, commands every {rec.period_s * 1e3:g} ms; SI "
+              f"units, key names as emulator.params). Load with --rig.")
     paths = {"rig": dump_rig(params, out / rig_name, header, notes(fits))}
     paths["json"] = write_json(out / "fit.json", as_json(rec, fits))
     paths["png"] = plot(out / "fit.png", rec, fits)
@@ -62,7 +62,8 @@ def as_json(rec: Recording, fits: Mapping[int, AxisFit]) -> dict[str, Any]:
         return None if v is None or not math.isfinite(v) else v
 
     doc: dict[str, Any] = {"recording": rec.source, "period_s": rec.period_s,
-                           "samples": rec.n, "gaps": rec.gaps}
+                           "duration_s": rec.n * rec.tick_s, "gap_periods": rec.gaps,
+                           "lockstep": rec.lockstep}
     for axis, f in fits.items():
         doc[f"axis{axis}"] = {
             "fit_percent": clean(f.fit_percent), "held_out_percent": clean(f.held_out_percent),
@@ -80,17 +81,20 @@ def as_json(rec: Recording, fits: Mapping[int, AxisFit]) -> dict[str, Any]:
 
 def markdown(rec: Recording, fits: Mapping[int, AxisFit], rig_name: str) -> str:
     lines = [f"# Twin fit: {Path(rec.source).name}", "",
-             f"{rec.n} samples every {rec.period_s * 1e3:g} ms "
-             f"({rec.n * rec.period_s:.1f} s), {rec.gaps} gap samples; parameters in "
+             f"{rec.n * rec.tick_s:.1f} s, commands every {rec.period_s * 1e3:g} ms"
+             f"{' (lockstep: frames timed by their ticks)' if rec.lockstep else ''}, "
+             f"{rec.gaps} control periods without a position sample; parameters in "
              f"[`{rig_name}`]({rig_name}); measured against fitted in [fit.png](fit.png).", "",
-             "Fit % = 100 (1 - ||y - yhat|| / ||y - mean y||), the fitted plant simulated on "
-             "the recorded commands from the first sample.", ""]
+             "Fit % = 100 (1 - ||y - yhat|| / ||y - mean y||) over the recorded samples, the "
+             "fitted plant simulated on the recorded commands (1 ms ticks) from the first "
+             "sample.", ""]
     lines += ["| axis | position fit % | held-out position fit % | pressure fit % | "
-              "samples fit / held out | simulations | s |", "|---|---|---|---|---|---|---|"]
+              "s fit / held out | simulations | s |", "|---|---|---|---|---|---|---|"]
     for axis, f in fits.items():
         pfit = "-" if math.isnan(f.pressure_fit_percent) else f"{f.pressure_fit_percent:.2f}"
         lines.append(f"| {axis} | {f.fit_percent:.2f} | {f.held_out_percent:.2f} | {pfit}"
-                     f" | {f.n_fit} / {f.n_held_out} | {f.evaluations} | {f.seconds:.1f} |")
+                     f" | {f.n_fit * rec.tick_s:.1f} / {f.n_held_out * rec.tick_s:.1f} | "
+                     f"{f.evaluations} | {f.seconds:.1f} |")
     for axis, f in fits.items():
         lines += ["", f"## Axis {axis}", "",
                   "| parameter | unit | prior | fitted | 95 % interval | |",
@@ -125,11 +129,12 @@ def plot(path: Path, rec: Recording, fits: Mapping[int, AxisFit]) -> Path:
                             sharex="col")
     for col, (axis, f) in enumerate(fits.items()):
         tr = f.traces
-        t = np.arange(len(tr["pos_m"])) * rec.period_s
+        t = np.arange(len(tr["pos_m"])) * rec.tick_s
+        ok = np.isfinite(tr["pos_m"])
         ax = axs[0][col]
-        ax.plot(t, tr["pos_m"] * 1e3, lw=1.0, label="measured")
+        ax.plot(t[ok], tr["pos_m"][ok] * 1e3, lw=1.0, label="measured")
         ax.plot(t, tr["pos_fit_m"] * 1e3, lw=0.9, ls="--", label="fitted twin")
-        ax.axvline(f.n_fit * rec.period_s, color="k", lw=0.8, ls=":")
+        ax.axvline(f.n_fit * rec.tick_s, color="k", lw=0.8, ls=":")
         ax.set_title(f"axis {axis}: fit {f.fit_percent:.1f} %, held out "
                      f"{f.held_out_percent:.1f} % (right of the dotted line)")
         ax.set_ylabel("position [mm]")
@@ -140,7 +145,9 @@ def plot(path: Path, rec: Recording, fits: Mapping[int, AxisFit]) -> Path:
         ax.set_xlabel("t [s]")
         if np.isfinite(tr["p1_pa"]).any():
             ax2 = ax.twinx()
-            ax2.plot(t, tr["p1_pa"] / 1e5, lw=0.6, color="tab:red", label="p1 measured")
+            okp = np.isfinite(tr["p1_pa"])
+            ax2.plot(t[okp], tr["p1_pa"][okp] / 1e5, lw=0.6, color="tab:red",
+                     label="p1 measured")
             ax2.plot(t, tr["p1_fit_pa"] / 1e5, lw=0.6, ls="--", color="darkred",
                      label="p1 fitted")
             ax2.set_ylabel("p1 [bar]")

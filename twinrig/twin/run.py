@@ -40,7 +40,7 @@ def fit_recording(path: str | Path, cfg: Config, out: str | Path,
             raise RecordingError(f"{rec.source}: axis {axis} moved {span * 1e3:.2f} mm in the "
                                  f"whole recording: nothing to fit (did its valve get commands "
                                  f"beyond the dead-zone?)")
-        f = fit_axis(rec.axes[axis], axis, rec.period_s, prior, settings, progress)
+        f = fit_axis(rec.axes[axis], axis, rec.tick_s, prior, settings, progress)
         fits[axis] = f
         params = params.with_axis(axis, f.params)
         if progress is not None:

@@ -38,7 +38,10 @@ def test_the_rods_stay_in_stroke_on_a_perturbed_rig(seed: int, tmp_path: Path) -
     rig, _ = perturbed(seed)
     path, periods = record_emulated(load_config(None), tmp_path / "x.blf", rig, seed=seed)
     rec = read_recording(path, load_config(None))
-    assert rec.n == periods + 1 and rec.gaps == 0
+    # lockstep: timed by the ticks, a sample after every period
+    assert rec.lockstep and rec.n == 5 * periods + 1 and rec.gaps == 0
+    for axis in (1, 2):
+        assert np.isfinite(rec.axes[axis].pos_m).sum() == periods + 1
     for axis in (1, 2):
         ax = rec.axes[axis]
         assert np.nanmin(ax.pos_m) > 0.04 and np.nanmax(ax.pos_m) < 0.16
@@ -58,10 +61,10 @@ def test_excite_command_writes_a_log(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert main(["excite", "--out", str(out), "--rig", str(rig), "--scale", "0.5"]) == 0
     assert "wrote" in capsys.readouterr().out
     rec = read_recording(out, load_config(None))
-    assert rec.n * rec.period_s > 3.0
+    assert rec.n * rec.tick_s > 3.0
     plain = tmp_path / "plain.log"
     assert main(["excite", "--out", str(plain), "--scale", "0.5"]) == 0
     other = read_recording(plain, load_config(None))
     # the heavier rod of the rig file moves otherwise; axis 2 is the same rig
-    assert not np.array_equal(rec.axes[1].pos_m[:500], other.axes[1].pos_m[:500])
-    np.testing.assert_array_equal(rec.axes[2].pos_m[:500], other.axes[2].pos_m[:500])
+    assert not np.array_equal(rec.axes[1].pos_m[:2500], other.axes[1].pos_m[:2500])
+    np.testing.assert_array_equal(rec.axes[2].pos_m[:2500], other.axes[2].pos_m[:2500])

@@ -67,7 +67,7 @@ def _write_rig(tmp: Path, n: int, lost_pos: set[int], lost_cmd: set[int]
     log = tmp / "rig.log"
     with can.Logger(str(log)) as w:  # type: ignore[abstract]
         for k in range(n):
-            ts = 1000.0 + t[k] + rng.uniform(-0.3e-3, 0.3e-3)  # bus jitter
+            ts = 1000.0 + t[k] + rng.uniform(-0.2e-3, 0.2e-3)  # bus jitter
             for axis in (1, 2):
                 if k not in lost_pos:
                     m = db.get_message_by_name(f"POS_AX{axis}")
@@ -87,20 +87,27 @@ def test_vendor_log_on_the_grid_in_si_units(tmp_path: Path) -> None:
     lost_pos, lost_cmd = {50, 51, 300}, {120, 121, 122}
     log, cfg_path, pos_mm, cmd_mv = _write_rig(tmp_path, n, lost_pos, lost_cmd)
     rec = read_recording(log, load_config(cfg_path))
-    assert rec.period_s == 0.005 and rec.n == n and rec.gaps == 2 * len(lost_pos)
+    assert not rec.lockstep and rec.tick_s == 0.001
+    assert rec.period_s == pytest.approx(0.005, abs=1e-5)
+    # from the first command (1 ms after the first sample) to the last one
+    assert rec.n == 5 * (n - 1) + 1
+    assert rec.gaps == 2 * len(lost_pos)  # both axes
     for axis in (1, 2):
         ax = rec.axes[axis]
         assert not ax.has_pressures
-        ok = np.array([k not in lost_pos for k in range(n)])
-        assert np.isnan(ax.pos_m[~ok]).all()
-        # mm to m by the DBC's unit, within the signal's 0.005 mm resolution
-        np.testing.assert_allclose(ax.pos_m[ok], (pos_mm[ok] + axis) / 1000.0, atol=3e-6)
+        # sample k lands on tick 5 k - 1 (1 ms before its period's command); mm -> m by
+        # the DBC's unit, within the signal's 0.005 mm resolution
+        sampled = np.flatnonzero(np.isfinite(ax.pos_m))
+        kept = [k for k in range(1, n) if k not in lost_pos]
+        np.testing.assert_array_equal(sampled, [5 * k - 1 for k in kept])
+        np.testing.assert_allclose(ax.pos_m[sampled], (pos_mm[kept] + axis) / 1000.0,
+                                   atol=3e-6)
         want = axis * cmd_mv / 2 / 1000.0  # mV to V
-        for k in range(n):  # a lost command: the one before is held
-            j = k
-            while j in lost_cmd:
-                j -= 1
-            assert ax.volts[k] == pytest.approx(want[j], abs=1e-9)
+        for i in range(rec.n):  # command k acts from tick 5 k; a lost one: the last held
+            k = i // 5
+            while k in lost_cmd:
+                k -= 1
+            assert ax.volts[i] == pytest.approx(want[k], abs=1e-9), i
 
 
 def test_a_run_folder_with_one_log_reads_the_same(tmp_path: Path) -> None:
