@@ -98,8 +98,9 @@ class Recording:
 
 def find_log(path: Path) -> Path:
     """``path`` itself, or the one recording in a run folder."""
-    if path.is_dir():
-        logs = sorted(p for p in path.iterdir() if p.suffix.lower() in RECORDING_SUFFIXES)
+    if path.is_dir():  # a run folder also holds the processes' text logs (*.log)
+        logs = sorted(p for p in path.iterdir()
+                      if p.suffix.lower() in RECORDING_SUFFIXES and _frames_file(p))
         if not logs:
             raise RecordingError(f"{path}: no recording (.blf, .log, .asc) in this folder")
         if len(logs) > 1:
@@ -111,6 +112,19 @@ def find_log(path: Path) -> Path:
     if path.suffix.lower() not in RECORDING_SUFFIXES:
         raise RecordingError(f"recording {str(path)!r}: must be .blf, .log (candump) or .asc")
     return path
+
+
+def _frames_file(p: Path) -> bool:
+    """A BLF file, or a text log whose first line is a frame (candump: ``(stamp) ...``;
+    ASC: ``date ...``)."""
+    if p.suffix.lower() == ".blf":
+        return True
+    try:
+        with p.open(errors="replace") as fh:
+            first = fh.readline().strip()
+    except OSError:
+        return False
+    return first.startswith("(") if p.suffix.lower() == ".log" else first.startswith("date")
 
 
 class _Unwrap:
