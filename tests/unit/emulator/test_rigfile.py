@@ -82,7 +82,7 @@ def test_the_emulator_process_builds_its_station_from_the_rig_file(tmp_path: Pat
     assert station_for(load_config(None)).params.rig == RigParams()
 
 
-@pytest.mark.parametrize("command", [["simulate", "step"], ["experiment", "step"],
+@pytest.mark.parametrize("command", [["simulate", "step"], ["experiment", "step"], ["paper"],
                                      ["emulator"]])
 def test_commands_refuse_a_bad_rig_file_in_one_line_each(
         command: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
