@@ -128,16 +128,20 @@ def run_commands(
     at ``start_pos_m`` (the other axis at rest at 0 V). Returns (pos, p1, p2)
     sampled at the start of every period and after the last: n + 1 values each.
 
-    ``settle_s``: first that long at 0 V (the chambers settle), then the rod is put
-    back at ``start_pos_m`` at rest: a rig that stood still before the record.
-    ``start_pressures_pa``: the chambers' pressures at the start (recorded ones)."""
+    ``settle_s``: first that long at 0 V, a rig that stood still before the record
+    (the chambers' leakage moves the rod a little until friction holds it); the
+    positions returned are then shifted by what it moved, so that they start at
+    ``start_pos_m`` (a shift of a fraction of a millimetre: putting the rod back
+    instead would compress the locked chambers). ``start_pressures_pa``: the
+    chambers' pressures at the start (recorded ones), after the settling."""
     if axis not in (1, 2):
         raise ValueError(f"axis must be 1 or 2, got {axis!r}")
     rig = Rig(params, start_pos_m=(start_pos_m, start_pos_m), pressurised=True)
     o = (axis - 1) * hy.N_AXIS_X
+    shift = 0.0
     if settle_s > 0.0:
         rig.advance(round(settle_s / 1e-3) * 1e-3)
-        rig.x[o + hy.Y], rig.x[o + hy.V] = start_pos_m, 0.0
+        shift = start_pos_m - float(rig.x[o + hy.Y])
     if start_pressures_pa is not None:
         rig.x[o + hy.P1], rig.x[o + hy.P2] = start_pressures_pa
     n = len(volts)
@@ -147,4 +151,4 @@ def run_commands(
     pos[0], p1[0], p2[0], _ = rig.sensed(axis)
     out = rig.advance_commanded(axis, np.asarray(volts, dtype=float), period_s)
     pos[1:], p1[1:], p2[1:] = out[:, 0], out[:, 1], out[:, 2]
-    return pos, p1, p2
+    return pos + shift, p1, p2

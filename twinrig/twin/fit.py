@@ -32,10 +32,14 @@ k_valve m_r and k_valve m_l are seen by any recording, so k_valve keeps its
 prior and the slopes carry the gains.
 
 Several starts (the prior, then seeded random factors within 0.6..1.6) are
-fitted, the lowest cost kept. Which parameters the data determine is read
+fitted to convergence, the lowest cost kept; a parameter that another start's
+minimum, nearly as low (within 1.25 x the cost), puts more than
+``max_rel_ci`` away is not identifiable (the data do not decide between
+them). Which parameters the data determine is read
 from the Jacobian at the optimum: the covariance s^2 (J^T J)^-1 (s^2 the
-residual variance) gives each a 95 % interval; one whose interval is wider
-than ``max_rel_ci`` of its value, or that sits on a bound, is not
+residual variance, corrected for the residuals' lag-1 autocorrelation as
+(1 + rho) / (1 - rho): they need not be white) gives each a 95 % interval;
+one whose interval is wider than ``max_rel_ci`` of its value, or that sits on a bound, is not
 identifiable: it is put back to its prior and the others fitted again
 (until the set is stable). The report keeps the singular values of J and
 the strongly correlated pairs, so the reason can be read.
@@ -70,6 +74,8 @@ KEYS = {"gain_r": "deadzone.m_r", "gain_l": "deadzone.m_l", "b_r_v": "deadzone.b
         "viscous_n_s_m": "viscous_n_s_m", "coulomb_n": "coulomb_n",
         "leakage": "leakage_m3_s_pa"}
 Progress = Callable[[str], None]
+#: Another start's minimum within this factor of the best cost is a rival.
+RIVAL_COST = 1.25
 #: The plant stands this long at 0 V before the record (its chambers settle).
 SETTLE_S = 1.0
 
@@ -118,9 +124,7 @@ class FitSettings:
     is not identifiable."""
     pressure_weight: float = 1.0
     max_nfev: int = 60
-    """Iterations (residuals besides the Jacobian's) of the final fit, and of each refit."""
-    screen_nfev: int = 6
-    """Of each start before the best one is fitted to convergence."""
+    """Iterations (residuals besides the Jacobian's) of each start's fit and refit."""
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.holdout < 0.9:
@@ -223,6 +227,7 @@ class _Problem:
             parts.append(w * (sim[name][ok] - y[ok]))
         r = np.concatenate(parts)
         r[~np.isfinite(r)] = 1e3
+        np.clip(r, -1e3, 1e3, out=r)  # a run that went wild: far from a fit, no overflow
         cost = 0.5 * float(r @ r)
         self.best = min(self.best, cost)
         now = time.monotonic()
@@ -252,21 +257,36 @@ def fit_axis(rec: AxisRecord, axis: int, tick_s: float, prior: RigParams | None 
     starts = [np.ones(len(PARAMS))]
     for _ in range(s.starts - 1):
         starts.append(np.exp(rng.uniform(math.log(0.6), math.log(1.6), len(PARAMS))))
-    # every start a few iterations, then the best of them to convergence
+    # every start to convergence: the lowest cost is the fit; another minimum
+    # nearly as low (RIVAL_COST) shows what the data do not decide between
     best: OptimizeResult | None = None
     costs = []
+    minima = []
     for i, x0 in enumerate(starts):
         prob.label = f"axis {axis}, start {i + 1} of {len(starts)}"
-        res = _solve(prob, x0, s.screen_nfev if len(starts) > 1 else s.max_nfev)
+        res = _solve(prob, x0, s.max_nfev)
         costs.append(float(res.cost))
+        minima.append(res)
         if best is None or res.cost < best.cost:
             best = res
     assert best is not None
-    if len(starts) > 1:
-        prob.label = f"axis {axis}, the best of {len(starts)} starts"
-        best = _solve(prob, best.x, s.max_nfev)
     x = best.x
     why: dict[str, str] = {}
+    for res in minima:
+        if res is best or res.cost > RIVAL_COST * best.cost:
+            continue
+        for j, name in enumerate(prob.free):
+            off = abs(res.x[j] / x[j] - 1.0) if x[j] else math.inf
+            if off > s.max_rel_ci and name not in why:
+                why[name] = (f"another start fits as well ({res.cost / best.cost:.2f} x the "
+                             f"cost) {100 * off:.0f} % away")
+    if why and len(why) < len(prob.free):  # back to their priors, the others fitted again
+        prob.fixed.update(dict.fromkeys(why, 1.0))
+        keep = [j for j, nm in enumerate(prob.free) if nm not in why]
+        prob.free = [prob.free[j] for j in keep]
+        prob.label = f"axis {axis}, again without {', '.join(why)}"
+        best = _solve(prob, x[keep], s.max_nfev)
+        x = best.x
     for _round in range(len(PARAMS)):
         ci, sv, corr = _intervals(best, prob.free)
         out: dict[str, str] = {}
@@ -350,6 +370,14 @@ def _intervals(res: OptimizeResult, names: list[str]
     sv = np.linalg.svd(jac, compute_uv=False)
     dof = max(1, m - p)
     s2 = float(fun @ fun) / dof
+    # The residuals are not white (quantisation, what the model lacks, slow
+    # drifts): an AR(1) correction of the variance, (1 + rho) / (1 - rho) with
+    # rho their lag-1 autocorrelation, keeps the intervals from claiming what
+    # independent samples would allow.
+    den = float(fun @ fun)
+    rho = float(fun[1:] @ fun[:-1]) / den if den > 0.0 else 0.0
+    rho = min(max(rho, 0.0), 0.995)
+    s2 *= (1.0 + rho) / (1.0 - rho)
     try:
         cov = np.linalg.inv(jac.T @ jac) * s2
     except np.linalg.LinAlgError:
