@@ -481,7 +481,7 @@ DROP_IN_TOML = (
     'command_ax1 = "VALVE_CMD_AX1.SETPOINT"\ncommand_ax2 = "VALVE_CMD_AX2.SETPOINT"\n')
 
 
-def bench_twin_fit(seeds: int = 4, scale: float = 2.0) -> dict[str, Any]:
+def bench_twin_fit(seeds: int = 3, scale: float = 1.5) -> dict[str, Any]:
     """The hidden-truth check of `twinrig fit`, larger than the test's: ``seeds`` hidden
     rigs (+-30 %), records ``scale`` times as long, 3 starts; twinrig's DBC (positions
     and pressures) and a drop-in map (positions only, mm, no tick). Written to

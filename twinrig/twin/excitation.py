@@ -92,10 +92,6 @@ class Excitation:
         self._recentre_max = self._n(s.recentre_max_s)
         assert p > 0.0
 
-    def _moves_left(self) -> bool:
-        """Still in segments 1 and 2 (the relay counts its own periods)."""
-        return self._in_moves
-
     def _n(self, seconds: float) -> int:
         return max(1, round(seconds / self.period_s))
 
@@ -106,7 +102,7 @@ class Excitation:
             return 0.0
         if self._recentring:
             return self._recentre(pos_m)
-        if self._left > 0 and self._moves_left():
+        if self._left > 0 and self._in_moves:  # segments 1 and 2 (the relay counts its own)
             self._left -= 1
             return self._level
         if self._moves:
