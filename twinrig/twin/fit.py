@@ -40,9 +40,8 @@ from the Jacobian at the optimum: the covariance s^2 (J^T J)^-1 (s^2 the
 residual variance, corrected for the residuals' lag-1 autocorrelation as
 (1 + rho) / (1 - rho): they need not be white) gives each a 95 % interval;
 one whose interval is wider than ``max_rel_ci`` of its value, or that sits on a bound, is not
-identifiable: it is put back to its prior, with those correlated with it
-beyond |r| = 0.9 (their fitted values would only follow its prior), and the
-others fitted again (until the set is stable). The report keeps the singular values of J and
+identifiable: it is put back to its prior and the others fitted again
+(until the set is stable). The report keeps the singular values of J and
 the strongly correlated pairs, so the reason can be read.
 """
 
@@ -75,8 +74,6 @@ KEYS = {"gain_r": "deadzone.m_r", "gain_l": "deadzone.m_l", "b_r_v": "deadzone.b
         "viscous_n_s_m": "viscous_n_s_m", "coulomb_n": "coulomb_n",
         "leakage": "leakage_m3_s_pa"}
 Progress = Callable[[str], None]
-#: A parameter this correlated with one the data do not determine goes with it.
-TRADED = 0.9
 #: Another start's minimum within this factor of the best cost is a rival.
 RIVAL_COST = 1.25
 #: The plant stands this long at 0 V before the record (its chambers settle).
@@ -308,24 +305,16 @@ def fit_axis(rec: AxisRecord, axis: int, tick_s: float, prior: RigParams | None 
                 out[name] = f"not determined by the data ({text})"
         if not out:
             break
-        # the least determined goes back to its prior first, and with it those
-        # traded against it (|r| > TRADED): fitted, their values would only
-        # follow its prior, not the data
+        # the least determined goes back to its prior first: fixing one often
+        # determines the others it was traded against
         worst = max(out, key=lambda nm: width[nm])
         why[worst] = out[worst]
-        w = prob.free.index(worst)
-        gone = {worst}
-        for j, name in enumerate(prob.free):
-            if name != worst and abs(corr[w][j]) > TRADED:
-                why[name] = (f"traded against {worst} (r = {corr[w][j]:+.2f}), which the "
-                             f"data do not determine")
-                gone.add(name)
-        keep = [j for j, nm in enumerate(prob.free) if nm not in gone]
-        prob.fixed.update(dict.fromkeys(gone, 1.0))
+        keep = [j for j, nm in enumerate(prob.free) if nm != worst]
+        prob.fixed[worst] = 1.0
         prob.free = [prob.free[j] for j in keep]
         if not prob.free:
             break
-        prob.label = f"axis {axis}, again without {', '.join(sorted(gone))}"
+        prob.label = f"axis {axis}, again without {worst}"
         best = _solve(prob, x[keep], s.max_nfev)
         x = best.x
     ci, sv, corr = _intervals(best, prob.free) if prob.free else ([], [], [])
