@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from emulator import hydraulics as hy
 from emulator.arx import SAMPLE_S, TABLE1, ArxAxis
 from emulator.params import RigParams
 from emulator.rig import Rig
@@ -111,3 +112,43 @@ def mean_velocity_m_s(
     if dt <= 0.0:
         raise ValueError("run too short to measure a velocity")
     return float((trace.pos_m[end] - trace.pos_m[start]) / dt)
+
+
+def run_commands(
+    params: RigParams,
+    axis: int,
+    volts: np.ndarray,
+    period_s: float,
+    start_pos_m: float,
+    settle_s: float = 0.0,
+    start_pressures_pa: tuple[float, float] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The physics plant (the emulator's :class:`Rig`, its numba right-hand side)
+    driven on ``axis`` by ``volts[k]`` held over period k, from rest, pressurised,
+    at ``start_pos_m`` (the other axis at rest at 0 V). Returns (pos, p1, p2)
+    sampled at the start of every period and after the last: n + 1 values each.
+
+    ``settle_s``: first that long at 0 V, a rig that stood still before the record
+    (the chambers' leakage moves the rod a little until friction holds it); the
+    positions returned are then shifted by what it moved, so that they start at
+    ``start_pos_m`` (a shift of a fraction of a millimetre: putting the rod back
+    instead would compress the locked chambers). ``start_pressures_pa``: the
+    chambers' pressures at the start (recorded ones), after the settling."""
+    if axis not in (1, 2):
+        raise ValueError(f"axis must be 1 or 2, got {axis!r}")
+    rig = Rig(params, start_pos_m=(start_pos_m, start_pos_m), pressurised=True)
+    o = (axis - 1) * hy.N_AXIS_X
+    shift = 0.0
+    if settle_s > 0.0:
+        rig.advance(round(settle_s / 1e-3) * 1e-3)
+        shift = start_pos_m - float(rig.x[o + hy.Y])
+    if start_pressures_pa is not None:
+        rig.x[o + hy.P1], rig.x[o + hy.P2] = start_pressures_pa
+    n = len(volts)
+    pos = np.empty(n + 1)
+    p1 = np.empty(n + 1)
+    p2 = np.empty(n + 1)
+    pos[0], p1[0], p2[0], _ = rig.sensed(axis)
+    out = rig.advance_commanded(axis, np.asarray(volts, dtype=float), period_s)
+    pos[1:], p1[1:], p2[1:] = out[:, 0], out[:, 1], out[:, 2]
+    return pos + shift, p1, p2

@@ -19,9 +19,11 @@ from runtime.output import UserError
 from twinrig.commands import (
     controller,
     emulator,
+    excite,
     experiment,
     export_fmu,
     faults,
+    fit,
     hmi,
     identify,
     paper,
@@ -36,6 +38,8 @@ from twinrig.commands import (
 COMMANDS: dict[str, ModuleType] = {
     "plant": plant,
     "identify": identify,
+    "excite": excite,
+    "fit": fit,
     "simulate": simulate,
     "paper": paper,
     "emulator": emulator,

@@ -314,14 +314,14 @@ def identify_axis(
     period_s: float = PAPER_PERIOD_S, station: StationParams | None = None,
 ) -> Identified:
     """One axis' model, discrete at ``period_s`` (the control period it is for);
-    ``station``: the station's settings (an FMU plant's variables) for the step."""
+    ``station``: the station's settings (its rig, an FMU plant's variables) for the step."""
     if axis not in (1, 2):
         raise ValueError(f"axis must be 1 or 2, got {axis!r}")
     if excitation not in EXCITATIONS:
         raise ValueError(f"excitation must be one of {EXCITATIONS}, got {excitation!r}")
     if excitation == "closed":
         return identify_closed(axis, plant, seed, period_s)
-    stroke = RigParams().axis(axis).stroke_m
+    stroke = (station.rig if station else RigParams()).axis(axis).stroke_m
     if excitation == "step":
         n = round(STEP_S / period_s)
         u, y = record(axis, plant, np.full(n, 7.0), seed=seed, start_pos_m=0.01,

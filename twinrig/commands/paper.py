@@ -34,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="for tests and smoke runs only: cut every run to this many "
                    "seconds (the table is then not the paper's experiment)")
     p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--rig", default=None, metavar="PARAMS.toml",
+                   help="the emulated rig's parameters (`twinrig fit` writes them; default: "
+                        "the defaults)")
     p.add_argument("--out", default="out/paper")
     p.add_argument("--profile", choices=("twinrig", "canopen"), default="twinrig",
                    help="with a bus transport: the rig on twinrig's DBC (default) or as "
@@ -57,6 +60,13 @@ def run(args: argparse.Namespace) -> int:
     from twinrig.report import print_tables
 
     sets = ("tuned", "paper") if args.params == "both" else (args.params,)
+    rig_path = ""
+    if args.rig:
+        # imported here with the experiments above (numba)
+        from emulator.rigfile import load_rig
+
+        load_rig(args.rig)  # its mistakes as one-line errors before anything runs
+        rig_path = str(Path(args.rig).resolve())
     if args.transport == "inprocess" and (args.channel or args.listen):
         raise UserError("--channel and --listen are for a bus transport, not inprocess")
     if args.transport != "inprocess":
@@ -66,7 +76,7 @@ def run(args: argparse.Namespace) -> int:
                         f"inprocess")
     if args.transport == "inprocess":
         result = run_paper(Path(args.out), plant=args.plant, seed=args.seed, param_sets=sets,
-                           jobs=args.jobs, duration_s=args.duration)
+                           jobs=args.jobs, duration_s=args.duration, rig_path=rig_path)
     else:
         if args.transport.split(":")[0].split("?")[0] not in ("zenoh", "socketcan"):
             raise UserError(f"--transport {args.transport!r}: use zenoh[:CHANNEL][?...], "
@@ -76,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
                                    param_sets=sets, transport=args.transport, clock=args.clock,
                                    jobs=args.jobs, duration_s=args.duration,
                                    launcher=args.launcher, opcua_port=args.opcua_port,
-                                   opcua=args.opcua, canopen=args.profile == "canopen")
+                                   opcua=args.opcua, canopen=args.profile == "canopen",
+                                   rig_path=rig_path)
         except RuntimeFailure as exc:
             sys.stderr.write(f"twinrig paper: error: {exc}\n")
             return 1

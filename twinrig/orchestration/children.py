@@ -17,6 +17,8 @@ from typing import Any, TextIO
 
 from bus.transport import open_bus
 from controller.trajectories import by_name
+from emulator.params import RigParams
+from emulator.rigfile import load_rig
 from emulator.station import StationParams
 from runtime.common import RuntimeFailure
 from runtime.config import Config
@@ -186,8 +188,10 @@ def thetas(cfg: Config, out: Path, log: TextIO) -> tuple[Path, dict[str, Any] | 
 
     log.write(f"[experiment] identifying both axes (FFRLS, 7 V step, {cfg.emulator.plant} "
               f"plant, seed {cfg.emulator.seed})\n")
+    rig = load_rig(cfg.emulator.rig) if cfg.emulator.rig else None
+    station = StationParams(rig=rig or RigParams(), fmu=cfg.fmu)
     ident = identify_both(cfg.emulator.plant, cfg.emulator.seed, cfg.timing.period_s,
-                          station=StationParams(fmu=cfg.fmu))
+                          station=station)
     obj = {f"axis{a}": ident[a].as_json() for a in (1, 2)}
     write_json(path, obj)
     return path, obj
@@ -209,6 +213,8 @@ def child_argv(cfg: Config, which: str, url: str, out: Path, ident: Path | None,
         argv += ["--transport", url, "--plant", e.plant, "--seed", str(e.seed),
                  "--clock", c.clock, "--start-mm", repr(start_mm),
                  "--command-timeout", repr(e.command_timeout_s)]
+        if e.rig:
+            argv += ["--rig", e.rig]
         if not identify_axis:
             argv += ["--trace", str(out / "emulator_trace.csv")]
     elif identify_axis:

@@ -33,7 +33,7 @@ def fake_run(cfg: Any, folder: Path, **kw: Any) -> dict[str, Any]:
 
 def test_the_first_run_that_did_not_complete_ends_the_suite(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(experiments, "identify_both", lambda plant, seed: {1: Ident(),
+    monkeypatch.setattr(experiments, "identify_both", lambda plant, seed, **kw: {1: Ident(),
                                                                             2: Ident()})
     monkeypatch.setattr(experiments, "_closed_json", lambda *a: {})
     monkeypatch.setattr(experiments, "run_experiment", fake_run)  # the forked worker's too
