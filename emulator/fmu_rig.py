@@ -25,6 +25,7 @@ from __future__ import annotations
 import contextlib
 import math
 import shutil
+import sys
 import weakref
 from pathlib import Path
 from typing import Any
@@ -86,7 +87,14 @@ class FmuRig:
             self.fmu = fmu = slave_cls(guid=md.guid, unzipDirectory=self._dir,
                                        modelIdentifier=md.coSimulation.modelIdentifier,
                                        instanceName="twinrig_plant")
-            self.fmu.instantiate()
+            try:
+                self.fmu.instantiate()
+            finally:
+                # a Python FMU (pythonfmu) puts its resources folder first on sys.path to
+                # import its slave, with its own copy of packages (twinrig's: `emulator`);
+                # left there, processes started from this one later (the fork server's
+                # children) would import those copies instead of the installed package
+                sys.path[:] = [p for p in sys.path if not p.startswith(str(self._dir))]
             if not self.fmi3:
                 self.fmu.setupExperiment(startTime=0.0)
             self._set_start(start_pos_m, pressurised)

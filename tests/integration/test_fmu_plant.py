@@ -265,6 +265,17 @@ def test_round_trip_7v_step(fmus: dict[str, Path]) -> None:
         assert err < 0.01
 
 
+def test_a_loaded_fmu_leaves_sys_path_as_it_was(fmus: dict[str, Path]) -> None:
+    """pythonfmu puts the FMU's resources (with its own copy of `emulator`) first on
+    sys.path to import its slave; processes forked from this one later must import the
+    installed package, so the plant takes the entry out again."""
+    before = list(sys.path)
+    st = Station(plant=f"fmu:{fmus['plant']}", start_pos_m=(0.01, 0.01), pressurised=True)
+    st.advance_ticks(5)
+    assert sys.path == before
+    assert st.truth(1).pos_m == pytest.approx(0.01, abs=1e-3)
+
+
 @pytest.fixture(scope="module")
 def physics_step(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """The paper's step with LADRC-SC on the physics plant, in one process (lockstep)."""
