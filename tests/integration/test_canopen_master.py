@@ -22,26 +22,11 @@ from controller.process import driver as controller_driver
 from emulator.process import driver as emulator_driver
 from runtime.config import load_config
 from runtime.output import read_csv
+from tests.integration.runtime_helpers import serve_pair
 
 ROOT = Path(__file__).resolve().parents[2]
 THETA1 = (-1.118, 0.1751, -0.1332, 0.0761, 4.437e-5, 1.81e-5, 1.099e-6, -6.873e-7)
 
-
-def _pair(cfg: Any, log_path: Path) -> dict[str, Any]:
-    """The emulator in a thread, the controller in this one, on the config's bus."""
-    stop, ready = threading.Event(), threading.Event()
-    with open(log_path, "w") as sink:
-        emu = threading.Thread(target=emulator_driver.serve, args=(cfg, stop),
-                               kwargs={"ready": ready, "out": sink, "log": sink}, daemon=True)
-        emu.start()
-        try:
-            assert ready.wait(30)
-            m: dict[str, Any] = controller_driver.serve(cfg, out=sink, log=sink)
-        finally:
-            stop.set()
-            emu.join(10)
-    assert not emu.is_alive()
-    return m
 
 
 def _cfg(tmp_path: Path, **over: Any) -> Any:
@@ -60,7 +45,7 @@ def _cfg(tmp_path: Path, **over: Any) -> Any:
 
 @pytest.mark.timeout(120)
 def test_lockstep_over_canopen_reads_the_plant_within_the_encoder_step(tmp_path: Path) -> None:
-    m = _pair(_cfg(tmp_path), tmp_path / "pair.log")
+    m = serve_pair(_cfg(tmp_path), tmp_path / "pair.log")
     assert m["completed"], (tmp_path / "pair.log").read_text()
     n = m["timing"]["ticks"]
     assert n == 400
