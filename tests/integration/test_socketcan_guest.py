@@ -889,12 +889,20 @@ class RigPair:
         emu = self.emulator
         try:
             emu.wait_for("READY", lambda: bool(emu.lines("READY")), 60)
+            extra = []
+            if self.clock == "realtime":
+                # the guest's allowance for the samples' age (its one CPU, with cangen on
+                # the bus and a loaded host, stalls the loops for more than the default
+                # 20 ms + 100 ms): what such a run checks is the bus, not the timing
+                allowance = self.folder / "guest_timing.toml"
+                allowance.write_text(f"[timing]\nmax_sample_age_s = {GUEST_MAX_SAMPLE_AGE_S}\n")
+                extra = ["--config", str(allowance)]
             ctl = self.controller = Child(
                 "controller",
                 self.folder,
                 f"controller --transport {URL} --clock {self.clock} --scenario step"
                 f" --duration {REALTIME_S} --ident {self.ident}"
-                f" --out {self.folder / 'ctl'}".split(),
+                f" --out {self.folder / 'ctl'}".split() + extra,
             )
             ctl.wait_for("READY", lambda: bool(ctl.lines("READY")), 60)
             code = ctl.proc.wait(timeout=timeout_s)

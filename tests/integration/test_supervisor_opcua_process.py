@@ -134,6 +134,15 @@ def test_the_server_dies_with_the_supervisor_even_by_kill_9(tmp_path: Path) -> N
         while alive(server) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert not alive(server), "the OPC UA server outlived the supervisor"
+    # and nothing listens on its port any more (within the same bound: on a loaded
+    # machine the listening socket has been seen to outlast the process it was
+    # found in by a moment)
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection((host, int(port)), timeout=1).close()
+        except OSError:
+            break
+        time.sleep(0.05)
     with pytest.raises(OSError), socket.create_connection((host, int(port)), timeout=1):
         pass
 
